@@ -1,0 +1,102 @@
+"""``bench bus ...``: bus diagnostics."""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import time
+
+import can
+
+from bench.codec import Catalogue, CatalogueError, Encoder, Receiver
+from bench.codec.catalogue import SEGMENTS
+from bench.runtime.process import add_bus_arguments, fail, transport_from_args
+from bench.transport import TransportError
+
+#: A real DBC message with no consumer on the bench: safe to inject for a check.
+CHECK_MESSAGE = "DriverStatus"
+
+
+def add_subparser(subparsers: argparse._SubParsersAction) -> None:
+    parser = subparsers.add_parser("bus", help="bus diagnostics", description="Bus diagnostics.")
+    sub = parser.add_subparsers(title="bus commands", dest="bus_command", metavar="COMMAND")
+    check = sub.add_parser(
+        "check",
+        help="open both segments, send and receive a test frame on each",
+        description="Open the plant and vehicle segments with the chosen transport, send "
+        f"E2E-protected {CHECK_MESSAGE} frames from one bus handle and receive them on "
+        "another; print the transport, the latency and the result. Exit 0 when both pass.",
+    )
+    add_bus_arguments(check)
+    check.add_argument("--count", type=int, default=20, help="frames per segment (20)")
+    check.add_argument("--timeout", type=float, default=1.0, help="seconds to wait per frame")
+    check.set_defaults(func=run_check)
+    parser.set_defaults(func=lambda _args: parser.print_help() or 2)
+
+
+def run_check(args: argparse.Namespace) -> int:
+    try:
+        catalogue = Catalogue.load(args.dbc)
+        transport = transport_from_args(args)
+    except (CatalogueError, TransportError) as exc:
+        return fail(str(exc), 2)
+    print(f"transport: {transport.name} ({transport.reason})")
+    ok = True
+    for segment in SEGMENTS:
+        try:
+            result = _check_segment(transport, segment, catalogue, args.count, args.timeout)
+        except TransportError as exc:
+            return fail(str(exc), 2)
+        ok &= result["ok"]
+        latency = result["latency_ms"]
+        lat = (
+            f"latency median {statistics.median(latency):.3f} ms, max {max(latency):.3f} ms"
+            if latency
+            else "no frame received"
+        )
+        print(
+            f"{segment:<8} {transport.segments[segment].describe()}: "
+            f"{result['received']}/{args.count} frames, {lat}, "
+            f"E2E ok {result['accepted']}  {'OK' if result['ok'] else 'FAILED'}"
+        )
+    return 0 if ok else 1
+
+
+def _check_segment(transport, segment: str, catalogue: Catalogue, count: int, timeout: float):
+    sender = transport.open(segment)
+    try:
+        listener = transport.open(segment)
+    except TransportError:
+        sender.shutdown()
+        raise
+    encoder = Encoder(catalogue)
+    receiver = Receiver(catalogue, [CHECK_MESSAGE])
+    latency: list[float] = []
+    received = 0
+    try:
+        for i in range(count):
+            frame_id, payload = encoder.encode(
+                CHECK_MESSAGE, {"State": 0, "RxRejected": i, "Overruns": 0, "Flags": 0}
+            )
+            sent = time.monotonic()
+            sender.send(can.Message(arbitration_id=frame_id, data=payload, is_extended_id=False))
+            deadline = sent + timeout
+            while (left := deadline - time.monotonic()) > 0:
+                msg = listener.recv(left)
+                if msg is None:
+                    break
+                if msg.arbitration_id != frame_id:
+                    continue  # other traffic on a live bus
+                received += 1
+                latency.append((time.monotonic() - sent) * 1e3)
+                receiver.decode(msg.arbitration_id, bytes(msg.data), time.monotonic())
+                break
+    finally:
+        sender.shutdown()
+        listener.shutdown()
+    return {
+        "received": received,
+        "accepted": receiver.accepted,
+        "latency_ms": latency,
+        "ok": received == count and receiver.accepted == count,
+    }

@@ -1,0 +1,67 @@
+"""Encoding with E2E protection filled in: alive counter per message, CRC in byte 0."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+
+from bench.codec.catalogue import COUNTER_SIGNAL, CRC_SIGNAL, Catalogue, MessageSpec
+from bench.codec.e2e import COUNTER_MODULO, profile2_crc
+
+
+class EncodeError(ValueError):
+    """A value cannot be put on the bus (unknown signal, missing signal, NaN or infinity)."""
+
+
+class Encoder:
+    """Encodes the messages of one sender; owns their alive counters.
+
+    Finite values outside a signal's DBC range are saturated to it and counted in
+    ``saturated`` (a sensor at the end of its range); NaN and infinities are refused.
+    """
+
+    def __init__(self, catalogue: Catalogue) -> None:
+        self.catalogue = catalogue
+        self._counters: dict[str, int] = {}
+        self.saturated: dict[str, int] = {}
+
+    def encode(
+        self, name: str, values: Mapping[str, float], counter: int | None = None
+    ) -> tuple[int, bytes]:
+        """Return ``(frame_id, payload)``; ``counter`` overrides the alive counter."""
+        spec = self.catalogue[name]
+        if counter is None:
+            counter = self._counters.get(name, -1) + 1
+            counter %= COUNTER_MODULO
+            self._counters[name] = counter
+        return spec.frame_id, encode_payload(spec, values, counter, self.saturated)
+
+
+def encode_payload(
+    spec: MessageSpec,
+    values: Mapping[str, float],
+    counter: int,
+    saturated: dict[str, int] | None = None,
+) -> bytes:
+    """Pack ``values`` into ``spec``'s payload with ``counter`` and a valid CRC."""
+    data: dict[str, float] = {CRC_SIGNAL: 0, COUNTER_SIGNAL: counter & 0x0F}
+    for sig in spec.signals:
+        try:
+            value = values[sig.name]
+        except KeyError:
+            raise EncodeError(f"{spec.name}: signal {sig.name} missing") from None
+        value = float(value)
+        if not math.isfinite(value):
+            raise EncodeError(f"{spec.name}.{sig.name}: non-finite value {value}")
+        clamped = sig.clamp(value)
+        if clamped != value and saturated is not None:
+            key = f"{spec.name}.{sig.name}"
+            saturated[key] = saturated.get(key, 0) + 1
+        data[sig.name] = clamped
+    if len(values) > len(spec.signals):
+        unknown = set(values) - {s.name for s in spec.signals} - {CRC_SIGNAL, COUNTER_SIGNAL}
+        if unknown:
+            raise EncodeError(f"{spec.name}: unknown signals {sorted(unknown)}")
+    payload = bytearray(spec.dbc.encode(data, scaling=True, padding=False, strict=False))
+    payload[0] = profile2_crc(payload, spec.data_id)
+    return bytes(payload)

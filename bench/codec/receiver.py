@@ -1,0 +1,203 @@
+"""Supervised decoding, in the spirit of opendbc's CANParser.
+
+Every frame handed to :meth:`Receiver.decode` ends up in exactly one bucket: accepted, ignored
+(a known message this receiver does not subscribe to), or rejected for one
+:class:`Rejection` reason. Timeouts are counted separately, once per outage, by
+:meth:`Receiver.check_timeouts`. Validity questions are answered for a given time, so the
+receiver stays pure and works the same under the real-time runner and the lock-step simulator.
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+from collections.abc import Iterable
+from dataclasses import dataclass
+
+from bench.codec.catalogue import Catalogue, MessageSpec
+from bench.codec.e2e import COUNTER_MODULO, profile2_crc
+
+
+class Rejection(enum.Enum):
+    """Why a frame was not accepted (TIMEOUT is an absence, not a frame)."""
+
+    UNKNOWN_ID = "unknown_id"
+    WRONG_DLC = "wrong_dlc"
+    CRC_FAILURE = "crc_failure"
+    COUNTER_REPEAT = "counter_repeat"
+    COUNTER_JUMP = "counter_jump"
+    OUT_OF_RANGE = "out_of_range"
+    NON_FINITE = "non_finite"
+    TIMEOUT = "timeout"
+
+
+@dataclass(slots=True)
+class Frame:
+    """An accepted frame: decoded physical values and the time it arrived."""
+
+    name: str
+    signals: dict[str, float]
+    timestamp: float
+    counter: int
+
+
+@dataclass(slots=True)
+class _Track:
+    spec: MessageSpec
+    timeout: float
+    half_steps: tuple[tuple[str, float, float, bool], ...]
+    last: Frame | None = None
+    counter: int | None = None
+    timed_out: bool = False
+    lost: int = 0
+
+
+class Receiver:
+    """Decodes and supervises the messages one node consumes.
+
+    ``subscribe``: message names to accept (default: all). ``timeout_cycles``: a message is
+    invalid once no good frame came for this many cycle times. ``max_delta_counter``: a
+    counter step of 2..max_delta_counter means frames were lost but this one is good (as in
+    AUTOSAR E2E); a larger step, or a step backwards, is a jump and the frame is rejected
+    (the next in-sequence frame is accepted again).
+    """
+
+    def __init__(
+        self,
+        catalogue: Catalogue,
+        subscribe: Iterable[str] | None = None,
+        timeout_cycles: float = 3.0,
+        max_delta_counter: int = 3,
+    ) -> None:
+        self.catalogue = catalogue
+        names = list(subscribe) if subscribe is not None else list(catalogue.messages)
+        self._tracks: dict[int, _Track] = {}
+        self._by_name: dict[str, _Track] = {}
+        for name in names:
+            spec = catalogue[name]
+            track = _Track(
+                spec=spec,
+                timeout=timeout_cycles * spec.cycle_time,
+                half_steps=tuple(
+                    (s.name, s.minimum - 0.5 * s.scale, s.maximum + 0.5 * s.scale, s.is_float)
+                    for s in spec.signals
+                ),
+            )
+            self._tracks[spec.frame_id] = track
+            self._by_name[name] = track
+        self.max_delta_counter = max_delta_counter
+        self.received = 0
+        self.accepted = 0
+        self.ignored = 0
+        self.rejected: dict[Rejection, int] = {reason: 0 for reason in Rejection}
+        self.rejected_by_message: dict[str, int] = {}
+
+    # -- frames ---------------------------------------------------------------------------
+
+    def decode(self, frame_id: int, data: bytes, timestamp: float) -> Frame | None:
+        """Supervise one received frame; return it decoded if accepted, else None."""
+        self.received += 1
+        track = self._tracks.get(frame_id)
+        if track is None:
+            if frame_id in self.catalogue.by_id:
+                self.ignored += 1
+                return None
+            return self._reject(Rejection.UNKNOWN_ID, None)
+        spec = track.spec
+        if len(data) != spec.length:
+            return self._reject(Rejection.WRONG_DLC, spec.name)
+        if data[0] != profile2_crc(data, spec.data_id):
+            return self._reject(Rejection.CRC_FAILURE, spec.name)
+        counter = data[1] & 0x0F
+        previous = track.counter
+        if track.last is not None and timestamp - track.last.timestamp > track.timeout:
+            previous = None  # after an outage the sequence starts afresh (sender restarted)
+        track.counter = counter
+        if previous is not None:
+            delta = (counter - previous) % COUNTER_MODULO
+            if delta == 0:
+                return self._reject(Rejection.COUNTER_REPEAT, spec.name)
+            if delta > self.max_delta_counter:
+                return self._reject(Rejection.COUNTER_JUMP, spec.name)
+            track.lost += delta - 1
+        values = spec.dbc.decode(data, decode_choices=False, scaling=True)
+        for name, low, high, is_float in track.half_steps:
+            value = values[name]
+            if is_float and not math.isfinite(value):
+                return self._reject(Rejection.NON_FINITE, spec.name)
+            if not low <= value <= high:
+                return self._reject(Rejection.OUT_OF_RANGE, spec.name)
+        frame = Frame(spec.name, values, timestamp, counter)
+        track.last = frame
+        track.timed_out = False
+        self.accepted += 1
+        return frame
+
+    def _reject(self, reason: Rejection, name: str | None) -> None:
+        self.rejected[reason] += 1
+        key = name if name is not None else "?"
+        self.rejected_by_message[key] = self.rejected_by_message.get(key, 0) + 1
+        return None
+
+    # -- time -----------------------------------------------------------------------------
+
+    def check_timeouts(self, now: float) -> list[str]:
+        """Count each message that has just gone silent; return their names."""
+        newly: list[str] = []
+        for track in self._by_name.values():
+            last = track.last
+            if last is not None and not track.timed_out and now - last.timestamp > track.timeout:
+                track.timed_out = True
+                self.rejected[Rejection.TIMEOUT] += 1
+                newly.append(track.spec.name)
+        return newly
+
+    def valid(self, name: str, now: float) -> bool:
+        """Is ``name`` valid at ``now``: a good frame arrived within its timeout?"""
+        last = self._track(name).last
+        return last is not None and now - last.timestamp <= self._by_name[name].timeout
+
+    def signal_valid(self, name: str, signal: str, now: float) -> bool:
+        """A signal is valid when its message is (a bad frame is dropped whole)."""
+        track = self._track(name)
+        if signal not in {s.name for s in track.spec.signals}:
+            raise KeyError(f"message {name} has no signal {signal!r}")
+        return self.valid(name, now)
+
+    def latest(self, name: str) -> Frame | None:
+        """The last accepted frame of ``name`` (valid or not), if any."""
+        return self._track(name).last
+
+    def value(self, name: str, signal: str) -> float | None:
+        """The last accepted value of ``name.signal``, if any."""
+        last = self._track(name).last
+        return None if last is None else last.signals[signal]
+
+    def age(self, name: str, now: float) -> float:
+        """Seconds since the last accepted frame of ``name`` (infinite if none yet)."""
+        last = self._track(name).last
+        return math.inf if last is None else now - last.timestamp
+
+    def lost(self, name: str) -> int:
+        """Frames of ``name`` missing from the counter sequence (small gaps only)."""
+        return self._track(name).lost
+
+    def rejected_timeout_count(self) -> int:
+        return self.rejected[Rejection.TIMEOUT]
+
+    @property
+    def rejected_total(self) -> int:
+        """Rejected frames (timeouts excluded: they are not frames)."""
+        return sum(n for reason, n in self.rejected.items() if reason is not Rejection.TIMEOUT)
+
+    def counts(self) -> dict[str, int]:
+        """All counters, flat, for status reports and JSON."""
+        out = {"received": self.received, "accepted": self.accepted, "ignored": self.ignored}
+        out.update({f"rejected_{reason.value}": n for reason, n in self.rejected.items()})
+        return out
+
+    def _track(self, name: str) -> _Track:
+        try:
+            return self._by_name[name]
+        except KeyError:
+            raise KeyError(f"receiver does not subscribe to {name!r}") from None

@@ -1,0 +1,120 @@
+"""The node host: a pure node plus the bench's bus conventions, still pure.
+
+It owns what every node needs and none should write again: supervised decoding of what the
+node subscribes to, E2E encoding of what it sends, transmission at each message's DBC cycle
+time, and the ``<Node>Status`` heartbeat. Frames go in and come out as plain
+``(segment, frame_id, payload)`` tuples, so a real-time runner or a lock-step simulator can
+drive it.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+
+from bench.codec import Catalogue, EncodeError, Encoder, Frame, Receiver
+from bench.codec.catalogue import BOTH, SEGMENTS
+from bench.runtime.node import Inputs, Node
+from bench.runtime.schedule import TxSchedule
+
+#: ``(segment, frame_id, payload)``: what hosts exchange with runners.
+RawFrame = tuple[str, int, bytes]
+
+_U16 = 0xFFFF
+
+
+class NodeHost:
+    """Drives one :class:`~bench.runtime.node.Node` on the bus conventions of the DBC."""
+
+    def __init__(
+        self,
+        node: Node,
+        catalogue: Catalogue,
+        *,
+        timeout_cycles: float = 3.0,
+        period_overrides: Mapping[str, float] | None = None,
+    ) -> None:
+        self.node = node
+        self.catalogue = catalogue
+        self.tick_period = node.tick_period
+        self.receiver = Receiver(catalogue, node.subscribe, timeout_cycles=timeout_cycles)
+        self.encoder = Encoder(catalogue)
+        self.status_name = getattr(catalogue.status_message(node.name), "name", None)
+        overrides = dict(period_overrides or {})
+        tx = catalogue.sent_by(node.name)
+        self.schedule = TxSchedule(
+            {m.name: overrides.pop(m.name, m.cycle_time) for m in tx},
+            tolerance=0.5 * node.tick_period,
+        )
+        if overrides:
+            raise ValueError(f"{node.name} does not send {sorted(overrides)}")
+        segment = catalogue.node_segments[node.name]
+        self.segments: tuple[str, ...] = SEGMENTS if segment == BOTH else (segment,)
+        self._latest: dict[str, Mapping[str, float]] = {}
+        self._pending: list[Frame] = []
+        self.overruns = 0  # kept up to date by the runner
+        self.tx_frames = 0
+        self.tx_errors = 0
+        self.last_error = ""
+
+    @property
+    def finished(self) -> bool:
+        """The node says its job is done (a scenario played to its end, a test source)."""
+        return bool(getattr(self.node, "finished", False))
+
+    def receive(self, segment: str, frame_id: int, data: bytes, timestamp: float) -> None:
+        """Hand over one received frame (any frame: the receiver supervises it)."""
+        frame = self.receiver.decode(frame_id, data, timestamp)
+        if frame is not None:
+            self._pending.append(frame)
+
+    def step(self, now: float) -> list[RawFrame]:
+        """Run the node once at ``now``; return the frames due for transmission."""
+        receiver = self.receiver
+        receiver.check_timeouts(now)
+        pending, self._pending = self._pending, []
+        outputs = self.node.step(now, Inputs(pending, receiver, now))
+        latest = self._latest
+        periods = self.schedule.periods
+        for name, values in outputs.items():
+            if name not in periods:
+                raise ValueError(f"node {self.node.name} does not send {name!r} (see the DBC)")
+            latest[name] = values
+        frames: list[RawFrame] = []
+        for name in self.schedule.due(now):
+            values = self._status_values() if name == self.status_name else latest.get(name)
+            if values is None:
+                continue  # nothing computed yet: a message is never sent with made-up values
+            try:
+                frame_id, payload = self.encoder.encode(name, values)
+            except EncodeError as exc:
+                self.tx_errors += 1
+                self.last_error = str(exc)
+                continue
+            for segment in self.segments:
+                frames.append((segment, frame_id, payload))
+            self.tx_frames += 1
+        return frames
+
+    def _status_values(self) -> dict[str, float]:
+        health = self.node.health()
+        rejected = self.receiver.rejected_total + self.receiver.rejected_timeout_count()
+        return {
+            "State": int(health.state),
+            "RxRejected": min(rejected, _U16),
+            "Overruns": min(self.overruns, _U16),
+            "Flags": health.flags & _U16,
+        }
+
+    def stats(self) -> dict[str, object]:
+        """Counters for reports (JSON-ready), with the node's own if it keeps any."""
+        node_stats = getattr(self.node, "stats", None)
+        return {
+            "node": self.node.name,
+            "node_stats": node_stats() if callable(node_stats) else {},
+            "rx": self.receiver.counts(),
+            "tx_frames": self.tx_frames,
+            "tx_errors": self.tx_errors,
+            "tx_saturated": dict(self.encoder.saturated),
+            "last_error": self.last_error,
+            "overruns": self.overruns,
+        }

@@ -1,0 +1,79 @@
+"""What a node is: a pure, clock-driven object.
+
+Given the current time and the frames that arrived, a node returns the signal values it
+wants on the bus. It opens no socket, reads no clock and never sleeps, so the real-time
+runner and the lock-step simulator drive the very same object.
+"""
+
+from __future__ import annotations
+
+import enum
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from typing import Protocol
+
+from bench.codec import Frame, Receiver
+
+#: Signal values per message name, e.g. ``{"AxleSpeed1": {"Omega": 12.3, "SensorStatus": 0}}``.
+Outputs = Mapping[str, Mapping[str, float]]
+
+
+class NodeState(enum.IntEnum):
+    """The ``State`` signal of every ``<Node>Status`` heartbeat."""
+
+    INIT = 0
+    RUNNING = 1
+    DEGRADED = 2
+    FAULT = 3
+    STOPPING = 4
+
+
+@dataclass(frozen=True, slots=True)
+class Health:
+    """A node's own view of itself, published in its heartbeat."""
+
+    state: NodeState = NodeState.RUNNING
+    flags: int = 0  # node-specific bits, documented by each node
+
+
+class Inputs:
+    """What a node sees at one step: new frames, and validity of everything it consumes."""
+
+    __slots__ = ("frames", "now", "receiver")
+
+    def __init__(self, frames: Sequence[Frame], receiver: Receiver, now: float) -> None:
+        self.frames = frames
+        self.receiver = receiver
+        self.now = now
+
+    def valid(self, name: str) -> bool:
+        return self.receiver.valid(name, self.now)
+
+    def value(self, name: str, signal: str) -> float | None:
+        return self.receiver.value(name, signal)
+
+    def latest(self, name: str) -> Frame | None:
+        return self.receiver.latest(name)
+
+
+class Node(Protocol):
+    """The contract every bench node implements."""
+
+    #: DBC node name (BU_): decides which messages the node sends.
+    name: str
+    #: Internal step, seconds (1 ms for the plant).
+    tick_period: float
+    #: Messages the node consumes; everything else on its segment is ignored.
+    subscribe: Sequence[str]
+
+    def step(self, now: float, inputs: Inputs) -> Outputs:
+        """Advance to ``now`` and return the latest values of the messages it sends."""
+        ...
+
+    def health(self) -> Health:
+        """State and flags for the heartbeat."""
+        ...
+
+
+# Optional members a node may have: ``finished`` (bool: the runner stops after this step) and
+# ``stats()`` (a JSON-ready dict merged into the runner's report).

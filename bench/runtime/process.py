@@ -1,0 +1,177 @@
+"""Command-line glue shared by every node process: bus options, open, run, report, exit code."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import os
+import sys
+from collections.abc import Callable
+from pathlib import Path
+
+from bench.codec import Catalogue, CatalogueError
+from bench.codec.catalogue import BOTH, SEGMENTS
+from bench.runtime.clock import DeadlineClock, enable_fifo
+from bench.runtime.host import NodeHost
+from bench.runtime.node import Node
+from bench.runtime.realtime import Host, StopFlag, install_stop_handlers, run_realtime
+from bench.transport import Transport, TransportError, select_transport
+
+log = logging.getLogger(__name__)
+
+#: Exit codes of node processes.
+EXIT_OK = 0
+EXIT_FAILED = 1
+EXIT_USAGE = 2
+
+
+def add_bus_arguments(parser: argparse.ArgumentParser) -> None:
+    """Transport options understood by every bench process."""
+    group = parser.add_argument_group("bus")
+    group.add_argument(
+        "--transport",
+        default=None,
+        help="auto (default, or $BENCH_TRANSPORT), socketcan, udp_multicast, virtual, config "
+        "(python-can's own configuration), or any python-can interface name",
+    )
+    group.add_argument("--plant-channel", help="channel of the plant segment (default vcan0)")
+    group.add_argument("--vehicle-channel", help="channel of the vehicle segment (default vcan1)")
+    group.add_argument("--bitrate", type=int, help="bitrate for hardware interfaces")
+    group.add_argument(
+        "--udp-port",
+        type=int,
+        help="udp_multicast: plant segment port, vehicle = port + 1 "
+        "(default 43113 or $BENCH_UDP_PORT)",
+    )
+    group.add_argument(
+        "--udp-interface",
+        help="udp_multicast: local address to send and join on (default 127.0.0.1)",
+    )
+    group.add_argument("--dbc", type=Path, help="message catalogue (default dbc/bench.dbc)")
+
+
+def add_runner_arguments(parser: argparse.ArgumentParser) -> None:
+    """Options of the real-time runner."""
+    group = parser.add_argument_group("runner")
+    group.add_argument("--duration", type=float, help="stop after this many seconds")
+    group.add_argument("--report", type=Path, help="write a JSON report here on exit")
+    group.add_argument(
+        "--ready-file", type=Path, help="create this file once the buses are open and running"
+    )
+    group.add_argument(
+        "--spin",
+        type=float,
+        default=0.0002,
+        help="spin this long before each deadline instead of sleeping (s, default 0.0002)",
+    )
+    group.add_argument(
+        "--rt-priority",
+        type=int,
+        help="run under SCHED_FIFO at this priority (never spins); needs CAP_SYS_NICE",
+    )
+    group.add_argument("--log-level", default="INFO", help="DEBUG, INFO, WARNING, ERROR")
+
+
+def transport_from_args(args: argparse.Namespace) -> Transport:
+    return select_transport(
+        args.transport,
+        plant_channel=args.plant_channel,
+        vehicle_channel=args.vehicle_channel,
+        udp_port=args.udp_port,
+        udp_interface=args.udp_interface,
+        bitrate=args.bitrate,
+    )
+
+
+def setup_logging(level: str, name: str) -> None:
+    logging.basicConfig(
+        level=getattr(logging, str(level).upper(), logging.INFO),
+        format=f"%(asctime)s {name}[{os.getpid()}] %(levelname)s %(message)s",
+        stream=sys.stderr,
+    )
+
+
+def fail(message: str, code: int = EXIT_FAILED) -> int:
+    """One clear line on stderr, no traceback."""
+    print(f"error: {message}", file=sys.stderr)
+    return code
+
+
+def run_host_process(
+    args: argparse.Namespace,
+    make_host: Callable[[Catalogue], tuple[Host, tuple[str, ...]]],
+    name: str,
+) -> int:
+    """Open the buses ``make_host`` asks for, run the host in real time, write the report."""
+    setup_logging(args.log_level, name)
+    try:
+        catalogue = Catalogue.load(args.dbc)
+        host, segments = make_host(catalogue)
+        transport = transport_from_args(args)
+    except (CatalogueError, TransportError, ValueError, OSError) as exc:
+        return fail(str(exc), EXIT_USAGE)
+    fifo = args.rt_priority is not None
+    if fifo:
+        try:
+            enable_fifo(args.rt_priority)
+        except (OSError, ValueError) as exc:
+            return fail(f"cannot enable SCHED_FIFO priority {args.rt_priority}: {exc}", EXIT_USAGE)
+    buses = {}
+    try:
+        for segment in segments:
+            buses[segment] = transport.open(segment)
+    except TransportError as exc:
+        for bus in buses.values():
+            bus.shutdown()
+        return fail(str(exc), EXIT_USAGE)
+    log.info(
+        "%s on %s (%s): %s",
+        name,
+        transport.name,
+        transport.reason,
+        ", ".join(f"{s}={transport.segments[s].describe()}" for s in segments),
+    )
+    stop = StopFlag()
+    install_stop_handlers(stop)
+    report = run_realtime(
+        host,
+        buses,
+        clock=DeadlineClock(spin=args.spin, fifo=fifo),
+        duration=args.duration,
+        stop=stop,
+        on_started=(lambda: _touch(args.ready_file)) if args.ready_file else None,
+    )
+    report["transport"] = transport.name
+    if args.report:
+        write_json(args.report, report)
+    log.info("%s stopped (%s)", name, report["stopped_by"] or "end")
+    return EXIT_OK
+
+
+def node_segments(catalogue: Catalogue, node: Node) -> tuple[str, ...]:
+    segment = catalogue.node_segments[node.name]
+    return SEGMENTS if segment == BOTH else (segment,)
+
+
+def run_node_process(args: argparse.Namespace, node: Node, **host_options: object) -> int:
+    """Run a signal node (plant, brake unit, estimator, driver) as a real-time process."""
+
+    def make(catalogue: Catalogue) -> tuple[Host, tuple[str, ...]]:
+        host = NodeHost(node, catalogue, **host_options)
+        return host, node_segments(catalogue, node)
+
+    return run_host_process(args, make, node.name)
+
+
+def _touch(path: Path) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(str(os.getpid()))
+
+
+def write_json(path: Path, data: object) -> None:
+    """Write atomically: a reader never sees half a file."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps(data, indent=2, sort_keys=True, default=str))
+    os.replace(tmp, path)

@@ -1,0 +1,184 @@
+"""The real-time runner: the imperative shell around a host, one OS process per node.
+
+Each tick: wake at the absolute deadline (sleep, then spin), drain the buses, step the host,
+send what is due, move the deadline one tick on. A step that ends after the next deadline is
+an overrun; if the process fell more than a tick behind, the missed ticks are skipped (the
+node is stepped with the true time, so the plant still integrates the elapsed time).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import signal
+import threading
+import time
+from array import array
+from collections.abc import Callable, Mapping
+from typing import Protocol
+
+import can
+
+from bench.runtime.clock import DeadlineClock
+from bench.runtime.host import RawFrame
+
+log = logging.getLogger(__name__)
+
+
+class Host(Protocol):
+    """What the runner drives: a node host, the gateway, the recorder..."""
+
+    tick_period: float
+    overruns: int
+    finished: bool
+
+    def receive(self, segment: str, frame_id: int, data: bytes, timestamp: float) -> None: ...
+
+    def step(self, now: float) -> list[RawFrame]: ...
+
+    def stats(self) -> dict[str, object]: ...
+
+
+def epoch_offset() -> float:
+    """``time.time() - time.monotonic()``: converts kernel frame timestamps to our clock."""
+    samples = []
+    for _ in range(5):
+        t0 = time.monotonic()
+        wall = time.time()
+        t1 = time.monotonic()
+        samples.append((t1 - t0, wall - 0.5 * (t0 + t1)))
+    return min(samples)[1]
+
+
+def percentiles(values: array, quantiles: tuple[float, ...] = (50, 99)) -> dict[str, float]:
+    """p50 / p99 / max of ``values`` in milliseconds (empty -> zeros)."""
+    if not values:
+        return {**{f"p{q:g}_ms": 0.0 for q in quantiles}, "max_ms": 0.0, "n": 0}
+    ordered = sorted(values)
+    n = len(ordered)
+    out: dict[str, float] = {}
+    for q in quantiles:
+        index = min(n - 1, max(0, math.ceil(q / 100.0 * n) - 1))
+        out[f"p{q:g}_ms"] = ordered[index] * 1e3
+    out["max_ms"] = ordered[-1] * 1e3
+    out["n"] = n
+    return out
+
+
+class StopFlag:
+    """Set from a signal handler or another thread; the loop checks it every tick."""
+
+    def __init__(self) -> None:
+        self._event = threading.Event()
+        self.signal_name = ""
+
+    def set(self, signal_name: str = "") -> None:
+        self.signal_name = self.signal_name or signal_name
+        self._event.set()
+
+    def is_set(self) -> bool:
+        return self._event.is_set()
+
+
+def install_stop_handlers(stop: StopFlag) -> None:
+    """SIGINT and SIGTERM ask the loop to stop; it then closes the buses and returns."""
+
+    def handler(signum: int, _frame: object) -> None:
+        stop.set(signal.Signals(signum).name)
+
+    signal.signal(signal.SIGINT, handler)
+    signal.signal(signal.SIGTERM, handler)
+
+
+def run_realtime(
+    host: Host,
+    buses: Mapping[str, can.BusABC],
+    *,
+    clock: DeadlineClock | None = None,
+    duration: float | None = None,
+    stop: StopFlag | None = None,
+    max_rx_per_tick: int = 512,
+    on_started: Callable[[], None] | None = None,
+) -> dict[str, object]:
+    """Run ``host`` on ``buses`` until ``stop`` is set or ``duration`` has passed.
+
+    The buses are shut down on the way out, whatever happens. Returns a JSON-ready report.
+    """
+    clock = clock or DeadlineClock()
+    stop = stop or StopFlag()
+    tick = host.tick_period
+    offset = epoch_offset()
+    lateness = array("d")
+    rx_shed_ticks = 0
+    tx_failed = 0
+    skipped_ticks = 0
+    rx_error_frames = 0
+    start = clock.now()
+    deadline = start
+    end = math.inf if duration is None else start + duration
+    closed = False
+    try:
+        if on_started is not None:
+            on_started()
+        while not stop.is_set():
+            now = clock.sleep_until(deadline)
+            lateness.append(now - deadline)
+            if now >= end:
+                break
+            for segment, bus in buses.items():
+                for _ in range(max_rx_per_tick):
+                    msg = bus.recv(0.0)
+                    if msg is None:
+                        break
+                    if msg.is_error_frame or msg.is_remote_frame:
+                        rx_error_frames += 1
+                        continue
+                    host.receive(
+                        segment, msg.arbitration_id, bytes(msg.data), msg.timestamp - offset
+                    )
+                else:
+                    rx_shed_ticks += 1  # budget used up: the rest waits in the socket buffer
+            for segment, frame_id, data in host.step(now):
+                bus = buses.get(segment)
+                if bus is None:
+                    continue
+                try:
+                    bus.send(can.Message(arbitration_id=frame_id, data=data, is_extended_id=False))
+                except can.CanError as exc:
+                    tx_failed += 1
+                    if tx_failed == 1:
+                        log.warning("send failed on %s: %s", segment, exc)
+            if host.finished:
+                stop.set("finished")
+                break
+            deadline += tick
+            after = clock.now()
+            if after > deadline:
+                host.overruns += 1
+                behind = math.floor((after - deadline) / tick)
+                if behind >= 1:
+                    skipped_ticks += behind
+                    deadline += behind * tick
+    finally:
+        for bus in buses.values():
+            try:
+                bus.shutdown()
+            except Exception as exc:  # shutdown must not mask the original error
+                log.warning("bus shutdown failed: %s", exc)
+        closed = True
+    wall = clock.now() - start
+    report: dict[str, object] = {
+        "host": host.stats(),
+        "ticks": len(lateness),
+        "tick_period_s": tick,
+        "wall_s": wall,
+        "lateness": percentiles(lateness),
+        "overruns": host.overruns,
+        "skipped_ticks": skipped_ticks,
+        "rx_shed_ticks": rx_shed_ticks,
+        "rx_error_frames": rx_error_frames,
+        "tx_failed": tx_failed,
+        "stopped_by": stop.signal_name or ("duration" if duration is not None else ""),
+        "buses_closed": closed,
+    }
+    return report

@@ -1,0 +1,96 @@
+"""python-can's ``udp_multicast`` bus, kept on one host and deaf to its own frames.
+
+Two things the stock interface does that a bench on a shared machine must not:
+
+* it joins and sends on the default-route interface, so frames leave the machine (here they
+  went out of ``eth0``); we pin sending and membership to the loopback address;
+* multicast loopback hands every sender its own frames back; real CAN controllers and
+  SocketCAN do not, so we tag each sent frame with a per-bus token and drop it on receipt.
+
+Linux also delivers to a socket bound to ``INADDR_ANY`` every group joined by anyone on the
+host on that port; ``IP_MULTICAST_ALL = 0`` turns that off so segments never mix.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import socket
+import struct
+import time
+import uuid
+from typing import Any
+
+import can
+from can.interfaces.udp_multicast import UdpMulticastBus
+
+IP_MULTICAST_ALL = getattr(socket, "IP_MULTICAST_ALL", 49)
+
+
+class LoopbackMulticastBus(UdpMulticastBus):
+    """A ``udp_multicast`` bus on ``interface_address`` (loopback by default), IPv4 only."""
+
+    def __init__(
+        self,
+        channel: str,
+        port: int,
+        interface_address: str = "127.0.0.1",
+        segment: str | None = None,
+        **kwargs: Any,
+    ) -> None:
+        kwargs.setdefault("fd", False)
+        super().__init__(channel=channel, port=port, hop_limit=1, **kwargs)
+        self._pin(channel, interface_address)
+        self._token = f"{os.getpid()}:{uuid.uuid4().hex[:12]}"
+        self._segment = segment or channel
+        self.channel_info = f"udp_multicast {channel}:{port} via {interface_address}"
+
+    def _pin(self, group: str, interface_address: str) -> None:
+        sock: socket.socket = self._multicast._socket
+        if sock.family != socket.AF_INET:
+            raise can.CanInitializationError("LoopbackMulticastBus needs an IPv4 group")
+        group_bin = socket.inet_aton(group)
+        local = socket.inet_aton(interface_address)
+        # membership on the default interface may not exist (no route): fine
+        with contextlib.suppress(OSError):
+            sock.setsockopt(
+                socket.IPPROTO_IP,
+                socket.IP_DROP_MEMBERSHIP,
+                group_bin + struct.pack("@I", socket.INADDR_ANY),
+            )
+        try:
+            sock.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_IF, local)
+            sock.setsockopt(socket.IPPROTO_IP, socket.IP_ADD_MEMBERSHIP, group_bin + local)
+            sock.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_LOOP, 1)
+            sock.setsockopt(socket.IPPROTO_IP, IP_MULTICAST_ALL, 0)
+        except OSError as exc:
+            self.shutdown()
+            raise can.CanInitializationError(
+                f"cannot pin multicast group {group} to {interface_address}: {exc}"
+            ) from exc
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        channel = msg.channel
+        msg.channel = self._token
+        try:
+            super().send(msg, timeout)
+        finally:
+            msg.channel = channel
+
+    def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
+        deadline = None if timeout is None else time.monotonic() + timeout
+        while True:
+            remaining = None if deadline is None else max(0.0, deadline - time.monotonic())
+            msg, filtered = super()._recv_internal(remaining)
+            if msg is None:
+                return None, False
+            if msg.channel != self._token:
+                msg.channel = self._segment
+                return msg, filtered
+            if deadline is not None and time.monotonic() >= deadline:
+                # an own frame used up the wait; look once more without blocking
+                msg, filtered = super()._recv_internal(0.0)
+                if msg is None or msg.channel == self._token:
+                    return None, False
+                msg.channel = self._segment
+                return msg, filtered
