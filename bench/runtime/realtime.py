@@ -1,9 +1,10 @@
 """The real-time runner: the imperative shell around a host, one OS process per node.
 
-Each tick: wake at the absolute deadline (sleep, then spin), drain the buses, step the host,
-send what is due, move the deadline one tick on. A step that ends after the next deadline is
-an overrun; if the process fell more than a tick behind, the missed ticks are skipped (the
-node is stepped with the true time, so the plant still integrates the elapsed time).
+Each tick: wake at the absolute deadline (sleep, then spin), drain the buses, step the host
+at the deadline's time, send what is due, move the deadline one tick on. A step that ends
+after the next deadline is an overrun; if the process fell more than a tick behind, the
+missed ticks are skipped and the next step gets the later deadline, so the plant still
+integrates all the elapsed time.
 """
 
 from __future__ import annotations
@@ -138,7 +139,9 @@ def run_realtime(
                     )
                 else:
                     rx_shed_ticks += 1  # budget used up: the rest waits in the socket buffer
-            for segment, frame_id, data in host.step(now):
+            # the host steps on the nominal tick time: transmissions stay on the tick grid
+            # however early or late this wake-up was
+            for segment, frame_id, data in host.step(deadline):
                 bus = buses.get(segment)
                 if bus is None:
                     continue

@@ -187,13 +187,18 @@ def _open(spec: BusSpec, segment: str) -> can.BusABC:
         config_kwargs: dict[str, Any] = dict(options)
         if spec.channel is not None:
             config_kwargs["channel"] = spec.channel
-        config = can.util.load_config(context=segment)
-        if "interface" not in config:
+        context = str(options.pop("context", segment))
+        config_kwargs.pop("context", None)
+        try:
+            config = can.util.load_config(context=context)
+        except can.CanInterfaceNotImplementedError:
+            config = {}
+        if not config.get("interface"):
             raise TransportError(
                 f"python-can configuration names no interface for the {segment} segment "
-                "(set CAN_INTERFACE or a can.ini section)"
+                f"(set CAN_INTERFACE, or an interface in a [{context}] section of can.ini)"
             )
-        return can.Bus(context=segment, **config_kwargs)
+        return can.Bus(config_context=context, **config_kwargs)
     if spec.interface == "socketcan" and not link_exists(str(spec.channel)):
         has_can, why = kernel_has_can()
         raise TransportError(

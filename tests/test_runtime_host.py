@@ -1,0 +1,122 @@
+"""The pure parts of the runtime: the periodic schedule and the node host."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from bench.codec import Catalogue, Encoder, Receiver
+from bench.runtime import Health, NodeHost, NodeState, TxSchedule
+
+
+def test_schedule_keeps_absolute_grid_without_drift() -> None:
+    schedule = TxSchedule({"A": 0.010, "B": 0.100}, start=0.0, tolerance=0.0005)
+    sent = {"A": [], "B": []}
+    t = 0.0
+    for k in range(10_000):  # 10 s of 1 ms ticks with +-0.3 ms wake-up noise
+        t = k * 0.001 + (0.0003 if k % 3 else -0.0003)
+        for name in schedule.due(t):
+            sent[name].append(t)
+    assert len(sent["A"]) == 1000 and len(sent["B"]) == 100
+    # every transmission is on the tick nearest its deadline: no drift after 10 s
+    assert all(abs(ts - 0.010 * i) <= 0.0004 for i, ts in enumerate(sent["A"]))
+
+
+def test_schedule_sends_once_after_a_stall() -> None:
+    schedule = TxSchedule({"A": 0.010}, start=0.0)
+    assert schedule.due(0.0) == ["A"]
+    assert schedule.due(0.055) == ["A"]  # 5 periods missed: one frame, not a burst
+    assert schedule.due(0.056) == []
+    assert schedule.due(0.060) == ["A"]  # back on the original grid
+
+
+def test_schedule_rejects_bad_period() -> None:
+    with pytest.raises(ValueError):
+        TxSchedule({"A": 0.0})
+
+
+class Echo:
+    """Plant-named test node: publishes the step count on AxleSpeed1."""
+
+    name = "Plant"
+    tick_period = 0.001
+    subscribe = ("BrakeCylinderPressure1",)
+
+    def __init__(self, bad_output: dict | None = None) -> None:
+        self.steps = 0
+        self.seen: list[float] = []
+        self.bad_output = bad_output
+
+    def step(self, now, inputs):
+        self.steps += 1
+        for frame in inputs.frames:
+            self.seen.append(frame.signals["Pressure"])
+        if self.bad_output is not None:
+            return self.bad_output
+        return {"AxleSpeed1": {"SensorStatus": 0, "Omega": float(self.steps)}}
+
+    def health(self):
+        return Health(NodeState.DEGRADED, flags=0x5)
+
+
+def _run(host: NodeHost, seconds: float) -> list[tuple[str, int, bytes]]:
+    frames = []
+    for k in range(round(seconds / host.tick_period)):
+        frames += host.step(k * host.tick_period)
+    return frames
+
+
+def test_host_sends_at_dbc_periods_with_heartbeat(catalogue: Catalogue) -> None:
+    host = NodeHost(Echo(), catalogue)
+    frames = _run(host, 1.0)
+    by_id: dict[int, int] = {}
+    for segment, frame_id, _ in frames:
+        assert segment == "plant"
+        by_id[frame_id] = by_id.get(frame_id, 0) + 1
+    assert by_id[catalogue["AxleSpeed1"].frame_id] == 100  # 10 ms
+    assert by_id[catalogue["PlantStatus"].frame_id] == 10  # 100 ms
+    # messages the node has not produced yet are never sent with made-up values
+    assert catalogue["GroundTruthTrain"].frame_id not in by_id
+    receiver = Receiver(catalogue)
+    status = [
+        receiver.decode(fid, data, 0.0)
+        for _, fid, data in frames
+        if fid == catalogue["PlantStatus"].frame_id
+    ]
+    assert status[-1].signals["State"] == NodeState.DEGRADED
+    assert status[-1].signals["Flags"] == 0x5
+
+
+def test_host_feeds_supervised_frames_and_counts_rejections(catalogue: Catalogue) -> None:
+    node = Echo()
+    host = NodeHost(node, catalogue)
+    encoder = Encoder(catalogue)
+    frame_id, payload = encoder.encode(
+        "BrakeCylinderPressure1", {"ValveState": 0, "WspActive": 0, "Pressure": 380.0}
+    )
+    host.receive("plant", frame_id, payload, 0.0)
+    host.receive("plant", frame_id, payload, 0.0)  # repeated counter: rejected
+    host.receive("plant", 0x7FF, b"", 0.0)  # unknown
+    frames = host.step(0.0)
+    assert node.seen == [pytest.approx(380.0)]
+    assert host.receiver.rejected_total == 2
+    status_id = catalogue["PlantStatus"].frame_id
+    status = next(data for _, fid, data in frames if fid == status_id)
+    decoded = Receiver(catalogue).decode(status_id, status, 0.0)
+    assert decoded.signals["RxRejected"] == 2
+
+
+def test_host_counts_unencodable_output_and_keeps_running(catalogue: Catalogue) -> None:
+    node = Echo(bad_output={"AxleSpeed1": {"SensorStatus": 0, "Omega": math.nan}})
+    host = NodeHost(node, catalogue)
+    frames = _run(host, 0.05)
+    assert host.tx_errors == 5
+    assert "non-finite" in host.last_error
+    assert all(fid != catalogue["AxleSpeed1"].frame_id for _, fid, _ in frames)
+
+
+def test_host_refuses_messages_the_node_does_not_send(catalogue: Catalogue) -> None:
+    node = Echo(bad_output={"BrakeCommand": {"Mode": 0, "Demand": 0, "CarMass": 64000}})
+    with pytest.raises(ValueError, match="does not send"):
+        NodeHost(node, catalogue).step(0.0)

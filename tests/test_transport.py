@@ -1,0 +1,183 @@
+"""Transports: choice, isolation of segments, own-echo filtering, loopback only, clear errors."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import can
+import pytest
+
+from bench.transport import TransportError, select_transport
+from bench.transport.vcan import kernel_has_can, link_exists
+
+from .conftest import REPO, vcan_available
+
+
+def _msg(i: int) -> can.Message:
+    return can.Message(arbitration_id=0x705, data=bytes([i] * 8), is_extended_id=False)
+
+
+def _drain(bus: can.BusABC, timeout: float = 0.3) -> list[can.Message]:
+    out = []
+    while (msg := bus.recv(timeout)) is not None:
+        out.append(msg)
+        timeout = 0.05
+    return out
+
+
+def test_auto_explains_its_choice(udp_port: int) -> None:
+    transport = select_transport("auto", udp_port=udp_port, create_links=False)
+    if vcan_available():
+        assert transport.name == "socketcan"
+    else:
+        assert transport.name == "udp_multicast"
+        assert transport.reason.startswith("no vcan")
+        assert transport.segments["plant"].options["port"] == udp_port
+        assert transport.segments["vehicle"].options["port"] == udp_port + 1
+
+
+def test_udp_drops_own_frames_and_keeps_segments_apart(udp_port: int) -> None:
+    transport = select_transport("udp_multicast", udp_port=udp_port)
+    plant_a, plant_b = transport.open("plant"), transport.open("plant")
+    vehicle = transport.open("vehicle")
+    try:
+        for i in range(5):
+            plant_a.send(_msg(i))
+        got_b = _drain(plant_b)
+        assert [m.data[0] for m in got_b] == [0, 1, 2, 3, 4]
+        assert all(m.channel == "plant" for m in got_b)
+        assert _drain(plant_a, 0.1) == []  # its own frames never come back
+        assert _drain(vehicle, 0.1) == []  # the other segment hears nothing
+    finally:
+        for bus in (plant_a, plant_b, vehicle):
+            bus.shutdown()
+
+
+def _tx_packets(interface: str) -> int:
+    path = Path("/sys/class/net", interface, "statistics", "tx_packets")
+    return int(path.read_text()) if path.exists() else 0
+
+
+def test_udp_traffic_stays_on_loopback(udp_port: int) -> None:
+    interfaces = [p.name for p in Path("/sys/class/net").iterdir() if p.name != "lo"]
+    before = {i: _tx_packets(i) for i in interfaces}
+    transport = select_transport("udp_multicast", udp_port=udp_port)
+    a, b = transport.open("plant"), transport.open("plant")
+    try:
+        for i in range(300):
+            a.send(_msg(i % 256))
+        assert len(_drain(b)) == 300
+    finally:
+        a.shutdown()
+        b.shutdown()
+    for interface in interfaces:  # background traffic allowed, our 300 frames not
+        assert _tx_packets(interface) - before[interface] < 100, interface
+
+
+def test_virtual_and_python_can_config(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setenv("CAN_INTERFACE", "virtual")
+    monkeypatch.setenv("CAN_CHANNEL", "bench-config-test")
+    transport = select_transport("config")
+    a, b = transport.open("vehicle"), transport.open("vehicle")
+    try:
+        a.send(_msg(7))
+        assert _drain(b, 0.2)[0].data[0] == 7
+    finally:
+        a.shutdown()
+        b.shutdown()
+
+
+def test_config_without_interface_is_a_clear_error(monkeypatch, tmp_path) -> None:
+    monkeypatch.delenv("CAN_INTERFACE", raising=False)
+    monkeypatch.setenv("HOME", str(tmp_path))  # no ~/can.conf
+    monkeypatch.chdir(tmp_path)  # no ./can.ini
+    with pytest.raises(TransportError, match="names no interface"):
+        select_transport("config").open("plant")
+
+
+def test_unknown_interface_is_a_clear_error() -> None:
+    with pytest.raises(TransportError, match="unknown transport"):
+        select_transport("nonsense")
+
+
+def test_hardware_interface_needs_channels() -> None:
+    with pytest.raises(TransportError, match="--plant-channel"):
+        select_transport("pcan", vehicle_channel="PCAN_USBBUS1")
+
+
+@pytest.mark.skipif(kernel_has_can()[0] and link_exists("vcan0"), reason="vcan0 exists here")
+def test_missing_socketcan_interface_is_a_clear_error() -> None:
+    with pytest.raises(TransportError, match="vcan0"):
+        select_transport("socketcan").open("plant")
+
+
+def _bench(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [sys.executable, "-m", "bench", *args],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+
+
+def test_cli_bus_check_over_udp(udp_port: int) -> None:
+    result = _bench("bus", "check", "--transport", "udp_multicast", "--udp-port", str(udp_port))
+    assert result.returncode == 0, result.stderr
+    assert "transport: udp_multicast" in result.stdout
+    assert result.stdout.count("OK") == 2 and "latency median" in result.stdout
+
+
+@pytest.mark.parametrize(
+    "args",
+    [
+        ["--transport", "nonsense"],
+        ["--transport", "pcan"],
+        pytest.param(
+            [
+                "--transport",
+                "socketcan",
+                "--plant-channel",
+                "nosuchcan0",
+                "--vehicle-channel",
+                "nosuchcan1",
+            ],
+            id="socketcan-missing",
+        ),
+    ],
+)
+def test_cli_bad_interface_one_line_no_traceback(args: list[str]) -> None:
+    result = _bench("bus", "check", *args)
+    assert result.returncode == 2
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error: ")
+    assert "Traceback" not in result.stderr
+
+
+def test_cli_dbc_prints_catalogue_and_load() -> None:
+    result = _bench("dbc")
+    assert result.returncode == 0
+    assert "AxleSpeed1" in result.stdout and "0x110" in result.stdout
+    assert "% of 500 kbit/s" in result.stdout
+
+
+@pytest.mark.vcan
+def test_cli_bus_check_over_vcan() -> None:
+    result = _bench("bus", "check", "--transport", "socketcan")
+    assert result.returncode == 0, result.stdout + result.stderr
+    assert result.stdout.count("OK") == 2
+
+
+@pytest.mark.vcan
+def test_auto_prefers_vcan_when_present() -> None:
+    transport = select_transport("auto")
+    assert transport.name == "socketcan", transport.reason
+
+
+def test_auto_in_a_hurry() -> None:
+    start = time.monotonic()
+    select_transport("auto", create_links=False)
+    assert time.monotonic() - start < 2.0
