@@ -181,3 +181,36 @@ def test_auto_in_a_hurry() -> None:
     start = time.monotonic()
     select_transport("auto", create_links=False)
     assert time.monotonic() - start < 2.0
+
+
+@pytest.mark.vcan
+def test_vcan_links_created_over_netlink_when_root() -> None:
+    import os
+
+    from pyroute2 import IPRoute
+
+    from bench.transport.vcan import create_vcan
+
+    if os.geteuid() != 0:
+        pytest.skip("creating links needs root")
+    names = ["vcanbench8", "vcanbench9"]
+    try:
+        ok, why = create_vcan(names)
+        assert ok, why
+        assert all(link_exists(n) for n in names)
+        transport = select_transport(
+            "auto", plant_channel=names[0], vehicle_channel=names[1], create_links=False
+        )
+        assert transport.name == "socketcan"
+        bus_a, bus_b = transport.open("plant"), transport.open("plant")
+        try:
+            bus_a.send(_msg(3))
+            assert _drain(bus_b, 1.0)[0].data[0] == 3
+        finally:
+            bus_a.shutdown()
+            bus_b.shutdown()
+    finally:
+        with IPRoute() as ipr:
+            for name in names:
+                for index in ipr.link_lookup(ifname=name):
+                    ipr.link("del", index=index)
