@@ -1,0 +1,58 @@
+"""``plant-node`` / ``python -m plant``: the real-time train as its own process."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections.abc import Sequence
+
+from bench.config import ConfigError
+from bench.runtime.process import (
+    EXIT_USAGE,
+    add_bus_arguments,
+    add_runner_arguments,
+    fail,
+    run_node_process,
+)
+from bench.scenario import load_scenario
+from bench.vehicle import load_vehicle
+from plant.node import PlantNode
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="plant-node",
+        description="Real-time train plant: one car, 4 wheelsets, Polach adhesion, brake force "
+        "from brake cylinder pressure (seed eq. 2), toothed-wheel axle speed sensors. "
+        "Integrates at 1 kHz; consumes BrakeCylinderPressure1..4, publishes AxleSpeed1..4, "
+        "GroundTruthAxle1..4, GroundTruthTrain and PlantStatus on the plant segment. "
+        "Before the first brake application traction holds the initial speed.",
+    )
+    parser.add_argument(
+        "--scenario",
+        default="C1",
+        help="built-in scenario name (C1..C5, adhesion_drop) or a TOML path (default C1): "
+        "initial speed, load, true wheel radii, adhesion condition and zones",
+    )
+    parser.add_argument(
+        "--vehicle",
+        help="vehicle file name or path (default: the scenario's, normally emu_car)",
+    )
+    add_bus_arguments(parser)
+    add_runner_arguments(parser)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        scenario = load_scenario(args.scenario)
+        vehicle = load_vehicle(args.vehicle or scenario.vehicle)
+        node = PlantNode.from_scenario(scenario, vehicle)
+    except (ConfigError, ValueError) as exc:
+        return fail(str(exc), EXIT_USAGE)
+    return run_node_process(args, node)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,211 @@
+"""The plant on the bench: physics core in, DBC signals out.
+
+Consumes ``BrakeCylinderPressure1..4``; publishes ``AxleSpeed1..4`` (measured),
+``GroundTruthAxle1..4`` and ``GroundTruthTrain`` (plant segment only) and ``PlantStatus``.
+Integrates at a fixed 1 ms step up to the time it is given, however often it is called.
+
+Lost pressure: a cylinder keeps its air, so if an axle's pressure frames stop or go invalid
+the plant keeps the last valid pressure, raises that axle's flag and counts the event.
+
+``PlantStatus.Flags``: bits 0-3 pressure of axle 1-4 held (invalid or never received),
+bit 4 brakes applied, bit 5 train at standstill.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+from bench.config import ConfigError
+from bench.runtime import Health, Inputs, NodeState
+from bench.scenario import Condition, Scenario
+from bench.vehicle import Vehicle
+from plant.adhesion import AdhesionProfile, AdhesionZone
+from plant.dynamics import Train
+from plant.polach import CONDITIONS, PolachParams
+from plant.sensor import ToothedWheelSensor
+
+STEP = 0.001
+
+
+def resolve_condition(condition: Condition, where: str = "adhesion.condition") -> PolachParams:
+    """A scenario condition as Polach parameters; unknown names are a ConfigError."""
+    if condition.params is not None:
+        return PolachParams(*condition.params)
+    try:
+        return CONDITIONS[condition.name]
+    except KeyError:
+        known = ", ".join(CONDITIONS)
+        raise ConfigError(
+            f"{where}: unknown adhesion condition {condition.name!r} "
+            f"(known: {known}, or a table of kA, kS, mu0, A, B)"
+        ) from None
+
+
+def build_profile(scenario: Scenario) -> AdhesionProfile:
+    zones = tuple(
+        AdhesionZone(
+            params=resolve_condition(z.condition, f"adhesion.zone[{i}].condition"),
+            from_m=z.from_m,
+            to_m=z.to_m,
+            after_s=z.after_s,
+            until_s=z.until_s,
+        )
+        for i, z in enumerate(scenario.zones)
+    )
+    return AdhesionProfile(resolve_condition(scenario.adhesion), zones)
+
+
+def build_train(scenario: Scenario, vehicle: Vehicle, dt: float = STEP) -> Train:
+    """The car of ``vehicle`` set up as ``scenario`` says (load, true radii, adhesion)."""
+    mass = vehicle.mass(scenario.train.load)
+    radii = scenario.train.wheel_radius_m or (vehicle.wheel_radius_m,)
+    if len(radii) == 1:
+        radii = radii * vehicle.axles
+    if len(radii) != vehicle.axles:
+        raise ConfigError(
+            f"train.wheel_radius_m: {len(radii)} radii for a vehicle with {vehicle.axles} axles"
+        )
+    return Train(
+        mass=mass,
+        wheel_radii=radii,
+        inertia=vehicle.wheelset_inertia_kgm2,
+        normal_force=vehicle.axle_load(mass),
+        contact_stiffness=vehicle.contact.stiffness,
+        contacts=vehicle.contact.contacts_per_wheelset,
+        brake_force=vehicle.brake.brake_force,
+        resistance=lambda v: vehicle.resistance.force(mass, v),
+        adhesion=build_profile(scenario),
+        initial_speed=scenario.train.initial_speed_kmh / 3.6,
+        application_threshold=vehicle.brake.application_threshold_kpa,
+        cruise_until_braking=scenario.train.cruise_until_braking,
+        dt=dt,
+    )
+
+
+class PlantNode:
+    """The train as a bench node (DBC node ``Plant``)."""
+
+    name = "Plant"
+    tick_period = STEP
+
+    def __init__(
+        self,
+        train: Train,
+        sensors: Sequence[ToothedWheelSensor],
+        window: float = 0.010,
+    ) -> None:
+        self.train = train
+        self.sensors = list(sensors)
+        n = train.n
+        self.pressure_names = [f"BrakeCylinderPressure{i + 1}" for i in range(n)]
+        self.subscribe = tuple(self.pressure_names)
+        self._axle_of = {name: i for i, name in enumerate(self.pressure_names)}
+        self._speed_names = [f"AxleSpeed{i + 1}" for i in range(n)]
+        self._truth_names = [f"GroundTruthAxle{i + 1}" for i in range(n)]
+        self.window_steps = max(1, round(window / train.dt))
+        self.pressures = [0.0] * n
+        self.held = [True] * n  # no valid pressure yet
+        self._ever_valid = [False] * n
+        self.hold_events = 0
+        self._t: float | None = None
+        self._step_in_window = 0
+        self._sum_mu = [0.0] * n
+        self._sum_creep = [0.0] * n
+        self._sum_omega = [0.0] * n
+        for sensor, omega in zip(self.sensors, train.omega, strict=True):
+            sensor.prime(omega)
+
+    @classmethod
+    def from_scenario(cls, scenario: Scenario, vehicle: Vehicle) -> PlantNode:
+        train = build_train(scenario, vehicle)
+        sensors = [
+            ToothedWheelSensor(
+                vehicle.sensor.teeth,
+                vehicle.sensor.timer_resolution_s,
+                noise_sigma=scenario.train.sensor_noise_rad_s,
+                seed=scenario.seed * 100 + i,
+            )
+            for i in range(vehicle.axles)
+        ]
+        return cls(train, sensors, window=vehicle.sensor.window_s)
+
+    # -- node contract ----------------------------------------------------------------------
+
+    def step(self, now: float, inputs: Inputs) -> dict[str, dict[str, float]]:
+        for frame in inputs.frames:
+            axle = self._axle_of[frame.name]
+            self.pressures[axle] = frame.signals["Pressure"]
+        for i, name in enumerate(self.pressure_names):
+            valid = inputs.valid(name)
+            if valid:
+                self._ever_valid[i] = True
+            elif not self.held[i] and self._ever_valid[i]:
+                self.hold_events += 1
+            self.held[i] = not valid
+        if self._t is None:
+            self._t = now
+        steps = round((now - self._t) / self.train.dt)
+        outputs: dict[str, dict[str, float]] = {}
+        for _ in range(steps):
+            if self._advance():
+                outputs = self._publish()
+        self._t += steps * self.train.dt
+        return outputs
+
+    def _advance(self) -> bool:
+        """One physics step; True when a sensor window closed."""
+        train = self.train
+        t0 = train.t
+        theta0 = list(train.theta)
+        train.step(self.pressures)
+        for i, sensor in enumerate(self.sensors):
+            sensor.advance(t0, theta0[i], train.t, train.theta[i])
+            self._sum_mu[i] += train.creep_force[i]
+            self._sum_creep[i] += train.creep(i)
+            self._sum_omega[i] += train.omega[i]
+        self._step_in_window += 1
+        return self._step_in_window >= self.window_steps
+
+    def _publish(self) -> dict[str, dict[str, float]]:
+        train = self.train
+        k = self._step_in_window
+        q = train.normal_force
+        out: dict[str, dict[str, float]] = {}
+        for i, sensor in enumerate(self.sensors):
+            omega, status = sensor.sample(train.t)
+            out[self._speed_names[i]] = {"Omega": omega, "SensorStatus": status}
+            out[self._truth_names[i]] = {
+                "Mu": self._sum_mu[i] / (k * q),
+                "Creep": self._sum_creep[i] / k,
+                "Omega": self._sum_omega[i] / k,
+            }
+            self._sum_mu[i] = self._sum_creep[i] = self._sum_omega[i] = 0.0
+        out["GroundTruthTrain"] = {"Speed": train.v, "Distance": train.x}
+        self._step_in_window = 0
+        return out
+
+    def health(self) -> Health:
+        flags = 0
+        for i, held in enumerate(self.held):
+            if held:
+                flags |= 1 << i
+        if self.train.applied:
+            flags |= 1 << 4
+        if self.train.stopped:
+            flags |= 1 << 5
+        lost = any(h and e for h, e in zip(self.held, self._ever_valid, strict=True))
+        return Health(NodeState.DEGRADED if lost else NodeState.RUNNING, flags)
+
+    def stats(self) -> dict[str, object]:
+        train = self.train
+        return {
+            "time_s": train.t,
+            "speed_m_s": train.v,
+            "distance_m": train.x,
+            "brake_applied_at_s": None if not train.applied else train.t_applied,
+            "distance_at_application_m": None if not train.applied else train.x_applied,
+            "pressure_hold_events": self.hold_events,
+            "work_brake_j": train.work_brake,
+            "loss_creep_j": train.loss_creep,
+            "work_resistance_j": train.work_resistance,
+        }

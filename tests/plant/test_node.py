@@ -1,0 +1,163 @@
+"""The plant as a bench node: in-process through the host, and as a process on a real bus."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import time
+
+import can
+import pytest
+
+from bench.codec import Catalogue, Encoder, Receiver
+from bench.runtime import NodeHost, NodeState
+from bench.scenario import load_scenario
+from bench.transport import select_transport
+from bench.vehicle import load_vehicle
+from plant.node import PlantNode
+
+from ..conftest import Processes, wait_for_file
+
+PRESSURES = [f"BrakeCylinderPressure{i}" for i in range(1, 5)]
+
+
+def bcp(pressure: float) -> dict[str, float]:
+    return {"ValveState": 0, "WspActive": 0, "Pressure": pressure}
+
+
+class Rig:
+    """The plant node in a host, fed by a brake-unit-side encoder, read by a receiver."""
+
+    def __init__(self, catalogue: Catalogue, scenario: str = "C2") -> None:
+        self.node = PlantNode.from_scenario(load_scenario(scenario), load_vehicle())
+        self.host = NodeHost(self.node, catalogue)
+        self.encoder = Encoder(catalogue)
+        self.reader = Receiver(catalogue)
+        self.t = 0.0
+        self.seen: list = []
+
+    def run(self, seconds: float, pressure: float | None) -> None:
+        for _ in range(round(seconds / 0.001)):
+            if pressure is not None and round(self.t * 1000) % 10 == 0:
+                for name in PRESSURES:
+                    self.host.receive("plant", *self.encoder.encode(name, bcp(pressure)), self.t)
+            for _, frame_id, data in self.host.step(self.t):
+                frame = self.reader.decode(frame_id, data, self.t)
+                if frame is not None:
+                    self.seen.append(frame)
+            self.t += 0.001
+
+    def last(self, name: str):
+        return self.reader.latest(name).signals
+
+
+def test_node_rolls_then_brakes_as_the_physics_says(catalogue: Catalogue) -> None:
+    rig = Rig(catalogue)
+    rig.run(1.0, 0.0)
+    v0 = 250 / 3.6
+    assert rig.last("AxleSpeed1")["Omega"] == pytest.approx(v0 / 0.42, abs=0.02)
+    assert rig.last("GroundTruthTrain")["Speed"] == pytest.approx(v0, abs=0.002)
+    rig.run(4.0, 300.0)
+    speed = [f.signals["Speed"] for f in rig.seen if f.name == "GroundTruthTrain"]
+    decel = (speed[-101] - speed[-1]) / 1.0  # last second
+    vehicle = load_vehicle()
+    force = 4 * vehicle.brake.brake_force(300.0, speed[-1], v0)
+    mass_eff = 64000 + 4 * vehicle.wheelset_inertia_kgm2 / 0.42**2
+    resistance = vehicle.resistance.force(64000, speed[-1])
+    assert decel == pytest.approx((force + resistance) / mass_eff, rel=0.02)
+    truth = rig.last("GroundTruthAxle1")
+    # the rail carries the brake force less what decelerates the wheelset itself
+    creep_force = force / 4 - vehicle.wheelset_inertia_kgm2 * decel / 0.42**2
+    assert truth["Mu"] == pytest.approx(creep_force / vehicle.axle_load(64000), rel=0.02)
+    assert 0 < truth["Creep"] < 0.01
+    assert rig.last("AxleSpeed1")["Omega"] == pytest.approx(truth["Omega"], abs=0.05)
+    assert rig.node.health().flags & (1 << 4)  # brakes applied
+
+
+def test_node_holds_last_pressure_when_frames_stop(catalogue: Catalogue) -> None:
+    rig = Rig(catalogue)
+    rig.run(0.5, 0.0)
+    assert rig.node.health().state == NodeState.RUNNING
+    rig.run(2.0, 300.0)
+    speed_before = rig.last("GroundTruthTrain")["Speed"]
+    rig.run(1.0, None)  # the brake unit falls silent
+    health = rig.node.health()
+    assert health.state == NodeState.DEGRADED
+    assert health.flags & 0xF == 0xF
+    assert rig.node.hold_events == 4
+    assert rig.node.pressures == [pytest.approx(300.0)] * 4
+    decel = speed_before - rig.last("GroundTruthTrain")["Speed"]
+    assert decel > 0.9  # still braking at ~1 m/s^2 on the held pressure
+    status = rig.last("PlantStatus")
+    assert status["State"] == NodeState.DEGRADED and int(status["Flags"]) & 0xF == 0xF
+    rig.run(0.2, 100.0)  # frames come back
+    assert rig.node.health().state == NodeState.RUNNING
+    assert rig.node.pressures == [pytest.approx(100.0)] * 4
+
+
+def test_bad_pressure_frames_are_rejected_not_applied(catalogue: Catalogue) -> None:
+    rig = Rig(catalogue)
+    rig.run(0.1, 200.0)
+    frame_id, data = rig.encoder.encode("BrakeCylinderPressure1", bcp(400.0))
+    corrupt = bytes([data[0] ^ 0xFF]) + data[1:]
+    rig.host.receive("plant", frame_id, corrupt, rig.t)
+    rig.host.receive("plant", frame_id, b"\x00", rig.t)
+    rig.run(0.005, None)
+    assert rig.node.pressures[0] == pytest.approx(200.0)
+    assert rig.host.receiver.rejected_total == 2
+
+
+def test_plant_process_on_a_real_bus(procs: Processes, bus_args, tmp_path, catalogue) -> None:
+    ready, report = tmp_path / "ready", tmp_path / "plant.json"
+    plant = procs.spawn(
+        [
+            "-m",
+            "plant",
+            "--scenario",
+            "C2",
+            *bus_args,
+            "--ready-file",
+            str(ready),
+            "--report",
+            str(report),
+        ],
+        "plant",
+    )
+    wait_for_file(ready, 30, plant)
+    port = int(bus_args[bus_args.index("--udp-port") + 1]) if "--udp-port" in bus_args else None
+    transport = select_transport(bus_args[1], udp_port=port)
+    bus = transport.open("plant")
+    encoder, reader = Encoder(catalogue), Receiver(catalogue)
+    samples: dict[str, list[tuple[float, dict]]] = {}
+    try:
+        start = time.monotonic()
+        next_send = start
+        while (now := time.monotonic()) - start < 4.0:
+            if now >= next_send:
+                pressure = 0.0 if now - start < 1.0 else 300.0
+                for name in PRESSURES:
+                    frame_id, data = encoder.encode(name, bcp(pressure))
+                    bus.send(can.Message(arbitration_id=frame_id, data=data, is_extended_id=False))
+                next_send += 0.010
+            msg = bus.recv(0.002)
+            if msg is not None:
+                frame = reader.decode(msg.arbitration_id, bytes(msg.data), now)
+                if frame is not None:
+                    samples.setdefault(frame.name, []).append((now - start, frame.signals))
+    finally:
+        bus.shutdown()
+    os.kill(plant.pid, signal.SIGTERM)
+    assert plant.wait(timeout=20) == 0, procs.log(plant)
+    assert reader.rejected_total == 0
+    speeds = samples["GroundTruthTrain"]
+    rolling = [s["Speed"] for t, s in speeds if 0.3 < t < 0.9]
+    assert max(rolling) - min(rolling) < 0.01  # no brake: constant speed
+    braking = [(t, s["Speed"]) for t, s in speeds if t > 2.5]
+    decel = (braking[0][1] - braking[-1][1]) / (braking[-1][0] - braking[0][0])
+    assert 0.9 < decel < 1.3  # 300 kPa on the default vehicle: ~1.05 m/s^2
+    omega = [s["Omega"] for t, s in samples["AxleSpeed3"] if t > 2.5]
+    assert omega[0] > omega[-1]
+    assert [s["State"] for _, s in samples["PlantStatus"]][-1] == NodeState.RUNNING
+    data = json.loads(report.read_text())
+    assert data["host"]["rx"]["accepted"] > 1000
