@@ -1,0 +1,179 @@
+"""The brake unit on the bench.
+
+Consumes ``BrakeCommand`` (mode, demand, load) and ``AxleSpeed1..4``; publishes
+``BrakeCylinderPressure1..4`` (pressure, anti-slip valve state, WSP flag), ``BrakeControlState``
+and ``BrakeUnitStatus``. Ticks at 1 kHz: the brake control unit and the EP electronics every
+tick, the WSP on every new set of axle speeds, the pneumatics in between.
+
+Fail-safe: a brake command missing or invalid for longer than the BCU's timeout brakes as in
+an emergency (latched to standstill); an axle whose speed is missing or invalid is never
+vented, and is flagged.
+
+``BrakeUnitStatus.Flags``: bit 0 brake command invalid, bits 1-4 axle speed 1-4 invalid,
+bit 5 WSP acting on some axle, bit 6 WSP safety timer tripped (ever), bit 7 emergency or
+fail-safe braking latched.
+"""
+
+from __future__ import annotations
+
+from bench.runtime import Health, Inputs, NodeState
+from bench.vehicle import Vehicle
+from brake_unit_emulator.bcu import BcuConfig, BcuState, BrakeControlUnit, Command, Mode
+from brake_unit_emulator.pneumatics import FILL, PneumaticConfig, Pneumatics, calibrate
+from brake_unit_emulator.wsp import WheelSlideProtection, WspConfig
+
+TICK = 0.001
+SENSOR_FAULT = 2
+
+
+class BrakeUnitNode:
+    """The air braking unit as a bench node (DBC node ``BrakeUnit``)."""
+
+    name = "BrakeUnit"
+    tick_period = TICK
+
+    def __init__(
+        self,
+        bcu: BrakeControlUnit,
+        pneumatics: Pneumatics,
+        wsp: WheelSlideProtection | None,
+        axles: int = 4,
+        publish_every: int = 10,
+    ) -> None:
+        self.bcu = bcu
+        self.pneumatics = pneumatics
+        self.wsp = wsp
+        self.axles = axles
+        self.speed_names = [f"AxleSpeed{i + 1}" for i in range(axles)]
+        self.subscribe = ("BrakeCommand", *self.speed_names)
+        self._pressure_names = [f"BrakeCylinderPressure{i + 1}" for i in range(axles)]
+        self._axle_of = {name: i for i, name in enumerate(self.speed_names)}
+        self.publish_every = publish_every
+        self._t: float | None = None
+        self._ticks = 0
+        self._new_speed = False
+        self.command_valid = False
+        self.speed_valid = [False] * axles
+        self._ever_valid = [False] * axles
+        self.command_invalid_events = 0
+        self.speed_invalid_events = 0
+
+    @classmethod
+    def from_vehicle(
+        cls, vehicle: Vehicle, *, wsp: bool = True, pneumatics: PneumaticConfig | None = None
+    ) -> BrakeUnitNode:
+        brake = vehicle.brake
+        bcu = BrakeControlUnit(
+            BcuConfig(
+                axles=vehicle.axles,
+                newton_per_kpa=brake.newton_per_kpa,
+                nominal_pad_friction=brake.nominal_pad_friction,
+                max_pressure_kpa=brake.max_pressure_kpa,
+                full_mass_kg=vehicle.mass_full_kg,
+            )
+        )
+        pn = Pneumatics(calibrate(pneumatics or PneumaticConfig()), axles=vehicle.axles)
+        protection = (
+            WheelSlideProtection(
+                WspConfig(wheel_radius_m=vehicle.wheel_radius_m, axles=vehicle.axles)
+            )
+            if wsp
+            else None
+        )
+        return cls(bcu, pn, protection, axles=vehicle.axles)
+
+    def step(self, now: float, inputs: Inputs) -> dict[str, dict[str, float]]:
+        command: Command | None = None
+        for frame in inputs.frames:
+            if frame.name in self._axle_of:
+                self._new_speed = True
+        valid = inputs.valid("BrakeCommand")
+        if valid:
+            s = inputs.latest("BrakeCommand").signals
+            mode = int(s["Mode"])
+            command = Command(Mode(mode), s["Demand"], s["CarMass"])
+        elif self.command_valid:
+            self.command_invalid_events += 1
+        self.command_valid = valid
+        speeds: list[float | None] = []
+        for i, name in enumerate(self.speed_names):
+            ok = inputs.valid(name)
+            if ok:
+                signals = inputs.latest(name).signals
+                ok = int(signals["SensorStatus"]) != SENSOR_FAULT
+            if ok:
+                self._ever_valid[i] = True
+            elif self.speed_valid[i]:
+                self.speed_invalid_events += 1
+            self.speed_valid[i] = ok
+            speeds.append(inputs.latest(name).signals["Omega"] if ok else None)
+        pn = self.pneumatics
+        standstill = self.wsp.standstill if self.wsp is not None else False
+        target = self.bcu.update(now, command, standstill)
+        if self._new_speed:
+            self._new_speed = False
+            if self.wsp is not None:
+                pressures = [pn.cylinder_kpa(i) for i in range(self.axles)]
+                valves = self.wsp.update(now, speeds, braking=target > 20.0, pressures=pressures)
+                for i, valve in enumerate(valves):
+                    pn.set_valve(i, valve)
+        pn.set_pilot_target(target)
+        if self._t is None:
+            self._t = now
+        dt = now - self._t
+        if dt > 0.0:
+            pn.advance(dt)
+            self._t = now
+        self._ticks += 1
+        if (self._ticks - 1) % self.publish_every:
+            return {}
+        return self._outputs()
+
+    def _outputs(self) -> dict[str, dict[str, float]]:
+        pn = self.pneumatics
+        out: dict[str, dict[str, float]] = {}
+        for i, name in enumerate(self._pressure_names):
+            out[name] = {
+                "Pressure": max(0.0, pn.cylinder_kpa(i)),
+                "ValveState": pn.asv[i],
+                "WspActive": int(self.wsp is not None and self.wsp.active(i)),
+            }
+        out["BrakeControlState"] = {
+            "FsmState": self.bcu.published_state,
+            "TargetPressure": max(0.0, self.bcu.target_kpa),
+            "SupplyPressure": max(0.0, pn.supply_kpa),
+            "AirConsumed": pn.air_consumed_nl,
+        }
+        return out
+
+    def health(self) -> Health:
+        flags = 0 if self.command_valid else 1
+        for i, ok in enumerate(self.speed_valid):
+            if not ok:
+                flags |= 1 << (i + 1)
+        if self.wsp is not None:
+            if any(self.wsp.active(i) for i in range(self.axles)):
+                flags |= 1 << 5
+            if self.wsp.safety_trips:
+                flags |= 1 << 6
+        if self.bcu.state in (BcuState.EMERGENCY, BcuState.FAILSAFE):
+            flags |= 1 << 7
+        lost_axle = any(
+            not ok and ever for ok, ever in zip(self.speed_valid, self._ever_valid, strict=True)
+        )
+        degraded = self.bcu.state == BcuState.FAILSAFE or lost_axle
+        return Health(NodeState.DEGRADED if degraded else NodeState.RUNNING, flags)
+
+    def stats(self) -> dict[str, object]:
+        wsp = self.wsp
+        return {
+            "bcu_state": self.bcu.state.name,
+            "failsafe_events": self.bcu.failsafe_events,
+            "command_invalid_events": self.command_invalid_events,
+            "speed_invalid_events": self.speed_invalid_events,
+            "wsp_cycles": wsp.cycles if wsp else [],
+            "wsp_vent_time_s": [a.vent_time for a in wsp.axles] if wsp else [],
+            "wsp_safety_trips": wsp.safety_trips if wsp else 0,
+            "air_consumed_nl": self.pneumatics.air_consumed_nl,
+            "valves_filling": sum(1 for v in self.pneumatics.asv if v == FILL),
+        }

@@ -1,0 +1,173 @@
+"""The brake unit node: in-process through the host, and fail-safe as a real process."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import time
+
+import can
+import pytest
+
+from bench.codec import Catalogue, Encoder, Receiver
+from bench.runtime import NodeHost, NodeState
+from bench.transport import select_transport
+from bench.vehicle import load_vehicle
+from brake_unit_emulator.node import BrakeUnitNode
+from brake_unit_emulator.pneumatics import FILL, VENT
+
+from ..conftest import Processes, wait_for_file
+
+SPEEDS = [f"AxleSpeed{i}" for i in range(1, 5)]
+PRESSURES = [f"BrakeCylinderPressure{i}" for i in range(1, 5)]
+
+
+def command(mode: int) -> dict[str, float]:
+    return {"Mode": mode, "Demand": 100.0, "CarMass": 64000.0}
+
+
+def speed(v: float) -> dict[str, float]:
+    return {"Omega": max(0.0, v) / 0.42, "SensorStatus": 0}
+
+
+class Rig:
+    def __init__(self, catalogue: Catalogue) -> None:
+        self.node = BrakeUnitNode.from_vehicle(load_vehicle())
+        self.host = NodeHost(self.node, catalogue)
+        self.encoder = Encoder(catalogue)
+        self.reader = Receiver(catalogue)
+        self.t = 0.0
+
+    def run(self, seconds: float, mode: int | None, speeds) -> None:
+        for _ in range(round(seconds / 0.001)):
+            ms = round(self.t * 1000)
+            if mode is not None and ms % 20 == 0:
+                self.host.receive(
+                    "vehicle", *self.encoder.encode("BrakeCommand", command(mode)), self.t
+                )
+            if ms % 10 == 0:
+                for name, v in zip(SPEEDS, speeds(self.t), strict=True):
+                    if v is not None:
+                        self.host.receive("vehicle", *self.encoder.encode(name, speed(v)), self.t)
+            for _, frame_id, data in self.host.step(self.t):
+                self.reader.decode(frame_id, data, self.t)
+            self.t += 0.001
+
+    def pressure(self, axle: int) -> float:
+        return self.reader.latest(PRESSURES[axle]).signals["Pressure"]
+
+    def valve(self, axle: int) -> int:
+        return int(self.reader.latest(PRESSURES[axle]).signals["ValveState"])
+
+
+def test_emergency_command_fills_the_cylinders(catalogue: Catalogue) -> None:
+    rig = Rig(catalogue)
+    rig.run(0.5, 0, lambda t: [60.0] * 4)
+    assert rig.pressure(0) < 1.0
+    rig.run(1.5, 2, lambda t: [60.0] * 4)
+    assert all(rig.pressure(i) > 340.0 for i in range(4))
+    state = rig.reader.latest("BrakeControlState").signals
+    assert state["FsmState"] == 2 and state["TargetPressure"] > 370
+    assert state["AirConsumed"] > 10.0
+
+
+def test_lost_command_brakes_within_timeout_plus_fill_time(catalogue: Catalogue) -> None:
+    rig = Rig(catalogue)
+    rig.run(1.0, 0, lambda t: [60.0] * 4)  # released, commands flowing
+    lost_at = rig.t
+    reached = None
+    while rig.t < lost_at + 3.0 and reached is None:
+        rig.run(0.01, None, lambda t: [60.0] * 4)
+        if min(rig.pressure(i) for i in range(4)) >= 0.9 * 380.0:
+            reached = rig.t - lost_at
+    # command timeout (0.1 s) + the receiver's 3 cycles (60 ms) + the 1 s fill to 90 %
+    assert reached is not None and reached <= 0.1 + 0.06 + 1.0 * 1.1
+    assert rig.node.health().state == NodeState.DEGRADED
+    assert rig.node.health().flags & 0x81 == 0x81  # command invalid + safety braking latched
+    assert rig.node.bcu.failsafe_events == 1
+
+
+def test_axle_without_valid_speed_is_never_vented(catalogue: Catalogue) -> None:
+    rig = Rig(catalogue)
+    rig.run(1.0, 2, lambda t: [60.0 - 1.0 * t] * 4)
+
+    def sliding(t: float):
+        v = 60.0 - 1.0 * t
+        return [v - 15.0 * (t - 1.0)] * 3 + [None]  # axle 4 has gone silent
+
+    valves = []
+    for _ in range(100):
+        rig.run(0.01, 2, sliding)
+        valves.append([rig.valve(i) for i in range(4)])
+    assert any(v[0] == VENT for v in valves)
+    assert all(v[3] == FILL for v in valves)
+    assert rig.node.health().flags & (1 << 4)  # axle 4 flagged
+    assert rig.node.speed_invalid_events == 1
+
+
+def test_fail_safe_as_a_process_on_a_real_bus(
+    procs: Processes, bus_args, tmp_path, catalogue: Catalogue
+) -> None:
+    ready, report = tmp_path / "ready", tmp_path / "bu.json"
+    unit = procs.spawn(
+        [
+            "-m",
+            "brake_unit_emulator",
+            *bus_args,
+            "--ready-file",
+            str(ready),
+            "--report",
+            str(report),
+        ],
+        "brake_unit",
+    )
+    wait_for_file(ready, 60, unit)
+    port = int(bus_args[bus_args.index("--udp-port") + 1]) if "--udp-port" in bus_args else None
+    bus = select_transport(bus_args[1], udp_port=port).open("vehicle")
+    encoder, reader = Encoder(catalogue), Receiver(catalogue)
+    pressure: list[tuple[float, float]] = []
+    try:
+        start = time.monotonic()
+        next_cmd = next_speed = start
+        stop_commands_at = start + 1.5
+        while (now := time.monotonic()) - start < 4.0:
+            if now >= next_cmd and now < stop_commands_at:
+                frame_id, data = encoder.encode("BrakeCommand", command(0))
+                bus.send(can.Message(arbitration_id=frame_id, data=data, is_extended_id=False))
+                next_cmd += 0.020
+            if now >= next_speed:
+                for name in SPEEDS:
+                    frame_id, data = encoder.encode(name, speed(60.0))
+                    bus.send(can.Message(arbitration_id=frame_id, data=data, is_extended_id=False))
+                next_speed += 0.010
+            msg = bus.recv(0.002)
+            if msg is not None:
+                frame = reader.decode(msg.arbitration_id, bytes(msg.data), now)
+                if frame is not None and frame.name == "BrakeCylinderPressure1":
+                    pressure.append((now - start, frame.signals["Pressure"]))
+    finally:
+        bus.shutdown()
+    os.kill(unit.pid, signal.SIGTERM)
+    assert unit.wait(timeout=20) == 0, procs.log(unit)
+    released = [p for t, p in pressure if 0.5 < t < 1.5]
+    assert released and max(released) < 5.0
+    braked = [t for t, p in pressure if p >= 0.9 * 380.0]
+    assert braked, "no fail-safe braking"
+    # commands stopped at 1.5 s: receiver timeout + BCU timeout + fill time, with slack for
+    # the bus and process scheduling
+    assert braked[0] - 1.5 <= 0.1 + 0.06 + 1.1 + 0.3
+    stats = json.loads(report.read_text())["host"]["node_stats"]
+    assert stats["failsafe_events"] == 1 and stats["bcu_state"] == "FAILSAFE"
+
+
+@pytest.mark.parametrize("wsp", [True, False])
+def test_node_cli_help_and_bad_vehicle(wsp: bool, tmp_path) -> None:
+    import subprocess
+    import sys
+
+    args = [sys.executable, "-m", "brake_unit_emulator", "--vehicle", str(tmp_path / "x.toml")]
+    if not wsp:
+        args.append("--no-wsp")
+    result = subprocess.run(args, capture_output=True, text=True, timeout=60)
+    assert result.returncode == 2 and "vehicle file not found" in result.stderr

@@ -1,0 +1,110 @@
+"""Pneumatics: ISO 6358 orifice, step responses against the configured times, air use."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+
+import pytest
+
+from brake_unit_emulator.pneumatics import (
+    FILL,
+    LAMINAR_RATIO,
+    RHO0,
+    RHO_NORMAL,
+    VENT,
+    PneumaticConfig,
+    Pneumatics,
+    calibrate,
+    measure_asv_refill_time,
+    measure_asv_vent_time,
+    measure_dead_time,
+    measure_fill_time_90,
+    measure_release_time,
+    orifice_flow,
+)
+
+CONFIG = calibrate(PneumaticConfig())
+
+
+def test_orifice_choked_and_subsonic_follow_iso_6358() -> None:
+    c, b = 2e-8, 0.3
+    p_up = 900e3
+    choked = orifice_flow(c, b, p_up, 0.2 * p_up)
+    assert choked == pytest.approx(c * RHO0 * p_up)  # psi = 1 below b
+    r = 0.7
+    expected = c * RHO0 * p_up * math.sqrt(1 - ((r - b) / (1 - b)) ** 2)
+    assert orifice_flow(c, b, p_up, r * p_up) == pytest.approx(expected)
+    assert orifice_flow(c, b, p_up, p_up) == 0.0
+    assert orifice_flow(c, b, 0.7 * p_up, p_up) == pytest.approx(-expected)  # reverses
+
+
+def test_laminar_end_is_continuous_and_vanishes() -> None:
+    c, b, p = 2e-8, 0.3, 500e3
+    edge = LAMINAR_RATIO
+    below = orifice_flow(c, b, p, (edge - 1e-12) * p)
+    above = orifice_flow(c, b, p, (edge + 1e-12) * p)
+    assert above == pytest.approx(below, rel=1e-6)
+    assert orifice_flow(c, b, p, 0.99999 * p) < 0.01 * below
+
+
+def test_emergency_fill_meets_configured_times() -> None:
+    t90 = measure_fill_time_90(CONFIG)
+    assert t90 == pytest.approx(CONFIG.fill_time_90_s, rel=0.10)
+    dead = measure_dead_time(CONFIG)
+    assert 0.2 <= dead <= 0.4  # design: about 0.3 s
+
+
+def test_release_and_anti_slip_times() -> None:
+    assert measure_release_time(CONFIG) == pytest.approx(CONFIG.release_time_s, rel=0.10)
+    assert measure_asv_vent_time(CONFIG) == pytest.approx(CONFIG.asv_vent_time_s, rel=0.10)
+    assert measure_asv_refill_time(CONFIG) == pytest.approx(CONFIG.asv_refill_time_s, rel=0.10)
+
+
+def test_calibration_follows_a_different_requirement() -> None:
+    slower = calibrate(replace(PneumaticConfig(), fill_time_90_s=1.5))
+    assert measure_fill_time_90(slower) == pytest.approx(1.5, rel=0.10)
+    assert slower.relay_supply_conductance < CONFIG.relay_supply_conductance
+
+
+def test_impossible_requirement_is_a_clear_error() -> None:
+    with pytest.raises(ValueError, match="cannot meet"):
+        calibrate(replace(PneumaticConfig(), release_time_s=0.05))
+
+
+def test_hold_keeps_pressure_and_vent_reaches_atmosphere() -> None:
+    pn = Pneumatics(CONFIG)
+    for _ in range(3000):
+        pn.set_pilot_target(300.0)
+        pn.advance(0.001)
+    assert pn.cylinder_kpa(0) == pytest.approx(300.0, abs=5.0)
+    pn.set_valve(1, 1)  # HOLD
+    pn.set_valve(2, VENT)
+    for _ in range(500):
+        pn.set_pilot_target(100.0)
+        pn.advance(0.001)
+    assert pn.cylinder_kpa(1) == pytest.approx(300.0, abs=5.0)  # held while the rest drops
+    assert pn.cylinder_kpa(0) < 200.0
+    for _ in range(3000):
+        pn.set_pilot_target(100.0)
+        pn.advance(0.001)
+    assert pn.cylinder_kpa(2) == pytest.approx(0.0, abs=1.0)
+    assert pn.asv[0] == FILL
+
+
+def test_air_drawn_is_air_stored_plus_air_vented() -> None:
+    """Mass balance of one application (no refill of the supply from the main pipe)."""
+    config = replace(CONFIG, feed_conductance=1e-12)
+    pn = Pneumatics(config)
+    for _ in range(4000):
+        pn.set_pilot_target(380.0)
+        pn.advance(0.001)
+    assert pn.air_drawn_kg == pytest.approx(pn.stored_air_kg() + pn.air_vented_kg, rel=0.01)
+    # the supply reservoir lost exactly what was drawn (isothermal ideal gas)
+    drop_pa = 1e3 * (config.main_reservoir_kpa - pn.supply_kpa)
+    assert pn.air_drawn_kg == pytest.approx(
+        drop_pa * 1e-3 * config.supply_volume_l / (287.05 * 293.15), rel=0.01
+    )
+    # four cylinders of 0.95 l at 380 kPa: roughly 15 normal litres, plus pipes and pilot
+    assert 15.0 < pn.air_consumed_nl < 30.0
+    assert pn.air_consumed_nl == pytest.approx(1e3 * pn.air_drawn_kg / RHO_NORMAL)
