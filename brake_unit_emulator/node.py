@@ -60,8 +60,15 @@ class BrakeUnitNode:
 
     @classmethod
     def from_vehicle(
-        cls, vehicle: Vehicle, *, wsp: bool = True, pneumatics: PneumaticConfig | None = None
+        cls,
+        vehicle: Vehicle,
+        *,
+        wsp: bool = True,
+        pneumatics: PneumaticConfig | None = None,
+        loop_delay_s: float = 0.0,
     ) -> BrakeUnitNode:
+        """``loop_delay_s``: the delay of the WSP's loop (speed in, pressure out) to
+        compensate; on the bench twice the gateway latency plus the sensor window."""
         brake = vehicle.brake
         bcu = BrakeControlUnit(
             BcuConfig(
@@ -73,13 +80,16 @@ class BrakeUnitNode:
             )
         )
         pn = Pneumatics(calibrate(pneumatics or PneumaticConfig()), axles=vehicle.axles)
-        protection = (
-            WheelSlideProtection(
-                WspConfig(wheel_radius_m=vehicle.wheel_radius_m, axles=vehicle.axles)
-            )
-            if wsp
-            else None
+        wsp_config = WspConfig(
+            wheel_radius_m=vehicle.wheel_radius_m,
+            axles=vehicle.axles,
+            loop_delay_s=loop_delay_s,
+            inertia_kgm2=vehicle.wheelset_inertia_kgm2,
+            newton_per_kpa=brake.newton_per_kpa,
+            pad_friction=brake.nominal_pad_friction,
         )
+        protection = WheelSlideProtection(wsp_config) if wsp else None
+
         return cls(bcu, pn, protection, axles=vehicle.axles)
 
     def step(self, now: float, inputs: Inputs) -> dict[str, dict[str, float]]:

@@ -24,6 +24,18 @@ least ``recover_wait_s`` before venting again (each further vent takes the same 
 again), so that speeds which arrive late (the bench's gateway delays them) do not drive it
 to vent a wheel that is already recovering.
 
+Delay compensation (``loop_delay_s`` > 0, off by default): when the speeds arrive late and the
+valves act late (on the bench both cross the gateway), the WSP predicts the speed it will
+observe one loop delay ahead, Smith-predictor style. The wheel's measured acceleration a
+already contains the creep force; the pressures applied since (known: they are the unit's
+own) change it by ``-(R^2 / I) dF_b``, so
+
+    v_pred = v + a D - (R^2 / I) * integral over the last D of (F_b(P(tau)) - F_b(P(t - D))) dtau
+
+with F_b from the nominal brake-force chain (``newton_per_kpa`` x ``pad_friction``). Slip is
+judged on the prediction (capped at the reference speed).
+
+
 Safety: the valve may not stay out of FILL (holding or venting) for more than
 ``safety_time_s``; the watchdog then forces FILL and inhibits venting on that axle for
 ``inhibit_s`` (EN 15595 asks for such a timer). An axle whose speed is invalid never vents:
@@ -34,6 +46,7 @@ so the train can stop.
 from __future__ import annotations
 
 import enum
+import itertools
 from collections import deque
 from dataclasses import dataclass
 
@@ -81,6 +94,11 @@ class WspConfig:
     refill_timeout_s: float = 2.0
     safety_time_s: float = 3.0
     inhibit_s: float = 1.5
+    # delay compensation (0: off)
+    loop_delay_s: float = 0.0
+    inertia_kgm2: float = 140.0
+    newton_per_kpa: float = 144.5  # pad clamping force per kPa, eq. (2) without phi
+    pad_friction: float = 0.35
 
 
 @dataclass
@@ -95,6 +113,7 @@ class _Axle:
     slip: float = 0.0
     cycles: int = 0
     vent_time: float = 0.0
+    history: deque | None = None  # (t, pressure) applied by the unit, for the predictor
     slide_pressure: float = 0.0  # cylinder pressure when the slide began, kPa
     vent_from: float = 0.0  # cylinder pressure when the current vent began, kPa
     pressure: float = 0.0
@@ -105,7 +124,11 @@ class WheelSlideProtection:
 
     def __init__(self, config: WspConfig) -> None:
         self.config = config
-        self.axles = [_Axle(speeds=deque(maxlen=config.slope_samples)) for _ in range(config.axles)]
+        horizon = max(2, round(config.loop_delay_s / 0.010) + 2)
+        self.axles = [
+            _Axle(speeds=deque(maxlen=config.slope_samples), history=deque(maxlen=horizon))
+            for _ in range(config.axles)
+        ]
         self.v_ref: float | None = None
         self.train_decel = 0.0
         self._ref_history: deque = deque(maxlen=50)
@@ -131,8 +154,30 @@ class WheelSlideProtection:
         for i, (axle, v) in enumerate(zip(self.axles, v_axle, strict=True)):
             if pressures is not None:
                 axle.pressure = pressures[i]
+                axle.history.append((now, pressures[i]))
             valves.append(self._axle(now, axle, v, braking, dt))
         return valves
+
+    def _predict(self, axle: _Axle, v: float) -> tuple[float, float]:
+        """(speed the WSP will observe one loop delay from now, measured acceleration).
+
+        Only the speed is extrapolated. Extrapolating the acceleration too (constant creep
+        force) was tried and makes things worse: on the falling branch the creep force
+        drops as the slip grows, so the predicted recovery comes too early and vents end
+        before the wheel is saved."""
+
+        c = self.config
+        delay = c.loop_delay_s
+        if delay <= 0.0 or len(axle.history) < 2:
+            return v, axle.accel
+        k = c.wheel_radius_m**2 / c.inertia_kgm2 * c.newton_per_kpa * c.pad_friction
+        history = list(axle.history)
+        p0 = history[0][1]  # the pressure behind the acceleration now observed
+        integral = 0.0
+        for (t0, p_a), (t1, p_b) in itertools.pairwise(history):
+            integral += 0.5 * ((p_a - p0) + (p_b - p0)) * (t1 - t0)
+        v_pred = v + axle.accel * delay - k * integral
+        return v_pred, axle.accel
 
     # -- reference speed ----------------------------------------------------------------
 
@@ -170,6 +215,9 @@ class WheelSlideProtection:
         axle.speeds.append((now, v))
         axle.accel = _slope(axle.speeds)
         v_ref = self.v_ref if self.v_ref is not None else v
+        v, accel = self._predict(axle, v)
+        v_ref -= self.train_decel * c.loop_delay_s
+        v = min(v, v_ref)  # a braked wheel does not overtake the train
         slip = max(0.0, v_ref - v)
         axle.slip = slip
         if not braking or v_ref < c.min_speed:
@@ -179,7 +227,7 @@ class WheelSlideProtection:
         hold = slip > c.hold_offset + c.hold_ratio * v_ref
         vent = slip > c.vent_offset + c.vent_ratio * v_ref
         fill_ok = slip < c.fill_offset + c.fill_ratio * v_ref
-        excess = -axle.accel - self.train_decel  # deceleration beyond the train's
+        excess = -accel - self.train_decel  # deceleration beyond the train's
         if excess > c.hold_decel:
             hold = True
         if excess > c.vent_decel and not fill_ok:
@@ -200,13 +248,13 @@ class WheelSlideProtection:
                 self._enter(axle, AxleState.ADHESION, now)
         elif state == AxleState.VENTING:
             deep_enough = axle.pressure < c.vent_fraction * axle.vent_from
-            if axle.accel > c.reaccel or not hold or deep_enough:
+            if accel > c.reaccel or not hold or deep_enough:
                 self._enter(axle, AxleState.RECOVERING, now)
         elif state == AxleState.RECOVERING:
-            if fill_ok and axle.accel < c.reaccel:
+            if fill_ok and accel < c.reaccel:
                 axle.cycles += 1
                 self._enter(axle, AxleState.REFILLING, now)
-            elif vent and axle.accel < -self.train_decel and now - axle.since > c.recover_wait_s:
+            elif vent and accel < -self.train_decel and now - axle.since > c.recover_wait_s:
                 # still falling behind once the first vent had time to show: vent more
                 self._enter(axle, AxleState.VENTING, now)
         if axle.state == AxleState.VENTING:

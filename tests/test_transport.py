@@ -93,7 +93,7 @@ def test_virtual_and_python_can_config(monkeypatch: pytest.MonkeyPatch) -> None:
 def test_config_without_interface_is_a_clear_error(monkeypatch, tmp_path) -> None:
     monkeypatch.delenv("CAN_INTERFACE", raising=False)
     monkeypatch.setenv("HOME", str(tmp_path))  # no ~/can.conf
-    monkeypatch.chdir(tmp_path)  # no ./can.ini
+    monkeypatch.chdir(tmp_path)
     with pytest.raises(TransportError, match="names no interface"):
         select_transport("config").open("plant")
 

@@ -102,13 +102,18 @@ def run_host_process(
     args: argparse.Namespace,
     make_host: Callable[[Catalogue], tuple[Host, tuple[str, ...]]],
     name: str,
+    transport: Transport | None = None,
 ) -> int:
-    """Open the buses ``make_host`` asks for, run the host in real time, write the report."""
+    """Open the buses ``make_host`` asks for, run the host in real time, write the report.
+
+    ``transport``: buses chosen by the caller (e.g. one real interface); default: from the
+    command-line bus options."""
     setup_logging(args.log_level, name)
     try:
         catalogue = Catalogue.load(args.dbc)
         host, segments = make_host(catalogue)
-        transport = transport_from_args(args)
+        transport = transport or transport_from_args(args)
+
     except (CatalogueError, TransportError, ValueError, OSError) as exc:
         return fail(str(exc), EXIT_USAGE)
     fifo = args.rt_priority is not None

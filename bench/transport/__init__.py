@@ -6,7 +6,7 @@ A transport is a python-can interface plus one channel per segment:
 * ``udp_multicast``: one IPv4 multicast group and port per segment, pinned to loopback;
 * ``virtual``: python-can's in-process bus (tests within one process);
 * ``config``: whatever python-can's own configuration says (``CAN_INTERFACE``,
-  ``CAN_CHANNEL``, ``CAN_BITRATE``, or ``can.ini`` sections named after the segment);
+  ``CAN_CHANNEL``, ``CAN_BITRATE``, or sections of its config file named after the segment);
 * any other python-can interface name (``pcan``, ``kvaser``, ``slcan``, ...), with channels
   given per segment;
 * ``auto``: socketcan when vcan0 / vcan1 exist or can be created, else udp_multicast.
@@ -196,7 +196,7 @@ def _open(spec: BusSpec, segment: str) -> can.BusABC:
         if not config.get("interface"):
             raise TransportError(
                 f"python-can configuration names no interface for the {segment} segment "
-                f"(set CAN_INTERFACE, or an interface in a [{context}] section of can.ini)"
+                f"(set CAN_INTERFACE, or an interface in a [{context}] section of ~/.canrc)"
             )
         return can.Bus(config_context=context, **config_kwargs)
     if spec.interface == "socketcan" and not link_exists(str(spec.channel)):

@@ -60,3 +60,21 @@ def test_c2_wsp_never_acts() -> None:
     assert not any(any(active) for active in trace.wsp_active)
     assert loop.unit.wsp.cycles == [0, 0, 0, 0]
     assert loop.train.stopped
+
+
+def test_delay_compensation_helps_on_a_delayed_loop() -> None:
+    """With the bench's 100 ms each way, predicting the speed one loop delay ahead from the
+    unit's own pressure history stops the train shorter than reacting to stale speeds."""
+    distances = {}
+    for compensate in (False, True):
+        loop = ClosedLoop(
+            "C1",
+            latency=0.1,
+            speed_noise=0.05,
+            pressure_noise=3.0,
+            wsp_delay_compensation=compensate,
+        )
+        trace = loop.run()
+        distances[compensate] = trace.x[-1] - trace.x_apply
+        assert loop.unit.wsp.safety_trips == 0
+    assert distances[True] < 0.92 * distances[False]

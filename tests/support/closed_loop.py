@@ -58,7 +58,11 @@ class ClosedLoop:
         demand: float = 100.0,
         brake_at: float = 1.0,
         seed: int = 1,
+        loop_latency: float | None = None,
+        wsp_delay_compensation: bool = False,
     ) -> None:
+        """``loop_latency``: delay of the WSP's loop (speeds to the brake unit and pressures
+        to the plant) when it should differ from ``latency`` (what an estimator sees)."""
         self.scenario = load_scenario(scenario)
         self.vehicle = vehicle = load_vehicle(self.scenario.vehicle)
         self.train = build_train(self.scenario, vehicle)
@@ -68,9 +72,12 @@ class ClosedLoop:
         ]
         for sensor, omega in zip(self.sensors, self.train.omega, strict=True):
             sensor.prime(omega)
-        self.unit = BrakeUnitNode.from_vehicle(vehicle, wsp=wsp)
+        loop = latency if loop_latency is None else loop_latency
+        compensate = 2 * loop + 0.01 if wsp_delay_compensation and loop > 0 else 0.0
+        self.unit = BrakeUnitNode.from_vehicle(vehicle, wsp=wsp, loop_delay_s=compensate)
         self.mass = vehicle.mass(self.scenario.train.load)
         self.latency = latency
+        self.loop_latency = latency if loop_latency is None else loop_latency
         self.speed_noise = speed_noise
         self.pressure_noise = pressure_noise
         self.command = Command(mode, demand, self.mass)
@@ -102,7 +109,8 @@ class ClosedLoop:
         n = train.n
         trace = Trace()
         to_plant: deque = deque()  # (due, pressures)
-        to_vehicle: deque = deque()  # (due, speeds)
+        to_vehicle: deque = deque()  # (due, speeds) for the estimator
+        to_unit: deque = deque()  # (due, speeds) for the brake unit
         plant_pressure = [0.0] * n
         rx_speeds: list[float | None] = list(train.omega)
         sums = {"mu": [0.0] * n, "creep": [0.0] * n, "omega": [0.0] * n}
@@ -128,10 +136,11 @@ class ClosedLoop:
                     for m in measured
                 ]
                 to_vehicle.append((t + self.latency, noisy))
+                to_unit.append((t + self.loop_latency, noisy))
                 pressures = [max(0.0, pn.cylinder_kpa(i)) for i in range(n)]
                 to_plant.append(
                     (
-                        t + self.latency,
+                        t + self.loop_latency,
                         [
                             max(0.0, p + self.rng.gauss(0, self.pressure_noise))
                             if self.pressure_noise
@@ -142,14 +151,15 @@ class ClosedLoop:
                 )
             while to_plant and to_plant[0][0] <= t + 1e-9:
                 plant_pressure = to_plant.popleft()[1]
-            arrived = False
             while to_vehicle and to_vehicle[0][0] <= t + 1e-9:
                 rx_speeds = to_vehicle.popleft()[1]
-                arrived = True
-            if arrived and wsp is not None:
+            unit_speeds = None
+            while to_unit and to_unit[0][0] <= t + 1e-9:
+                unit_speeds = to_unit.popleft()[1]
+            if unit_speeds is not None and wsp is not None:
                 valves = wsp.update(
                     t,
-                    list(rx_speeds),
+                    list(unit_speeds),
                     braking=target > 20.0,
                     pressures=[pn.cylinder_kpa(i) for i in range(n)],
                 )

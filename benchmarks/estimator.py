@@ -1,0 +1,89 @@
+"""Estimator benchmark: prints JSON.
+
+* update cost per axle per sample of the paper's method and of the Kalman baseline;
+* the same through the bank (alignment lookup, brake-force law, mu);
+* replay throughput: frames per second through ``estimator-node replay``'s code path
+  (log reading with python-can, supervised decoding, the bank) on a candump log.
+
+    python benchmarks/estimator.py
+"""
+
+from __future__ import annotations
+
+import json
+import random
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from bench.codec import Catalogue  # noqa: E402
+from bench.vehicle import load_vehicle  # noqa: E402
+from estimator_node.bank import EstimatorBank  # noqa: E402
+from estimator_node.node import assumptions_from_vehicle, make_estimator_factory  # noqa: E402
+from estimator_node.replay import replay_log  # noqa: E402
+from tests.support.closed_loop import ClosedLoop  # noqa: E402
+from tests.support.frames import vehicle_frames, write_log  # noqa: E402
+
+
+def update_cost(method: str, n: int = 50_000) -> float:
+    assumptions = assumptions_from_vehicle(load_vehicle())
+    est = make_estimator_factory(method, assumptions)()
+    rng = random.Random(1)
+    samples = [(0.01 * k, 150.0 - 0.02 * k + rng.gauss(0, 0.05), 12000.0) for k in range(n)]
+    start = time.perf_counter()
+    for t, omega, fb in samples:
+        est.update(t, omega, fb)
+    return (time.perf_counter() - start) / n * 1e6
+
+
+def bank_cost(method: str, n: int = 20_000) -> float:
+    assumptions = assumptions_from_vehicle(load_vehicle())
+    bank = EstimatorBank(make_estimator_factory(method, assumptions), assumptions, 0.21)
+    for k in range(30):
+        bank.pressure(0, 0.01 * k, 300.0)
+    start = time.perf_counter()
+    for k in range(30, 30 + n):
+        t = 0.01 * k
+        bank.pressure(0, t, 300.0)
+        bank.speed(0, t, 150.0 - 0.02 * k)
+    return (time.perf_counter() - start) / n * 1e6
+
+
+def replay_throughput() -> dict[str, float]:
+    catalogue = Catalogue.load()
+    loop = ClosedLoop("C1", latency=0.1, speed_noise=0.05, pressure_noise=3.0)
+    trace = loop.run(limit=30.0)
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "vehicle.log"
+        frames = write_log(path, vehicle_frames(catalogue, loop, trace))
+        assumptions = assumptions_from_vehicle(loop.vehicle)
+        bank = EstimatorBank(make_estimator_factory("paper", assumptions), assumptions, 0.21)
+        start = time.perf_counter()
+        rows, receiver = replay_log(path, catalogue, bank)
+        wall = time.perf_counter() - start
+    return {
+        "frames": frames,
+        "estimates": len(rows),
+        "wall_s": wall,
+        "frames_per_s": frames / wall,
+        "accepted": receiver.accepted,
+    }
+
+
+def main() -> int:
+    result = {
+        "update_us_per_sample": {m: update_cost(m) for m in ("paper", "kalman")},
+        "bank_us_per_sample": {m: bank_cost(m) for m in ("paper", "kalman")},
+        "replay": replay_throughput(),
+        "targets": {"paper_update_us": 10},
+    }
+    print(json.dumps(result, indent=2))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

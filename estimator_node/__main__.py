@@ -1,0 +1,242 @@
+"""``estimator-node``: the adhesion estimator on a bus, or offline.
+
+estimator-node [run] [--interface socketcan --channel can0 --bitrate 500000] [options]
+estimator-node replay LOG --out estimates.csv [options]
+estimator-node offline --csv data.csv --out estimates.csv [options]
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections.abc import Sequence
+
+import can
+
+from bench.codec import Catalogue, CatalogueError
+from bench.config import ConfigError
+from bench.runtime import NodeHost
+from bench.runtime.process import (
+    EXIT_OK,
+    EXIT_USAGE,
+    add_bus_arguments,
+    add_runner_arguments,
+    fail,
+    run_host_process,
+)
+from bench.transport import BusSpec, Transport
+from bench.vehicle import load_vehicle
+from estimator_node.bank import EstimatorBank
+from estimator_node.node import (
+    METHODS,
+    EstimatorNode,
+    assumptions_from_vehicle,
+    make_estimator_factory,
+)
+from estimator_node.replay import InputError, offline_csv, replay_log, write_rows
+
+DEFAULT_CONTEXT = "estimator"
+
+
+def _delay(text: str) -> float | None:
+    if text == "auto":
+        return None
+    try:
+        value = float(text.removesuffix("s"))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected 'auto' or seconds, got {text!r}") from None
+    if not 0.0 <= value <= 2.0:
+        raise argparse.ArgumentTypeError(f"delay must be between 0 and 2 s, got {value}")
+    return value
+
+
+def add_estimator_arguments(parser: argparse.ArgumentParser, default_delay: str) -> None:
+    group = parser.add_argument_group("estimator")
+    group.add_argument(
+        "--method",
+        choices=METHODS,
+        default="paper",
+        help="paper (the seed paper's method, default) or kalman (baseline)",
+    )
+    group.add_argument(
+        "--vehicle",
+        help="vehicle file name or path (default emu_car): wheel "
+        "radius, wheelset inertia, brake-force chain with pad friction, masses",
+    )
+    group.add_argument("--wheel-radius", type=float, help="assumed wheel radius, m")
+    group.add_argument("--inertia", type=float, help="assumed wheelset inertia, kg m^2")
+    group.add_argument("--mass", type=float, help="car mass until a BrakeCommand brings the load")
+    group.add_argument(
+        "--pressure-delay",
+        type=_delay,
+        default=_delay(default_delay),
+        help="how much earlier the pressure that acted was received than the speed it "
+        "produced: seconds, or 'auto' to estimate it from the data "
+        f"(default {default_delay}; on the bench 2 x gateway latency + 0.01)",
+    )
+    group.add_argument("--filter-bandwidth", type=float, help="paper: lambda, 1/s (50)")
+    group.add_argument("--forgetting", type=float, help="paper: beta0, 1/s (60)")
+    group.add_argument("--force-noise", type=float, help="kalman: q_F, N^2/s (4e6)")
+    group.add_argument("--measurement-sigma", type=float, help="kalman: speed sigma (0.05)")
+
+
+def make_bank(args: argparse.Namespace) -> EstimatorBank:
+    vehicle = load_vehicle(args.vehicle)
+    assumptions = assumptions_from_vehicle(vehicle, args.wheel_radius, args.inertia, args.mass)
+    overrides = {
+        key: value
+        for key, value in {
+            "filter_bandwidth": args.filter_bandwidth,
+            "forgetting": args.forgetting,
+            "force_noise": args.force_noise,
+            "measurement_sigma": args.measurement_sigma,
+        }.items()
+        if value is not None
+    }
+    valid = {
+        "paper": {"filter_bandwidth", "forgetting"},
+        "kalman": {"force_noise", "measurement_sigma"},
+    }[args.method]
+    wrong = set(overrides) - valid
+    if wrong:
+        raise ValueError(
+            f"--{sorted(wrong)[0].replace('_', '-')} does not apply to --method {args.method}"
+        )
+    factory = make_estimator_factory(args.method, assumptions, **overrides)
+    return EstimatorBank(factory, assumptions, pressure_delay_s=args.pressure_delay)
+
+
+def build_run_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="estimator-node",
+        description="Online wheel-rail adhesion estimator (seed paper section 3), one instance "
+        "per axle. Consumes AxleSpeed1..4, BrakeCylinderPressure1..4 and BrakeCommand; "
+        "publishes AdhesionEstimate1..4 and EstimatorStatus. On a real bus give --interface "
+        "and --channel (any python-can interface), or set python-can's own configuration "
+        f"(CAN_INTERFACE / CAN_CHANNEL / CAN_BITRATE, or a [{DEFAULT_CONTEXT}] section of "
+        "python-can's config file, e.g. ~/.canrc). Subcommands 'replay' and 'offline' run "
+        "it on recorded data.",
+    )
+    parser.add_argument("--interface", help="python-can interface: socketcan, pcan, kvaser, ...")
+    parser.add_argument("--channel", help="channel of that interface, e.g. can0")
+    parser.add_argument(
+        "--context",
+        default=DEFAULT_CONTEXT,
+        help=f"python-can config context (default {DEFAULT_CONTEXT})",
+    )
+    add_bus_arguments(parser)
+    add_runner_arguments(parser)
+    add_estimator_arguments(parser, default_delay="auto")
+    return parser
+
+
+def _has_python_can_config(context: str) -> bool:
+    try:
+        return bool(can.util.load_config(context=context).get("interface"))
+    except can.CanInterfaceNotImplementedError:
+        return False
+
+
+def _single_bus(args: argparse.Namespace) -> Transport | None:
+    """The one bus the estimator listens to, when it runs outside the bench."""
+    options = {} if args.bitrate is None else {"bitrate": args.bitrate}
+    if args.interface:
+        if args.interface in ("udp_multicast", "auto", "config"):
+            return None  # bench transports: handled by the usual selection
+        spec = BusSpec(args.interface, args.channel, options)
+        return Transport(args.interface, {"vehicle": spec}, "requested")
+    if args.transport is None and _has_python_can_config(args.context):
+        spec = BusSpec("config", args.channel, {**options, "context": args.context})
+        return Transport("config", {"vehicle": spec}, f"python-can config [{args.context}]")
+    return None
+
+
+def run(argv: Sequence[str]) -> int:
+    args = build_run_parser().parse_args(argv)
+    if args.interface in ("udp_multicast", "auto", "config"):
+        args.transport = args.interface
+    if args.channel and not args.interface and args.vehicle_channel is None:
+        args.vehicle_channel = args.channel
+    try:
+        bank = make_bank(args)
+    except (ConfigError, ValueError) as exc:
+        return fail(str(exc), EXIT_USAGE)
+    node = EstimatorNode(bank, args.method)
+    single = _single_bus(args)
+
+    def make(catalogue: Catalogue):
+        return NodeHost(node, catalogue), ("vehicle",)
+
+    return run_host_process(args, make, node.name, transport=single)
+
+
+def build_replay_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="estimator-node replay",
+        description="Run the estimator on a CAN log (candump .log, .asc, .blf, .csv, any "
+        "format python-can reads) encoded with dbc/bench.dbc, on the frames' own time stamps, "
+        "as fast as possible. Writes time, axle, mu_hat, F_hat, valid.",
+    )
+    parser.add_argument("log", help="the log file")
+    parser.add_argument("--out", required=True, help="CSV of estimates to write")
+    parser.add_argument("--channel", help="only frames of this log channel (e.g. vehicle)")
+    parser.add_argument("--dbc", help="message catalogue (default dbc/bench.dbc)")
+    add_estimator_arguments(parser, default_delay="auto")
+    return parser
+
+
+def replay(argv: Sequence[str]) -> int:
+    args = build_replay_parser().parse_args(argv)
+    try:
+        catalogue = Catalogue.load(args.dbc)
+        bank = make_bank(args)
+        rows, receiver = replay_log(args.log, catalogue, bank, args.channel)
+        count = write_rows(args.out, rows)
+    except (CatalogueError, ConfigError, InputError, ValueError, OSError) as exc:
+        return fail(str(exc), EXIT_USAGE)
+    rejected = receiver.rejected_total
+    print(
+        f"{count} estimates from {receiver.received} frames "
+        f"({receiver.accepted} accepted, {rejected} rejected) -> {args.out}; "
+        f"pressure delay {bank.delay_s:.3f} s"
+    )
+    return EXIT_OK
+
+
+def build_offline_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="estimator-node offline",
+        description="Run the estimator on a plain CSV of measurements with the columns time "
+        "(s), axle (1..n), omega (rad/s), pressure (kPa gauge), load (kg). Writes time, axle, "
+        "mu_hat, F_hat, valid.",
+    )
+    parser.add_argument("--csv", required=True, help="measurement CSV")
+    parser.add_argument("--out", required=True, help="CSV of estimates to write")
+    add_estimator_arguments(parser, default_delay="0")
+    return parser
+
+
+def offline(argv: Sequence[str]) -> int:
+    args = build_offline_parser().parse_args(argv)
+    try:
+        bank = make_bank(args)
+        count = write_rows(args.out, offline_csv(args.csv, bank))
+    except (ConfigError, InputError, ValueError, OSError) as exc:
+        return fail(str(exc), EXIT_USAGE)
+    print(f"{count} estimates -> {args.out}")
+    return EXIT_OK
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if argv and argv[0] == "replay":
+        return replay(argv[1:])
+    if argv and argv[0] == "offline":
+        return offline(argv[1:])
+    if argv and argv[0] == "run":
+        argv = argv[1:]
+    return run(argv)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

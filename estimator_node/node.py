@@ -1,0 +1,162 @@
+"""The estimator on the bench: the bank of per-axle estimators fed from decoded frames."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+from bench.codec import Frame
+from bench.runtime import Health, Inputs, NodeState
+from bench.vehicle import Vehicle
+from estimator_node.bank import Assumptions, Estimate, EstimatorBank
+from estimator_node.kalman import KalmanConfig, KalmanEstimator
+from estimator_node.paper import PaperConfig, ParameterEstimator
+
+METHODS = ("paper", "kalman")
+
+
+def assumptions_from_vehicle(
+    vehicle: Vehicle,
+    wheel_radius_m: float | None = None,
+    inertia_kgm2: float | None = None,
+    mass_kg: float | None = None,
+) -> Assumptions:
+    """What the estimator assumes: the vehicle file, with optional overrides."""
+    return Assumptions(
+        wheel_radius_m=wheel_radius_m or vehicle.wheel_radius_m,
+        inertia_kgm2=inertia_kgm2 or vehicle.wheelset_inertia_kgm2,
+        axles=vehicle.axles,
+        mass_kg=mass_kg or vehicle.mass_full_kg,
+        application_threshold_kpa=vehicle.brake.application_threshold_kpa,
+        brake_force=vehicle.brake.brake_force,
+    )
+
+
+def make_estimator_factory(
+    method: str, assumptions: Assumptions, **overrides: float
+) -> Callable[[], object]:
+    """A zero-argument constructor of one axle's estimator of ``method``."""
+    r, i = assumptions.wheel_radius_m, assumptions.inertia_kgm2
+    if method == "paper":
+        config = PaperConfig(**overrides)
+        return lambda: ParameterEstimator(config, r, i)
+    if method == "kalman":
+        kconfig = KalmanConfig(**overrides)
+        return lambda: KalmanEstimator(kconfig, r, i)
+    raise ValueError(f"unknown method {method!r} (known: {', '.join(METHODS)})")
+
+
+ESTIMATE_METHOD_CODE = {"paper": 0, "kalman": 1}
+SENSOR_FAULT = 2
+
+
+def apply_frame(bank: EstimatorBank, frame: Frame) -> Estimate | None:
+    """Feed one accepted frame to the bank; returns an estimate for speed frames."""
+    name = frame.name
+    axle = _AXLE_OF.get(name)
+    if name.startswith("BrakeCylinderPressure") and axle is not None:
+        bank.pressure(axle, frame.timestamp, frame.signals["Pressure"])
+    elif name == "BrakeCommand":
+        bank.set_mass(frame.signals["CarMass"])
+    elif axle is not None and int(frame.signals["SensorStatus"]) != SENSOR_FAULT:
+        return bank.speed(axle, frame.timestamp, frame.signals["Omega"])
+    return None
+
+
+_AXLE_OF = {
+    f"{family}{i + 1}": i for family in ("AxleSpeed", "BrakeCylinderPressure") for i in range(8)
+}
+
+
+class EstimatorNode:
+    """The adhesion estimator as a bench node (DBC node ``Estimator``).
+
+    Consumes ``AxleSpeed1..4``, ``BrakeCylinderPressure1..4`` and ``BrakeCommand`` (load);
+    publishes ``AdhesionEstimate1..4`` and ``EstimatorStatus``. Each speed frame, with its own
+    time stamp, updates that axle's estimator. An axle whose speed or pressure is missing or
+    invalid keeps its last estimate, flagged ``InputStale`` and not ``Valid``.
+
+    ``EstimatorStatus.Flags``: bits 0-3 inputs of axle 1-4 stale, bit 4 automatic alignment.
+    """
+
+    name = "Estimator"
+    tick_period = 0.005
+
+    def __init__(self, bank: EstimatorBank, method: str = "paper") -> None:
+        self.bank = bank
+        self.method = method
+        n = bank.assumptions.axles
+        self.speed_names = [f"AxleSpeed{i + 1}" for i in range(n)]
+        self.pressure_names = [f"BrakeCylinderPressure{i + 1}" for i in range(n)]
+        self.subscribe = (*self.speed_names, *self.pressure_names, "BrakeCommand")
+        self._out_names = [f"AdhesionEstimate{i + 1}" for i in range(n)]
+        self.stale = [True] * n
+        self._ever = [False] * n
+        self.updates = [0] * n
+        self.held = [0] * n
+        self._ticks = 0
+
+    def step(self, now: float, inputs: Inputs) -> dict[str, dict[str, float]]:
+        bank = self.bank
+        for frame in inputs.frames:
+            estimate = apply_frame(bank, frame)
+            if estimate is not None and not estimate.stale:
+                self.updates[estimate.axle] += 1
+        for i in range(bank.assumptions.axles):
+            ok = inputs.valid(self.speed_names[i]) and inputs.valid(self.pressure_names[i])
+            latest = bank.latest[i]
+            if latest is not None and latest.stale:
+                ok = False
+            if not ok and not self.stale[i]:
+                self.held[i] += 1
+            if not ok:
+                bank.hold(i, now)
+            else:
+                self._ever[i] = True
+            self.stale[i] = not ok
+        self._ticks += 1
+        if (self._ticks - 1) % 2:
+            return {}
+        out: dict[str, dict[str, float]] = {}
+        code = ESTIMATE_METHOD_CODE[self.method]
+        for i, name in enumerate(self._out_names):
+            est = bank.latest[i]
+            if est is None:
+                out[name] = {
+                    "Mu": 0.0,
+                    "Force": 0.0,
+                    "Valid": 0,
+                    "Converged": 0,
+                    "InputStale": 1,
+                    "Method": code,
+                }
+                continue
+            stale = self.stale[i] or est.stale
+            out[name] = {
+                "Mu": est.mu,
+                "Force": est.force,
+                "Valid": int(est.converged and not stale),
+                "Converged": int(est.converged),
+                "InputStale": int(stale),
+                "Method": code,
+            }
+        return out
+
+    def health(self) -> Health:
+        flags = 0
+        for i, stale in enumerate(self.stale):
+            if stale:
+                flags |= 1 << i
+        if self.bank.delay_estimator is not None:
+            flags |= 1 << 4
+        lost = any(s and e for s, e in zip(self.stale, self._ever, strict=True))
+        return Health(NodeState.DEGRADED if lost else NodeState.RUNNING, flags)
+
+    def stats(self) -> dict[str, object]:
+        return {
+            "method": self.method,
+            "pressure_delay_s": self.bank.delay_s,
+            "automatic_alignment": self.bank.delay_estimator is not None,
+            "updates": self.updates,
+            "held_events": self.held,
+            "mass_kg": self.bank.mass_kg,
+        }

@@ -1,0 +1,154 @@
+"""Offline estimation: from a recorded CAN log, or from a plain CSV of measurements.
+
+Both run the very estimator bank the node runs, as fast as the CPU allows, on the samples'
+own time stamps, and return one row per speed sample: (time, axle, mu_hat, F_hat, valid).
+
+* **Log** (any format python-can reads: candump ``.log``, ``.asc``, ``.blf``, ``.csv``, ...)
+  encoded with ``dbc/bench.dbc``: every frame is supervised like on the bus (CRC, counter,
+  ranges); ``channel`` keeps only the frames of one log channel.
+* **CSV** of measurements, for data from other rigs: a header line and the columns ``time``
+  (s), ``axle`` (1..n), ``omega`` (wheel angular speed, rad/s), ``pressure`` (brake cylinder,
+  kPa gauge) and ``load`` (car mass, kg). Each row is one axle sampled at one time; the
+  pressure is taken as measured at the same time as the speed unless a delay is given.
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+from collections.abc import Iterable, Iterator
+from dataclasses import dataclass
+from pathlib import Path
+
+import can
+
+from bench.codec import Catalogue, Receiver
+from estimator_node.bank import EstimatorBank
+from estimator_node.node import apply_frame
+
+CSV_COLUMNS = ("time", "axle", "omega", "pressure", "load")
+OUT_COLUMNS = ("time", "axle", "mu_hat", "F_hat", "valid")
+
+
+class InputError(ValueError):
+    """A log or CSV cannot be read; the message names the file (and line)."""
+
+
+@dataclass(frozen=True)
+class Row:
+    time: float
+    axle: int  # 1-based
+    mu_hat: float
+    force: float
+    valid: bool
+
+
+def replay_log(
+    path: str | Path, catalogue: Catalogue, bank: EstimatorBank, channel: str | None = None
+) -> tuple[list[Row], Receiver]:
+    """Run the bank over a CAN log; returns the rows and the receiver (its counters)."""
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(f"log file not found: {path}")
+    n = bank.assumptions.axles
+    subscribe = (
+        [f"AxleSpeed{i + 1}" for i in range(n)]
+        + [f"BrakeCylinderPressure{i + 1}" for i in range(n)]
+        + ["BrakeCommand"]
+    )
+    receiver = Receiver(catalogue, subscribe)
+    rows: list[Row] = []
+    try:
+        reader = can.LogReader(str(path))
+    except (ValueError, OSError) as exc:
+        raise InputError(f"cannot read log {path}: {exc}") from exc
+    try:
+        for msg in reader:
+            if msg.is_error_frame or msg.is_remote_frame:
+                continue
+            if channel is not None and str(msg.channel) != channel:
+                continue
+            frame = receiver.decode(msg.arbitration_id, bytes(msg.data), msg.timestamp)
+            if frame is None:
+                continue
+            estimate = apply_frame(bank, frame)
+            if estimate is not None:
+                rows.append(
+                    Row(
+                        estimate.time,
+                        estimate.axle + 1,
+                        estimate.mu,
+                        estimate.force,
+                        estimate.valid,
+                    )
+                )
+    except (ValueError, OSError, EOFError) as exc:
+        raise InputError(f"cannot read log {path}: {exc}") from exc
+    finally:
+        stop = getattr(reader, "stop", None)
+        if callable(stop):
+            stop()
+    return rows, receiver
+
+
+def read_measurements(path: str | Path) -> Iterator[tuple[float, int, float, float, float]]:
+    """Rows of a measurement CSV, checked: (time, axle 1-based, omega, pressure, load)."""
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(f"CSV file not found: {path}")
+    with path.open(newline="") as handle:
+        reader = csv.DictReader(handle)
+        missing = [c for c in CSV_COLUMNS if c not in (reader.fieldnames or [])]
+        if missing:
+            raise InputError(
+                f"{path}: missing column(s) {', '.join(missing)} (need {', '.join(CSV_COLUMNS)})"
+            )
+        for line, record in enumerate(reader, start=2):
+            try:
+                values = [float(record[c]) for c in CSV_COLUMNS]
+            except (TypeError, ValueError):
+                raise InputError(f"{path}:{line}: not a number in {record}") from None
+            if not all(math.isfinite(v) for v in values):
+                raise InputError(f"{path}:{line}: non-finite value in {record}")
+            t, axle, omega, pressure, load = values
+            if axle != int(axle) or axle < 1:
+                raise InputError(f"{path}:{line}: axle must be 1, 2, ... (got {record['axle']})")
+            yield t, int(axle), omega, pressure, load
+
+
+def offline_csv(path: str | Path, bank: EstimatorBank) -> list[Row]:
+    """Run the bank over a measurement CSV (rows sorted by time first)."""
+    n = bank.assumptions.axles
+    samples = sorted(read_measurements(path), key=lambda r: r[0])
+    rows: list[Row] = []
+    for t, axle, omega, pressure, load in samples:
+        if axle > n:
+            raise InputError(f"{path}: axle {axle} but the vehicle has {n} axles")
+        bank.set_mass(load)
+        bank.pressure(axle - 1, t, pressure)
+        estimate = bank.speed(axle - 1, t, omega)
+        if estimate is not None:
+            rows.append(Row(t, axle, estimate.mu, estimate.force, estimate.valid))
+    return rows
+
+
+def write_rows(path: str | Path, rows: Iterable[Row]) -> int:
+    """Write the estimate CSV; returns the number of rows."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    count = 0
+    with path.open("w", newline="") as handle:
+        writer = csv.writer(handle)
+        writer.writerow(OUT_COLUMNS)
+        for row in rows:
+            writer.writerow(
+                [
+                    f"{row.time:.6f}",
+                    row.axle,
+                    f"{row.mu_hat:.6f}",
+                    f"{row.force:.2f}",
+                    int(row.valid),
+                ]
+            )
+            count += 1
+    return count
