@@ -8,6 +8,7 @@ in ``bench/scenarios``; any other path works too. Errors name the file and the f
 
 from __future__ import annotations
 
+import itertools
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -46,6 +47,67 @@ class TrainSetup:
     sensor_noise_rad_s: float = 0.0
 
 
+MODES = ("release", "service", "emergency")
+
+
+@dataclass(frozen=True)
+class BrakeStep:
+    """From ``at_s`` (after the lead-in) the driver commands ``mode`` at ``demand`` %."""
+
+    at_s: float
+    mode: str = "emergency"
+    demand: float = 100.0
+
+
+@dataclass(frozen=True)
+class ImpairmentRule:
+    """How the gateway treats the frames of one direction and message family.
+
+    ``direction``: ``plant->vehicle``, ``vehicle->plant`` or ``both``; ``messages``: families
+    or names (``AxleSpeed``, ``BrakeCylinderPressure3``); empty: every forwarded message.
+    Fields left None keep the value of the rules before (the ``[gateway]`` table first).
+    """
+
+    direction: str = "both"
+    messages: tuple[str, ...] = ()
+    latency_s: float | None = None
+    jitter_s: float | None = None
+    drop: float | None = None
+    burst_probability: float | None = None
+    burst_length: int | None = None
+    duplicate: float | None = None
+    reorder: float | None = None
+    corrupt: float | None = None
+
+
+@dataclass(frozen=True)
+class GatewaySetup:
+    latency_s: float = 0.100
+    jitter_s: float = 0.0
+    drop: float = 0.0
+    burst_probability: float = 0.0
+    burst_length: int = 10
+    duplicate: float = 0.0
+    reorder: float = 0.0
+    corrupt: float = 0.0
+    #: Gaussian noise sigma per signal, physical units: {"AxleSpeed.Omega": 0.05, ...}
+    noise: tuple[tuple[str, float], ...] = (
+        ("AxleSpeed.Omega", 0.05),
+        ("BrakeCylinderPressure.Pressure", 3.0),
+    )
+    noise_scale: float = 1.0
+    rules: tuple[ImpairmentRule, ...] = ()
+
+
+@dataclass(frozen=True)
+class EstimatorSetup:
+    """What the estimator is told; None: the vehicle file's value or the bench's choice."""
+
+    method: str = "paper"
+    wheel_radius_m: float | None = None
+    pressure_delay: str = "bench"  # "bench" (2 x latency + 0.01), "auto" or seconds
+
+
 @dataclass(frozen=True)
 class Scenario:
     name: str
@@ -54,6 +116,12 @@ class Scenario:
     train: TrainSetup = field(default_factory=TrainSetup)
     adhesion: Condition = Condition("high")
     zones: tuple[Zone, ...] = ()
+    brake: tuple[BrakeStep, ...] = (BrakeStep(0.0),)
+    lead_in_s: float = 2.0
+    max_duration_s: float = 400.0
+    gateway: GatewaySetup = field(default_factory=GatewaySetup)
+    estimator: EstimatorSetup = field(default_factory=EstimatorSetup)
+    wsp: bool = True
     seed: int = 0
     source: str = ""
 
@@ -88,6 +156,16 @@ def parse_scenario(root: Table, default_name: str, source: str = "") -> Scenario
     base = _condition(adhesion_table, "condition", default="high")
     zones = tuple(_zone(t) for t in adhesion_table.tables("zone"))
     adhesion_table.finish()
+    driver = root.table("driver")
+    lead_in = driver.number("lead_in_s", 2.0, minimum=0.0, maximum=60.0)
+    max_duration = driver.number("max_duration_s", 400.0, positive=True, maximum=3600.0)
+    driver.finish()
+    steps = tuple(_brake_step(t) for t in root.tables("brake")) or (BrakeStep(0.0),)
+    if any(b.at_s < a.at_s for a, b in itertools.pairwise(steps)):
+        raise ConfigError(f"{root.label}: brake: steps must be in time order (at_s)")
+    brake_unit = root.table("brake_unit")
+    wsp = brake_unit.boolean("wsp", True)
+    brake_unit.finish()
     return Scenario(
         name=root.string("name", default_name),
         description=root.string("description", ""),
@@ -95,9 +173,94 @@ def parse_scenario(root: Table, default_name: str, source: str = "") -> Scenario
         train=train,
         adhesion=base,
         zones=zones,
+        brake=steps,
+        lead_in_s=lead_in,
+        max_duration_s=max_duration,
+        gateway=parse_gateway(root.table("gateway")),
+        estimator=_estimator(root.table("estimator")),
+        wsp=wsp,
         seed=root.integer("seed", 0, minimum=0),
         source=source,
     )
+
+
+def _brake_step(t: Table) -> BrakeStep:
+    step = BrakeStep(
+        at_s=t.number("at_s", minimum=0.0),
+        mode=t.string("mode", "emergency", choices=MODES),
+        demand=t.number("demand", 100.0, minimum=0.0, maximum=100.0),
+    )
+    t.finish()
+    return step
+
+
+def _estimator(t: Table) -> EstimatorSetup:
+    delay_raw = t.raw("pressure_delay", "bench")
+    if isinstance(delay_raw, str):
+        if delay_raw not in ("bench", "auto"):
+            raise t.error(
+                "pressure_delay", f"must be 'bench', 'auto' or seconds; got {delay_raw!r}"
+            )
+        delay = delay_raw
+    else:
+        delay = str(t.number("pressure_delay", minimum=0.0, maximum=2.0))
+    setup = EstimatorSetup(
+        method=t.string("method", "paper", choices=("paper", "kalman")),
+        wheel_radius_m=t.optional_number("wheel_radius_m", minimum=0.2, maximum=0.7),
+        pressure_delay=delay,
+    )
+    t.finish()
+    return setup
+
+
+DIRECTIONS = ("plant->vehicle", "vehicle->plant", "both")
+_RULE_FIELDS = ("drop", "burst_probability", "duplicate", "reorder", "corrupt")
+
+
+def parse_gateway(t: Table) -> GatewaySetup:
+    """The ``[gateway]`` table: global knobs, ``[gateway.noise]`` and ``[[gateway.rule]]``."""
+    base = GatewaySetup()
+    noise_table = t.table("noise")
+    if "noise" in t.data:
+        noise = tuple((key, noise_table.number(key, minimum=0.0)) for key in noise_table.data)
+    else:
+        noise = base.noise
+    setup = GatewaySetup(
+        latency_s=t.number("latency_ms", 100.0, minimum=0.0, maximum=5000.0) / 1e3,
+        jitter_s=t.number("jitter_ms", 0.0, minimum=0.0, maximum=1000.0) / 1e3,
+        drop=t.number("drop", 0.0, minimum=0.0, maximum=1.0),
+        burst_probability=t.number("burst_probability", 0.0, minimum=0.0, maximum=1.0),
+        burst_length=t.integer("burst_length", 10, minimum=1, maximum=10000),
+        duplicate=t.number("duplicate", 0.0, minimum=0.0, maximum=1.0),
+        reorder=t.number("reorder", 0.0, minimum=0.0, maximum=1.0),
+        corrupt=t.number("corrupt", 0.0, minimum=0.0, maximum=1.0),
+        noise=noise,
+        noise_scale=t.number("noise_scale", 1.0, minimum=0.0, maximum=100.0),
+        rules=tuple(_rule(r) for r in t.tables("rule")),
+    )
+    t.finish()
+    return setup
+
+
+def _rule(t: Table) -> ImpairmentRule:
+    messages = t.raw("messages", [])
+    if isinstance(messages, str):
+        messages = [messages]
+    if not isinstance(messages, list) or not all(isinstance(m, str) for m in messages):
+        raise t.error("messages", "expected a list of message names or families")
+    latency = t.optional_number("latency_ms", minimum=0.0, maximum=5000.0)
+    jitter = t.optional_number("jitter_ms", minimum=0.0, maximum=1000.0)
+    length = t.integer("burst_length", 0, minimum=0) if "burst_length" in t else None
+    rule = ImpairmentRule(
+        direction=t.string("direction", "both", choices=DIRECTIONS),
+        messages=tuple(messages),
+        latency_s=None if latency is None else latency / 1e3,
+        jitter_s=None if jitter is None else jitter / 1e3,
+        burst_length=length or None,
+        **{k: t.optional_number(k, minimum=0.0, maximum=1.0) for k in _RULE_FIELDS},
+    )
+    t.finish()
+    return rule
 
 
 def _train(t: Table) -> TrainSetup:

@@ -32,6 +32,22 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument(
         "--no-wsp", action="store_true", help="disable wheel-slide protection (valves stay FILL)"
     )
+    parser.add_argument(
+        "--startup-timeout",
+        type=float,
+        default=5.0,
+        metavar="SECONDS",
+        help="brakes stay released this long waiting for the first brake command, then the "
+        "unit brakes fail-safe (default 5; longer when the driver starts much later)",
+    )
+    parser.add_argument(
+        "--wsp-loop-delay",
+        type=float,
+        default=0.0,
+        metavar="SECONDS",
+        help="delay of the WSP's loop to compensate (speeds in, pressures out); on the bench "
+        "the sum of both gateway latencies plus the sensor window (0: no compensation)",
+    )
     add_bus_arguments(parser)
     add_runner_arguments(parser)
     return parser
@@ -40,7 +56,17 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
-        node = BrakeUnitNode.from_vehicle(load_vehicle(args.vehicle), wsp=not args.no_wsp)
+        if not 0.0 <= args.wsp_loop_delay <= 2.0:
+            raise ValueError(f"--wsp-loop-delay must be 0..2 s, got {args.wsp_loop_delay}")
+        if args.startup_timeout < 0:
+            raise ValueError(f"--startup-timeout must be >= 0, got {args.startup_timeout}")
+        node = BrakeUnitNode.from_vehicle(
+            load_vehicle(args.vehicle),
+            wsp=not args.no_wsp,
+            loop_delay_s=args.wsp_loop_delay,
+            startup_timeout_s=args.startup_timeout,
+        )
+
     except (ConfigError, ValueError) as exc:
         return fail(str(exc), EXIT_USAGE)
     return run_node_process(args, node)

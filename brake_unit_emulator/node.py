@@ -51,8 +51,9 @@ class BrakeUnitNode:
         self.publish_every = publish_every
         self._t: float | None = None
         self._ticks = 0
-        self._new_speed = False
+        self._fresh: list[float | None] = [None] * axles  # new speed frames since the last set
         self.command_valid = False
+
         self.speed_valid = [False] * axles
         self._ever_valid = [False] * axles
         self.command_invalid_events = 0
@@ -66,6 +67,7 @@ class BrakeUnitNode:
         wsp: bool = True,
         pneumatics: PneumaticConfig | None = None,
         loop_delay_s: float = 0.0,
+        startup_timeout_s: float = 5.0,
     ) -> BrakeUnitNode:
         """``loop_delay_s``: the delay of the WSP's loop (speed in, pressure out) to
         compensate; on the bench twice the gateway latency plus the sensor window."""
@@ -77,8 +79,10 @@ class BrakeUnitNode:
                 nominal_pad_friction=brake.nominal_pad_friction,
                 max_pressure_kpa=brake.max_pressure_kpa,
                 full_mass_kg=vehicle.mass_full_kg,
+                startup_timeout_s=startup_timeout_s,
             )
         )
+
         pn = Pneumatics(calibrate(pneumatics or PneumaticConfig()), axles=vehicle.axles)
         wsp_config = WspConfig(
             wheel_radius_m=vehicle.wheel_radius_m,
@@ -95,8 +99,9 @@ class BrakeUnitNode:
     def step(self, now: float, inputs: Inputs) -> dict[str, dict[str, float]]:
         command: Command | None = None
         for frame in inputs.frames:
-            if frame.name in self._axle_of:
-                self._new_speed = True
+            axle = self._axle_of.get(frame.name)
+            if axle is not None:
+                self._fresh[axle] = frame.timestamp
         valid = inputs.valid("BrakeCommand")
         if valid:
             s = inputs.latest("BrakeCommand").signals
@@ -120,13 +125,14 @@ class BrakeUnitNode:
         pn = self.pneumatics
         standstill = self.wsp.standstill if self.wsp is not None else False
         target = self.bcu.update(now, command, standstill)
-        if self._new_speed:
-            self._new_speed = False
-            if self.wsp is not None:
-                pressures = [pn.cylinder_kpa(i) for i in range(self.axles)]
-                valves = self.wsp.update(now, speeds, braking=target > 20.0, pressures=pressures)
-                for i, valve in enumerate(valves):
-                    pn.set_valve(i, valve)
+        sample_time = self._complete_sample(now)
+        if sample_time is not None and self.wsp is not None:
+            pressures = [pn.cylinder_kpa(i) for i in range(self.axles)]
+            valves = self.wsp.update(
+                sample_time, speeds, braking=target > 20.0, pressures=pressures
+            )
+            for i, valve in enumerate(valves):
+                pn.set_valve(i, valve)
         pn.set_pilot_target(target)
         if self._t is None:
             self._t = now
@@ -139,7 +145,22 @@ class BrakeUnitNode:
             return {}
         return self._outputs()
 
+    def _complete_sample(self, now: float) -> float | None:
+        """The WSP works on whole sets of axle speeds (the frames of one sample may straddle
+        a tick): a set is complete when every axle with a valid speed has a new frame, or
+        5 ms after its first frame if one is missing. Returns the set's time (the mean of
+        the frames' own time stamps), or None while the set is not complete."""
+        fresh = [t for t in self._fresh if t is not None]
+        if not fresh:
+            return None
+        waiting = any(self._fresh[i] is None and self.speed_valid[i] for i in range(self.axles))
+        if waiting and now - min(fresh) < 0.005:
+            return None
+        self._fresh = [None] * self.axles
+        return sum(fresh) / len(fresh)
+
     def _outputs(self) -> dict[str, dict[str, float]]:
+
         pn = self.pneumatics
         out: dict[str, dict[str, float]] = {}
         for i, name in enumerate(self._pressure_names):

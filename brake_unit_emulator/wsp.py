@@ -33,7 +33,10 @@ own) change it by ``-(R^2 / I) dF_b``, so
     v_pred = v + a D - (R^2 / I) * integral over the last D of (F_b(P(tau)) - F_b(P(t - D))) dtau
 
 with F_b from the nominal brake-force chain (``newton_per_kpa`` x ``pad_friction``). Slip is
-judged on the prediction (capped at the reference speed).
+judged on the prediction (capped at the reference speed), while the WSP acts on the axle: a
+wheel rolling in adhesion carries any brake force increase as creep force, which the
+prediction would read as the start of a slide.
+
 
 
 Safety: the valve may not stay out of FILL (holding or venting) for more than
@@ -168,7 +171,9 @@ class WheelSlideProtection:
 
         c = self.config
         delay = c.loop_delay_s
-        if delay <= 0.0 or len(axle.history) < 2:
+        if delay <= 0.0 or len(axle.history) < 2 or axle.state == AxleState.ADHESION:
+            # a rolling wheel's creep force follows the brake force, which the prediction
+            # (constant creep force) would read as a slip at every brake application
             return v, axle.accel
         k = c.wheel_radius_m**2 / c.inertia_kgm2 * c.newton_per_kpa * c.pad_friction
         history = list(axle.history)

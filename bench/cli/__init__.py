@@ -7,9 +7,9 @@ import sys
 from collections.abc import Sequence
 
 from bench import __version__
-from bench.cli import bus, dbc
+from bench.cli import bus, dbc, report, run, scenarios
 
-SUBCOMMANDS = (bus, dbc)
+SUBCOMMANDS = (run, report, scenarios, bus, dbc)
 
 
 def build_parser() -> argparse.ArgumentParser:

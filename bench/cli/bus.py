@@ -3,8 +3,11 @@
 from __future__ import annotations
 
 import argparse
+import signal
 import statistics
+import threading
 import time
+from pathlib import Path
 
 import can
 
@@ -31,7 +34,51 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     check.add_argument("--count", type=int, default=20, help="frames per segment (20)")
     check.add_argument("--timeout", type=float, default=1.0, help="seconds to wait per frame")
     check.set_defaults(func=run_check)
+    setup = sub.add_parser(
+        "setup",
+        help="create vcan0 / vcan1 if this process may, and say which transport auto picks",
+        description="Create the bench's vcan links (pyroute2 netlink; needs root or "
+        "CAN_NET_ADMIN and the vcan module) and report the transport 'auto' will choose. With "
+        "--hold it then keeps running, so that a container holding the network namespace "
+        "other containers share stays up; --status-file is written once the links are set.",
+    )
+    setup.add_argument("--plant-channel", default="vcan0")
+    setup.add_argument("--vehicle-channel", default="vcan1")
+    setup.add_argument("--hold", action="store_true", help="keep running until SIGTERM")
+    setup.add_argument("--status-file", type=Path, help="write the chosen transport here")
+    setup.set_defaults(func=run_setup)
     parser.set_defaults(func=lambda _args: parser.print_help() or 2)
+
+
+def run_setup(args: argparse.Namespace) -> int:
+    from bench.transport import select_transport
+    from bench.transport.vcan import create_vcan, kernel_has_can
+
+    has_can, why = kernel_has_can()
+    if has_can:
+        ok, why = create_vcan([args.plant_channel, args.vehicle_channel])
+    if has_can and ok:
+        print(f"vcan ready: {args.plant_channel}, {args.vehicle_channel}")
+    else:
+        print(f"no vcan ({why}): the nodes fall back to udp_multicast on loopback")
+
+    transport = select_transport(
+        "auto",
+        plant_channel=args.plant_channel,
+        vehicle_channel=args.vehicle_channel,
+        create_links=False,
+    )
+    line = f"transport auto -> {transport.name} ({transport.reason})"
+    print(line, flush=True)
+    if args.status_file:
+        args.status_file.parent.mkdir(parents=True, exist_ok=True)
+        args.status_file.write_text(line + "\n")
+    if args.hold:
+        stop = threading.Event()
+        for sig in (signal.SIGTERM, signal.SIGINT):
+            signal.signal(sig, lambda *_: stop.set())
+        stop.wait()
+    return 0
 
 
 def run_check(args: argparse.Namespace) -> int:

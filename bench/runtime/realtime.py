@@ -103,54 +103,40 @@ def run_realtime(
 ) -> dict[str, object]:
     """Run ``host`` on ``buses`` until ``stop`` is set or ``duration`` has passed.
 
-    The buses are shut down on the way out, whatever happens. Returns a JSON-ready report.
+    A host with an optional ``next_wakeup()`` (the gateway) is also woken for its own timed
+    events between ticks. The buses are shut down on the way out, whatever happens. Returns
+    a JSON-ready report.
     """
     clock = clock or DeadlineClock()
     stop = stop or StopFlag()
+    io = _BusIO(host, buses, epoch_offset(), max_rx_per_tick)
     tick = host.tick_period
-    offset = epoch_offset()
     lateness = array("d")
-    rx_shed_ticks = 0
-    tx_failed = 0
     skipped_ticks = 0
-    rx_error_frames = 0
     start = clock.now()
     deadline = start
     end = math.inf if duration is None else start + duration
+    next_wakeup = getattr(host, "next_wakeup", None)
     closed = False
     try:
         if on_started is not None:
             on_started()
         while not stop.is_set():
+            if next_wakeup is not None:
+                event = next_wakeup()
+                if event < deadline:
+                    clock.sleep_until(event)
+                    io.drain()
+                    io.send(host.step(clock.now()))
+                    continue
             now = clock.sleep_until(deadline)
             lateness.append(now - deadline)
             if now >= end:
                 break
-            for segment, bus in buses.items():
-                for _ in range(max_rx_per_tick):
-                    msg = bus.recv(0.0)
-                    if msg is None:
-                        break
-                    if msg.is_error_frame or msg.is_remote_frame:
-                        rx_error_frames += 1
-                        continue
-                    host.receive(
-                        segment, msg.arbitration_id, bytes(msg.data), msg.timestamp - offset
-                    )
-                else:
-                    rx_shed_ticks += 1  # budget used up: the rest waits in the socket buffer
+            io.drain()
             # the host steps on the nominal tick time: transmissions stay on the tick grid
             # however early or late this wake-up was
-            for segment, frame_id, data in host.step(deadline):
-                bus = buses.get(segment)
-                if bus is None:
-                    continue
-                try:
-                    bus.send(can.Message(arbitration_id=frame_id, data=data, is_extended_id=False))
-                except can.CanError as exc:
-                    tx_failed += 1
-                    if tx_failed == 1:
-                        log.warning("send failed on %s: %s", segment, exc)
+            io.send(host.step(deadline))
             if host.finished:
                 stop.set("finished")
                 break
@@ -169,19 +155,60 @@ def run_realtime(
             except Exception as exc:  # shutdown must not mask the original error
                 log.warning("bus shutdown failed: %s", exc)
         closed = True
-    wall = clock.now() - start
-    report: dict[str, object] = {
+    return {
         "host": host.stats(),
         "ticks": len(lateness),
         "tick_period_s": tick,
-        "wall_s": wall,
+        "wall_s": clock.now() - start,
         "lateness": percentiles(lateness),
         "overruns": host.overruns,
         "skipped_ticks": skipped_ticks,
-        "rx_shed_ticks": rx_shed_ticks,
-        "rx_error_frames": rx_error_frames,
-        "tx_failed": tx_failed,
+        "rx_shed_ticks": io.shed_ticks,
+        "rx_error_frames": io.error_frames,
+        "tx_failed": io.tx_failed,
         "stopped_by": stop.signal_name or ("duration" if duration is not None else ""),
         "buses_closed": closed,
     }
-    return report
+
+
+class _BusIO:
+    """Moving frames between the buses and the host, with the counts the report needs."""
+
+    def __init__(
+        self, host: Host, buses: Mapping[str, can.BusABC], offset: float, budget: int
+    ) -> None:
+        self.host = host
+        self.buses = buses
+        self.offset = offset
+        self.budget = budget
+        self.shed_ticks = 0
+        self.error_frames = 0
+        self.tx_failed = 0
+
+    def drain(self) -> None:
+        """Hand every waiting frame to the host (at most ``budget`` per bus and call; the
+        rest stays in the socket buffer for the next call)."""
+        receive, offset = self.host.receive, self.offset
+        for segment, bus in self.buses.items():
+            for _ in range(self.budget):
+                msg = bus.recv(0.0)
+                if msg is None:
+                    break
+                if msg.is_error_frame or msg.is_remote_frame:
+                    self.error_frames += 1
+                    continue
+                receive(segment, msg.arbitration_id, bytes(msg.data), msg.timestamp - offset)
+            else:
+                self.shed_ticks += 1
+
+    def send(self, frames: list[RawFrame]) -> None:
+        for segment, frame_id, data in frames:
+            bus = self.buses.get(segment)
+            if bus is None:
+                continue
+            try:
+                bus.send(can.Message(arbitration_id=frame_id, data=data, is_extended_id=False))
+            except can.CanError as exc:
+                self.tx_failed += 1
+                if self.tx_failed == 1:
+                    log.warning("send failed on %s: %s", segment, exc)

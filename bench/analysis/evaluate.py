@@ -1,0 +1,247 @@
+"""The numbers of a run: accuracy (design.md section 5) and what explains it.
+
+* accuracy of the online estimate (the paper's method, from the vehicle segment) against
+  the ground truth (plant segment), and of the Kalman baseline run offline on the very frames
+  the estimator received (the recorded vehicle segment): the same information, honestly
+  side by side;
+* stopping distance from the brake command to standstill, WSP cycles per axle (vents),
+  air consumed;
+* bus load per segment, measured from the logs, next to the load the DBC implies;
+* the gateway's one-way latency, measured by matching each forwarded frame with its
+  original on the other segment (same identifier and alive counter, nearest the configured
+  latency), next to the configured latency;
+* node health from their reports: lateness, overruns, rejected frames.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from bench.analysis.logs import RunData
+from bench.analysis.metrics import Accuracy, accuracy, braking_window
+from bench.codec import Catalogue
+from bench.codec.busload import segment_load
+
+AXLES = 4
+VENT = 2
+
+
+def brake_application(run: RunData) -> float | None:
+    command = run.series("vehicle", "BrakeCommand")
+    if command is None:
+        return None
+    applied = np.nonzero(command["Mode"] != 0)[0]
+    return float(command.t[applied[0]]) if applied.size else None
+
+
+def truth(run: RunData) -> tuple[np.ndarray, list[np.ndarray]] | None:
+    series = [run.series("plant", f"GroundTruthAxle{i + 1}") for i in range(AXLES)]
+    if any(s is None or len(s) < 10 for s in series):
+        return None
+    t = series[0].t
+    return t, [np.interp(t, s.t, s["Mu"]) for s in series]
+
+
+def online_estimates(run: RunData) -> tuple[list[np.ndarray], list[np.ndarray]]:
+    times, values = [], []
+    for i in range(AXLES):
+        s = run.series("vehicle", f"AdhesionEstimate{i + 1}")
+        if s is None:
+            times.append(np.array([]))
+            values.append(np.array([]))
+            continue
+        mu = np.where(s["Valid"] > 0, s["Mu"], np.nan)
+        times.append(s.t)
+        values.append(mu)
+    return times, values
+
+
+def baseline_estimates(
+    run: RunData, catalogue: Catalogue, pressure_delay: float | None
+) -> tuple[list[np.ndarray], list[np.ndarray]]:
+    """The Kalman baseline replayed on the recorded vehicle segment."""
+    from bench.vehicle import load_vehicle
+    from estimator_node.bank import EstimatorBank
+    from estimator_node.node import assumptions_from_vehicle, make_estimator_factory
+    from estimator_node.replay import replay_log
+
+    scenario = run.manifest.get("scenario", {})
+    vehicle = load_vehicle(scenario.get("vehicle", "emu_car"))
+    radius = (scenario.get("estimator") or {}).get("wheel_radius_m")
+    assumptions = assumptions_from_vehicle(vehicle, radius)
+    bank = EstimatorBank(
+        make_estimator_factory("kalman", assumptions), assumptions, pressure_delay_s=pressure_delay
+    )
+    rows, _ = replay_log(run.run_dir / "vehicle.log", catalogue, bank)
+    times: list[list[float]] = [[] for _ in range(AXLES)]
+    values: list[list[float]] = [[] for _ in range(AXLES)]
+    for row in rows:
+        times[row.axle - 1].append(row.time)
+        values[row.axle - 1].append(row.mu_hat if row.valid else np.nan)
+    return [np.asarray(t) for t in times], [np.asarray(v) for v in values]
+
+
+def stopping(run: RunData, t_apply: float | None) -> dict:
+    train = run.series("plant", "GroundTruthTrain")
+    if train is None or t_apply is None:
+        return {}
+    speed, distance = train["Speed"], train["Distance"]
+    stopped = np.nonzero((train.t > t_apply) & (speed < 0.01))[0]
+    v_apply = float(np.interp(t_apply, train.t, speed))
+    x_apply = float(np.interp(t_apply, train.t, distance))
+    out = {"speed_at_command_kmh": 3.6 * v_apply, "stopped": bool(stopped.size)}
+    if stopped.size:
+        out["stopping_distance_m"] = float(distance[stopped[0]]) - x_apply
+        out["stopping_time_s"] = float(train.t[stopped[0]]) - t_apply
+    else:
+        out["distance_so_far_m"] = float(distance[-1]) - x_apply
+    return out
+
+
+def wsp_cycles(run: RunData) -> list[int]:
+    cycles = []
+    for i in range(AXLES):
+        s = run.series("vehicle", f"BrakeCylinderPressure{i + 1}")
+        if s is None:
+            cycles.append(0)
+            continue
+        venting = s["ValveState"] == VENT
+        cycles.append(int(np.count_nonzero(venting[1:] & ~venting[:-1]) + int(venting[0])))
+    return cycles
+
+
+def bus_load(run: RunData, catalogue: Catalogue) -> dict:
+    out = {}
+    for name, segment in run.segments.items():
+        expected = segment_load(catalogue, name)
+        measured = segment.dlc_bits / segment.span_s / expected.bitrate if segment.span_s else 0
+        out[name] = {
+            "frames": segment.frames,
+            "frames_per_s": segment.frames / segment.span_s if segment.span_s else 0.0,
+            "load_measured": measured,
+            "load_dbc": expected.load,
+            "rejected": segment.rejections,
+        }
+    return out
+
+
+def gateway_latency(run: RunData, configured: dict[str, float]) -> dict:
+    """Median / p99 one-way latency per direction, frames matched by counter."""
+    out = {}
+    for family, origin, target in (
+        ("AxleSpeed", "plant", "vehicle"),
+        ("BrakeCylinderPressure", "vehicle", "plant"),
+    ):
+        latencies: list[float] = []
+        expected = configured.get(family, 0.1)
+        for i in range(AXLES):
+            name = f"{family}{i + 1}"
+            src, dst = run.segments[origin].raw.get(name), run.segments[target].raw.get(name)
+            if src is None or dst is None:
+                continue
+            latencies.extend(_match(src, dst, expected))
+        if latencies:
+            lat = np.asarray(latencies)
+            out[f"{origin}->{target}"] = {
+                "configured_ms": 1e3 * expected,
+                "median_ms": float(1e3 * np.median(lat)),
+                "p99_ms": float(1e3 * np.percentile(lat, 99)),
+                "matched_frames": int(lat.size),
+            }
+    return out
+
+
+def _match(
+    src: tuple[np.ndarray, np.ndarray],
+    dst: tuple[np.ndarray, np.ndarray],
+    expected: float,
+    window: float = 0.07,
+) -> list[float]:
+    src_t, src_c = src
+    out = []
+    for t, c in zip(*dst, strict=True):
+        lo, hi = np.searchsorted(src_t, [t - expected - window, t - expected + window])
+        candidates = [j for j in range(lo, hi) if src_c[j] == c and src_t[j] <= t]
+        if candidates:
+            best = min(candidates, key=lambda j: abs(t - src_t[j] - expected))
+            out.append(float(t - src_t[best]))
+    return out
+
+
+def node_health(run: RunData) -> dict:
+    out = {}
+    for name, report in run.nodes.items():
+        host = report.get("host", {})
+        rx = host.get("rx", {})
+        out[name] = {
+            "ticks": report.get("ticks"),
+            "overruns": report.get("overruns"),
+            "lateness_p99_ms": (report.get("lateness") or {}).get("p99_ms"),
+            "rx_accepted": rx.get("accepted"),
+            "rx_rejected": sum(
+                v for k, v in rx.items() if k.startswith("rejected_") and "timeout" not in k
+            ),
+            "stopped_by": report.get("stopped_by"),
+        }
+    return out
+
+
+def evaluate(run: RunData, catalogue: Catalogue) -> dict:
+    """Everything metrics.json holds."""
+    manifest = run.manifest
+    gateway = manifest.get("gateway", {})
+    speed_latency = gateway.get("latency_s", 0.1)
+    t_apply = brake_application(run)
+    result: dict = {
+        "scenario": manifest.get("scenario", {}).get("name"),
+        "transport": manifest.get("transport", {}).get("name"),
+        "outcome": manifest.get("outcome"),
+        "brake_command_s": t_apply,
+        "stopping": stopping(run, t_apply),
+        "wsp_cycles": wsp_cycles(run),
+        "bus_load": bus_load(run, catalogue),
+        "gateway_latency": gateway_latency(
+            run, {"AxleSpeed": speed_latency, "BrakeCylinderPressure": speed_latency}
+        ),
+        "nodes": node_health(run),
+    }
+    state = run.series("vehicle", "BrakeControlState")
+    if state is not None and len(state):
+        result["air_consumed_nl"] = float(state["AirConsumed"][-1])
+    gt = truth(run)
+    train = run.series("plant", "GroundTruthTrain")
+    if gt is None or train is None or t_apply is None:
+        result["accuracy"] = None
+        return result
+    t_truth, mu_truth = gt
+    window = braking_window(train.t, train["Speed"], t_apply)
+    if window[1] <= window[0]:
+        result["accuracy"] = None
+        return result
+    delay = _estimator_delay(run)
+    accuracies: dict[str, Accuracy] = {}
+    t_est, mu_est = online_estimates(run)
+    if all(len(t) > 10 for t in t_est):
+        accuracies["paper"] = accuracy(
+            t_truth, mu_truth, t_est, mu_est, window, configured_lag_s=speed_latency
+        )
+    t_base, mu_base = baseline_estimates(run, catalogue, delay)
+    if all(len(t) > 10 for t in t_base):
+        accuracies["kalman"] = accuracy(
+            t_truth, mu_truth, t_base, mu_base, window, configured_lag_s=speed_latency
+        )
+    result["accuracy"] = {method: acc.as_dict() for method, acc in accuracies.items()}
+    result["accuracy_window_s"] = list(window)
+    result["pressure_delay_s"] = delay
+    return result
+
+
+def _estimator_delay(run: RunData) -> float | None:
+    report = run.nodes.get("estimator", {})
+    stats = report.get("host", {}).get("node_stats", {})
+    return stats.get("pressure_delay_s")
+
+
+def accuracy_of(result: dict, method: str = "paper") -> dict | None:
+    acc = result.get("accuracy") or {}
+    return acc.get(method)

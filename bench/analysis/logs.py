@@ -1,0 +1,134 @@
+"""Reading a run directory's logs back into arrays, decoded through the DBC.
+
+Every frame goes through the same supervised receiver as on the bus (one per segment), so
+what the analysis counts as a frame is what a node would have accepted. Time stamps are the
+recorder's, one clock for both segments.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import can
+import numpy as np
+
+from bench.codec import Catalogue, Receiver
+from bench.codec.catalogue import SEGMENTS
+
+
+class RunError(ValueError):
+    """A run directory is missing or unreadable."""
+
+
+@dataclass
+class Series:
+    """One message's accepted frames: times and each signal's values."""
+
+    t: np.ndarray
+    signals: dict[str, np.ndarray]
+
+    def __getitem__(self, signal: str) -> np.ndarray:
+        return self.signals[signal]
+
+    def __len__(self) -> int:
+        return len(self.t)
+
+
+@dataclass
+class Segment:
+    name: str
+    series: dict[str, Series]
+    raw: dict[str, tuple[np.ndarray, np.ndarray]]  # message -> (times, counters) of all frames
+    frames: int
+    span_s: float
+    dlc_bits: int  # worst-case bits of all frames (for the measured bus load)
+    rejections: dict[str, int] = field(default_factory=dict)
+
+    def get(self, name: str) -> Series | None:
+        return self.series.get(name)
+
+
+@dataclass
+class RunData:
+    run_dir: Path
+    manifest: dict
+    segments: dict[str, Segment]
+    nodes: dict[str, dict]
+
+    def series(self, segment: str, name: str) -> Series | None:
+        return self.segments[segment].get(name)
+
+
+def read_segment(path: Path, catalogue: Catalogue, name: str) -> Segment:
+    from bench.codec.busload import frame_bits_worst_case
+
+    receiver = Receiver(catalogue)
+    columns: dict[str, tuple[list[float], dict[str, list[float]]]] = {}
+    raw: dict[str, tuple[list[float], list[int]]] = {}
+    frames = bits = 0
+    first = last = None
+    try:
+        reader = can.LogReader(str(path))
+        for msg in reader:
+            frames += 1
+            ts = msg.timestamp
+            first = ts if first is None else first
+            last = ts
+            bits += frame_bits_worst_case(min(8, len(msg.data)))
+            spec = catalogue.by_id.get(msg.arbitration_id)
+            if spec is not None and len(msg.data) == spec.length:
+                times, counters = raw.setdefault(spec.name, ([], []))
+                times.append(ts)
+                counters.append(msg.data[1] & 0x0F)
+            frame = receiver.decode(msg.arbitration_id, bytes(msg.data), ts)
+            if frame is None:
+                continue
+            times, values = columns.setdefault(frame.name, ([], {}))
+            times.append(ts)
+            for key, value in frame.signals.items():
+                values.setdefault(key, []).append(value)
+    except (OSError, ValueError, EOFError) as exc:
+        raise RunError(f"cannot read {path}: {exc}") from exc
+    series = {
+        n: Series(np.asarray(t), {k: np.asarray(v) for k, v in vals.items()})
+        for n, (t, vals) in columns.items()
+    }
+    counts = {k: v for k, v in receiver.counts().items() if v and k.startswith("rejected")}
+    return Segment(
+        name=name,
+        series=series,
+        raw={n: (np.asarray(t), np.asarray(c)) for n, (t, c) in raw.items()},
+        frames=frames,
+        span_s=(last - first) if frames > 1 else 0.0,
+        dlc_bits=bits,
+        rejections=counts,
+    )
+
+
+def load_run(run_dir: str | Path, catalogue: Catalogue | None = None) -> RunData:
+    run_dir = Path(run_dir)
+    if not run_dir.is_dir():
+        raise RunError(f"no run directory {run_dir}")
+    manifest_path = run_dir / "manifest.json"
+    try:
+        manifest = json.loads(manifest_path.read_text())
+    except FileNotFoundError:
+        raise RunError(f"{run_dir} has no manifest.json: not a bench run") from None
+    except ValueError as exc:
+        raise RunError(f"{manifest_path}: not valid JSON ({exc})") from None
+    catalogue = catalogue or Catalogue.load()
+    segments = {}
+    for segment in SEGMENTS:
+        path = run_dir / f"{segment}.log"
+        if not path.exists():
+            raise RunError(f"{run_dir} has no {segment}.log")
+        segments[segment] = read_segment(path, catalogue, segment)
+    nodes = {}
+    for report in sorted((run_dir / "nodes").glob("*.json")):
+        try:
+            nodes[report.stem] = json.loads(report.read_text())
+        except ValueError:
+            nodes[report.stem] = {"error": "unreadable report"}
+    return RunData(run_dir, manifest, segments, nodes)

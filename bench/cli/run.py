@@ -1,0 +1,127 @@
+"""``bench run``: the whole HIL rig as separate processes on the bus, then the report."""
+
+from __future__ import annotations
+
+import argparse
+from datetime import datetime
+from pathlib import Path
+
+from bench.codec import Catalogue, CatalogueError
+from bench.config import ConfigError
+from bench.gateway.flags import add_impairment_arguments, apply_impairment_arguments
+from bench.gateway.impairment import ImpairmentModel
+from bench.runtime.process import add_bus_arguments, fail, transport_from_args
+from bench.scenario import load_scenario
+from bench.transport import TransportError
+from bench.vehicle import load_vehicle
+
+
+def add_subparser(subparsers: argparse._SubParsersAction) -> None:
+    parser = subparsers.add_parser(
+        "run",
+        help="run a scenario end to end on the bus and write its report",
+        description="Start recorder, gateway, plant, brake unit, estimator and driver as "
+        "separate processes, play the scenario, stop everything, write the run directory "
+        "(logs, manifest, node reports) and the report (metrics.json, figures, report.md). "
+        "Exit status 0 when the run completed with every node healthy.",
+    )
+    parser.add_argument(
+        "--scenario",
+        default="C1",
+        help="built-in scenario (bench scenarios) or a TOML path (default C1)",
+    )
+    parser.add_argument(
+        "--out", type=Path, help="run directory (default runs/SCENARIO-YYYYmmdd-HHMMSS)"
+    )
+    parser.add_argument("--no-report", action="store_true", help="skip the analysis")
+    parser.add_argument(
+        "--heartbeat-timeout",
+        type=float,
+        default=1.0,
+        help="a node silent this long ends the run (s, default 1)",
+    )
+    parser.add_argument(
+        "--max-overruns",
+        type=float,
+        default=0.02,
+        help="fraction of missed deadlines a node may have (default 0.02)",
+    )
+    parser.add_argument(
+        "--attach",
+        default="",
+        help="comma-separated nodes already running elsewhere (gateway, plant, brake_unit, "
+        "estimator; docker compose starts them): waited for by heartbeat, not started here",
+    )
+    add_impairment_arguments(parser)
+    add_bus_arguments(parser)
+    parser.set_defaults(func=run)
+
+
+def prepare(args: argparse.Namespace):
+    """Everything checked before any process starts: one clear error if not."""
+    from plant.node import build_profile
+
+    scenario = load_scenario(args.scenario)
+    build_profile(scenario)  # adhesion condition names
+    load_vehicle(scenario.vehicle).mass(scenario.train.load)
+    catalogue = Catalogue.load(args.dbc)
+    setup = apply_impairment_arguments(scenario.gateway, args)
+    ImpairmentModel(catalogue, setup)  # noise rules name real signals
+    return scenario, catalogue, setup
+
+
+def run(args: argparse.Namespace) -> int:
+    from bench.analysis.report import make_report
+    from bench.supervisor import Supervisor
+
+    try:
+        scenario, catalogue, setup = prepare(args)
+        transport = transport_from_args(args)
+    except (ConfigError, CatalogueError, TransportError, ValueError) as exc:
+        return fail(str(exc), 2)
+    out = args.out or Path("runs") / f"{scenario.name}-{datetime.now():%Y%m%d-%H%M%S}"
+    if out.exists() and any(out.iterdir()):
+        return fail(f"run directory {out} exists and is not empty: choose another --out", 2)
+    print(f"run {scenario.name} on {transport.name} ({transport.reason}) -> {out}")
+    attach = frozenset(n for n in args.attach.split(",") if n)
+    try:
+        supervisor = Supervisor(
+            scenario,
+            args.scenario,
+            transport,
+            setup,
+            out,
+            catalogue,
+            heartbeat_timeout=args.heartbeat_timeout,
+            max_overrun_fraction=args.max_overruns,
+            attach=attach,
+        )
+    except ValueError as exc:
+        return fail(str(exc), 2)
+
+    try:
+        result = supervisor.run()
+    except TransportError as exc:
+        return fail(str(exc), 2)
+    print(f"{'completed' if result.ok else 'FAILED'}: {result.reason}")
+    if not args.no_report and (out / "plant.log").exists():
+        try:
+            metrics = make_report(out, catalogue)
+        except Exception as exc:  # the run's data is on disk whatever the analysis does
+            print(f"report failed: {exc} (the logs are in {out}; try bench report {out})")
+            return result.exit_code or 1
+        paper = (metrics.get("accuracy") or {}).get("paper")
+        if paper:
+            s = paper["lag_removed"]
+            print(
+                f"accuracy (paper, lag {paper['lag_s'] * 1e3:.0f} ms removed): "
+                f"median {s['median']:.2f} %, p95 {s['p95']:.2f} %, max {s['max']:.1f} %"
+            )
+        stop = metrics.get("stopping") or {}
+        if "stopping_distance_m" in stop:
+            print(
+                f"stopping distance {stop['stopping_distance_m']:.0f} m, WSP cycles "
+                f"{metrics.get('wsp_cycles')}"
+            )
+        print(f"report: {out / 'report.md'}")
+    return result.exit_code

@@ -1,0 +1,59 @@
+"""``python -m bench.gateway``: the impairment gateway as its own process."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections.abc import Sequence
+
+from bench.config import ConfigError
+from bench.gateway.flags import add_impairment_arguments, apply_impairment_arguments
+from bench.gateway.host import GatewayHost
+from bench.runtime.process import (
+    EXIT_USAGE,
+    add_bus_arguments,
+    add_runner_arguments,
+    fail,
+    run_host_process,
+)
+from bench.scenario import load_scenario
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="bench-gateway",
+        description="Impairment gateway between the plant and the vehicle segment. Forwards "
+        "what the DBC routes across (AxleSpeed plant->vehicle, BrakeCylinderPressure "
+        "vehicle->plant) with latency, jitter, loss, bursts, duplication, reordering, signal "
+        "noise (re-encoded with a valid CRC) and optional corruption, releasing each frame at "
+        "its absolute deadline. Rules come from the scenario's [gateway] table; the flags "
+        "override its global knobs.",
+    )
+    parser.add_argument("--scenario", default="C1", help="scenario with the [gateway] rules")
+    parser.add_argument("--seed", type=int, help="random seed (default: the scenario's)")
+    add_impairment_arguments(parser)
+    add_bus_arguments(parser)
+    add_runner_arguments(parser)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        scenario = load_scenario(args.scenario)
+        setup = apply_impairment_arguments(scenario.gateway, args)
+    except (ConfigError, ValueError) as exc:
+        return fail(str(exc), EXIT_USAGE)
+    seed = scenario.seed if args.seed is None else args.seed
+
+    def make(catalogue):
+        return GatewayHost(catalogue, setup, seed), ("plant", "vehicle")
+
+    try:
+        return run_host_process(args, make, "Gateway")
+    except ConfigError as exc:
+        return fail(str(exc), EXIT_USAGE)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

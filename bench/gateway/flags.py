@@ -1,0 +1,139 @@
+"""Impairment flags, shared by ``python -m bench.gateway`` and ``bench run``.
+
+They override the scenario's ``[gateway]`` table for both directions and every forwarded
+message (per-direction, per-message rules live in the scenario's ``[[gateway.rule]]``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import re
+from dataclasses import replace
+
+from bench.scenario import GatewaySetup
+
+_DURATION = re.compile(r"^\s*(\d+(?:\.\d*)?|\.\d+)\s*(ms|s)\s*$")
+
+
+def duration(text: str) -> float:
+    """``100ms`` or ``0.1s`` -> seconds (a unit is required: a bare number is ambiguous)."""
+    match = _DURATION.match(text)
+    if not match:
+        raise argparse.ArgumentTypeError(
+            f"expected a duration with a unit such as 100ms or 0.1s, got {text!r}"
+        )
+    value = float(match.group(1))
+    return value / 1e3 if match.group(2) == "ms" else value
+
+
+def probability(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a probability, got {text!r}") from None
+    if not 0.0 <= value <= 1.0:
+        raise argparse.ArgumentTypeError(f"a probability is between 0 and 1, got {value}")
+    return value
+
+
+def burst(text: str) -> tuple[float, int]:
+    """``P:LEN``: a burst of LEN frames starts with probability P per frame."""
+    p, sep, length = text.partition(":")
+    if not sep:
+        raise argparse.ArgumentTypeError(f"expected PROBABILITY:LENGTH, got {text!r}")
+    try:
+        frames = int(length)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"burst length must be an integer: {text!r}") from None
+    if frames < 1:
+        raise argparse.ArgumentTypeError(f"burst length must be >= 1: {text!r}")
+    return probability(p), frames
+
+
+def noise(text: str) -> tuple[str, float]:
+    """``MESSAGE[.SIGNAL]=SIGMA`` in the signal's physical unit."""
+    key, sep, value = text.partition("=")
+    if not sep or not key:
+        raise argparse.ArgumentTypeError(f"expected MESSAGE.SIGNAL=SIGMA, got {text!r}")
+    try:
+        sigma = float(value)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"noise sigma must be a number: {text!r}") from None
+    if sigma < 0:
+        raise argparse.ArgumentTypeError(f"noise sigma must be >= 0: {text!r}")
+    return key, sigma
+
+
+def add_impairment_arguments(parser: argparse.ArgumentParser) -> None:
+    group = parser.add_argument_group("impairment (override the scenario's [gateway])")
+    group.add_argument("--latency", type=duration, help="one-way latency, e.g. 100ms")
+    group.add_argument(
+        "--jitter", type=duration, help="Gaussian jitter sigma (truncated at 3 sigma), e.g. 5ms"
+    )
+    group.add_argument("--drop", type=probability, help="loss probability per frame")
+    group.add_argument(
+        "--burst",
+        type=burst,
+        metavar="P:LEN",
+        help="burst loss: a burst of LEN frames starts with probability P",
+    )
+    group.add_argument("--duplicate", type=probability, help="duplication probability")
+    group.add_argument("--reorder", type=probability, help="probability a frame is overtaken")
+    group.add_argument(
+        "--corrupt", type=probability, help="probability of one flipped bit (fails the CRC)"
+    )
+    group.add_argument(
+        "--noise",
+        type=noise,
+        action="append",
+        metavar="MSG.SIG=SIGMA",
+        help="Gaussian noise on a signal, physical units (repeatable; replaces "
+        "the scenario's noise table), e.g. AxleSpeed.Omega=0.05",
+    )
+    group.add_argument("--noise-scale", type=float, help="multiply every noise sigma")
+
+
+def apply_impairment_arguments(setup: GatewaySetup, args: argparse.Namespace) -> GatewaySetup:
+    changes: dict[str, object] = {}
+    if args.latency is not None:
+        changes["latency_s"] = args.latency
+    if args.jitter is not None:
+        changes["jitter_s"] = args.jitter
+    for name in ("drop", "duplicate", "reorder", "corrupt"):
+        value = getattr(args, name)
+        if value is not None:
+            changes[name] = value
+    if args.burst is not None:
+        changes["burst_probability"], changes["burst_length"] = args.burst
+    if args.noise:
+        changes["noise"] = tuple(args.noise)
+    if args.noise_scale is not None:
+        if args.noise_scale < 0:
+            raise ValueError(f"--noise-scale must be >= 0, got {args.noise_scale}")
+        changes["noise_scale"] = args.noise_scale
+    return replace(setup, **changes)
+
+
+def impairment_cli_args(setup: GatewaySetup) -> list[str]:
+    """Flags reproducing the global knobs of ``setup`` (for starting a gateway process)."""
+    args = [
+        "--latency",
+        f"{setup.latency_s * 1e3:g}ms",
+        "--jitter",
+        f"{setup.jitter_s * 1e3:g}ms",
+        "--drop",
+        f"{setup.drop:g}",
+        "--duplicate",
+        f"{setup.duplicate:g}",
+        "--reorder",
+        f"{setup.reorder:g}",
+        "--corrupt",
+        f"{setup.corrupt:g}",
+        "--noise-scale",
+        f"{setup.noise_scale:g}",
+    ]
+    if setup.burst_probability:
+        args += ["--burst", f"{setup.burst_probability:g}:{setup.burst_length}"]
+    for key, sigma in setup.noise:
+        args += ["--noise", f"{key}={sigma:g}"]
+    return args

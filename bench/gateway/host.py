@@ -1,0 +1,96 @@
+"""The gateway host: frames in flight on a heap, released at their absolute deadlines. Pure.
+
+Implements the runner's host contract (``receive`` / ``step``) and also tells the runner when
+its next frame is due (``next_wakeup``), so releases are not rounded to the runner's tick.
+It sends ``GatewayStatus`` on both segments; ``Flags`` bit 0: frames were lost on purpose,
+bit 1: noise is being added, bit 2: frames were corrupted on purpose.
+"""
+
+from __future__ import annotations
+
+import heapq
+import itertools
+import math
+
+from bench.codec import Catalogue, Encoder, Receiver
+from bench.codec.catalogue import SEGMENTS
+from bench.gateway.impairment import ImpairmentModel
+from bench.runtime.host import RawFrame
+from bench.runtime.node import NodeState
+from bench.runtime.schedule import TxSchedule
+from bench.scenario import GatewaySetup
+
+STATUS = "GatewayStatus"
+_U16 = 0xFFFF
+
+
+class GatewayHost:
+    tick_period = 0.001
+
+    def __init__(self, catalogue: Catalogue, setup: GatewaySetup, seed: int = 0) -> None:
+        self.catalogue = catalogue
+        self.model = ImpairmentModel(catalogue, setup, seed)
+        self.setup = setup
+        self.encoder = Encoder(catalogue)
+        # only to count what is unknown or malformed on either side (nothing is consumed)
+        self.receiver = Receiver(catalogue, [])
+        self.schedule = TxSchedule(
+            {STATUS: catalogue[STATUS].cycle_time}, tolerance=0.5 * self.tick_period
+        )
+        self._heap: list[tuple[float, int, str, int, bytes]] = []
+        self._seq = itertools.count()
+        self.overruns = 0
+        self.finished = False
+        self.released = 0
+        self.release_lateness: list[float] = []
+
+    def receive(self, segment: str, frame_id: int, data: bytes, timestamp: float) -> None:
+        if not self.model.streams.get((segment, frame_id)):
+            self.receiver.decode(frame_id, data, timestamp)  # counts unknown / ignored
+            return
+        for release, target, fid, payload in self.model.process(segment, frame_id, data, timestamp):
+            heapq.heappush(self._heap, (release, next(self._seq), target, fid, payload))
+
+    def next_wakeup(self) -> float:
+        return self._heap[0][0] if self._heap else math.inf
+
+    def step(self, now: float) -> list[RawFrame]:
+        out: list[RawFrame] = []
+        heap = self._heap
+        while heap and heap[0][0] <= now:
+            release, _, target, fid, payload = heapq.heappop(heap)
+            out.append((target, fid, payload))
+            self.release_lateness.append(now - release)
+            self.released += 1
+        for name in self.schedule.due(now):
+            frame_id, payload = self.encoder.encode(name, self._status())
+            out.extend((segment, frame_id, payload) for segment in SEGMENTS)
+        return out
+
+    def _status(self) -> dict[str, float]:
+        totals = {"lost": 0, "noised": 0, "corrupted": 0}
+        for stream in self.model.streams.values():
+            c = stream.counters
+            totals["lost"] += c.dropped + c.burst_dropped
+            totals["noised"] += c.noised
+            totals["corrupted"] += c.corrupted
+        flags = (totals["lost"] > 0) | (totals["noised"] > 0) << 1 | (totals["corrupted"] > 0) << 2
+        return {
+            "State": int(NodeState.RUNNING),
+            "RxRejected": min(self.receiver.rejected_total, _U16),
+            "Overruns": min(self.overruns, _U16),
+            "Flags": flags,
+        }
+
+    def stats(self) -> dict[str, object]:
+        lateness = sorted(self.release_lateness)
+        return {
+            "node": "Gateway",
+            "streams": self.model.stats(),
+            "released": self.released,
+            "in_flight": len(self._heap),
+            "release_lateness_p99_ms": (
+                1e3 * lateness[int(0.99 * (len(lateness) - 1))] if lateness else None
+            ),
+            "unrouted": self.receiver.counts(),
+        }

@@ -1,0 +1,444 @@
+"""The supervisor: brings the whole rig up as separate OS processes and watches it.
+
+Order: recorder, gateway, plant, brake unit, estimator; once every one of them has shown
+its heartbeat on the bus, the driver (its first step is the scenario's time zero). While the
+scenario plays it shows progress (scenario time, train speed, axles under WSP action),
+polls every process and every heartbeat, and ends the run when the train has stood still for
+a second, when the driver's time is up, on Ctrl-C, or when a node dies or falls silent. Every
+child is then stopped (SIGTERM, then SIGKILL), their reports are collected, and the run
+directory holds the logs, the manifest and the node reports.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import math
+import os
+import platform
+import signal
+import subprocess
+import sys
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field
+from datetime import UTC, datetime
+from pathlib import Path
+
+import can
+
+from bench import __version__
+from bench.codec import Catalogue, Receiver
+from bench.codec.catalogue import SEGMENTS
+from bench.gateway.flags import impairment_cli_args
+from bench.gateway.impairment import ImpairmentModel
+from bench.runtime.process import write_json
+from bench.scenario import GatewaySetup, Scenario
+from bench.transport import Transport
+
+SENSOR_WINDOW_S = 0.010
+#: Nodes whose heartbeat must be seen before the scenario starts, and their processes.
+MONITORED = ("Plant", "BrakeUnit", "Estimator", "Gateway", "Driver")
+STATUS_OF = {node: f"{node}Status" for node in MONITORED}
+
+
+@dataclass
+class ChildSpec:
+    name: str
+    argv: list[str]
+    heartbeat: str | None  # DBC node whose Status shows it is up (None: a ready file)
+
+
+@dataclass
+class Child:
+    spec: ChildSpec
+    proc: subprocess.Popen
+    log: Path
+    ready: Path
+    report: Path
+    started: float
+
+
+@dataclass
+class RunResult:
+    ok: bool
+    reason: str
+    run_dir: Path
+    exit_code: int
+    nodes: dict[str, dict] = field(default_factory=dict)
+
+
+@dataclass
+class Progress:
+    """What the supervisor knows of the scenario, for the progress line and the manifest."""
+
+    scenario_time: float = 0.0
+    speed: float = math.nan
+    initial_speed: float = math.nan
+    wsp_axles: int = 0
+    mode: int = 0
+    stopped_since: float | None = None
+
+
+def loop_delay(catalogue: Catalogue, setup: GatewaySetup) -> float:
+    """Speed path + pressure path latency of the rig (what the WSP and the estimator face)."""
+    model = ImpairmentModel(catalogue, setup)
+    speed = model.impairment("AxleSpeed1").latency_s
+    pressure = model.impairment("BrakeCylinderPressure1").latency_s
+    return speed + pressure
+
+
+class Supervisor:
+    def __init__(
+        self,
+        scenario: Scenario,
+        scenario_ref: str,
+        transport: Transport,
+        gateway: GatewaySetup,
+        run_dir: Path,
+        catalogue: Catalogue,
+        *,
+        heartbeat_timeout: float = 1.0,
+        startup_timeout: float = 60.0,
+        max_overrun_fraction: float = 0.02,
+        show: Callable[[str], None] | None = None,
+        attach: frozenset[str] = frozenset(),
+    ) -> None:
+        """``attach``: nodes started by someone else (docker compose): waited for by their
+        heartbeat, never started or stopped here."""
+        unknown = attach - {"gateway", "plant", "brake_unit", "estimator"}
+        if unknown:
+            raise ValueError(
+                f"cannot attach {', '.join(sorted(unknown))} (gateway, plant, "
+                "brake_unit, estimator)"
+            )
+        self.attach = attach
+        self.scenario = scenario
+        self.scenario_ref = scenario_ref
+        self.transport = transport
+        self.gateway = gateway
+        self.run_dir = run_dir
+        self.catalogue = catalogue
+        self.heartbeat_timeout = heartbeat_timeout
+        self.startup_timeout = startup_timeout
+        self.max_overrun_fraction = max_overrun_fraction
+        self.show = show or (lambda line: print(line, flush=True))
+        self.children: dict[str, Child] = {}
+        self.last_seen: dict[str, float] = {}
+        self.progress = Progress(initial_speed=scenario.train.initial_speed_kmh / 3.6)
+        self._stop_reason = ""
+        self._interrupted = False
+
+    # -- commands -------------------------------------------------------------------------
+
+    def child_specs(self) -> list[ChildSpec]:
+        py = [sys.executable, "-m"]
+        bus = self.transport.cli_args()
+        ref = self.scenario_ref
+        delay = loop_delay(self.catalogue, self.gateway) + SENSOR_WINDOW_S
+        est = self.scenario.estimator
+        pressure_delay = f"{delay:.3f}" if est.pressure_delay == "bench" else est.pressure_delay
+        estimator = [
+            *py,
+            "estimator_node",
+            "--method",
+            est.method,
+            "--vehicle",
+            self.scenario.vehicle,
+            "--pressure-delay",
+            pressure_delay,
+        ]
+        if est.wheel_radius_m is not None:
+            estimator += ["--wheel-radius", f"{est.wheel_radius_m}"]
+        unit = [
+            *py,
+            "brake_unit_emulator",
+            "--vehicle",
+            self.scenario.vehicle,
+            "--wsp-loop-delay",
+            f"{delay:.3f}",
+        ]
+        if not self.scenario.wsp:
+            unit.append("--no-wsp")
+        specs = [
+            ChildSpec("recorder", [*py, "bench.recorder", "--out", str(self.run_dir)], None),
+            ChildSpec(
+                "gateway",
+                [
+                    *py,
+                    "bench.gateway",
+                    "--scenario",
+                    ref,
+                    "--seed",
+                    str(self.scenario.seed),
+                    *impairment_cli_args(self.gateway),
+                ],
+                "Gateway",
+            ),
+            ChildSpec("plant", [*py, "plant", "--scenario", ref], "Plant"),
+            ChildSpec("brake_unit", unit, "BrakeUnit"),
+            ChildSpec("estimator", estimator, "Estimator"),
+            ChildSpec("driver", [*py, "bench.driver", "--scenario", ref], "Driver"),
+        ]
+        for spec in specs:
+            spec.argv += bus
+        return specs
+
+    # -- lifecycle ------------------------------------------------------------------------
+
+    def run(self) -> RunResult:
+        self.run_dir.mkdir(parents=True, exist_ok=True)
+        (self.run_dir / "nodes").mkdir(exist_ok=True)
+        started = datetime.now(UTC)
+        manifest = self._manifest(started)
+        write_json(self.run_dir / "manifest.json", manifest)
+        previous = signal.signal(signal.SIGINT, self._on_signal)
+        previous_term = signal.signal(signal.SIGTERM, self._on_signal)
+        buses: dict[str, can.BusABC] = {}
+        ok, reason = False, ""
+        try:
+            for segment in SEGMENTS:
+                buses[segment] = self.transport.open(segment)
+            ok, reason = self._run(buses)
+        finally:
+            for bus in buses.values():
+                with contextlib.suppress(Exception):
+                    bus.shutdown()
+            self._stop_all()
+            signal.signal(signal.SIGINT, previous)
+            signal.signal(signal.SIGTERM, previous_term)
+        nodes = self._collect_reports()
+        if ok:
+            ok, reason = self._check_deadlines(nodes)
+        exit_code = 0 if ok else (130 if self._interrupted else 1)
+        manifest.update(
+            {
+                "finished": datetime.now(UTC).isoformat(),
+                "outcome": {"ok": ok, "reason": reason, "interrupted": self._interrupted},
+                "nodes": {
+                    name: {"exit_code": info.get("exit_code")} for name, info in nodes.items()
+                },
+                "progress": asdict(self.progress),
+            }
+        )
+        write_json(self.run_dir / "manifest.json", manifest)
+        return RunResult(ok, reason, self.run_dir, exit_code, nodes)
+
+    def _on_signal(self, signum: int, _frame: object) -> None:
+        self._interrupted = True
+        self._stop_reason = f"interrupted ({signal.Signals(signum).name})"
+
+    def _start(self, spec: ChildSpec) -> Child:
+        nodes = self.run_dir / "nodes"
+        log = nodes / f"{spec.name}.out"
+        ready = nodes / f"{spec.name}.ready"
+        report = nodes / f"{spec.name}.json"
+        handle = open(log, "w")  # noqa: SIM115 - owned by the child from here on
+        proc = subprocess.Popen(
+            [*spec.argv, "--report", str(report), "--ready-file", str(ready)],
+            stdout=handle,
+            stderr=subprocess.STDOUT,
+            start_new_session=True,
+            env={**os.environ, "PYTHONUNBUFFERED": "1"},
+        )
+        handle.close()
+        child = Child(spec, proc, log, ready, report, time.monotonic())
+        self.children[spec.name] = child
+        return child
+
+    def _run(self, buses: dict[str, can.BusABC]) -> tuple[bool, str]:
+        receiver = Receiver(
+            self.catalogue,
+            [
+                *STATUS_OF.values(),
+                "GroundTruthTrain",
+                *[f"BrakeCylinderPressure{i}" for i in range(1, 5)],
+                "BrakeCommand",
+            ],
+        )
+        specs = self.child_specs()
+        driver = specs.pop()
+        for spec in specs:
+            if spec.name not in self.attach:
+                self._start(spec)
+        # wait for the recorder's ready file and every heartbeat
+        deadline = time.monotonic() + self.startup_timeout
+        waiting = {s.heartbeat for s in specs if s.heartbeat}
+        while waiting or not self.children["recorder"].ready.exists():
+            if self._stop_reason:
+                return False, self._stop_reason
+            failed = self._dead_child()
+            if failed:
+                return False, failed
+            if time.monotonic() > deadline:
+                missing = ", ".join(sorted(waiting)) or "the recorder"
+                return False, f"no heartbeat from {missing} within {self.startup_timeout:.0f} s"
+            self._pump(buses, receiver)
+            waiting -= set(self.last_seen)
+        self.show(f"all nodes up on {self.transport.name}; starting scenario {self.scenario.name}")
+        self._start(driver)
+        start = time.monotonic()
+        limit = start + self.scenario.lead_in_s + self.scenario.max_duration_s + 30.0
+        last_line = 0.0
+        while True:
+            if self._stop_reason:
+                return False, self._stop_reason
+            failed = self._dead_child() or self._silent_node()
+            if failed:
+                return False, failed
+            self._pump(buses, receiver)
+            now = time.monotonic()
+            self.progress.scenario_time = now - start - self.scenario.lead_in_s
+            stopped = self.progress.stopped_since
+            if stopped is not None and now - stopped > 1.0:
+                return True, "train stopped"
+            if self.children["driver"].proc.poll() == 0 or now > limit:
+                return True, "scenario time limit"
+            if now - last_line > 1.0:
+                self.show(self._progress_line())
+                last_line = now
+
+    def _pump(self, buses: dict[str, can.BusABC], receiver: Receiver) -> None:
+        """Read what is on both segments for ~50 ms; heartbeats and progress."""
+        end = time.monotonic() + 0.05
+        statuses = {v: k for k, v in STATUS_OF.items()}
+        progress = self.progress
+        while time.monotonic() < end:
+            got = False
+            for bus in buses.values():
+                msg = bus.recv(0.005)
+                if msg is None:
+                    continue
+                got = True
+                now = time.monotonic()
+                frame = receiver.decode(msg.arbitration_id, bytes(msg.data), now)
+                if frame is None:
+                    continue
+                node = statuses.get(frame.name)
+                if node is not None:
+                    self.last_seen[node] = now
+                elif frame.name == "GroundTruthTrain":
+                    progress.speed = frame.signals["Speed"]
+                    braking = progress.mode != 0
+                    if braking and progress.speed < 0.01:
+                        progress.stopped_since = progress.stopped_since or now
+                    else:
+                        progress.stopped_since = None
+                elif frame.name == "BrakeCommand":
+                    progress.mode = int(frame.signals["Mode"])
+            if not got:
+                time.sleep(0.002)
+        progress.wsp_axles = sum(
+            1
+            for i in range(1, 5)
+            if (f := receiver.latest(f"BrakeCylinderPressure{i}")) and f.signals["WspActive"]
+        )
+
+    def _progress_line(self) -> str:
+        p = self.progress
+        v = p.speed * 3.6 if math.isfinite(p.speed) else float("nan")
+        done = 1.0 - p.speed / p.initial_speed if math.isfinite(p.speed) else 0.0
+        bar = "#" * int(20 * max(0.0, min(1.0, done)))
+        mode = {0: "release", 1: "service", 2: "emergency"}.get(p.mode, "?")
+        return (
+            f"[{bar:<20}] t={p.scenario_time:6.1f} s  v={v:6.1f} km/h  {mode:<9} "
+            f"WSP active on {p.wsp_axles}/4 axles"
+        )
+
+    def _dead_child(self) -> str:
+        for name, child in self.children.items():
+            code = child.proc.poll()
+            if code is not None and not (name == "driver" and code == 0):
+                return f"{name} exited with code {code}: {_tail(child.log)}"
+        return ""
+
+    def _silent_node(self) -> str:
+        now = time.monotonic()
+        for node, seen in self.last_seen.items():
+            if now - seen > self.heartbeat_timeout:
+                return f"no heartbeat from {node} for {now - seen:.1f} s"
+        return ""
+
+    def _stop_all(self) -> None:
+        """SIGTERM every child (driver first, recorder last), then SIGKILL what is left."""
+        order = ["driver", "estimator", "brake_unit", "plant", "gateway", "recorder"]
+        for name in order:
+            child = self.children.get(name)
+            if child is not None and child.proc.poll() is None:
+                with contextlib.suppress(ProcessLookupError):
+                    os.killpg(child.proc.pid, signal.SIGTERM)
+        deadline = time.monotonic() + 10.0
+        for name in order:
+            child = self.children.get(name)
+            if child is None:
+                continue
+            try:
+                child.proc.wait(timeout=max(0.1, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                with contextlib.suppress(ProcessLookupError):
+                    os.killpg(child.proc.pid, signal.SIGKILL)
+                child.proc.wait(timeout=5)
+
+    def _collect_reports(self) -> dict[str, dict]:
+        nodes: dict[str, dict] = {}
+        for name, child in self.children.items():
+            info: dict = {"exit_code": child.proc.returncode}
+            if child.report.exists():
+                with contextlib.suppress(ValueError):
+                    info["report"] = json.loads(child.report.read_text())
+            nodes[name] = info
+        return nodes
+
+    def _check_deadlines(self, nodes: dict[str, dict]) -> tuple[bool, str]:
+        for name, info in nodes.items():
+            report = info.get("report")
+            if not report:
+                return False, f"{name} left no report"
+            if name == "recorder":
+                continue  # it ticks only to flush; its lateness is not a deadline
+
+            ticks = max(1, int(report.get("ticks", 1)))
+            overruns = int(report.get("overruns", 0))
+            if overruns / ticks > self.max_overrun_fraction:
+                return False, (
+                    f"{name} missed {overruns} of {ticks} deadlines "
+                    f"(more than {100 * self.max_overrun_fraction:g} %)"
+                )
+        return True, "train stopped" if self.progress.stopped_since else "completed"
+
+    def _manifest(self, started: datetime) -> dict:
+        import cantools
+        import numpy
+        import scipy
+
+        return {
+            "bench_version": __version__,
+            "started": started.isoformat(),
+            "command": sys.argv,
+            "scenario": {"ref": self.scenario_ref, **asdict(self.scenario)},
+            "gateway": asdict(self.gateway),
+            "loop_delay_s": loop_delay(self.catalogue, self.gateway),
+            "transport": {
+                "name": self.transport.name,
+                "reason": self.transport.reason,
+                "segments": {s: self.transport.segments[s].describe() for s in SEGMENTS},
+            },
+            "seed": self.scenario.seed,
+            "versions": {
+                "python": platform.python_version(),
+                "python-can": can.__version__,
+                "cantools": cantools.__version__,
+                "numpy": numpy.__version__,
+                "scipy": scipy.__version__,
+            },
+            "host": platform.platform(),
+            "children": [c.argv for c in self.child_specs()],
+        }
+
+
+def _tail(path: Path, lines: int = 3) -> str:
+    try:
+        text = path.read_text().strip().splitlines()
+    except OSError:
+        return "(no log)"
+    return " | ".join(text[-lines:]) if text else "(empty log)"
