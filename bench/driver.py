@@ -46,6 +46,8 @@ class DriverNode:
         for step in self.scenario.brake:
             if step.at_s <= tau:
                 mode, demand = step.mode, step.demand
+        if mode != "service":  # the demand only means something for service braking
+            demand = 100.0 if mode == "emergency" else 0.0
         return mode, demand
 
     def step(self, now: float, inputs: Inputs) -> dict[str, dict[str, float]]:

@@ -20,7 +20,9 @@ on re-adhesion the valve fills straight back to ``refill_fraction`` of it, then 
 instead of jumping over it.
 A slide cycle is counted each time an axle goes from VENTING through re-adhesion. A vent
 takes off ``1 - vent_fraction`` of the pressure it started from; the WSP then holds for at
-least ``recover_wait_s`` before venting again (each further vent takes the same fraction
+least ``recover_wait_s`` (or the loop delay it compensates, if longer) before venting again
+(each further vent takes the same fraction
+
 again), so that speeds which arrive late (the bench's gateway delays them) do not drive it
 to vent a wheel that is already recovering.
 
@@ -138,6 +140,7 @@ class WheelSlideProtection:
         self._t_prev: float | None = None
         self.safety_trips = 0
         self.invalid_events = 0
+        self._recover_wait = max(config.recover_wait_s, config.loop_delay_s)
 
     def update(
         self,
@@ -240,7 +243,15 @@ class WheelSlideProtection:
         if now < axle.inhibit_until:
             vent = hold = False
         state = axle.state
-        if state in (AxleState.ADHESION, AxleState.REFILLING) and (vent or hold):
+        if (vent or hold) and (
+            state == AxleState.ADHESION
+            or (
+                state == AxleState.REFILLING
+                and axle.pressure >= c.refill_fraction * axle.slide_pressure
+            )
+        ):
+            # the pressure at which the wheel let go: only once it was refilled to near it,
+            # so a wheel still recovering does not teach the WSP a needlessly low level
             axle.slide_pressure = axle.pressure
         if state in (AxleState.ADHESION, AxleState.REFILLING, AxleState.HOLDING):
             if vent:
@@ -259,7 +270,7 @@ class WheelSlideProtection:
             if fill_ok and accel < c.reaccel:
                 axle.cycles += 1
                 self._enter(axle, AxleState.REFILLING, now)
-            elif vent and accel < -self.train_decel and now - axle.since > c.recover_wait_s:
+            elif vent and accel < -self.train_decel and now - axle.since > self._recover_wait:
                 # still falling behind once the first vent had time to show: vent more
                 self._enter(axle, AxleState.VENTING, now)
         if axle.state == AxleState.VENTING:

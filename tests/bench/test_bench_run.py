@@ -1,0 +1,227 @@
+"""``bench run`` end to end with real processes on a real bus, and its clean shutdown."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import can
+import pytest
+
+from ..conftest import REPO, group_alive
+
+C1_REASON = (
+    "C1 slides under a WSP whose loop is delayed 200 ms by the gateway: p95 11-16 % measured "
+    "(tests/estimator/test_accuracy.py and the README analyse it); unimpaired the estimator "
+    "reaches 2.9 %"
+)
+
+
+def bench(*args: str, timeout: float = 600) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [sys.executable, "-m", "bench", *args],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+    )
+
+
+@pytest.fixture(scope="module")
+def c1_run(tmp_path_factory) -> tuple[subprocess.CompletedProcess, Path]:
+    import random
+
+    out = tmp_path_factory.mktemp("runs") / "C1"
+    port = random.randrange(20000, 60000, 2)
+    # CI shares the two cores with the test runner: deadlines get 5 % slack, not the
+    # default 2 %
+    result = bench(
+        "run",
+        "--scenario",
+        "C1",
+        "--transport",
+        "udp_multicast",
+        "--udp-port",
+        str(port),
+        "--out",
+        str(out),
+        "--max-overruns",
+        "0.05",
+    )
+
+    return result, out
+
+
+@pytest.mark.timeout(900)
+def test_c1_completes_with_every_node_healthy(c1_run) -> None:
+    result, out = c1_run
+    assert result.returncode == 0, result.stdout[-2000:] + result.stderr[-2000:]
+    manifest = json.loads((out / "manifest.json").read_text())
+    assert manifest["outcome"]["ok"] and manifest["outcome"]["reason"] == "train stopped"
+    assert manifest["transport"]["name"] == "udp_multicast"
+    for node in ("recorder", "gateway", "plant", "brake_unit", "estimator", "driver"):
+        assert manifest["nodes"][node]["exit_code"] == 0, node
+        report = json.loads((out / "nodes" / f"{node}.json").read_text())
+        assert report["buses_closed"] and report["ticks"] > 100
+    # every heartbeat reached the recorder
+    statuses = {0x701: 0, 0x702: 0, 0x703: 0, 0x704: 0, 0x705: 0}
+    for segment in ("plant", "vehicle"):
+        for msg in can.LogReader(str(out / f"{segment}.log")):
+            if msg.arbitration_id in statuses:
+                statuses[msg.arbitration_id] += 1
+    assert all(count > 50 for count in statuses.values()), statuses
+
+
+@pytest.mark.timeout(900)
+def test_c1_report_has_the_paper_metrics(c1_run) -> None:
+    _, out = c1_run
+    metrics = json.loads((out / "metrics.json").read_text())
+    for method in ("paper", "kalman"):
+        acc = metrics["accuracy"][method]
+        assert 0.0 < acc["lag_s"] < 0.5
+        for key in ("median", "p95", "max", "rmse", "samples"):
+            assert key in acc["lag_removed"] and key in acc["raw"]
+        assert len(acc["per_axle"]) == 4
+    stop = metrics["stopping"]
+    assert stop["stopped"] and 2900 < stop["stopping_distance_m"] < 6000
+    assert min(metrics["wsp_cycles"]) > 10
+    for segment, load in metrics["bus_load"].items():
+        assert load["load_measured"] == pytest.approx(load["load_dbc"], abs=0.03), segment
+    latency = metrics["gateway_latency"]["plant->vehicle"]
+    assert latency["median_ms"] == pytest.approx(100.0, abs=0.5)
+    report = (out / "report.md").read_text()
+    for figure in ("adhesion", "error", "speeds", "pressures"):
+        assert (out / "figures" / f"{figure}.png").stat().st_size > 10_000
+        assert f"figures/{figure}.png" in report
+    assert (out / "plant.blf").stat().st_size > 0 and (out / "vehicle.blf").stat().st_size > 0
+
+
+@pytest.mark.timeout(900)
+@pytest.mark.xfail(reason=C1_REASON, strict=True)
+def test_c1_p95_within_5_percent(c1_run) -> None:
+    _, out = c1_run
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics["accuracy"]["paper"]["lag_removed"]["p95"] <= 5.0
+
+
+@pytest.mark.timeout(900)
+def test_c1_estimate_tracks(c1_run) -> None:
+    """What holds end to end while sliding: half the samples within 4 %."""
+    _, out = c1_run
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics["accuracy"]["paper"]["lag_removed"]["median"] <= 4.0
+
+
+@pytest.mark.timeout(300)
+def test_sigint_leaves_no_process_and_a_readable_log(tmp_path: Path, udp_port: int) -> None:
+    out = tmp_path / "run"
+    proc = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "bench",
+            "run",
+            "--scenario",
+            "C1",
+            "--transport",
+            "udp_multicast",
+            "--udp-port",
+            str(udp_port),
+            "--out",
+            str(out),
+            "--no-report",
+        ],
+        cwd=REPO,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+        start_new_session=True,
+    )
+    deadline = time.monotonic() + 120
+    while not (out / "nodes" / "driver.ready").exists():
+        assert proc.poll() is None, proc.stdout.read()
+        assert time.monotonic() < deadline, "the run did not start"
+        time.sleep(0.2)
+    time.sleep(3.0)
+    os.kill(proc.pid, signal.SIGINT)
+    output, _ = proc.communicate(timeout=60)
+    assert proc.returncode == 130, output
+    assert "interrupted" in output
+    pids = [int(p.read_text()) for p in (out / "nodes").glob("*.ready")]
+    assert len(pids) == 6
+    for pid in pids:
+        assert group_alive(pid) == [], pid
+    frames = list(can.LogReader(str(out / "plant.log")))
+    assert len(frames) > 1000
+    manifest = json.loads((out / "manifest.json").read_text())
+    assert manifest["outcome"]["interrupted"] is True
+
+
+@pytest.mark.vcan
+@pytest.mark.timeout(900)
+def test_smoke_run_over_socketcan(tmp_path: Path) -> None:
+    out = tmp_path / "smoke"
+    # the VM's CPU is ~15x slower: deadlines are not judged there
+    result = bench(
+        "run",
+        "--scenario",
+        "smoke",
+        "--transport",
+        "socketcan",
+        "--out",
+        str(out),
+        "--max-overruns",
+        "1.0",
+        "--heartbeat-timeout",
+        "5",
+    )
+    assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-2000:]
+    manifest = json.loads((out / "manifest.json").read_text())
+    assert manifest["transport"]["name"] == "socketcan"
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics["stopping"]["stopped"]
+    assert metrics["accuracy"]["paper"]["lag_removed"]["median"] < 5.0
+
+
+def test_bad_scenario_or_flags_start_nothing(tmp_path: Path) -> None:
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[gateway]\nlatency_ms = -5\n")
+    for args, message in (
+        (["--scenario", str(bad)], "gateway.latency_ms: must be >= 0"),
+        (["--scenario", "C1", "--noise", "AxleSpeed.Speed=1"], "has no signal 'Speed'"),
+        (["--scenario", "C1", "--latency", "100"], "with a unit"),
+        (["--scenario", "C1", "--transport", "nonsense"], "unknown transport"),
+    ):
+        result = bench("run", *args, "--out", str(tmp_path / "never"), timeout=60)
+        assert result.returncode == 2, (args, result.stderr)
+        assert message in result.stderr, (args, result.stderr)
+        assert "Traceback" not in result.stderr
+    assert not (tmp_path / "never").exists()
+
+
+def test_existing_run_directory_is_not_overwritten(tmp_path: Path) -> None:
+    out = tmp_path / "taken"
+    out.mkdir()
+    (out / "plant.log").write_text("precious\n")
+    result = bench("run", "--out", str(out), "--transport", "udp_multicast", timeout=60)
+    assert result.returncode == 2 and "not empty" in result.stderr
+    assert (out / "plant.log").read_text() == "precious\n"
+
+
+def test_report_of_a_missing_run_is_a_clear_error(tmp_path: Path) -> None:
+    result = bench("report", str(tmp_path / "nothing"), timeout=60)
+    assert result.returncode == 2 and "no run directory" in result.stderr
+
+
+def test_scenarios_listed() -> None:
+    result = bench("scenarios", timeout=60)
+    assert result.returncode == 0
+    for name in ("C1", "C2", "C3", "C4", "C5", "adhesion_drop"):
+        assert f"\n{name} " in "\n" + result.stdout
+    shown = bench("scenarios", "--show", "C3", timeout=60)
+    assert 'mode = "service"' in shown.stdout
