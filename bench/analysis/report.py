@@ -150,14 +150,16 @@ def _figures(run: RunData, result: dict, catalogue: Catalogue, out: Path, t0: fl
 
 def _save(fig, path: Path) -> str:
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    fig.savefig(path, dpi=90)
+
     plt.close(fig)
     return f"figures/{path.name}"
 
 
 def _title(run: RunData) -> str:
     scenario = run.manifest.get("scenario", {})
-    return f"{scenario.get('name', '?')} ({scenario.get('description', '')})"
+    short = scenario.get("description", "").split(":")[0]
+    return f"{scenario.get('name', '?')} ({short})"
 
 
 def _fmt(value, digits: int = 2, unit: str = "") -> str:
