@@ -103,6 +103,7 @@ class Supervisor:
         max_overrun_fraction: float = 0.02,
         show: Callable[[str], None] | None = None,
         attach: frozenset[str] = frozenset(),
+        time_scale: float = 1.0,
     ) -> None:
         """``attach``: nodes started by someone else (docker compose): waited for by their
         heartbeat, never started or stopped here."""
@@ -113,6 +114,7 @@ class Supervisor:
                 "brake_unit, estimator)"
             )
         self.attach = attach
+        self.time_scale = time_scale
         self.scenario = scenario
         self.scenario_ref = scenario_ref
         self.transport = transport
@@ -181,7 +183,7 @@ class Supervisor:
             ChildSpec("driver", [*py, "bench.driver", "--scenario", ref], "Driver"),
         ]
         for spec in specs:
-            spec.argv += bus
+            spec.argv += [*bus, "--time-scale", f"{self.time_scale:g}"]
         return specs
 
     # -- lifecycle ------------------------------------------------------------------------
@@ -223,6 +225,10 @@ class Supervisor:
         )
         write_json(self.run_dir / "manifest.json", manifest)
         return RunResult(ok, reason, self.run_dir, exit_code, nodes)
+
+    def _now(self) -> float:
+        """The nodes' clock (monotonic x time scale): what scenario times are measured on."""
+        return time.monotonic() * self.time_scale
 
     def _on_signal(self, signum: int, _frame: object) -> None:
         self._interrupted = True
@@ -277,7 +283,7 @@ class Supervisor:
             waiting -= set(self.last_seen)
         self.show(f"all nodes up on {self.transport.name}; starting scenario {self.scenario.name}")
         self._start(driver)
-        start = time.monotonic()
+        start = self._now()
         limit = start + self.scenario.lead_in_s + self.scenario.max_duration_s + 30.0
         last_line = 0.0
         while True:
@@ -287,14 +293,14 @@ class Supervisor:
             if failed:
                 return False, failed
             self._pump(buses, receiver)
-            now = time.monotonic()
+            now = self._now()
             self.progress.scenario_time = now - start - self.scenario.lead_in_s
             stopped = self.progress.stopped_since
             if stopped is not None and now - stopped > 1.0:
                 return True, "train stopped"
             if self.children["driver"].proc.poll() == 0 or now > limit:
                 return True, "scenario time limit"
-            if now - last_line > 1.0:
+            if now - last_line > self.time_scale:
                 self.show(self._progress_line())
                 last_line = now
 
@@ -310,7 +316,7 @@ class Supervisor:
                 if msg is None:
                     continue
                 got = True
-                now = time.monotonic()
+                now = self._now()
                 frame = receiver.decode(msg.arbitration_id, bytes(msg.data), now)
                 if frame is None:
                     continue
@@ -353,7 +359,7 @@ class Supervisor:
         return ""
 
     def _silent_node(self) -> str:
-        now = time.monotonic()
+        now = self._now()
         for node, seen in self.last_seen.items():
             if now - seen > self.heartbeat_timeout:
                 return f"no heartbeat from {node} for {now - seen:.1f} s"

@@ -47,6 +47,11 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
         help="fraction of missed deadlines a node may have (default 0.02)",
     )
     parser.add_argument(
+        "--time-scale", type=float, default=1.0,
+        help="run the whole rig this much slower than real time (0 < s <= 1), for machines "
+        "too slow to keep up (e.g. 0.1 in a software-emulated VM)",
+    )
+    parser.add_argument(
         "--attach",
         default="",
         help="comma-separated nodes already running elsewhere (gateway, plant, brake_unit, "
@@ -95,7 +100,9 @@ def run(args: argparse.Namespace) -> int:
             heartbeat_timeout=args.heartbeat_timeout,
             max_overrun_fraction=args.max_overruns,
             attach=attach,
+            time_scale=args.time_scale,
         )
+
     except ValueError as exc:
         return fail(str(exc), 2)
 

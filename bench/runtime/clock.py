@@ -33,24 +33,35 @@ def enable_fifo(priority: int) -> None:
 
 
 class DeadlineClock:
-    """Monotonic time and a hybrid sleep-then-spin wait for absolute deadlines."""
+    """Monotonic time and a hybrid sleep-then-spin wait for absolute deadlines.
 
-    def __init__(self, spin: float = 0.0002, fifo: bool = False) -> None:
+    ``scale`` < 1 runs the bench slower than the wall clock (node time = monotonic x scale,
+    the same in every process): a slow machine then keeps up, at the price of real time.
+    """
+
+    def __init__(self, spin: float = 0.0002, fifo: bool = False, scale: float = 1.0) -> None:
         if spin < 0:
             raise ValueError("spin must be >= 0")
+        if not 0.0 < scale <= 1.0:
+            raise ValueError(f"time scale must be in (0, 1], got {scale}")
         self.spin = 0.0 if fifo else spin
         self.fifo = fifo
+        self.scale = scale
         set_timer_slack()
 
-    now = staticmethod(time.monotonic)
+    def now(self) -> float:
+        return time.monotonic() * self.scale
 
     def sleep_until(self, deadline: float) -> float:
-        """Return when ``deadline`` has passed; the result is the wake-up time."""
+        """Return when ``deadline`` (node time) has passed; the result is the wake-up time."""
+        scale = self.scale
+        target = deadline / scale
         now = time.monotonic()
-        remaining = deadline - now - self.spin
+        remaining = target - now - self.spin
         if remaining > 0:
             time.sleep(remaining)
             now = time.monotonic()
-        while now < deadline and not self.fifo:
+        while now < target and not self.fifo:
             now = time.monotonic()
-        return now
+        return now * scale
+

@@ -71,6 +71,11 @@ def add_runner_arguments(parser: argparse.ArgumentParser) -> None:
         type=int,
         help="run under SCHED_FIFO at this priority (never spins); needs CAP_SYS_NICE",
     )
+    group.add_argument(
+        "--time-scale", type=float, default=1.0,
+        help="run this much slower than real time (0 < s <= 1; e.g. 0.1 on a slow machine); "
+        "every process of a bench must use the same value",
+    )
     group.add_argument("--log-level", default="INFO", help="DEBUG, INFO, WARNING, ERROR")
 
 
@@ -118,6 +123,8 @@ def run_host_process(
     except (CatalogueError, TransportError, ValueError, OSError) as exc:
         return fail(str(exc), EXIT_USAGE)
     fifo = args.rt_priority is not None
+    if not 0.0 < args.time_scale <= 1.0:
+        return fail(f"--time-scale must be in (0, 1], got {args.time_scale}", EXIT_USAGE)
     if fifo:
         try:
             enable_fifo(args.rt_priority)
@@ -143,7 +150,8 @@ def run_host_process(
     report = run_realtime(
         host,
         buses,
-        clock=DeadlineClock(spin=args.spin, fifo=fifo),
+        clock=DeadlineClock(spin=args.spin, fifo=fifo, scale=args.time_scale),
+
         duration=args.duration,
         stop=stop,
         on_started=(lambda: _touch(args.ready_file)) if args.ready_file else None,

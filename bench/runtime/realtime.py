@@ -109,7 +109,7 @@ def run_realtime(
     """
     clock = clock or DeadlineClock()
     stop = stop or StopFlag()
-    io = _BusIO(host, buses, epoch_offset(), max_rx_per_tick)
+    io = _BusIO(host, buses, epoch_offset(), max_rx_per_tick, clock.scale)
     tick = host.tick_period
     lateness = array("d")
     skipped_ticks = 0
@@ -175,12 +175,14 @@ class _BusIO:
     """Moving frames between the buses and the host, with the counts the report needs."""
 
     def __init__(
-        self, host: Host, buses: Mapping[str, can.BusABC], offset: float, budget: int
+        self, host: Host, buses: Mapping[str, can.BusABC], offset: float, budget: int,
+        scale: float = 1.0,
     ) -> None:
         self.host = host
         self.buses = buses
         self.offset = offset
         self.budget = budget
+        self.scale = scale
         self.shed_ticks = 0
         self.error_frames = 0
         self.tx_failed = 0
@@ -188,7 +190,7 @@ class _BusIO:
     def drain(self) -> None:
         """Hand every waiting frame to the host (at most ``budget`` per bus and call; the
         rest stays in the socket buffer for the next call)."""
-        receive, offset = self.host.receive, self.offset
+        receive, offset, scale = self.host.receive, self.offset, self.scale
         for segment, bus in self.buses.items():
             for _ in range(self.budget):
                 msg = bus.recv(0.0)
@@ -197,7 +199,10 @@ class _BusIO:
                 if msg.is_error_frame or msg.is_remote_frame:
                     self.error_frames += 1
                     continue
-                receive(segment, msg.arbitration_id, bytes(msg.data), msg.timestamp - offset)
+                # kernel time stamps (wall clock) onto the nodes' clock
+                receive(segment, msg.arbitration_id, bytes(msg.data),
+                        (msg.timestamp - offset) * scale)
+
             else:
                 self.shed_ticks += 1
 

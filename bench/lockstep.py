@@ -1,0 +1,185 @@
+"""The lock-step simulator: the whole rig in one process on a virtual clock.
+
+The same hosts as the real-time bench (the node hosts of plant, brake unit, estimator and
+driver, the gateway host), the same DBC encode and supervised decode with E2E, the same
+impairment model, the same recorder files and analysis; only the clock and the buses are
+simulated:
+
+* time advances in 1 ms ticks (the finest node tick); a host steps at its own period;
+* a frame sent in a tick is time stamped with that tick and delivered to every other host
+  of its segment (and to the recorder) before the next tick, as a bus with ~0.1 ms of
+  latency would;
+* the gateway's frames leave at their exact release deadlines, between ticks;
+* the driver starts ``startup_s`` after the others (the supervisor waits for heartbeats).
+
+Deterministic for a given seed: nothing depends on the wall clock, and every random draw
+comes from a seeded generator. As fast as the CPU allows.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from bench.codec import Catalogue, Receiver
+from bench.codec.catalogue import SEGMENTS
+from bench.driver import DriverNode
+from bench.gateway.host import GatewayHost
+from bench.runtime import NodeHost
+from bench.scenario import GatewaySetup, Scenario
+from bench.vehicle import load_vehicle
+
+TICK = 0.001
+SENSOR_WINDOW_S = 0.010
+
+
+@dataclass
+class SimHost:
+    name: str
+    host: object
+    segments: tuple[str, ...]
+    every: int  # ticks between steps
+    start_tick: int = 0
+
+
+@dataclass
+class LockstepResult:
+    frames: dict[str, list[tuple[float, int, bytes]]]  # segment -> (t, id, payload)
+    simulated_s: float
+    wall_s: float
+    stopped: bool
+    reason: str
+    stats: dict[str, dict] = field(default_factory=dict)
+
+    @property
+    def speed_factor(self) -> float:
+        return self.simulated_s / self.wall_s if self.wall_s > 0 else float("inf")
+
+
+def build_hosts(
+    scenario: Scenario, setup: GatewaySetup, catalogue: Catalogue, loop_delay_s: float,
+    startup_s: float,
+) -> list[SimHost]:
+    """The rig's hosts, configured as ``bench run`` configures its processes."""
+    from brake_unit_emulator.node import BrakeUnitNode
+    from estimator_node.bank import EstimatorBank
+    from estimator_node.node import EstimatorNode, assumptions_from_vehicle, make_estimator_factory
+    from plant.node import PlantNode
+
+    vehicle = load_vehicle(scenario.vehicle)
+    delay = loop_delay_s + SENSOR_WINDOW_S
+    est = scenario.estimator
+    pressure_delay: float | None
+    if est.pressure_delay == "bench":
+        pressure_delay = delay
+    elif est.pressure_delay == "auto":
+        pressure_delay = None
+    else:
+        pressure_delay = float(est.pressure_delay)
+    assumptions = assumptions_from_vehicle(vehicle, est.wheel_radius_m)
+    bank = EstimatorBank(make_estimator_factory(est.method, assumptions), assumptions,
+                         pressure_delay_s=pressure_delay)
+    plant = PlantNode.from_scenario(scenario, vehicle)
+    unit = BrakeUnitNode.from_vehicle(vehicle, wsp=scenario.wsp, loop_delay_s=delay)
+    estimator = EstimatorNode(bank, est.method)
+    driver = DriverNode(scenario, vehicle.mass(scenario.train.load))
+    ticks = round(startup_s / TICK)
+    return [
+        SimHost("gateway", GatewayHost(catalogue, setup, scenario.seed), SEGMENTS, 1),
+        SimHost("plant", NodeHost(plant, catalogue), ("plant",), 1),
+        SimHost("brake_unit", NodeHost(unit, catalogue), ("vehicle",), 1),
+        SimHost("estimator", NodeHost(estimator, catalogue), ("vehicle",),
+                round(estimator.tick_period / TICK)),
+        SimHost("driver", NodeHost(driver, catalogue), ("vehicle",),
+                round(driver.tick_period / TICK), start_tick=ticks),
+    ]
+
+
+class Lockstep:
+    """Runs the hosts against each other on simulated buses."""
+
+    def __init__(
+        self,
+        scenario: Scenario,
+        setup: GatewaySetup,
+        catalogue: Catalogue,
+        loop_delay_s: float,
+        *,
+        startup_s: float = 1.0,
+        stop_below_kmh: float = 0.0,
+    ) -> None:
+        self.scenario = scenario
+        self.catalogue = catalogue
+        self.hosts = build_hosts(scenario, setup, catalogue, loop_delay_s, startup_s)
+        self.startup_s = startup_s
+        self.stop_below = stop_below_kmh / 3.6
+        self._gateway = self.hosts[0].host
+        self._plant = self.hosts[1].host.node
+
+    def run(self) -> LockstepResult:
+        hosts = self.hosts
+        gateway = self._gateway
+        plant = self._plant
+        train = plant.train
+        frames: dict[str, list[tuple[float, int, bytes]]] = {s: [] for s in SEGMENTS}
+        attached = {s: [h for h in hosts if s in h.segments] for s in SEGMENTS}
+        pending: list[tuple[str, float, int, bytes, SimHost | None]] = []
+        limit = self.startup_s + self.scenario.lead_in_s + self.scenario.max_duration_s
+        stopped_at: float | None = None
+        reason = "time limit"
+        start = time.perf_counter()
+        k = 0
+        t = 0.0
+        while t <= limit:
+            t = k * TICK
+            # deliver what was sent since the last tick, and the gateway's releases due
+            while gateway.next_wakeup() <= t:
+                release = gateway.next_wakeup()
+                for segment, fid, data in gateway.step(release):
+                    pending.append((segment, release, fid, data, hosts[0]))
+            if pending:
+                for segment, ts, fid, data, sender in pending:
+                    frames[segment].append((ts, fid, data))
+                    for sim in attached[segment]:
+                        if sim is not sender:
+                            sim.host.receive(segment, fid, data, ts)
+                pending = []
+            for sim in hosts:
+                if k >= sim.start_tick and (k - sim.start_tick) % sim.every == 0:
+                    for segment, fid, data in sim.host.step(t):
+                        pending.append((segment, t, fid, data, sim))
+            k += 1
+            if train.applied and (train.stopped or train.v < self.stop_below):
+                stopped_at = t if stopped_at is None else stopped_at
+                if t - stopped_at >= (1.0 if train.stopped else 0.0):
+                    reason = "train stopped" if train.stopped else "below stop speed"
+                    break
+
+        wall = time.perf_counter() - start
+        return LockstepResult(
+            frames=frames, simulated_s=t, wall_s=wall, stopped=stopped_at is not None,
+            reason=reason, stats={sim.name: sim.host.stats() for sim in hosts},
+        )
+
+
+def write_frames(run_dir: Path, frames: dict[str, list[tuple[float, int, bytes]]],
+                 blf: bool = True) -> None:
+    """The recorder's files from simulated frames: the same candump and BLF logs."""
+    from bench.recorder import SegmentWriters
+
+    writers = SegmentWriters(run_dir, blf=blf)
+    try:
+        for segment, items in frames.items():
+            for ts, fid, data in items:
+                writers.write(segment, ts, fid, data)
+    finally:
+        writers.close()
+
+
+def decode_check(catalogue: Catalogue, frames: list[tuple[float, int, bytes]]) -> Receiver:
+    """Supervise recorded frames (every frame lands in one bucket): a self-check."""
+    receiver = Receiver(catalogue)
+    for ts, fid, data in frames:
+        receiver.decode(fid, data, ts)
+    return receiver
