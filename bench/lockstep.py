@@ -58,7 +58,10 @@ class LockstepResult:
 
 
 def build_hosts(
-    scenario: Scenario, setup: GatewaySetup, catalogue: Catalogue, loop_delay_s: float,
+    scenario: Scenario,
+    setup: GatewaySetup,
+    catalogue: Catalogue,
+    loop_delay_s: float,
     startup_s: float,
 ) -> list[SimHost]:
     """The rig's hosts, configured as ``bench run`` configures its processes."""
@@ -78,8 +81,11 @@ def build_hosts(
     else:
         pressure_delay = float(est.pressure_delay)
     assumptions = assumptions_from_vehicle(vehicle, est.wheel_radius_m)
-    bank = EstimatorBank(make_estimator_factory(est.method, assumptions), assumptions,
-                         pressure_delay_s=pressure_delay)
+    bank = EstimatorBank(
+        make_estimator_factory(est.method, assumptions),
+        assumptions,
+        pressure_delay_s=pressure_delay,
+    )
     plant = PlantNode.from_scenario(scenario, vehicle)
     unit = BrakeUnitNode.from_vehicle(vehicle, wsp=scenario.wsp, loop_delay_s=delay)
     estimator = EstimatorNode(bank, est.method)
@@ -89,10 +95,19 @@ def build_hosts(
         SimHost("gateway", GatewayHost(catalogue, setup, scenario.seed), SEGMENTS, 1),
         SimHost("plant", NodeHost(plant, catalogue), ("plant",), 1),
         SimHost("brake_unit", NodeHost(unit, catalogue), ("vehicle",), 1),
-        SimHost("estimator", NodeHost(estimator, catalogue), ("vehicle",),
-                round(estimator.tick_period / TICK)),
-        SimHost("driver", NodeHost(driver, catalogue), ("vehicle",),
-                round(driver.tick_period / TICK), start_tick=ticks),
+        SimHost(
+            "estimator",
+            NodeHost(estimator, catalogue),
+            ("vehicle",),
+            round(estimator.tick_period / TICK),
+        ),
+        SimHost(
+            "driver",
+            NodeHost(driver, catalogue),
+            ("vehicle",),
+            round(driver.tick_period / TICK),
+            start_tick=ticks,
+        ),
     ]
 
 
@@ -158,13 +173,18 @@ class Lockstep:
 
         wall = time.perf_counter() - start
         return LockstepResult(
-            frames=frames, simulated_s=t, wall_s=wall, stopped=stopped_at is not None,
-            reason=reason, stats={sim.name: sim.host.stats() for sim in hosts},
+            frames=frames,
+            simulated_s=t,
+            wall_s=wall,
+            stopped=stopped_at is not None,
+            reason=reason,
+            stats={sim.name: sim.host.stats() for sim in hosts},
         )
 
 
-def write_frames(run_dir: Path, frames: dict[str, list[tuple[float, int, bytes]]],
-                 blf: bool = True) -> None:
+def write_frames(
+    run_dir: Path, frames: dict[str, list[tuple[float, int, bytes]]], blf: bool = True
+) -> None:
     """The recorder's files from simulated frames: the same candump and BLF logs."""
     from bench.recorder import SegmentWriters
 

@@ -47,7 +47,9 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
         help="fraction of missed deadlines a node may have (default 0.02)",
     )
     parser.add_argument(
-        "--time-scale", type=float, default=1.0,
+        "--time-scale",
+        type=float,
+        default=1.0,
         help="run the whole rig this much slower than real time (0 < s <= 1), for machines "
         "too slow to keep up (e.g. 0.1 in a software-emulated VM)",
     )

@@ -64,4 +64,3 @@ class DeadlineClock:
         while now < target and not self.fifo:
             now = time.monotonic()
         return now * scale
-

@@ -72,7 +72,9 @@ def add_runner_arguments(parser: argparse.ArgumentParser) -> None:
         help="run under SCHED_FIFO at this priority (never spins); needs CAP_SYS_NICE",
     )
     group.add_argument(
-        "--time-scale", type=float, default=1.0,
+        "--time-scale",
+        type=float,
+        default=1.0,
         help="run this much slower than real time (0 < s <= 1; e.g. 0.1 on a slow machine); "
         "every process of a bench must use the same value",
     )
@@ -151,7 +153,6 @@ def run_host_process(
         host,
         buses,
         clock=DeadlineClock(spin=args.spin, fifo=fifo, scale=args.time_scale),
-
         duration=args.duration,
         stop=stop,
         on_started=(lambda: _touch(args.ready_file)) if args.ready_file else None,

@@ -175,7 +175,11 @@ class _BusIO:
     """Moving frames between the buses and the host, with the counts the report needs."""
 
     def __init__(
-        self, host: Host, buses: Mapping[str, can.BusABC], offset: float, budget: int,
+        self,
+        host: Host,
+        buses: Mapping[str, can.BusABC],
+        offset: float,
+        budget: int,
         scale: float = 1.0,
     ) -> None:
         self.host = host
@@ -200,8 +204,9 @@ class _BusIO:
                     self.error_frames += 1
                     continue
                 # kernel time stamps (wall clock) onto the nodes' clock
-                receive(segment, msg.arbitration_id, bytes(msg.data),
-                        (msg.timestamp - offset) * scale)
+                receive(
+                    segment, msg.arbitration_id, bytes(msg.data), (msg.timestamp - offset) * scale
+                )
 
             else:
                 self.shed_ticks += 1

@@ -165,20 +165,24 @@ def test_sigint_leaves_no_process_and_a_readable_log(tmp_path: Path, udp_port: i
 @pytest.mark.vcan
 @pytest.mark.timeout(900)
 def test_smoke_run_over_socketcan(tmp_path: Path) -> None:
+    """The whole rig over vcan. The VM's CPU is ~15x slower, so the rig runs at a tenth of
+    real time there, from 30 km/h; deadlines are not judged."""
+    scenario = tmp_path / "slow.toml"
+    smoke = (REPO / "bench" / "scenarios" / "smoke.toml").read_text()
+    scenario.write_text(smoke.replace("initial_speed_kmh = 60", "initial_speed_kmh = 30"))
     out = tmp_path / "smoke"
-    # the VM's CPU is ~15x slower: deadlines are not judged there
     result = bench(
         "run",
         "--scenario",
-        "smoke",
+        str(scenario),
         "--transport",
         "socketcan",
         "--out",
         str(out),
+        "--time-scale",
+        "0.1",
         "--max-overruns",
         "1.0",
-        "--heartbeat-timeout",
-        "5",
     )
     assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-2000:]
     manifest = json.loads((out / "manifest.json").read_text())

@@ -78,4 +78,3 @@ def test_delay_compensation_helps_on_a_delayed_loop() -> None:
         distances[compensate] = trace.x[-1] - trace.x_apply
         assert loop.unit.wsp.safety_trips == 0
     assert distances[True] < 0.95 * distances[False]  # measured: 4544 m against 4912 m
-
