@@ -90,24 +90,22 @@ def build_hosts(
     unit = BrakeUnitNode.from_vehicle(vehicle, wsp=scenario.wsp, loop_delay_s=delay)
     estimator = EstimatorNode(bank, est.method)
     driver = DriverNode(scenario, vehicle.mass(scenario.train.load))
-    ticks = round(startup_s / TICK)
+    hosts = [
+        ("gateway", GatewayHost(catalogue, setup, scenario.seed), SEGMENTS),
+        ("plant", NodeHost(plant, catalogue), ("plant",)),
+        ("brake_unit", NodeHost(unit, catalogue), ("vehicle",)),
+        ("estimator", NodeHost(estimator, catalogue), ("vehicle",)),
+        ("driver", NodeHost(driver, catalogue), ("vehicle",)),
+    ]
     return [
-        SimHost("gateway", GatewayHost(catalogue, setup, scenario.seed), SEGMENTS, 1),
-        SimHost("plant", NodeHost(plant, catalogue), ("plant",), 1),
-        SimHost("brake_unit", NodeHost(unit, catalogue), ("vehicle",), 1),
         SimHost(
-            "estimator",
-            NodeHost(estimator, catalogue),
-            ("vehicle",),
-            round(estimator.tick_period / TICK),
-        ),
-        SimHost(
-            "driver",
-            NodeHost(driver, catalogue),
-            ("vehicle",),
-            round(driver.tick_period / TICK),
-            start_tick=ticks,
-        ),
+            name,
+            host,
+            segments,
+            round(host.tick_period / TICK),
+            start_tick=round(startup_s / TICK) if name == "driver" else 0,
+        )
+        for name, host, segments in hosts
     ]
 
 

@@ -22,7 +22,8 @@ from brake_unit_emulator.bcu import BcuConfig, BcuState, BrakeControlUnit, Comma
 from brake_unit_emulator.pneumatics import FILL, PneumaticConfig, Pneumatics, calibrate
 from brake_unit_emulator.wsp import WheelSlideProtection, WspConfig
 
-TICK = 0.001
+TICK = 0.002  # 500 Hz: the pneumatics step at 2 ms, valves switch in 8-10 ms
+
 SENSOR_FAULT = 2
 
 
@@ -38,7 +39,7 @@ class BrakeUnitNode:
         pneumatics: Pneumatics,
         wsp: WheelSlideProtection | None,
         axles: int = 4,
-        publish_every: int = 10,
+        publish_every: int = round(0.010 / TICK),
     ) -> None:
         self.bcu = bcu
         self.pneumatics = pneumatics
@@ -52,6 +53,8 @@ class BrakeUnitNode:
         self._t: float | None = None
         self._ticks = 0
         self._fresh: list[float | None] = [None] * axles  # new speed frames since the last set
+        self._command: Command | None = None
+        self._speeds: list[float | None] = [None] * axles
         self.command_valid = False
 
         self.speed_valid = [False] * axles
@@ -97,39 +100,29 @@ class BrakeUnitNode:
         return cls(bcu, pn, protection, axles=vehicle.axles)
 
     def step(self, now: float, inputs: Inputs) -> dict[str, dict[str, float]]:
-        command: Command | None = None
+        new_command = False
         for frame in inputs.frames:
             axle = self._axle_of.get(frame.name)
             if axle is not None:
                 self._fresh[axle] = frame.timestamp
-        valid = inputs.valid("BrakeCommand")
-        if valid:
-            s = inputs.latest("BrakeCommand").signals
-            mode = int(s["Mode"])
-            command = Command(Mode(mode), s["Demand"], s["CarMass"])
-        elif self.command_valid:
-            self.command_invalid_events += 1
-        self.command_valid = valid
-        speeds: list[float | None] = []
-        for i, name in enumerate(self.speed_names):
-            ok = inputs.valid(name)
-            if ok:
-                signals = inputs.latest(name).signals
-                ok = int(signals["SensorStatus"]) != SENSOR_FAULT
-            if ok:
-                self._ever_valid[i] = True
-            elif self.speed_valid[i]:
-                self.speed_invalid_events += 1
-            self.speed_valid[i] = ok
-            speeds.append(inputs.latest(name).signals["Omega"] if ok else None)
+            elif frame.name == "BrakeCommand":
+                new_command = True
+        publish = self._ticks % self.publish_every == 0
+        self._ticks += 1
+        # validity changes with new frames or with time: looked at on either, at least
+        # every publication period (far inside every timeout)
+        if new_command or publish:
+            self._refresh_command(inputs)
+        sample_time = self._complete_sample(now)
+        if sample_time is not None or publish:
+            self._refresh_speeds(inputs)
         pn = self.pneumatics
         standstill = self.wsp.standstill if self.wsp is not None else False
-        target = self.bcu.update(now, command, standstill)
-        sample_time = self._complete_sample(now)
+        target = self.bcu.update(now, self._command, standstill)
         if sample_time is not None and self.wsp is not None:
             pressures = [pn.cylinder_kpa(i) for i in range(self.axles)]
             valves = self.wsp.update(
-                sample_time, speeds, braking=target > 20.0, pressures=pressures
+                sample_time, self._speeds, braking=target > 20.0, pressures=pressures
             )
             for i, valve in enumerate(valves):
                 pn.set_valve(i, valve)
@@ -140,10 +133,31 @@ class BrakeUnitNode:
         if dt > 0.0:
             pn.advance(dt)
             self._t = now
-        self._ticks += 1
-        if (self._ticks - 1) % self.publish_every:
-            return {}
-        return self._outputs()
+        return self._outputs() if publish else {}
+
+    def _refresh_command(self, inputs: Inputs) -> None:
+        valid = inputs.valid("BrakeCommand")
+        if valid:
+            s = inputs.latest("BrakeCommand").signals
+            self._command = Command(Mode(int(s["Mode"])), s["Demand"], s["CarMass"])
+        else:
+            if self.command_valid:
+                self.command_invalid_events += 1
+            self._command = None
+        self.command_valid = valid
+
+    def _refresh_speeds(self, inputs: Inputs) -> None:
+        for i, name in enumerate(self.speed_names):
+            ok = inputs.valid(name)
+            signals = inputs.latest(name).signals if ok else None
+            if ok:
+                ok = int(signals["SensorStatus"]) != SENSOR_FAULT
+            if ok:
+                self._ever_valid[i] = True
+            elif self.speed_valid[i]:
+                self.speed_invalid_events += 1
+            self.speed_valid[i] = ok
+            self._speeds[i] = signals["Omega"] if ok else None
 
     def _complete_sample(self, now: float) -> float | None:
         """The WSP works on whole sets of axle speeds (the frames of one sample may straddle

@@ -102,7 +102,9 @@ class PneumaticConfig:
 class Pneumatics:
     """State and integrator of the unit's air system (explicit, sub-stepped, flow-limited)."""
 
-    def __init__(self, config: PneumaticConfig, axles: int = 4, substep: float = 0.0005) -> None:
+    def __init__(self, config: PneumaticConfig, axles: int = 4, substep: float = 0.002) -> None:
+        """``substep``: the explicit step, 2 ms: the fastest pneumatic time constants here
+        (relay output with every seat open) are ~5 ms, and transfers are capped anyway."""
         self.config = c = config
         self.axles = axles
         self.substep = substep
@@ -317,8 +319,11 @@ class Pneumatics:
 # -- calibration ------------------------------------------------------------------------------
 
 
-def _time_to(pn: Pneumatics, condition, limit: float, step: float = 0.001) -> float:
+def _time_to(pn: Pneumatics, condition, limit: float) -> float:
+    """Advance in the unit's own steps until ``condition``; the time it took."""
+    step = pn.substep
     t = 0.0
+
     while t < limit:
         pn.advance(step)
         t += step

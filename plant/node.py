@@ -108,6 +108,8 @@ class PlantNode:
         self._ever_valid = [False] * n
         self.hold_events = 0
         self._t: float | None = None
+        self._next_validity_check = -1e300
+
         self._step_in_window = 0
         self._sum_mu = [0.0] * n
         self._sum_creep = [0.0] * n
@@ -135,13 +137,11 @@ class PlantNode:
         for frame in inputs.frames:
             axle = self._axle_of[frame.name]
             self.pressures[axle] = frame.signals["Pressure"]
-        for i, name in enumerate(self.pressure_names):
-            valid = inputs.valid(name)
-            if valid:
-                self._ever_valid[i] = True
-            elif not self.held[i] and self._ever_valid[i]:
-                self.hold_events += 1
-            self.held[i] = not valid
+        if inputs.frames or now >= self._next_validity_check:
+            # validity changes with frames or with time: looked at on either, and at least
+            # every 5 ms (timeouts are 30 ms)
+            self._next_validity_check = now + 0.005
+            self._check_pressures(inputs)
         if self._t is None:
             self._t = now
         steps = round((now - self._t) / self.train.dt)
@@ -151,6 +151,15 @@ class PlantNode:
                 outputs = self._publish()
         self._t += steps * self.train.dt
         return outputs
+
+    def _check_pressures(self, inputs: Inputs) -> None:
+        for i, name in enumerate(self.pressure_names):
+            valid = inputs.valid(name)
+            if valid:
+                self._ever_valid[i] = True
+            elif not self.held[i] and self._ever_valid[i]:
+                self.hold_events += 1
+            self.held[i] = not valid
 
     def _advance(self) -> bool:
         """One physics step; True when a sensor window closed."""

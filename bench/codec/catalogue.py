@@ -88,6 +88,8 @@ class Catalogue:
         specs = [_message_spec(m, self.node_segments) for m in db.messages]
         self.messages: dict[str, MessageSpec] = {m.name: m for m in specs}
         self.by_id: dict[int, MessageSpec] = {m.frame_id: m for m in specs}
+        #: (frame id, payload) -> stateless verdict, shared by the receivers (see Receiver)
+        self.decode_cache: dict[tuple[int, bytes], tuple] = {}
 
     @classmethod
     def load(cls, path: str | Path | None = None) -> Catalogue:

@@ -52,6 +52,25 @@ class _Track:
     lost: int = 0
 
 
+DECODE_CACHE_SIZE = 4096
+
+
+def _verdict(
+    spec: MessageSpec, half_steps: tuple[tuple[str, float, float, bool], ...], data: bytes
+) -> tuple[dict[str, float] | None, Rejection | None]:
+    """CRC, decoding and range checks of a frame of the right length: (values, problem)."""
+    if data[0] != profile2_crc(data, spec.data_id):
+        return None, Rejection.CRC_FAILURE
+    values = spec.dbc.decode(data, decode_choices=False, scaling=True)
+    for name, low, high, is_float in half_steps:
+        value = values[name]
+        if is_float and not math.isfinite(value):
+            return values, Rejection.NON_FINITE
+        if not low <= value <= high:
+            return values, Rejection.OUT_OF_RANGE
+    return values, None
+
+
 class Receiver:
     """Decodes and supervises the messages one node consumes.
 
@@ -106,8 +125,20 @@ class Receiver:
         spec = track.spec
         if len(data) != spec.length:
             return self._reject(Rejection.WRONG_DLC, spec.name)
-        if data[0] != profile2_crc(data, spec.data_id):
-            return self._reject(Rejection.CRC_FAILURE, spec.name)
+        # the stateless part of the verdict (CRC, values, ranges) is the same for every
+        # receiver of these bytes: shared through the catalogue's cache (a frame delivered
+        # to several receivers in one process is decoded once)
+        cache = self.catalogue.decode_cache
+        key = (frame_id, data)
+        verdict = cache.get(key)
+        if verdict is None:
+            verdict = _verdict(spec, track.half_steps, data)
+            if len(cache) >= DECODE_CACHE_SIZE:
+                cache.clear()
+            cache[key] = verdict
+        values, problem = verdict
+        if problem is Rejection.CRC_FAILURE:
+            return self._reject(problem, spec.name)
         counter = data[1] & 0x0F
         previous = track.counter
         if track.last is not None and timestamp - track.last.timestamp > track.timeout:
@@ -120,13 +151,8 @@ class Receiver:
             if delta > self.max_delta_counter:
                 return self._reject(Rejection.COUNTER_JUMP, spec.name)
             track.lost += delta - 1
-        values = spec.dbc.decode(data, decode_choices=False, scaling=True)
-        for name, low, high, is_float in track.half_steps:
-            value = values[name]
-            if is_float and not math.isfinite(value):
-                return self._reject(Rejection.NON_FINITE, spec.name)
-            if not low <= value <= high:
-                return self._reject(Rejection.OUT_OF_RANGE, spec.name)
+        if problem is not None:
+            return self._reject(problem, spec.name)
         frame = Frame(spec.name, values, timestamp, counter)
         track.last = frame
         track.timed_out = False

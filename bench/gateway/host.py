@@ -25,7 +25,9 @@ _U16 = 0xFFFF
 
 
 class GatewayHost:
-    tick_period = 0.001
+    #: its frames are released on their own deadlines (``next_wakeup``); the tick only
+    #: drains the buses and sends the heartbeat
+    tick_period = 0.002
 
     def __init__(self, catalogue: Catalogue, setup: GatewaySetup, seed: int = 0) -> None:
         self.catalogue = catalogue

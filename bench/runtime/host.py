@@ -9,6 +9,7 @@ drive it.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping
 
 from bench.codec import Catalogue, EncodeError, Encoder, Frame, Receiver
@@ -20,6 +21,7 @@ from bench.runtime.schedule import TxSchedule
 RawFrame = tuple[str, int, bytes]
 
 _U16 = 0xFFFF
+TIMEOUT_CHECK_S = 0.005
 
 
 class NodeHost:
@@ -51,6 +53,7 @@ class NodeHost:
         self.segments: tuple[str, ...] = SEGMENTS if segment == BOTH else (segment,)
         self._latest: dict[str, Mapping[str, float]] = {}
         self._pending: list[Frame] = []
+        self._next_timeout_check = -math.inf
         self.overruns = 0  # kept up to date by the runner
         self.tx_frames = 0
         self.tx_errors = 0
@@ -70,7 +73,9 @@ class NodeHost:
     def step(self, now: float) -> list[RawFrame]:
         """Run the node once at ``now``; return the frames due for transmission."""
         receiver = self.receiver
-        receiver.check_timeouts(now)
+        if now >= self._next_timeout_check:  # timeouts are 3 cycles (30 ms+): 5 ms is plenty
+            receiver.check_timeouts(now)
+            self._next_timeout_check = now + TIMEOUT_CHECK_S
         pending, self._pending = self._pending, []
         outputs = self.node.step(now, Inputs(pending, receiver, now))
         latest = self._latest

@@ -22,6 +22,8 @@ class TxSchedule:
                 raise ValueError(f"{name}: period must be positive, got {period}")
         self.periods = dict(periods)
         self.tolerance = tolerance
+        self._earliest = -math.inf
+
         self._next: dict[str, float] = {}
         if start is not None:
             self.reset(start)
@@ -29,6 +31,7 @@ class TxSchedule:
     def reset(self, start: float) -> None:
         """First transmission of every message at ``start``."""
         self._next = {name: start for name in self.periods}
+        self._earliest = start
 
     def due(self, now: float) -> list[str]:
         """Messages due at ``now``; each is then scheduled one period later on its grid.
@@ -38,14 +41,17 @@ class TxSchedule:
         """
         if not self._next:
             self.reset(now)
-        out = []
         horizon = now + self.tolerance
+        if horizon < self._earliest:
+            return []  # the common case on a fast tick: nothing due
+        out = []
         for name, deadline in self._next.items():
             if deadline <= horizon:
                 out.append(name)
                 period = self.periods[name]
                 missed = math.floor((horizon - deadline) / period)
                 self._next[name] = deadline + (missed + 1) * period
+        self._earliest = min(self._next.values())
         return out
 
     def next_deadline(self) -> float:
