@@ -201,3 +201,79 @@ def decode_check(catalogue: Catalogue, frames: list[tuple[float, int, bytes]]) -
     for ts, fid, data in frames:
         receiver.decode(fid, data, ts)
     return receiver
+
+
+def run_to_directory(
+    scenario: Scenario,
+    scenario_ref: str,
+    setup: GatewaySetup,
+    catalogue: Catalogue,
+    run_dir: Path,
+    loop_delay_s: float,
+    *,
+    blf: bool = True,
+) -> LockstepResult:
+    """A lock-step run that leaves the same run directory as ``bench run``: manifest,
+    candump and BLF logs of both segments, and a report per node."""
+    from datetime import UTC, datetime
+
+    from bench.manifest import base_manifest
+    from bench.runtime.process import write_json
+
+    run_dir.mkdir(parents=True, exist_ok=True)
+    started = datetime.now(UTC)
+    manifest = base_manifest(
+        scenario,
+        scenario_ref,
+        setup,
+        loop_delay_s,
+        {
+            "name": "lockstep",
+            "reason": "simulated buses on a virtual clock",
+            "segments": {s: "simulated" for s in SEGMENTS},
+            "time_scale": None,
+        },
+        started,
+    )
+    write_json(run_dir / "manifest.json", manifest)
+    sim = Lockstep(scenario, setup, catalogue, loop_delay_s)
+    result = sim.run()
+    write_frames(run_dir, result.frames, blf=blf)
+    nodes = run_dir / "nodes"
+    nodes.mkdir(exist_ok=True)
+    for host in sim.hosts:
+        ticks = max(0, round((result.simulated_s - host.start_tick * TICK) / (host.every * TICK)))
+        write_json(
+            nodes / f"{host.name}.json",
+            {
+                "host": result.stats[host.name],
+                "ticks": ticks,
+                "overruns": 0,
+                "lateness": None,
+                "stopped_by": result.reason,
+                "buses_closed": True,
+            },
+        )
+    write_json(
+        nodes / "recorder.json",
+        {
+            "host": {"node": "Recorder", "frames": {s: len(f) for s, f in result.frames.items()}},
+            "ticks": 0,
+            "overruns": 0,
+            "lateness": None,
+            "stopped_by": result.reason,
+        },
+    )
+    manifest.update(
+        {
+            "finished": datetime.now(UTC).isoformat(),
+            "outcome": {"ok": result.stopped, "reason": result.reason, "interrupted": False},
+            "lockstep": {
+                "simulated_s": result.simulated_s,
+                "wall_s": result.wall_s,
+                "speed_factor": result.speed_factor,
+            },
+        }
+    )
+    write_json(run_dir / "manifest.json", manifest)
+    return result

@@ -15,7 +15,6 @@ import contextlib
 import json
 import math
 import os
-import platform
 import signal
 import subprocess
 import sys
@@ -27,11 +26,11 @@ from pathlib import Path
 
 import can
 
-from bench import __version__
 from bench.codec import Catalogue, Receiver
 from bench.codec.catalogue import SEGMENTS
 from bench.gateway.flags import impairment_cli_args
 from bench.gateway.impairment import ImpairmentModel
+from bench.manifest import base_manifest
 from bench.runtime.process import write_json
 from bench.scenario import GatewaySetup, Scenario
 from bench.transport import Transport
@@ -413,33 +412,22 @@ class Supervisor:
         return True, "train stopped" if self.progress.stopped_since else "completed"
 
     def _manifest(self, started: datetime) -> dict:
-        import cantools
-        import numpy
-        import scipy
-
-        return {
-            "bench_version": __version__,
-            "started": started.isoformat(),
-            "command": sys.argv,
-            "scenario": {"ref": self.scenario_ref, **asdict(self.scenario)},
-            "gateway": asdict(self.gateway),
-            "loop_delay_s": loop_delay(self.catalogue, self.gateway),
-            "transport": {
+        manifest = base_manifest(
+            self.scenario,
+            self.scenario_ref,
+            self.gateway,
+            loop_delay(self.catalogue, self.gateway),
+            {
                 "name": self.transport.name,
                 "reason": self.transport.reason,
                 "segments": {s: self.transport.segments[s].describe() for s in SEGMENTS},
+                "time_scale": self.time_scale,
             },
-            "seed": self.scenario.seed,
-            "versions": {
-                "python": platform.python_version(),
-                "python-can": can.__version__,
-                "cantools": cantools.__version__,
-                "numpy": numpy.__version__,
-                "scipy": scipy.__version__,
-            },
-            "host": platform.platform(),
-            "children": [c.argv for c in self.child_specs()],
-        }
+            started,
+        )
+        manifest["children"] = [c.argv for c in self.child_specs()]
+        manifest["attached"] = sorted(self.attach)
+        return manifest
 
 
 def _tail(path: Path, lines: int = 3) -> str:

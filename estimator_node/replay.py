@@ -50,6 +50,30 @@ def replay_log(
     path = Path(path)
     if not path.is_file():
         raise InputError(f"log file not found: {path}")
+    try:
+        reader = can.LogReader(str(path))
+    except (ValueError, OSError) as exc:
+        raise InputError(f"cannot read log {path}: {exc}") from exc
+    try:
+        frames = [
+            (msg.timestamp, msg.arbitration_id, bytes(msg.data))
+            for msg in reader
+            if not (msg.is_error_frame or msg.is_remote_frame)
+            and (channel is None or str(msg.channel) == channel)
+        ]
+    except (ValueError, OSError, EOFError) as exc:
+        raise InputError(f"cannot read log {path}: {exc}") from exc
+    finally:
+        stop = getattr(reader, "stop", None)
+        if callable(stop):
+            stop()
+    return replay_frames(frames, catalogue, bank)
+
+
+def replay_frames(
+    frames: Iterable[tuple[float, int, bytes]], catalogue: Catalogue, bank: EstimatorBank
+) -> tuple[list[Row], Receiver]:
+    """Run the bank over (time, identifier, payload) frames, supervised as on the bus."""
     n = bank.assumptions.axles
     subscribe = (
         [f"AxleSpeed{i + 1}" for i in range(n)]
@@ -58,36 +82,15 @@ def replay_log(
     )
     receiver = Receiver(catalogue, subscribe)
     rows: list[Row] = []
-    try:
-        reader = can.LogReader(str(path))
-    except (ValueError, OSError) as exc:
-        raise InputError(f"cannot read log {path}: {exc}") from exc
-    try:
-        for msg in reader:
-            if msg.is_error_frame or msg.is_remote_frame:
-                continue
-            if channel is not None and str(msg.channel) != channel:
-                continue
-            frame = receiver.decode(msg.arbitration_id, bytes(msg.data), msg.timestamp)
-            if frame is None:
-                continue
-            estimate = apply_frame(bank, frame)
-            if estimate is not None:
-                rows.append(
-                    Row(
-                        estimate.time,
-                        estimate.axle + 1,
-                        estimate.mu,
-                        estimate.force,
-                        estimate.valid,
-                    )
-                )
-    except (ValueError, OSError, EOFError) as exc:
-        raise InputError(f"cannot read log {path}: {exc}") from exc
-    finally:
-        stop = getattr(reader, "stop", None)
-        if callable(stop):
-            stop()
+    for ts, frame_id, data in frames:
+        frame = receiver.decode(frame_id, data, ts)
+        if frame is None:
+            continue
+        estimate = apply_frame(bank, frame)
+        if estimate is not None:
+            rows.append(
+                Row(estimate.time, estimate.axle + 1, estimate.mu, estimate.force, estimate.valid)
+            )
     return rows, receiver
 
 

@@ -63,7 +63,7 @@ def baseline_estimates(
     from bench.vehicle import load_vehicle
     from estimator_node.bank import EstimatorBank
     from estimator_node.node import assumptions_from_vehicle, make_estimator_factory
-    from estimator_node.replay import replay_log
+    from estimator_node.replay import replay_frames
 
     scenario = run.manifest.get("scenario", {})
     vehicle = load_vehicle(scenario.get("vehicle", "emu_car"))
@@ -72,7 +72,7 @@ def baseline_estimates(
     bank = EstimatorBank(
         make_estimator_factory("kalman", assumptions), assumptions, pressure_delay_s=pressure_delay
     )
-    rows, _ = replay_log(run.run_dir / "vehicle.log", catalogue, bank)
+    rows, _ = replay_frames(run.segments["vehicle"].items, catalogue, bank)
     times: list[list[float]] = [[] for _ in range(AXLES)]
     values: list[list[float]] = [[] for _ in range(AXLES)]
     for row in rows:
@@ -186,8 +186,8 @@ def node_health(run: RunData) -> dict:
     return out
 
 
-def evaluate(run: RunData, catalogue: Catalogue) -> dict:
-    """Everything metrics.json holds."""
+def evaluate(run: RunData, catalogue: Catalogue, baseline: bool = True) -> dict:
+    """Everything metrics.json holds (``baseline``: also replay the Kalman baseline)."""
     manifest = run.manifest
     gateway = manifest.get("gateway", {})
     speed_latency = gateway.get("latency_s", 0.1)
@@ -225,11 +225,13 @@ def evaluate(run: RunData, catalogue: Catalogue) -> dict:
         accuracies["paper"] = accuracy(
             t_truth, mu_truth, t_est, mu_est, window, configured_lag_s=speed_latency
         )
-    t_base, mu_base = baseline_estimates(run, catalogue, delay)
-    if all(len(t) > 10 for t in t_base):
-        accuracies["kalman"] = accuracy(
-            t_truth, mu_truth, t_base, mu_base, window, configured_lag_s=speed_latency
-        )
+    if baseline:
+        t_base, mu_base = baseline_estimates(run, catalogue, delay)
+        if all(len(t) > 10 for t in t_base):
+            accuracies["kalman"] = accuracy(
+                t_truth, mu_truth, t_base, mu_base, window, configured_lag_s=speed_latency
+            )
+
     result["accuracy"] = {method: acc.as_dict() for method, acc in accuracies.items()}
     result["accuracy_window_s"] = list(window)
     result["pressure_delay_s"] = delay

@@ -45,6 +45,7 @@ class Segment:
     span_s: float
     dlc_bits: int  # worst-case bits of all frames (for the measured bus load)
     rejections: dict[str, int] = field(default_factory=dict)
+    items: list[tuple[float, int, bytes]] = field(default_factory=list, repr=False)
 
     def get(self, name: str) -> Series | None:
         return self.series.get(name)
@@ -61,36 +62,43 @@ class RunData:
         return self.segments[segment].get(name)
 
 
-def read_segment(path: Path, catalogue: Catalogue, name: str) -> Segment:
+def read_log(path: Path) -> list[tuple[float, int, bytes]]:
+    """(time, identifier, payload) of every data frame of a log python-can reads."""
+    try:
+        return [
+            (m.timestamp, m.arbitration_id, bytes(m.data))
+            for m in can.LogReader(str(path))
+            if not (m.is_error_frame or m.is_remote_frame)
+        ]
+    except (OSError, ValueError, EOFError) as exc:
+        raise RunError(f"cannot read {path}: {exc}") from exc
+
+
+def read_segment(
+    name: str, frames: list[tuple[float, int, bytes]], catalogue: Catalogue
+) -> Segment:
+    """Decode one segment's frames (from a log, or straight from the lock-step)."""
     from bench.codec.busload import frame_bits_worst_case
 
     receiver = Receiver(catalogue)
     columns: dict[str, tuple[list[float], dict[str, list[float]]]] = {}
     raw: dict[str, tuple[list[float], list[int]]] = {}
-    frames = bits = 0
-    first = last = None
-    try:
-        reader = can.LogReader(str(path))
-        for msg in reader:
-            frames += 1
-            ts = msg.timestamp
-            first = ts if first is None else first
-            last = ts
-            bits += frame_bits_worst_case(min(8, len(msg.data)))
-            spec = catalogue.by_id.get(msg.arbitration_id)
-            if spec is not None and len(msg.data) == spec.length:
-                times, counters = raw.setdefault(spec.name, ([], []))
-                times.append(ts)
-                counters.append(msg.data[1] & 0x0F)
-            frame = receiver.decode(msg.arbitration_id, bytes(msg.data), ts)
-            if frame is None:
-                continue
-            times, values = columns.setdefault(frame.name, ([], {}))
+    bits = 0
+    by_id = catalogue.by_id
+    for ts, frame_id, data in frames:
+        bits += frame_bits_worst_case(min(8, len(data)))
+        spec = by_id.get(frame_id)
+        if spec is not None and len(data) == spec.length:
+            times, counters = raw.setdefault(spec.name, ([], []))
             times.append(ts)
-            for key, value in frame.signals.items():
-                values.setdefault(key, []).append(value)
-    except (OSError, ValueError, EOFError) as exc:
-        raise RunError(f"cannot read {path}: {exc}") from exc
+            counters.append(data[1] & 0x0F)
+        frame = receiver.decode(frame_id, data, ts)
+        if frame is None:
+            continue
+        times, values = columns.setdefault(frame.name, ([], {}))
+        times.append(ts)
+        for key, value in frame.signals.items():
+            values.setdefault(key, []).append(value)
     series = {
         n: Series(np.asarray(t), {k: np.asarray(v) for k, v in vals.items()})
         for n, (t, vals) in columns.items()
@@ -100,10 +108,11 @@ def read_segment(path: Path, catalogue: Catalogue, name: str) -> Segment:
         name=name,
         series=series,
         raw={n: (np.asarray(t), np.asarray(c)) for n, (t, c) in raw.items()},
-        frames=frames,
-        span_s=(last - first) if frames > 1 else 0.0,
+        frames=len(frames),
+        span_s=(frames[-1][0] - frames[0][0]) if len(frames) > 1 else 0.0,
         dlc_bits=bits,
         rejections=counts,
+        items=frames,
     )
 
 
@@ -124,7 +133,7 @@ def load_run(run_dir: str | Path, catalogue: Catalogue | None = None) -> RunData
         path = run_dir / f"{segment}.log"
         if not path.exists():
             raise RunError(f"{run_dir} has no {segment}.log")
-        segments[segment] = read_segment(path, catalogue, segment)
+        segments[segment] = read_segment(segment, read_log(path), catalogue)
     nodes = {}
     for report in sorted((run_dir / "nodes").glob("*.json")):
         try:

@@ -7,9 +7,9 @@ import sys
 from collections.abc import Sequence
 
 from bench import __version__
-from bench.cli import bus, dbc, report, run, scenarios
+from bench.cli import bus, dbc, report, run, scenarios, sweep
 
-SUBCOMMANDS = (run, report, scenarios, bus, dbc)
+SUBCOMMANDS = (run, sweep, report, scenarios, bus, dbc)
 
 
 def build_parser() -> argparse.ArgumentParser:

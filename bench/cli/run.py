@@ -35,6 +35,12 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     )
     parser.add_argument("--no-report", action="store_true", help="skip the analysis")
     parser.add_argument(
+        "--lockstep",
+        action="store_true",
+        help="simulate instead: the same nodes, codec, gateway model, recorder files and "
+        "report, in one process on a virtual clock, as fast as the CPU allows",
+    )
+    parser.add_argument(
         "--heartbeat-timeout",
         type=float,
         default=1.0,
@@ -77,7 +83,44 @@ def prepare(args: argparse.Namespace):
     return scenario, catalogue, setup
 
 
+def _run_lockstep(args, scenario, setup, catalogue, out: Path) -> int:
+    from bench.analysis.report import make_report
+    from bench.lockstep import run_to_directory
+    from bench.supervisor import loop_delay
+
+    print(f"lock-step {scenario.name} -> {out}")
+    result = run_to_directory(
+        scenario, args.scenario, setup, catalogue, out, loop_delay(catalogue, setup)
+    )
+    print(
+        f"{'completed' if result.stopped else 'FAILED'}: {result.reason}; "
+        f"{result.simulated_s:.1f} s simulated in {result.wall_s:.1f} s "
+        f"({result.speed_factor:.1f} x real time)"
+    )
+    if not args.no_report:
+        _summarise(make_report(out, catalogue), out)
+    return 0 if result.stopped else 1
+
+
+def _summarise(metrics: dict, out: Path) -> None:
+    paper = (metrics.get("accuracy") or {}).get("paper")
+    if paper:
+        s = paper["lag_removed"]
+        print(
+            f"accuracy (paper, lag {paper['lag_s'] * 1e3:.0f} ms removed): "
+            f"median {s['median']:.2f} %, p95 {s['p95']:.2f} %, max {s['max']:.1f} %"
+        )
+    stop = metrics.get("stopping") or {}
+    if "stopping_distance_m" in stop:
+        print(
+            f"stopping distance {stop['stopping_distance_m']:.0f} m, WSP cycles "
+            f"{metrics.get('wsp_cycles')}"
+        )
+    print(f"report: {out / 'report.md'}")
+
+
 def run(args: argparse.Namespace) -> int:
+
     from bench.analysis.report import make_report
     from bench.supervisor import Supervisor
 
@@ -89,6 +132,8 @@ def run(args: argparse.Namespace) -> int:
     out = args.out or Path("runs") / f"{scenario.name}-{datetime.now():%Y%m%d-%H%M%S}"
     if out.exists() and any(out.iterdir()):
         return fail(f"run directory {out} exists and is not empty: choose another --out", 2)
+    if args.lockstep:
+        return _run_lockstep(args, scenario, setup, catalogue, out)
     print(f"run {scenario.name} on {transport.name} ({transport.reason}) -> {out}")
     attach = frozenset(n for n in args.attach.split(",") if n)
     try:
@@ -119,18 +164,5 @@ def run(args: argparse.Namespace) -> int:
         except Exception as exc:  # the run's data is on disk whatever the analysis does
             print(f"report failed: {exc} (the logs are in {out}; try bench report {out})")
             return result.exit_code or 1
-        paper = (metrics.get("accuracy") or {}).get("paper")
-        if paper:
-            s = paper["lag_removed"]
-            print(
-                f"accuracy (paper, lag {paper['lag_s'] * 1e3:.0f} ms removed): "
-                f"median {s['median']:.2f} %, p95 {s['p95']:.2f} %, max {s['max']:.1f} %"
-            )
-        stop = metrics.get("stopping") or {}
-        if "stopping_distance_m" in stop:
-            print(
-                f"stopping distance {stop['stopping_distance_m']:.0f} m, WSP cycles "
-                f"{metrics.get('wsp_cycles')}"
-            )
-        print(f"report: {out / 'report.md'}")
+        _summarise(metrics, out)
     return result.exit_code

@@ -1,0 +1,157 @@
+"""``bench sweep``: latency x noise x condition on the lock-step simulator."""
+
+from __future__ import annotations
+
+import argparse
+from datetime import datetime
+from pathlib import Path
+
+from bench.config import ConfigError
+from bench.runtime.process import fail
+from bench.sweep import (
+    DEFAULT_CONDITIONS,
+    DEFAULT_LATENCIES_MS,
+    DEFAULT_NOISE,
+    METHODS,
+    grid,
+    sweep,
+)
+
+
+def latency_list(text: str) -> list[float]:
+    """``0,20,50ms`` or ``0ms,0.02s``: a unit on the last value applies to bare ones."""
+    parts = [p.strip() for p in text.split(",") if p.strip()]
+    if not parts:
+        raise argparse.ArgumentTypeError("no latency given")
+    unit = "ms" if parts[-1].endswith("ms") else ("s" if parts[-1].endswith("s") else None)
+    if unit is None:
+        raise argparse.ArgumentTypeError(f"give a unit, e.g. {text}ms")
+    out = []
+    for part in parts:
+        value, scale = part, 1.0 if unit == "ms" else 1e3
+        if part.endswith("ms"):
+            value, scale = part[:-2], 1.0
+        elif part.endswith("s"):
+            value, scale = part[:-1], 1e3
+        try:
+            ms = float(value) * scale
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"not a latency: {part!r}") from None
+        if ms < 0:
+            raise argparse.ArgumentTypeError(f"latency must be >= 0: {part!r}")
+        out.append(ms)
+    return out
+
+
+def number_list(text: str) -> list[float]:
+    try:
+        values = [float(p) for p in text.split(",") if p.strip()]
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"expected numbers separated by commas: {text!r}"
+        ) from None
+    if not values or any(v < 0 for v in values):
+        raise argparse.ArgumentTypeError(f"expected numbers >= 0: {text!r}")
+    return values
+
+
+def name_list(text: str) -> list[str]:
+    return [p.strip() for p in text.split(",") if p.strip()]
+
+
+def add_subparser(subparsers: argparse._SubParsersAction) -> None:
+    parser = subparsers.add_parser(
+        "sweep",
+        help="latency x noise x condition sweep on the lock-step simulator",
+        description="Run every combination as a lock-step run, analysed in memory like bench "
+        "report; write results.csv, results.json, heat maps and report.md.",
+    )
+    parser.add_argument(
+        "--latency",
+        type=latency_list,
+        default=list(DEFAULT_LATENCIES_MS),
+        metavar="LIST",
+        help="one-way gateway latencies (default 0,20,50,100,150,200ms)",
+    )
+    parser.add_argument(
+        "--noise",
+        type=number_list,
+        default=list(DEFAULT_NOISE),
+        metavar="LIST",
+        help="noise scales x nominal (default 0,0.5,1,2,4)",
+    )
+    parser.add_argument(
+        "--conditions",
+        type=name_list,
+        default=list(DEFAULT_CONDITIONS),
+        metavar="LIST",
+        help="scenarios (default C1,C2,C3,C4,C5)",
+    )
+    parser.add_argument("--seeds", type=int, default=1, help="seeds per point (default 1)")
+    parser.add_argument(
+        "--methods",
+        type=name_list,
+        default=list(METHODS),
+        metavar="LIST",
+        help="paper (online) and/or kalman (replayed on the same frames)",
+    )
+    parser.add_argument("--jobs", type=int, help="local worker processes (default: cores)")
+    parser.add_argument("--executor", choices=("local", "dask"), default="local")
+    parser.add_argument("--scheduler", help="dask.distributed scheduler, tcp://HOST:PORT")
+    parser.add_argument("--out", type=Path, help="sweep directory (default runs/sweep-DATE)")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    parser.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from bench.scenario import load_scenario
+
+    unknown = [m for m in args.methods if m not in METHODS]
+    if unknown or not args.methods:
+        return fail(f"--methods: unknown {', '.join(unknown) or '(none)'} (paper, kalman)", 2)
+    if args.seeds < 1:
+        return fail("--seeds must be >= 1", 2)
+    if args.executor == "dask" and not args.scheduler:
+        return fail("--executor dask needs --scheduler tcp://HOST:PORT", 2)
+    try:
+        for condition in args.conditions:
+            load_scenario(condition)
+    except ConfigError as exc:
+        return fail(str(exc), 2)
+    points = grid(args.conditions, args.latency, args.noise, args.seeds)
+    out = args.out or Path("runs") / f"sweep-{datetime.now():%Y%m%d-%H%M%S}"
+    if out.exists() and any(out.iterdir()):
+        return fail(f"sweep directory {out} exists and is not empty", 2)
+    print(f"{len(points)} points on {args.executor} -> {out}")
+    bar = None
+    if not args.no_progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=len(points), unit="point", smoothing=0.1)
+
+    def progress(row: dict) -> None:
+        if bar is not None:
+            bar.set_postfix_str(
+                f"{row['condition']} {row['latency_ms']:g}ms x{row['noise_scale']:g}"
+                f" p95 {row.get('paper_p95', float('nan')):.1f}%"
+            )
+            bar.update()
+
+    try:
+        rows = sweep(
+            points,
+            out,
+            tuple(args.methods),
+            jobs=args.jobs,
+            executor=args.executor,
+            scheduler=args.scheduler,
+            progress=progress,
+        )
+    except OSError as exc:
+        return fail(f"cannot reach the dask scheduler {args.scheduler}: {exc}", 2)
+    finally:
+        if bar is not None:
+            bar.close()
+    simulated = sum(r["simulated_s"] for r in rows)
+    print(f"{len(rows)} points, {simulated:.0f} s simulated -> {out / 'report.md'}")
+    return 0
