@@ -8,6 +8,7 @@ this module; their node adapters pass them the numbers and laws they need from h
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -53,7 +54,7 @@ class BrakeRigging:
     def piston_area_m2(self) -> float:
         return 0.25 * math.pi * self.cylinder_bore_m**2
 
-    @property
+    @functools.cached_property  # on the plant's 1 kHz path: computed once
     def newton_per_kpa(self) -> float:
         """Pad clamping force K per kPa of cylinder pressure."""
         return 1000.0 * self.piston_area_m2 * self.multiplier * self.efficiency

@@ -229,3 +229,37 @@ def test_decode_encode_round_trip_within_one_step(catalogue: Catalogue, data) ->
         got, want = frame.signals[sig.name], values[sig.name]
         tolerance = abs(want) * 1e-6 + 1e-3 if sig.is_float else sig.scale
         assert abs(got - want) <= tolerance, (spec.name, sig.name, want, got)
+
+
+@settings(max_examples=600, deadline=None)
+@given(data=st.data())
+def test_layout_packs_the_bytes_cantools_packs(catalogue: Catalogue, data) -> None:
+    """The hot-path layout against cantools' own encoder, for every message."""
+    spec, values = data.draw(_message_values(catalogue))
+    values |= {"CRC": data.draw(st.integers(0, 255)), "Counter": data.draw(st.integers(0, 15))}
+    ours = spec.layout.pack(values)
+    theirs = spec.dbc.encode(values, scaling=True, padding=False, strict=False)
+    assert ours == theirs, (spec.name, values)
+
+
+@settings(max_examples=600, deadline=None)
+@given(data=st.data())
+def test_layout_unpacks_what_cantools_unpacks(catalogue: Catalogue, data) -> None:
+    """Any payload of the right length, random bits included (NaN floats, raw values out
+    of the DBC range): the same physical values as cantools' decoder."""
+    spec = data.draw(st.sampled_from(list(catalogue)))
+    payload = data.draw(st.binary(min_size=spec.length, max_size=spec.length))
+    ours = spec.layout.unpack(payload)
+    theirs = spec.dbc.decode(payload, decode_choices=False, scaling=True)
+    assert ours.keys() == theirs.keys()
+    for name, value in theirs.items():
+        both_nan = isinstance(value, float) and math.isnan(value) and math.isnan(ours[name])
+        assert both_nan or ours[name] == value, (spec.name, name, payload.hex())
+
+
+def test_layout_refuses_a_raw_value_beyond_its_field(catalogue: Catalogue) -> None:
+    from bench.codec.layout import LayoutError
+
+    spec = catalogue["AxleSpeed1"]
+    with pytest.raises(LayoutError, match="does not fit"):
+        spec.layout.pack({"CRC": 0, "Counter": 16, "SensorStatus": 0, "Omega": 1.0})

@@ -13,6 +13,7 @@ from pathlib import Path
 import cantools
 import cantools.database
 
+from bench.codec.layout import Layout, LayoutError
 from bench.paths import default_dbc_path
 
 #: Names of the two bus segments, and the value for nodes on both.
@@ -64,6 +65,7 @@ class MessageSpec:
     origin: str  # segment the sender sits on ("both" for the gateway's own messages)
     forwarded_to: str | None  # segment the gateway carries it to, if any
     dbc: cantools.database.can.Message
+    layout: Layout  # the bit fields of ``dbc``, for the hot path (bench.codec.layout)
 
     def signal(self, name: str) -> SignalSpec:
         for spec in self.signals:
@@ -204,4 +206,12 @@ def _message_spec(msg: cantools.database.can.Message, node_segments: dict[str, s
         origin=origin,
         forwarded_to=forwarded,
         dbc=msg,
+        layout=_layout(msg),
     )
+
+
+def _layout(msg: cantools.database.can.Message) -> Layout:
+    try:
+        return Layout(msg)
+    except LayoutError as exc:
+        raise CatalogueError(str(exc)) from None

@@ -62,6 +62,6 @@ def encode_payload(
         unknown = set(values) - {s.name for s in spec.signals} - {CRC_SIGNAL, COUNTER_SIGNAL}
         if unknown:
             raise EncodeError(f"{spec.name}: unknown signals {sorted(unknown)}")
-    payload = bytearray(spec.dbc.encode(data, scaling=True, padding=False, strict=False))
+    payload = bytearray(spec.layout.pack(data))
     payload[0] = profile2_crc(payload, spec.data_id)
     return bytes(payload)

@@ -61,7 +61,7 @@ def _verdict(
     """CRC, decoding and range checks of a frame of the right length: (values, problem)."""
     if data[0] != profile2_crc(data, spec.data_id):
         return None, Rejection.CRC_FAILURE
-    values = spec.dbc.decode(data, decode_choices=False, scaling=True)
+    values = spec.layout.unpack(data)
     for name, low, high, is_float in half_steps:
         value = values[name]
         if is_float and not math.isfinite(value):

@@ -158,7 +158,7 @@ class ImpairmentModel:
         if len(data) != spec.length or data[0] != profile2_crc(data, spec.data_id):
             stream.counters.bad_crc_passed += 1
             return data  # not ours to repair: the receiver will reject it
-        values = spec.dbc.decode(data, decode_choices=False, scaling=True)
+        values = spec.layout.unpack(data)
         gauss = self.rng.gauss
         for signal, sigma in stream.impairment.noise:
             values[signal] = spec.signal(signal).clamp(values[signal] + gauss(0.0, sigma))
