@@ -122,7 +122,11 @@ class BrakeUnitNode:
         if sample_time is not None and self.wsp is not None:
             pressures = [pn.cylinder_kpa(i) for i in range(self.axles)]
             valves = self.wsp.update(
-                sample_time, self._speeds, braking=target > 20.0, pressures=pressures
+                sample_time,
+                self._speeds,
+                braking=target > 20.0,
+                pressures=pressures,
+                mass_kg=self.bcu.mass_kg,
             )
             for i, valve in enumerate(valves):
                 pn.set_valve(i, valve)

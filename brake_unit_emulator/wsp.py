@@ -1,8 +1,17 @@
 """Wheel-slide protection: per-axle anti-slip valve decisions from the four axle speeds.
 
-Reference speed: the fastest valid axle, never allowed to fall faster than the train can
-decelerate (the last train deceleration seen while an axle rolled, plus a margin, at most
-``max_decel``), so when every axle slides together the reference keeps the train's speed.
+Reference speed: the fastest valid axle; when every axle is slower than the train can have
+slowed down, the reference is extrapolated at the train's deceleration (plus
+``decel_margin``, at most ``max_decel``), so when every axle slides together it keeps the
+train's speed. The train's deceleration comes from the brake forces, not from the
+reference itself: each turning wheel's creep force is F_b + (I / R^2) a (its brake force
+from the cylinder pressure one loop delay ago, the pressure behind the acceleration now
+observed, plus its inertia times its acceleration), and the train decelerates at their sum
+over the car's mass (the BCU's load-weighed mass), low-pass filtered. Learnt from the
+reference, as an earlier version did, the deceleration measures its own extrapolation
+rate; the margin then ratchets it up until the reference collapses onto four locked wheels.
+A locked wheel tells nothing (its creep force is anything up to its brake force) and is
+left out.
 
 Per axle, every speed sample (10 ms): slip velocity dv = v_ref - v_axle, and the axle's
 acceleration from a least-squares slope over the last ``slope_samples`` speeds (the raw
@@ -41,9 +50,14 @@ prediction would read as the start of a slide.
 
 
 
-Safety: the valve may not stay out of FILL (holding or venting) for more than
-``safety_time_s``; the watchdog then forces FILL and inhibits venting on that axle for
-``inhibit_s`` (EN 15595 asks for such a timer). An axle whose speed is invalid never vents:
+Safety: a wheel may not be kept below the reference with its valve out of FILL (holding or
+venting) for more than ``safety_time_s``; the watchdog then forces FILL and inhibits
+venting on that axle for ``inhibit_s`` (EN 15595 asks for such a timer). The timer stops
+once the wheel is back at the reference (re-adhesion seen in its speed, whatever the state
+still waits for): a wheel saved from a deep slide at 250 km/h on the low-adhesion set
+with the bench's 0.3 s loop delay takes 2-3 s to spin back up, and a watchdog that
+re-applied it then would lock it again. A wheel that never comes back (a seized axle, a
+sensor reading low) still trips it. An axle whose speed is invalid never vents:
 its valve is forced to FILL and the axle is flagged. Below ``min_speed`` the WSP is inactive
 so the train can stop.
 """
@@ -89,15 +103,19 @@ class WspConfig:
     reaccel: float = 1.0  # the wheel spins back up faster than this: re-adhesion under way
     slope_samples: int = 8
     max_decel: float = 1.6
-    decel_margin: float = 0.3
+    decel_margin: float = 0.15  # the reference falls a little faster than the train: a low
+    # reference is corrected by the next wheel that rolls, a high one by none
+    decel_filter_s: float = 0.3  # time constant of the deceleration observer
+    observe_min_speed: float = 0.5  # slower wheels are treated as locked (unobservable)
     min_speed: float = 1.0
     vent_fraction: float = 0.7
     recover_wait_s: float = 0.1  # let a vent show in the speeds before venting again
+    hold_limit_s: float = 1.0  # a hold that has not stopped the slip growing becomes a vent
     refill_fraction: float = 0.85
     pulse_fill_s: float = 0.03
     pulse_hold_s: float = 0.07
     refill_timeout_s: float = 2.0
-    safety_time_s: float = 3.0
+    safety_time_s: float = 8.0
     inhibit_s: float = 1.5
     # delay compensation (0: off)
     loop_delay_s: float = 0.0
@@ -119,6 +137,7 @@ class _Axle:
     cycles: int = 0
     vent_time: float = 0.0
     history: deque | None = None  # (t, pressure) applied by the unit, for the predictor
+    hold_slip: float = 0.0  # slip when the current hold began, m/s
     slide_pressure: float = 0.0  # cylinder pressure when the slide began, kPa
     vent_from: float = 0.0  # cylinder pressure when the current vent began, kPa
     pressure: float = 0.0
@@ -136,7 +155,6 @@ class WheelSlideProtection:
         ]
         self.v_ref: float | None = None
         self.train_decel = 0.0
-        self._ref_history: deque = deque(maxlen=50)
         self._t_prev: float | None = None
         self.safety_trips = 0
         self.invalid_events = 0
@@ -147,10 +165,11 @@ class WheelSlideProtection:
         now: float,
         speeds: list[float | None],
         braking: bool,
-        pressures: list[float] | None = None,
+        pressures: list[float],
+        mass_kg: float,
     ) -> list[int]:
-        """One sample: axle speeds in rad/s (None when invalid) and the cylinder pressures
-        (kPa); returns the valve commands."""
+        """One sample: axle speeds in rad/s (None when invalid), the cylinder pressures
+        (kPa) and the car's mass (kg, as load-weighed); returns the valve commands."""
         c = self.config
         dt = 0.0 if self._t_prev is None else now - self._t_prev
         self._t_prev = now
@@ -158,11 +177,25 @@ class WheelSlideProtection:
         self._update_reference(now, v_axle, dt)
         valves = []
         for i, (axle, v) in enumerate(zip(self.axles, v_axle, strict=True)):
-            if pressures is not None:
-                axle.pressure = pressures[i]
-                axle.history.append((now, pressures[i]))
+            axle.pressure = pressures[i]
+            axle.history.append((now, pressures[i]))
             valves.append(self._axle(now, axle, v, braking, dt))
+        self._observe_decel(v_axle, mass_kg, dt)
         return valves
+
+    def _observe_decel(self, v_axle: list[float | None], mass_kg: float, dt: float) -> None:
+        c = self.config
+        k_brake = c.newton_per_kpa * c.pad_friction
+        m_wheel = c.inertia_kgm2 / c.wheel_radius_m**2
+        forces = [
+            k_brake * axle.history[0][1] + m_wheel * axle.accel
+            for axle, v in zip(self.axles, v_axle, strict=True)
+            if v is not None and v > c.observe_min_speed and axle.history
+        ]
+        if not forces:
+            return  # every wheel locked or invalid: keep the last estimate
+        decel = min(c.max_decel, max(0.0, sum(forces) * c.axles / len(forces) / mass_kg))
+        self.train_decel += (decel - self.train_decel) * min(1.0, dt / c.decel_filter_s)
 
     def _predict(self, axle: _Axle, v: float) -> tuple[float, float]:
         """(speed the WSP will observe one loop delay from now, measured acceleration).
@@ -198,14 +231,8 @@ class WheelSlideProtection:
         if self.v_ref is None:
             self.v_ref = fastest
         else:
-            limit = min(c.max_decel, self.train_decel + c.decel_margin)
-            self.v_ref = max(fastest, self.v_ref - max(limit, c.decel_margin) * dt)
-        rolling = any(a.state == AxleState.ADHESION and a.valid for a in self.axles)
-        self._ref_history.append((now, self.v_ref))
-        if rolling and len(self._ref_history) >= 20:
-            t0, v0 = self._ref_history[0]
-            if now > t0:
-                self.train_decel = max(0.0, (v0 - self.v_ref) / (now - t0))
+            rate = min(c.max_decel, self.train_decel + c.decel_margin)
+            self.v_ref = max(fastest, self.v_ref - rate * dt)
 
     # -- per axle -------------------------------------------------------------------------
 
@@ -240,9 +267,18 @@ class WheelSlideProtection:
             hold = True
         if excess > c.vent_decel and not fill_ok:
             vent = True
+        state = axle.state
+        if (
+            state == AxleState.HOLDING
+            and now - axle.since > c.hold_limit_s
+            and slip >= axle.hold_slip
+            and not fill_ok
+        ):
+            # holding has not stopped the slip growing: the wheel is past the adhesion
+            # peak, where holding the pressure cannot save it
+            vent = True
         if now < axle.inhibit_until:
             vent = hold = False
-        state = axle.state
         if (vent or hold) and (
             state == AxleState.ADHESION
             or (
@@ -270,14 +306,16 @@ class WheelSlideProtection:
             if fill_ok and accel < c.reaccel:
                 axle.cycles += 1
                 self._enter(axle, AxleState.REFILLING, now)
-            elif vent and accel < -self.train_decel and now - axle.since > self._recover_wait:
-                # still falling behind once the first vent had time to show: vent more
+            elif vent and accel < c.reaccel and now - axle.since > self._recover_wait:
+                # not spinning back up once the first vent had time to show (still falling
+                # behind, or held locked by a brake the rail cannot carry): vent more
                 self._enter(axle, AxleState.VENTING, now)
         if axle.state == AxleState.VENTING:
             axle.vent_time += dt
         valve = self._valve(axle, now)
-        # watchdog: never keep a cylinder out of FILL for longer than the safety time
-        if valve == FILL:
+        # watchdog: never keep a wheel below the reference with its cylinder out of FILL
+        # for longer than the safety time
+        if valve == FILL or fill_ok:
             axle.out_of_fill_since = None
         elif axle.out_of_fill_since is None:
             axle.out_of_fill_since = now
@@ -304,6 +342,8 @@ class WheelSlideProtection:
         if axle.state != state:
             if state == AxleState.VENTING:
                 axle.vent_from = axle.pressure
+            elif state == AxleState.HOLDING:
+                axle.hold_slip = axle.slip
             axle.state = state
             axle.since = now
 

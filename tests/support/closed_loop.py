@@ -162,6 +162,7 @@ class ClosedLoop:
                     list(unit_speeds),
                     braking=target > 20.0,
                     pressures=[pn.cylinder_kpa(i) for i in range(n)],
+                    mass_kg=bcu.mass_kg,
                 )
                 for i, valve in enumerate(valves):
                     pn.set_valve(i, valve)
