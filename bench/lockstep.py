@@ -19,6 +19,7 @@ comes from a seeded generator. As fast as the CPU allows.
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -130,7 +131,8 @@ class Lockstep:
         self._gateway = self.hosts[0].host
         self._plant = self.hosts[1].host.node
 
-    def run(self) -> LockstepResult:
+    def run(self, progress: Callable[[float, float], None] | None = None) -> LockstepResult:
+        """Simulate to the end; ``progress(t, v)`` is called once per simulated second."""
         hosts = self.hosts
         gateway = self._gateway
         plant = self._plant
@@ -163,6 +165,8 @@ class Lockstep:
                     for segment, fid, data in sim.host.step(t):
                         pending.append((segment, t, fid, data, sim))
             k += 1
+            if progress is not None and k % 1000 == 0:
+                progress(t, train.v)
             if train.applied and (train.stopped or train.v < self.stop_below):
                 stopped_at = t if stopped_at is None else stopped_at
                 if t - stopped_at >= (1.0 if train.stopped else 0.0):
@@ -212,6 +216,7 @@ def run_to_directory(
     loop_delay_s: float,
     *,
     blf: bool = True,
+    progress: Callable[[float, float], None] | None = None,
 ) -> LockstepResult:
     """A lock-step run that leaves the same run directory as ``bench run``: manifest,
     candump and BLF logs of both segments, and a report per node."""
@@ -237,7 +242,7 @@ def run_to_directory(
     )
     write_json(run_dir / "manifest.json", manifest)
     sim = Lockstep(scenario, setup, catalogue, loop_delay_s)
-    result = sim.run()
+    result = sim.run(progress)
     write_frames(run_dir, result.frames, blf=blf)
     nodes = run_dir / "nodes"
     nodes.mkdir(exist_ok=True)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import sys
 from datetime import datetime
 from pathlib import Path
 
@@ -89,9 +90,30 @@ def _run_lockstep(args, scenario, setup, catalogue, out: Path) -> int:
     from bench.supervisor import loop_delay
 
     print(f"lock-step {scenario.name} -> {out}")
+    v0 = scenario.train.initial_speed_kmh / 3.6
+    interactive = sys.stdout.isatty()
+
+    def progress(t: float, v: float) -> None:
+        done = 1.0 - v / v0 if v0 > 0 else 1.0
+        line = (
+            f"[{'#' * int(20 * max(0.0, min(1.0, done))):<20}] t={t:6.1f} s  v={v * 3.6:6.1f} km/h"
+        )
+        if interactive:
+            print("\r" + line, end="", flush=True)
+        elif round(t) % 10 == 0:
+            print(line, flush=True)
+
     result = run_to_directory(
-        scenario, args.scenario, setup, catalogue, out, loop_delay(catalogue, setup)
+        scenario,
+        args.scenario,
+        setup,
+        catalogue,
+        out,
+        loop_delay(catalogue, setup),
+        progress=progress,
     )
+    if interactive:
+        print()
     print(
         f"{'completed' if result.stopped else 'FAILED'}: {result.reason}; "
         f"{result.simulated_s:.1f} s simulated in {result.wall_s:.1f} s "
@@ -133,6 +155,21 @@ def run(args: argparse.Namespace) -> int:
     if out.exists() and any(out.iterdir()):
         return fail(f"run directory {out} exists and is not empty: choose another --out", 2)
     if args.lockstep:
+        ignored = [
+            flag
+            for flag, given in (
+                ("--attach", bool(args.attach)),
+                ("--time-scale", args.time_scale != 1.0),
+                ("--transport", args.transport not in (None, "auto")),
+            )
+            if given
+        ]
+        if ignored:
+            return fail(
+                f"--lockstep simulates the buses and the clock: {', '.join(ignored)} "
+                "does not apply",
+                2,
+            )
         return _run_lockstep(args, scenario, setup, catalogue, out)
     print(f"run {scenario.name} on {transport.name} ({transport.reason}) -> {out}")
     attach = frozenset(n for n in args.attach.split(",") if n)

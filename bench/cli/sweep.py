@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import sys
 from datetime import datetime
 from pathlib import Path
 
@@ -13,6 +14,7 @@ from bench.sweep import (
     DEFAULT_LATENCIES_MS,
     DEFAULT_NOISE,
     METHODS,
+    SweepError,
     grid,
     sweep,
 )
@@ -98,6 +100,13 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--jobs", type=int, help="local worker processes (default: cores)")
     parser.add_argument("--executor", choices=("local", "dask"), default="local")
     parser.add_argument("--scheduler", help="dask.distributed scheduler, tcp://HOST:PORT")
+    parser.add_argument(
+        "--connect-timeout",
+        type=float,
+        default=10.0,
+        metavar="S",
+        help="give up on an unreachable scheduler after S seconds (default 10)",
+    )
     parser.add_argument("--out", type=Path, help="sweep directory (default runs/sweep-DATE)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     parser.set_defaults(func=run)
@@ -113,6 +122,8 @@ def run(args: argparse.Namespace) -> int:
         return fail("--seeds must be >= 1", 2)
     if args.executor == "dask" and not args.scheduler:
         return fail("--executor dask needs --scheduler tcp://HOST:PORT", 2)
+    if args.jobs is not None and args.jobs < 1:
+        return fail("--jobs must be >= 1", 2)
     try:
         for condition in args.conditions:
             load_scenario(condition)
@@ -145,13 +156,27 @@ def run(args: argparse.Namespace) -> int:
             jobs=args.jobs,
             executor=args.executor,
             scheduler=args.scheduler,
+            connect_timeout_s=args.connect_timeout,
             progress=progress,
         )
-    except OSError as exc:
-        return fail(f"cannot reach the dask scheduler {args.scheduler}: {exc}", 2)
+    except SweepError as exc:
+        return fail(str(exc), 2)
+    except KeyboardInterrupt:
+        if bar is not None:
+            bar.close()
+        done = bar.n if bar is not None else "the"
+        print(f"interrupted: {done} finished points written to {out}", file=sys.stderr)
+        return 130
     finally:
         if bar is not None:
             bar.close()
-    simulated = sum(r["simulated_s"] for r in rows)
+    failed = [r for r in rows if "error" in r]
+    for row in failed:
+        print(
+            f"point {row['condition']} {row['latency_ms']:g} ms x{row['noise_scale']:g} "
+            f"seed {row['seed']} failed: {row['error']}",
+            file=sys.stderr,
+        )
+    simulated = sum(r.get("simulated_s", 0.0) for r in rows)
     print(f"{len(rows)} points, {simulated:.0f} s simulated -> {out / 'report.md'}")
-    return 0
+    return 1 if failed else 0

@@ -14,47 +14,13 @@ import can
 import pytest
 
 from ..conftest import REPO, group_alive
+from .conftest import bench
 
 C1_REASON = (
     "C1 slides under a WSP whose loop is delayed 200 ms by the gateway: p95 11-16 % measured "
     "(tests/estimator/test_accuracy.py and the README analyse it); unimpaired the estimator "
     "reaches 2.9 %"
 )
-
-
-def bench(*args: str, timeout: float = 600) -> subprocess.CompletedProcess:
-    return subprocess.run(
-        [sys.executable, "-m", "bench", *args],
-        cwd=REPO,
-        capture_output=True,
-        text=True,
-        timeout=timeout,
-    )
-
-
-@pytest.fixture(scope="module")
-def c1_run(tmp_path_factory) -> tuple[subprocess.CompletedProcess, Path]:
-    import random
-
-    out = tmp_path_factory.mktemp("runs") / "C1"
-    port = random.randrange(20000, 60000, 2)
-    # CI shares the two cores with the test runner: deadlines get 5 % slack, not the
-    # default 2 %
-    result = bench(
-        "run",
-        "--scenario",
-        "C1",
-        "--transport",
-        "udp_multicast",
-        "--udp-port",
-        str(port),
-        "--out",
-        str(out),
-        "--max-overruns",
-        "0.05",
-    )
-
-    return result, out
 
 
 @pytest.mark.timeout(900)

@@ -1,0 +1,77 @@
+"""Wall time of a lock-step sweep on this machine (default: the 150-point grid of
+``bench sweep``, 6 latencies x 5 noise scales x C1-C5, paper and Kalman). Prints JSON.
+
+    python benchmarks/sweep.py [--jobs N] [--conditions C1,C2] [--latency 0,100] [--noise 0,1]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import tempfile
+import time
+from collections import defaultdict
+from pathlib import Path
+
+# the repository first: benchmarks/plant.py would shadow the plant package
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from bench.sweep import (
+    DEFAULT_CONDITIONS,
+    DEFAULT_LATENCIES_MS,
+    DEFAULT_NOISE,
+    METHODS,
+    grid,
+    sweep,
+)
+
+TARGET_S = 300.0
+
+
+def numbers(text: str) -> list[float]:
+    return [float(v) for v in text.split(",") if v.strip()]
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--jobs", type=int, default=None, help="workers (default: cores)")
+    parser.add_argument("--conditions", default=",".join(DEFAULT_CONDITIONS))
+    parser.add_argument("--latency", default=",".join(f"{v:g}" for v in DEFAULT_LATENCIES_MS))
+    parser.add_argument("--noise", default=",".join(f"{v:g}" for v in DEFAULT_NOISE))
+    parser.add_argument("--out", type=Path, help="keep the sweep directory here")
+    args = parser.parse_args()
+    points = grid(args.conditions.split(","), numbers(args.latency), numbers(args.noise))
+    with tempfile.TemporaryDirectory() as scratch:
+        out = args.out or Path(scratch) / "sweep"
+        start = time.perf_counter()
+        rows = sweep(points, out, METHODS, jobs=args.jobs)
+        wall = time.perf_counter() - start
+    per_condition: dict[str, list[float]] = defaultdict(list)
+    for row in rows:
+        per_condition[row["condition"]].append(row["wall_s"])
+    print(
+        json.dumps(
+            {
+                "points": len(rows),
+                "jobs": args.jobs or os.cpu_count(),
+                "wall_s": round(wall, 1),
+                "target_s": TARGET_S,
+                "meets_target": wall <= TARGET_S,
+                "point_wall_s_mean": round(
+                    wall * (args.jobs or os.cpu_count() or 1) / len(rows), 2
+                ),
+                "lockstep_wall_s_by_condition": {
+                    c: round(sum(v) / len(v), 2) for c, v in sorted(per_condition.items())
+                },
+                "simulated_s": round(sum(r["simulated_s"] for r in rows), 1),
+                "speed_factor_aggregate": round(sum(r["simulated_s"] for r in rows) / wall, 1),
+            },
+            indent=2,
+        )
+    )
+
+
+if __name__ == "__main__":
+    main()
