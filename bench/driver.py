@@ -19,6 +19,7 @@ from bench.runtime.process import (
     EXIT_USAGE,
     add_bus_arguments,
     add_runner_arguments,
+    add_secoc_arguments,
     fail,
     run_node_process,
 )
@@ -78,6 +79,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--scenario", default="C1", help="built-in name or TOML path")
     add_bus_arguments(parser)
     add_runner_arguments(parser)
+    add_secoc_arguments(parser)
     return parser
 
 

@@ -28,6 +28,7 @@ import can
 
 from bench.codec import Catalogue, Receiver
 from bench.codec.catalogue import SEGMENTS
+from bench.codec.secoc import write_key
 from bench.gateway.flags import impairment_cli_args
 from bench.gateway.impairment import ImpairmentModel
 from bench.manifest import base_manifest
@@ -39,6 +40,8 @@ SENSOR_WINDOW_S = 0.010
 #: Nodes whose heartbeat must be seen before the scenario starts, and their processes.
 MONITORED = ("Plant", "BrakeUnit", "Estimator", "Gateway", "Driver")
 STATUS_OF = {node: f"{node}Status" for node in MONITORED}
+#: Processes that send or receive BrakeCommand, the secured message.
+SECURED_NODES = ("driver", "brake_unit", "estimator")
 
 
 @dataclass
@@ -103,9 +106,11 @@ class Supervisor:
         show: Callable[[str], None] | None = None,
         attach: frozenset[str] = frozenset(),
         time_scale: float = 1.0,
+        secoc: bool = False,
     ) -> None:
         """``attach``: nodes started by someone else (docker compose): waited for by their
-        heartbeat, never started or stopped here."""
+        heartbeat, never started or stopped here. ``secoc``: authenticate BrakeCommand with
+        a key made for this run (``secoc.key`` in the run directory)."""
         unknown = attach - {"gateway", "plant", "brake_unit", "estimator"}
         if unknown:
             raise ValueError(
@@ -114,6 +119,7 @@ class Supervisor:
             )
         self.attach = attach
         self.time_scale = time_scale
+        self.secoc_key = run_dir / "secoc.key" if secoc else None
         self.scenario = scenario
         self.scenario_ref = scenario_ref
         self.transport = transport
@@ -183,6 +189,8 @@ class Supervisor:
         ]
         for spec in specs:
             spec.argv += [*bus, "--time-scale", f"{self.time_scale:g}"]
+            if self.secoc_key is not None and spec.name in SECURED_NODES:
+                spec.argv += ["--secoc-key", str(self.secoc_key)]
         return specs
 
     # -- lifecycle ------------------------------------------------------------------------
@@ -190,6 +198,8 @@ class Supervisor:
     def run(self) -> RunResult:
         self.run_dir.mkdir(parents=True, exist_ok=True)
         (self.run_dir / "nodes").mkdir(exist_ok=True)
+        if self.secoc_key is not None:
+            write_key(self.secoc_key)
         started = datetime.now(UTC)
         manifest = self._manifest(started)
         write_json(self.run_dir / "manifest.json", manifest)
@@ -427,6 +437,7 @@ class Supervisor:
         )
         manifest["children"] = [c.argv for c in self.child_specs()]
         manifest["attached"] = sorted(self.attach)
+        manifest["secoc"] = self.secoc_key is not None
         return manifest
 
 

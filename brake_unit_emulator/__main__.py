@@ -11,6 +11,7 @@ from bench.runtime.process import (
     EXIT_USAGE,
     add_bus_arguments,
     add_runner_arguments,
+    add_secoc_arguments,
     fail,
     run_node_process,
 )
@@ -50,6 +51,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     add_bus_arguments(parser)
     add_runner_arguments(parser)
+    add_secoc_arguments(parser)
     return parser
 
 

@@ -21,8 +21,10 @@ from bench.runtime.process import (
     EXIT_USAGE,
     add_bus_arguments,
     add_runner_arguments,
+    add_secoc_arguments,
     fail,
     run_host_process,
+    secoc_key_from_args,
 )
 from bench.transport import BusSpec, Transport
 from bench.vehicle import load_vehicle
@@ -126,6 +128,7 @@ def build_run_parser() -> argparse.ArgumentParser:
     )
     add_bus_arguments(parser)
     add_runner_arguments(parser)
+    add_secoc_arguments(parser)
     add_estimator_arguments(parser, default_delay="auto")
     return parser
 
@@ -165,7 +168,7 @@ def run(argv: Sequence[str]) -> int:
     single = _single_bus(args)
 
     def make(catalogue: Catalogue):
-        return NodeHost(node, catalogue), ("vehicle",)
+        return NodeHost(node, catalogue, secoc_key=secoc_key_from_args(args)), ("vehicle",)
 
     return run_host_process(args, make, node.name, transport=single)
 

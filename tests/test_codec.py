@@ -237,6 +237,8 @@ def test_layout_packs_the_bytes_cantools_packs(catalogue: Catalogue, data) -> No
     """The hot-path layout against cantools' own encoder, for every message."""
     spec, values = data.draw(_message_values(catalogue))
     values |= {"CRC": data.draw(st.integers(0, 255)), "Counter": data.draw(st.integers(0, 15))}
+    if spec.auth_byte is not None:
+        values["Authenticator"] = data.draw(st.integers(0, (1 << 24) - 1))
     ours = spec.layout.pack(values)
     theirs = spec.dbc.encode(values, scaling=True, padding=False, strict=False)
     assert ours == theirs, (spec.name, values)

@@ -66,6 +66,12 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
         help="comma-separated nodes already running elsewhere (gateway, plant, brake_unit, "
         "estimator; docker compose starts them): waited for by heartbeat, not started here",
     )
+    parser.add_argument(
+        "--secoc",
+        action="store_true",
+        help="authenticate BrakeCommand (SecOC style, a key made for this run in the run "
+        "directory): the brake unit and the estimator reject forged and replayed commands",
+    )
     add_impairment_arguments(parser)
     add_bus_arguments(parser)
     parser.set_defaults(func=run)
@@ -161,6 +167,7 @@ def run(args: argparse.Namespace) -> int:
                 ("--attach", bool(args.attach)),
                 ("--time-scale", args.time_scale != 1.0),
                 ("--transport", args.transport not in (None, "auto")),
+                ("--secoc", args.secoc),
             )
             if given
         ]
@@ -185,6 +192,7 @@ def run(args: argparse.Namespace) -> int:
             max_overrun_fraction=args.max_overruns,
             attach=attach,
             time_scale=args.time_scale,
+            secoc=args.secoc,
         )
 
     except ValueError as exc:

@@ -23,6 +23,8 @@ BOTH = "both"
 #: The E2E fields every bench message carries (see bench.codec.e2e).
 CRC_SIGNAL = "CRC"
 COUNTER_SIGNAL = "Counter"
+#: A secured message's truncated MAC (bench.codec.secoc): 24 bits, byte aligned.
+AUTH_SIGNAL = "Authenticator"
 
 
 class CatalogueError(ValueError):
@@ -66,6 +68,7 @@ class MessageSpec:
     forwarded_to: str | None  # segment the gateway carries it to, if any
     dbc: cantools.database.can.Message
     layout: Layout  # the bit fields of ``dbc``, for the hot path (bench.codec.layout)
+    auth_byte: int | None = None  # first byte of the SecOC MAC, if the message is secured
 
     def signal(self, name: str) -> SignalSpec:
         for spec in self.signals:
@@ -179,7 +182,17 @@ def _message_spec(msg: cantools.database.can.Message, node_segments: dict[str, s
         other = "vehicle" if origin == "plant" else "plant"
         if any(node_segments.get(r) == other for r in receivers):
             forwarded = other
+    auth_byte = None
+    application = []
     for s in msg.signals[2:]:
+        if s.name == AUTH_SIGNAL:
+            if (s.start % 8, s.length, s.byte_order) != (0, 24, "little_endian"):
+                raise CatalogueError(
+                    f"{msg.name}.{AUTH_SIGNAL}: must be 24 little-endian bits on a byte boundary"
+                )
+            auth_byte = s.start // 8
+            continue
+        application.append(s)
         if s.minimum is None or s.maximum is None:
             raise CatalogueError(f"{msg.name}.{s.name}: no [min|max] range")
     signals = tuple(
@@ -192,7 +205,7 @@ def _message_spec(msg: cantools.database.can.Message, node_segments: dict[str, s
             is_float=bool(s.is_float),
             unit=s.unit or "",
         )
-        for s in msg.signals[2:]
+        for s in application
     )
     return MessageSpec(
         name=msg.name,
@@ -207,6 +220,7 @@ def _message_spec(msg: cantools.database.can.Message, node_segments: dict[str, s
         forwarded_to=forwarded,
         dbc=msg,
         layout=_layout(msg),
+        auth_byte=auth_byte,
     )
 
 

@@ -5,8 +5,9 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping
 
-from bench.codec.catalogue import COUNTER_SIGNAL, CRC_SIGNAL, Catalogue, MessageSpec
+from bench.codec.catalogue import AUTH_SIGNAL, COUNTER_SIGNAL, CRC_SIGNAL, Catalogue, MessageSpec
 from bench.codec.e2e import COUNTER_MODULO, profile2_crc
+from bench.codec.secoc import Signer
 
 
 class EncodeError(ValueError):
@@ -18,10 +19,13 @@ class Encoder:
 
     Finite values outside a signal's DBC range are saturated to it and counted in
     ``saturated`` (a sensor at the end of its range); NaN and infinities are refused.
+    With a ``signer``, secured messages carry its MAC and their counter is the low bits of
+    its freshness value (bench.codec.secoc).
     """
 
-    def __init__(self, catalogue: Catalogue) -> None:
+    def __init__(self, catalogue: Catalogue, signer: Signer | None = None) -> None:
         self.catalogue = catalogue
+        self.signer = signer
         self._counters: dict[str, int] = {}
         self.saturated: dict[str, int] = {}
 
@@ -30,6 +34,10 @@ class Encoder:
     ) -> tuple[int, bytes]:
         """Return ``(frame_id, payload)``; ``counter`` overrides the alive counter."""
         spec = self.catalogue[name]
+        signer = self.signer
+        if signer is not None and spec.auth_byte is not None:
+            fv = signer.next_fv(name)
+            return spec.frame_id, encode_payload(spec, values, fv, self.saturated, signer)
         if counter is None:
             counter = self._counters.get(name, -1) + 1
             counter %= COUNTER_MODULO
@@ -42,9 +50,13 @@ def encode_payload(
     values: Mapping[str, float],
     counter: int,
     saturated: dict[str, int] | None = None,
+    signer: Signer | None = None,
 ) -> bytes:
-    """Pack ``values`` into ``spec``'s payload with ``counter`` and a valid CRC."""
+    """Pack ``values`` into ``spec``'s payload with ``counter`` and a valid CRC (and, with a
+    ``signer``, the MAC of freshness value ``counter``)."""
     data: dict[str, float] = {CRC_SIGNAL: 0, COUNTER_SIGNAL: counter & 0x0F}
+    if spec.auth_byte is not None:
+        data[AUTH_SIGNAL] = values.get(AUTH_SIGNAL, 0)  # kept when re-encoding a frame
     for sig in spec.signals:
         try:
             value = values[sig.name]
@@ -59,9 +71,12 @@ def encode_payload(
             saturated[key] = saturated.get(key, 0) + 1
         data[sig.name] = clamped
     if len(values) > len(spec.signals):
-        unknown = set(values) - {s.name for s in spec.signals} - {CRC_SIGNAL, COUNTER_SIGNAL}
+        protocol = {CRC_SIGNAL, COUNTER_SIGNAL, AUTH_SIGNAL}
+        unknown = set(values) - {s.name for s in spec.signals} - protocol
         if unknown:
             raise EncodeError(f"{spec.name}: unknown signals {sorted(unknown)}")
     payload = bytearray(spec.layout.pack(data))
+    if signer is not None and spec.auth_byte is not None:
+        signer.sign(payload, spec.data_id, spec.auth_byte, counter)
     payload[0] = profile2_crc(payload, spec.data_id)
     return bytes(payload)

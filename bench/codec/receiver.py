@@ -16,6 +16,7 @@ from dataclasses import dataclass
 
 from bench.codec.catalogue import Catalogue, MessageSpec
 from bench.codec.e2e import COUNTER_MODULO, profile2_crc
+from bench.codec.secoc import Verifier
 
 
 class Rejection(enum.Enum):
@@ -28,6 +29,8 @@ class Rejection(enum.Enum):
     COUNTER_JUMP = "counter_jump"
     OUT_OF_RANGE = "out_of_range"
     NON_FINITE = "non_finite"
+    AUTH_FAILURE = "auth_failure"  # secured message: MAC wrong (forged, or no key)
+    REPLAY = "replay"  # secured message: authentic, but an old freshness value
     TIMEOUT = "timeout"
 
 
@@ -78,7 +81,8 @@ class Receiver:
     invalid once no good frame came for this many cycle times. ``max_delta_counter``: a
     counter step of 2..max_delta_counter means frames were lost but this one is good (as in
     AUTOSAR E2E); a larger step, or a step backwards, is a jump and the frame is rejected
-    (the next in-sequence frame is accepted again).
+    (the next in-sequence frame is accepted again). ``verifier``: checks the MAC and
+    freshness of secured messages (without one their MAC is not looked at).
     """
 
     def __init__(
@@ -87,8 +91,10 @@ class Receiver:
         subscribe: Iterable[str] | None = None,
         timeout_cycles: float = 3.0,
         max_delta_counter: int = 3,
+        verifier: Verifier | None = None,
     ) -> None:
         self.catalogue = catalogue
+        self.verifier = verifier
         names = list(subscribe) if subscribe is not None else list(catalogue.messages)
         self._tracks: dict[int, _Track] = {}
         self._by_name: dict[str, _Track] = {}
@@ -141,8 +147,16 @@ class Receiver:
             return self._reject(problem, spec.name)
         counter = data[1] & 0x0F
         previous = track.counter
-        if track.last is not None and timestamp - track.last.timestamp > track.timeout:
+        outage = track.last is None or timestamp - track.last.timestamp > track.timeout
+        if track.last is not None and outage:
             previous = None  # after an outage the sequence starts afresh (sender restarted)
+        if self.verifier is not None and spec.auth_byte is not None:
+            # before the counter: a forged frame must not move the receiver's sequence
+            problem_auth = self.verifier.check(
+                spec.name, data, spec.data_id, spec.auth_byte, resync=outage
+            )
+            if problem_auth is not None:
+                return self._reject(Rejection(problem_auth), spec.name)
         track.counter = counter
         if previous is not None:
             delta = (counter - previous) % COUNTER_MODULO

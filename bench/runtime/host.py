@@ -14,6 +14,7 @@ from collections.abc import Mapping
 
 from bench.codec import Catalogue, EncodeError, Encoder, Frame, Receiver
 from bench.codec.catalogue import BOTH, SEGMENTS
+from bench.codec.secoc import Signer, Verifier
 from bench.runtime.node import Inputs, Node
 from bench.runtime.schedule import TxSchedule
 
@@ -34,12 +35,20 @@ class NodeHost:
         *,
         timeout_cycles: float = 3.0,
         period_overrides: Mapping[str, float] | None = None,
+        secoc_key: bytes | None = None,
     ) -> None:
+        """``secoc_key``: sign the secured messages the node sends and verify those it
+        receives (bench.codec.secoc)."""
         self.node = node
         self.catalogue = catalogue
         self.tick_period = node.tick_period
-        self.receiver = Receiver(catalogue, node.subscribe, timeout_cycles=timeout_cycles)
-        self.encoder = Encoder(catalogue)
+        self.receiver = Receiver(
+            catalogue,
+            node.subscribe,
+            timeout_cycles=timeout_cycles,
+            verifier=Verifier(secoc_key) if secoc_key else None,
+        )
+        self.encoder = Encoder(catalogue, Signer(secoc_key) if secoc_key else None)
         self.status_name = getattr(catalogue.status_message(node.name), "name", None)
         overrides = dict(period_overrides or {})
         tx = catalogue.sent_by(node.name)

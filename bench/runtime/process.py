@@ -13,6 +13,7 @@ from pathlib import Path
 
 from bench.codec import Catalogue, CatalogueError
 from bench.codec.catalogue import BOTH, SEGMENTS
+from bench.codec.secoc import load_key
 from bench.runtime.clock import DeadlineClock, enable_fifo
 from bench.runtime.host import NodeHost
 from bench.runtime.node import Node
@@ -79,6 +80,23 @@ def add_runner_arguments(parser: argparse.ArgumentParser) -> None:
         "every process of a bench must use the same value",
     )
     group.add_argument("--log-level", default="INFO", help="DEBUG, INFO, WARNING, ERROR")
+
+
+def add_secoc_arguments(parser: argparse.ArgumentParser) -> None:
+    """The key option of nodes that send or receive secured messages (BrakeCommand)."""
+    parser.add_argument(
+        "--secoc-key",
+        type=Path,
+        metavar="FILE",
+        help="authenticate BrakeCommand with this 128-bit key (32 hex digits): sign what "
+        "this node sends, reject what fails the MAC or is replayed (see README, Security)",
+    )
+
+
+def secoc_key_from_args(args: argparse.Namespace) -> bytes | None:
+    """The key of ``--secoc-key`` (a SecOcError, a ValueError, if the file is bad)."""
+    path = getattr(args, "secoc_key", None)
+    return None if path is None else load_key(path)
 
 
 def transport_from_args(args: argparse.Namespace) -> Transport:
@@ -173,7 +191,7 @@ def run_node_process(args: argparse.Namespace, node: Node, **host_options: objec
     """Run a signal node (plant, brake unit, estimator, driver) as a real-time process."""
 
     def make(catalogue: Catalogue) -> tuple[Host, tuple[str, ...]]:
-        host = NodeHost(node, catalogue, **host_options)
+        host = NodeHost(node, catalogue, secoc_key=secoc_key_from_args(args), **host_options)
         return host, node_segments(catalogue, node)
 
     return run_host_process(args, make, node.name)
