@@ -56,6 +56,24 @@ def test_udp_drops_own_frames_and_keeps_segments_apart(udp_port: int) -> None:
             bus.shutdown()
 
 
+def test_own_frames_in_front_never_hide_the_others(udp_port: int) -> None:
+    """A non-blocking read skips any number of own frames queued ahead of a foreign one
+    (a node's burst of transmissions must not look like an empty socket)."""
+    transport = select_transport("udp_multicast", udp_port=udp_port)
+    node, other = transport.open("plant"), transport.open("plant")
+    try:
+        for i in range(20):
+            node.send(_msg(i))
+        other.send(_msg(99))
+        time.sleep(0.05)
+        got = node.recv(0.0)
+        assert got is not None and got.data[0] == 99
+        assert node.recv(0.0) is None
+    finally:
+        node.shutdown()
+        other.shutdown()
+
+
 def _tx_packets(interface: str) -> int:
     path = Path("/sys/class/net", interface, "statistics", "tx_packets")
     return int(path.read_text()) if path.exists() else 0

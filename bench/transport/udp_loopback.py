@@ -97,10 +97,7 @@ class LoopbackMulticastBus(UdpMulticastBus):
             if msg.channel != self._token:
                 msg.channel = self._segment
                 return msg, filtered
-            if deadline is not None and time.monotonic() >= deadline:
-                # an own frame used up the wait; look once more without blocking
-                msg, filtered = super()._recv_internal(0.0)
-                if msg is None or msg.channel == self._token:
-                    return None, False
-                msg.channel = self._segment
-                return msg, filtered
+            # an own frame: skip it and read on (without waiting once the deadline has
+            # passed). "Nothing" must mean the socket is empty: a node that sends a burst
+            # finds its own frames queued in front of others, and taking them for the end
+            # of the queue left a growing backlog behind (frames read ever later)
