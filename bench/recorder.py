@@ -4,17 +4,24 @@ Per segment a candump ``.log`` (one line per frame, flushed every 50 ms: readabl
 last line even if the run is killed) and a ``.blf`` (Vector binary logging format, complete
 when the recorder stops cleanly). Time stamps are the kernel's receive times, all on the
 recorder's one clock. The recorder never transmits. ``python -m bench.recorder --out DIR``.
+
+Restarted with ``--append`` (after a crash) it carries on in the same ``.log`` (a line cut
+short by the crash is dropped first) and starts a new BLF part, ``plant.1.blf``, ...: the
+BLF of a killed recorder lacks its final header and is kept as it is.
 """
 
 from __future__ import annotations
 
 import argparse
+import errno
+import os
 import sys
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
 import can
 
+from bench.argparsing import ArgumentParser
 from bench.codec.catalogue import SEGMENTS
 from bench.runtime.process import (
     EXIT_USAGE,
@@ -32,16 +39,57 @@ def log_path(run_dir: Path, segment: str, suffix: str = ".log") -> Path:
     return Path(run_dir) / f"{segment}{suffix}"
 
 
+def blf_part(run_dir: Path, segment: str) -> Path:
+    """The first free BLF part name: ``plant.blf``, then ``plant.1.blf``, ``plant.2.blf``..."""
+    path = log_path(run_dir, segment, ".blf")
+    part = 0
+    while path.exists():
+        part += 1
+        path = log_path(run_dir, segment, f".{part}.blf")
+    return path
+
+
+def drop_partial_line(path: Path) -> int:
+    """Cut a file back to its last complete line (what a crash mid-write leaves); returns
+    the bytes dropped."""
+    if not path.exists():
+        return 0
+    with open(path, "rb+") as handle:
+        size = handle.seek(0, 2)
+        if size == 0:
+            return 0
+        tail = max(0, size - 4096)
+        handle.seek(tail)
+        chunk = handle.read()
+        if chunk.endswith(b"\n"):
+            return 0
+        cut = chunk.rfind(b"\n")
+        keep = tail + cut + 1 if cut >= 0 else (0 if tail == 0 else tail)
+        handle.truncate(keep)
+        return size - keep
+
+
 class SegmentWriters:
     """candump and BLF writers of both segments; pure file I/O, no bus."""
 
-    def __init__(self, run_dir: Path, blf: bool = True) -> None:
+    def __init__(self, run_dir: Path, blf: bool = True, append: bool = False) -> None:
         run_dir.mkdir(parents=True, exist_ok=True)
+        if append:
+            for s in SEGMENTS:
+                drop_partial_line(log_path(run_dir, s))
         self.text = {
-            s: can.CanutilsLogWriter(str(log_path(run_dir, s)), channel=s) for s in SEGMENTS
+            s: can.CanutilsLogWriter(str(log_path(run_dir, s)), channel=s, append=append)
+            for s in SEGMENTS
         }
         self.blf = (
-            {s: can.BLFWriter(str(log_path(run_dir, s, ".blf"))) for s in SEGMENTS} if blf else {}
+            {
+                s: can.BLFWriter(
+                    str(blf_part(run_dir, s) if append else log_path(run_dir, s, ".blf"))
+                )
+                for s in SEGMENTS
+            }
+            if blf
+            else {}
         )
         self.frames = dict.fromkeys(SEGMENTS, 0)
 
@@ -69,16 +117,30 @@ class SegmentWriters:
 
 
 class RecorderHost:
-    """Runner host that writes everything it receives; it sends nothing."""
+    """Runner host that writes everything it receives; it sends nothing.
+
+    ``writers`` may be a function making them: the files are then created on the first
+    tick, once the buses are open (a recorder that cannot open its buses writes nothing)."""
 
     tick_period = 0.010
 
-    def __init__(self, writers: SegmentWriters) -> None:
-        self.writers = writers
+    def __init__(self, writers: SegmentWriters | Callable[[], SegmentWriters]) -> None:
+        self._writers = writers if isinstance(writers, SegmentWriters) else None
+        self._make_writers = writers
         self.overruns = 0
         self.finished = False
         self._offset = epoch_offset()
         self._last_flush = -1e9
+
+    @property
+    def writers(self) -> SegmentWriters:
+        if self._writers is None:
+            self._writers = self._make_writers()  # type: ignore[operator]
+        return self._writers
+
+    def close(self) -> None:
+        if self._writers is not None:
+            self._writers.close()
 
     def receive(self, segment: str, frame_id: int, data: bytes, timestamp: float) -> None:
         self.writers.write(segment, timestamp + self._offset, frame_id, data)
@@ -94,12 +156,17 @@ class RecorderHost:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = ArgumentParser(
         prog="bench-recorder",
         description="Record both bus segments to candump .log (durable) and .blf files.",
     )
     parser.add_argument("--out", type=Path, required=True, help="run directory")
     parser.add_argument("--no-blf", action="store_true", help="candump logs only")
+    parser.add_argument(
+        "--append",
+        action="store_true",
+        help="carry on after a crash: append to the .log files, start new .blf parts",
+    )
     add_bus_arguments(parser)
     add_runner_arguments(parser)
     return parser
@@ -108,15 +175,17 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
-        writers = SegmentWriters(args.out, blf=not args.no_blf)
+        args.out.mkdir(parents=True, exist_ok=True)
+        if not os.access(args.out, os.W_OK | os.X_OK):
+            raise PermissionError(errno.EACCES, os.strerror(errno.EACCES))
     except OSError as exc:
         return fail(f"cannot write to {args.out}: {exc.strerror}", EXIT_USAGE)
+    # the files are created once the buses are open: a bad bus or DBC leaves --out empty
+    host = RecorderHost(lambda: SegmentWriters(args.out, blf=not args.no_blf, append=args.append))
     try:
-        return run_host_process(
-            args, lambda _catalogue: (RecorderHost(writers), SEGMENTS), "Recorder"
-        )
+        return run_host_process(args, lambda _catalogue: (host, SEGMENTS), "Recorder")
     finally:
-        writers.close()
+        host.close()
 
 
 if __name__ == "__main__":

@@ -4,9 +4,16 @@ Order: recorder, gateway, plant, brake unit, estimator; once every one of them h
 its heartbeat on the bus, the driver (its first step is the scenario's time zero). While the
 scenario plays it shows progress (scenario time, train speed, axles under WSP action),
 polls every process and every heartbeat, and ends the run when the train has stood still for
-a second, when the driver's time is up, on Ctrl-C, or when a node dies or falls silent. Every
-child is then stopped (SIGTERM, then SIGKILL), their reports are collected, and the run
-directory holds the logs, the manifest and the node reports.
+a second, when the driver's time is up, or on Ctrl-C. Every child is then stopped (SIGTERM,
+then SIGKILL), their reports are collected, and the run directory holds the logs, the
+manifest and the node reports.
+
+A node that dies or falls silent mid-run (``on_failure``): ``restart`` (default) kills what
+is left of it and starts it again, the plant, the brake unit and the driver from their last
+checkpoint (``--resume``), the estimator and the gateway afresh, the recorder appending to
+its logs; each is an event in the manifest and the run is marked degraded. ``abort`` ends
+the run there. A node that fails during start-up always ends the run (that is a set-up
+problem, not a crash).
 """
 
 from __future__ import annotations
@@ -49,6 +56,7 @@ class ChildSpec:
     name: str
     argv: list[str]
     heartbeat: str | None  # DBC node whose Status shows it is up (None: a ready file)
+    restart_args: list[str] = field(default_factory=list)  # added when restarted
 
 
 @dataclass
@@ -68,6 +76,16 @@ class RunResult:
     run_dir: Path
     exit_code: int
     nodes: dict[str, dict] = field(default_factory=dict)
+    events: list[dict] = field(default_factory=list)
+
+    @property
+    def degraded(self) -> bool:
+        return bool(self.events)
+
+
+FAILURE_POLICIES = ("restart", "abort")
+#: Nodes whose state is checkpointed and resumed after a crash.
+RESUMABLE = ("plant", "brake_unit", "driver")
 
 
 @dataclass
@@ -107,6 +125,8 @@ class Supervisor:
         attach: frozenset[str] = frozenset(),
         time_scale: float = 1.0,
         secoc: bool = False,
+        on_failure: str = "restart",
+        max_restarts: int = 3,
     ) -> None:
         """``attach``: nodes started by someone else (docker compose): waited for by their
         heartbeat, never started or stopped here. ``secoc``: authenticate BrakeCommand with
@@ -117,6 +137,15 @@ class Supervisor:
                 f"cannot attach {', '.join(sorted(unknown))} (gateway, plant, "
                 "brake_unit, estimator)"
             )
+        if on_failure not in FAILURE_POLICIES:
+            raise ValueError(
+                f"on node failure: {on_failure!r} is not one of {', '.join(FAILURE_POLICIES)}"
+            )
+        self.on_failure = on_failure
+        self.max_restarts = max_restarts
+        self.events: list[dict] = []
+        self.restarts: dict[str, int] = {}
+        self._awaiting: dict[str, tuple[float, dict]] = {}  # heartbeat node -> (deadline, event)
         self.attach = attach
         self.time_scale = time_scale
         self.secoc_key = run_dir / "secoc.key" if secoc else None
@@ -168,7 +197,12 @@ class Supervisor:
         if not self.scenario.wsp:
             unit.append("--no-wsp")
         specs = [
-            ChildSpec("recorder", [*py, "bench.recorder", "--out", str(self.run_dir)], None),
+            ChildSpec(
+                "recorder",
+                [*py, "bench.recorder", "--out", str(self.run_dir)],
+                None,
+                ["--append"],
+            ),
             ChildSpec(
                 "gateway",
                 [
@@ -191,25 +225,30 @@ class Supervisor:
             spec.argv += [*bus, "--time-scale", f"{self.time_scale:g}"]
             if self.secoc_key is not None and spec.name in SECURED_NODES:
                 spec.argv += ["--secoc-key", str(self.secoc_key)]
+            if spec.name in RESUMABLE:
+                checkpoint = self.run_dir / "nodes" / f"{spec.name}.ckpt"
+                spec.argv += ["--checkpoint", str(checkpoint)]
+                spec.restart_args = ["--resume"]
         return specs
 
     # -- lifecycle ------------------------------------------------------------------------
 
     def run(self) -> RunResult:
-        self.run_dir.mkdir(parents=True, exist_ok=True)
-        (self.run_dir / "nodes").mkdir(exist_ok=True)
-        if self.secoc_key is not None:
-            write_key(self.secoc_key)
-        started = datetime.now(UTC)
-        manifest = self._manifest(started)
-        write_json(self.run_dir / "manifest.json", manifest)
         previous = signal.signal(signal.SIGINT, self._on_signal)
         previous_term = signal.signal(signal.SIGTERM, self._on_signal)
         buses: dict[str, can.BusABC] = {}
         ok, reason = False, ""
         try:
+            # the buses first: if one cannot be opened, nothing is written and nothing started
             for segment in SEGMENTS:
                 buses[segment] = self.transport.open(segment)
+            self.run_dir.mkdir(parents=True, exist_ok=True)
+            (self.run_dir / "nodes").mkdir(exist_ok=True)
+            if self.secoc_key is not None:
+                write_key(self.secoc_key)
+            started = datetime.now(UTC)
+            manifest = self._manifest(started)
+            write_json(self.run_dir / "manifest.json", manifest)
             ok, reason = self._run(buses)
         finally:
             for bus in buses.values():
@@ -226,6 +265,10 @@ class Supervisor:
             {
                 "finished": datetime.now(UTC).isoformat(),
                 "outcome": {"ok": ok, "reason": reason, "interrupted": self._interrupted},
+                "on_node_failure": self.on_failure,
+                "degraded": bool(self.events),
+                "events": self.events,
+                "restarts": self.restarts,
                 "nodes": {
                     name: {"exit_code": info.get("exit_code")} for name, info in nodes.items()
                 },
@@ -233,7 +276,7 @@ class Supervisor:
             }
         )
         write_json(self.run_dir / "manifest.json", manifest)
-        return RunResult(ok, reason, self.run_dir, exit_code, nodes)
+        return RunResult(ok, reason, self.run_dir, exit_code, nodes, self.events)
 
     def _now(self) -> float:
         """The nodes' clock (monotonic x time scale): what scenario times are measured on."""
@@ -243,14 +286,18 @@ class Supervisor:
         self._interrupted = True
         self._stop_reason = f"interrupted ({signal.Signals(signum).name})"
 
-    def _start(self, spec: ChildSpec) -> Child:
+    def _start(self, spec: ChildSpec, restart: bool = False) -> Child:
         nodes = self.run_dir / "nodes"
         log = nodes / f"{spec.name}.out"
         ready = nodes / f"{spec.name}.ready"
         report = nodes / f"{spec.name}.json"
-        handle = open(log, "w")  # noqa: SIM115 - owned by the child from here on
+        handle = open(log, "a" if restart else "w")  # noqa: SIM115 - the child's from here on
+        if restart:
+            handle.write(f"--- restarted by the supervisor ({datetime.now(UTC).isoformat()})\n")
+            handle.flush()
+        extra = spec.restart_args if restart else []
         proc = subprocess.Popen(
-            [*spec.argv, "--report", str(report), "--ready-file", str(ready)],
+            [*spec.argv, *extra, "--report", str(report), "--ready-file", str(ready)],
             stdout=handle,
             stderr=subprocess.STDOUT,
             start_new_session=True,
@@ -298,7 +345,7 @@ class Supervisor:
         while True:
             if self._stop_reason:
                 return False, self._stop_reason
-            failed = self._dead_child() or self._silent_node()
+            failed = self._supervise()
             if failed:
                 return False, failed
             self._pump(buses, receiver)
@@ -373,6 +420,71 @@ class Supervisor:
             if now - seen > self.heartbeat_timeout:
                 return f"no heartbeat from {node} for {now - seen:.1f} s"
         return ""
+
+    # -- failures mid-run -----------------------------------------------------------------
+
+    def _supervise(self) -> str:
+        """Handle dead and silent nodes by the failure policy; a reason to end the run, or
+        "" to carry on."""
+        for name, child in list(self.children.items()):
+            code = child.proc.poll()
+            if code is None or (name == "driver" and code == 0):
+                continue
+            what = f"{name} exited with code {code}: {_tail(child.log)}"
+            if not self._recover(child, what, code):
+                return what
+        now = self._now()
+        for node, seen in list(self.last_seen.items()):
+            if now - seen <= self.heartbeat_timeout:
+                continue
+            what = f"no heartbeat from {node} for {now - seen:.1f} s"
+            child = next((c for c in self.children.values() if c.spec.heartbeat == node), None)
+            if child is None or not self._recover(child, what, None):
+                return what
+        monotonic = time.monotonic()
+        for node, (deadline, event) in list(self._awaiting.items()):
+            if node in self.last_seen:
+                event["back_after_s"] = round(monotonic - event["detected_monotonic"], 3)
+                del self._awaiting[node]
+                self.show(f"{event['node']} is back after {event['back_after_s']:.1f} s")
+            elif monotonic > deadline:
+                return f"{event['node']} did not come back within {self.startup_timeout:.0f} s"
+        return ""
+
+    def _recover(self, child: Child, what: str, code: int | None) -> bool:
+        """Record the failure; restart the node if the policy allows (True) or not."""
+        name = child.spec.name
+        monotonic = time.monotonic()
+        heartbeat = child.spec.heartbeat
+        seen = self.last_seen.get(heartbeat) if heartbeat else None
+        event = {
+            "node": name,
+            "what": what,
+            "exit_code": code,
+            "scenario_time_s": round(self.progress.scenario_time, 3),
+            "detected_monotonic": monotonic,
+            "detected_epoch": time.time(),  # the recorder's clock, for the analysis
+            "last_heartbeat_age_s": None if seen is None else round(self._now() - seen, 3),
+            "action": "abort",
+        }
+        self.events.append(event)
+        count = self.restarts.get(name, 0)
+        if self.on_failure != "restart" or name in self.attach or count >= self.max_restarts:
+            if count >= self.max_restarts:
+                event["why_not_restarted"] = f"restarted {count} times already"
+            return False
+        if child.proc.poll() is None:  # silent but alive: hung, so it goes
+            with contextlib.suppress(ProcessLookupError):
+                os.killpg(child.proc.pid, signal.SIGKILL)
+            child.proc.wait(timeout=5)
+        self.restarts[name] = count + 1
+        event["action"] = "restart"
+        self.show(f"{what.split(':')[0]}; restarting it (policy restart)")
+        self._start(child.spec, restart=True)
+        if heartbeat:
+            self.last_seen.pop(heartbeat, None)
+            self._awaiting[heartbeat] = (monotonic + self.startup_timeout, event)
+        return True
 
     def _stop_all(self) -> None:
         """SIGTERM every child (driver first, recorder last), then SIGKILL what is left."""

@@ -13,6 +13,7 @@ bit 4 brakes applied, bit 5 train at standstill.
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Sequence
 
 from bench.config import ConfigError
@@ -42,9 +43,10 @@ def resolve_condition(condition: Condition, where: str = "adhesion.condition") -
 
 
 def build_profile(scenario: Scenario) -> AdhesionProfile:
+    where = f"{scenario.label}: adhesion"
     zones = tuple(
         AdhesionZone(
-            params=resolve_condition(z.condition, f"adhesion.zone[{i}].condition"),
+            params=resolve_condition(z.condition, f"{where}.zone[{i}].condition"),
             from_m=z.from_m,
             to_m=z.to_m,
             after_s=z.after_s,
@@ -52,7 +54,7 @@ def build_profile(scenario: Scenario) -> AdhesionProfile:
         )
         for i, z in enumerate(scenario.zones)
     )
-    return AdhesionProfile(resolve_condition(scenario.adhesion), zones)
+    return AdhesionProfile(resolve_condition(scenario.adhesion, f"{where}.condition"), zones)
 
 
 def build_train(scenario: Scenario, vehicle: Vehicle, dt: float = STEP) -> Train:
@@ -63,7 +65,8 @@ def build_train(scenario: Scenario, vehicle: Vehicle, dt: float = STEP) -> Train
         radii = radii * vehicle.axles
     if len(radii) != vehicle.axles:
         raise ConfigError(
-            f"train.wheel_radius_m: {len(radii)} radii for a vehicle with {vehicle.axles} axles"
+            f"{scenario.label}: train.wheel_radius_m: {len(radii)} radii for a vehicle "
+            f"with {vehicle.axles} axles"
         )
     return Train(
         mass=mass,
@@ -73,7 +76,7 @@ def build_train(scenario: Scenario, vehicle: Vehicle, dt: float = STEP) -> Train
         contact_stiffness=vehicle.contact.stiffness,
         contacts=vehicle.contact.contacts_per_wheelset,
         brake_force=vehicle.brake.brake_force,
-        resistance=lambda v: vehicle.resistance.force(mass, v),
+        resistance=functools.partial(vehicle.resistance.force, mass),  # picklable
         adhesion=build_profile(scenario),
         initial_speed=scenario.train.initial_speed_kmh / 3.6,
         application_threshold=vehicle.brake.application_threshold_kpa,

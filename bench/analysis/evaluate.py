@@ -10,13 +10,16 @@
 * the gateway's one-way latency, measured by matching each forwarded frame with its
   original on the other segment (same identifier and alive counter, nearest the configured
   latency), next to the configured latency;
-* node health from their reports: lateness, overruns, rejected frames.
+* node health from their reports: lateness, overruns, rejected frames;
+* faults: node failures and restarts, timeouts and what the nodes did about them
+  (bench.analysis.faults).
 """
 
 from __future__ import annotations
 
 import numpy as np
 
+from bench.analysis.faults import faults
 from bench.analysis.logs import RunData
 from bench.analysis.metrics import Accuracy, accuracy, braking_window
 from bench.codec import Catalogue
@@ -204,6 +207,8 @@ def evaluate(run: RunData, catalogue: Catalogue, baseline: bool = True) -> dict:
             run, {"AxleSpeed": speed_latency, "BrakeCylinderPressure": speed_latency}
         ),
         "nodes": node_health(run),
+        "degraded": bool(manifest.get("degraded", False)),
+        "faults": faults(run, speed_latency),
     }
     state = run.series("vehicle", "BrakeControlState")
     if state is not None and len(state):
@@ -233,6 +238,8 @@ def evaluate(run: RunData, catalogue: Catalogue, baseline: bool = True) -> dict:
             )
 
     result["accuracy"] = {method: acc.as_dict() for method, acc in accuracies.items()}
+    if "paper" in accuracies:  # judge re-convergence with the lag the accuracy removed
+        result["faults"] = faults(run, accuracies["paper"].lag_s)
     result["accuracy_window_s"] = list(window)
     result["pressure_delay_s"] = delay
     return result

@@ -8,6 +8,7 @@ recorder's, one clock for both segments.
 from __future__ import annotations
 
 import json
+import logging
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -16,6 +17,8 @@ import numpy as np
 
 from bench.codec import Catalogue, Receiver
 from bench.codec.catalogue import SEGMENTS
+
+log = logging.getLogger(__name__)
 
 
 class RunError(ValueError):
@@ -63,15 +66,23 @@ class RunData:
 
 
 def read_log(path: Path) -> list[tuple[float, int, bytes]]:
-    """(time, identifier, payload) of every data frame of a log python-can reads."""
+    """(time, identifier, payload) of every data frame of a log python-can reads.
+
+    A log cut short (a recorder killed mid-line) is read up to its last whole frame."""
+    frames: list[tuple[float, int, bytes]] = []
     try:
-        return [
-            (m.timestamp, m.arbitration_id, bytes(m.data))
-            for m in can.LogReader(str(path))
-            if not (m.is_error_frame or m.is_remote_frame)
-        ]
-    except (OSError, ValueError, EOFError) as exc:
+        for m in can.LogReader(str(path)):
+            if not (m.is_error_frame or m.is_remote_frame):
+                frames.append((m.timestamp, m.arbitration_id, bytes(m.data)))
+    except OSError as exc:
         raise RunError(f"cannot read {path}: {exc}") from exc
+    except (ValueError, EOFError, IndexError) as exc:
+        if not frames:
+            raise RunError(f"cannot read {path}: {exc}") from exc
+        log.warning(
+            "%s: stopped reading at a broken line after %d frames (%s)", path, len(frames), exc
+        )
+    return frames
 
 
 def read_segment(
@@ -127,6 +138,8 @@ def load_run(run_dir: str | Path, catalogue: Catalogue | None = None) -> RunData
         raise RunError(f"{run_dir} has no manifest.json: not a bench run") from None
     except ValueError as exc:
         raise RunError(f"{manifest_path}: not valid JSON ({exc})") from None
+    if not isinstance(manifest, dict):
+        raise RunError(f"{manifest_path}: expected a JSON object, got {type(manifest).__name__}")
     catalogue = catalogue or Catalogue.load()
     segments = {}
     for segment in SEGMENTS:

@@ -145,7 +145,78 @@ def _figures(run: RunData, result: dict, catalogue: Catalogue, out: Path, t0: fl
     axes[-1].set_xlabel("time after the brake command (s)")
     fig.suptitle("Brake cylinder pressure and anti-slip valve state")
     made.append(_save(fig, out / "pressures.png"))
+    made += _restart_figures(run, result, out, t0)
     return made
+
+
+def _restart_figures(run: RunData, result: dict, out: Path, t0: float) -> list:
+    """The estimate around each estimator restart: how long until it is right again."""
+    made = []
+    events = (result.get("faults") or {}).get("events") or []
+    gt = truth(run)
+    for k, e in enumerate(
+        x for x in events if x.get("back_epoch") and x.get("node") == "estimator"
+    ):
+        if gt is None:
+            break
+        t_truth, mu_truth = gt
+        t_est, mu_est = online_estimates(run)
+        died, back = e["detected_epoch"], e["back_epoch"]
+        fig, axes = plt.subplots(AXLES, 1, figsize=(10, 8), sharex=True)
+        for i, ax in enumerate(axes):
+            near = (t_truth > died - 3) & (t_truth < back + 5)
+            ax.plot(t_truth[near] - t0, mu_truth[i][near], color="black", lw=1.0, label="truth")
+            near = (t_est[i] > died - 3) & (t_est[i] < back + 5)
+            ax.plot(t_est[i][near] - t0, mu_est[i][near], color="tab:red", lw=0.9, label="estimate")
+            ax.axvline(died - t0, color="grey", ls="--", lw=0.8)
+            ax.axvline(back - t0, color="tab:blue", ls=":", lw=0.8)
+            per_axle = e.get("reconverged_per_axle_s") or []
+            if i < len(per_axle):
+                ax.axvline(back + per_axle[i] - t0, color="tab:green", lw=0.8)
+            ax.set_ylabel(f"axle {i + 1}  μ")
+            ax.grid(alpha=0.3)
+        axes[0].legend(loc="upper right", fontsize=8)
+        axes[-1].set_xlabel(
+            "time after the brake command (s): dashed killed (detected), dotted first frame "
+            "of the new process, green within 5 % again"
+        )
+        fig.suptitle(
+            f"Estimator restart at {died - t0:.1f} s: right again "
+            f"{_fmt(e.get('reconverged_after_s'), 2, ' s')} after its first frame"
+        )
+        made.append(_save(fig, out / f"estimator-restart-{k + 1}.png"))
+    return made
+
+
+def _faults_markdown(f: dict) -> list[str]:
+    lines = ["", "## Faults", ""]
+    lines.append(
+        f"* run {'**degraded**' if f.get('degraded') else 'not degraded'}; "
+        f"on node failure: {f.get('on_node_failure') or 'n/a'}"
+    )
+    events = f.get("events") or []
+    if events:
+        lines += [
+            "",
+            "| t (s) | node | what | action | back after | estimator right again after |",
+            "| --- | --- | --- | --- | --- | --- |",
+        ]
+        for e in events:
+            what = str(e.get("what", "")).split(":")[0]
+            lines.append(
+                f"| {_fmt(e.get('scenario_time_s'), 1)} | {e.get('node')} | {what} | "
+                f"{e.get('action')} | {_fmt(e.get('back_after_s'), 2, ' s')} | "
+                f"{_fmt(e.get('reconverged_after_s'), 2, ' s')} |"
+            )
+    timeouts = {k: v for k, v in (f.get("timeouts") or {}).items() if v}
+    lines.append(f"* input timeouts per node: {timeouts or 'none'}")
+    for node, reactions in (f.get("reactions") or {}).items():
+        shown = {k: v for k, v in reactions.items() if v and (not isinstance(v, list) or any(v))}
+        if shown:
+            lines.append(f"* {node}: {shown}")
+    degraded = {k: v for k, v in (f.get("degraded_heartbeat_s") or {}).items() if v}
+    lines.append(f"* heartbeat DEGRADED or FAULT (s): {degraded or 'never'}")
+    return lines
 
 
 def _save(fig, path: Path) -> str:
@@ -264,6 +335,7 @@ def _markdown(run: RunData, result: dict) -> str:
             f"{_fmt(n['lateness_p99_ms'], 3, ' ms')} | {_fmt(n['rx_accepted'])} | "
             f"{_fmt(n['rx_rejected'])} |"
         )
+    lines += _faults_markdown(result.get("faults") or {})
     lines += ["", "## Figures", ""]
     for figure in result.get("figures", []):
         lines += [f"![{Path(figure).stem}]({figure})", ""]

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 from datetime import datetime
 from pathlib import Path
@@ -10,9 +11,9 @@ from pathlib import Path
 from bench.codec import Catalogue, CatalogueError
 from bench.config import ConfigError
 from bench.gateway.flags import add_impairment_arguments, apply_impairment_arguments
-from bench.gateway.impairment import ImpairmentModel
+from bench.gateway.impairment import check_gateway
 from bench.runtime.process import add_bus_arguments, fail, transport_from_args
-from bench.scenario import load_scenario
+from bench.scenario import GatewaySetup, Scenario, load_scenario
 from bench.transport import TransportError
 from bench.vehicle import load_vehicle
 
@@ -67,6 +68,14 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
         "estimator; docker compose starts them): waited for by heartbeat, not started here",
     )
     parser.add_argument(
+        "--on-node-failure",
+        choices=("restart", "abort"),
+        default="restart",
+        help="a node that dies or falls silent mid-run: restart it (the plant, brake unit and "
+        "driver from their last checkpoint; the run is marked degraded) or end the run "
+        "(default restart)",
+    )
+    parser.add_argument(
         "--secoc",
         action="store_true",
         help="authenticate BrakeCommand (SecOC style, a key made for this run in the run "
@@ -77,16 +86,33 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     parser.set_defaults(func=run)
 
 
+def check_scenario(
+    scenario: Scenario, catalogue: Catalogue, setup: GatewaySetup, noise_flag: bool = False
+) -> None:
+    """What the nodes will find wrong with ``scenario`` (run with the gateway ``setup``),
+    found before any of them starts: a :class:`ConfigError` naming the file and field."""
+    from plant.node import build_train
+
+    build_train(scenario, load_vehicle(scenario.vehicle))  # conditions, load, radii per axle
+    check_gateway(catalogue, setup, scenario.label, noise_flag)  # noise and rules name signals
+
+
+def check_run_flags(args: argparse.Namespace) -> None:
+    if not (math.isfinite(args.heartbeat_timeout) and args.heartbeat_timeout > 0):
+        raise ValueError(f"--heartbeat-timeout must be > 0 s, got {args.heartbeat_timeout}")
+    if not 0.0 <= args.max_overruns <= 1.0:
+        raise ValueError(f"--max-overruns must be a fraction in [0, 1], got {args.max_overruns}")
+    if not 0.0 < args.time_scale <= 1.0:
+        raise ValueError(f"--time-scale must be in (0, 1], got {args.time_scale}")
+
+
 def prepare(args: argparse.Namespace):
     """Everything checked before any process starts: one clear error if not."""
-    from plant.node import build_profile
-
+    check_run_flags(args)
     scenario = load_scenario(args.scenario)
-    build_profile(scenario)  # adhesion condition names
-    load_vehicle(scenario.vehicle).mass(scenario.train.load)
     catalogue = Catalogue.load(args.dbc)
     setup = apply_impairment_arguments(scenario.gateway, args)
-    ImpairmentModel(catalogue, setup)  # noise rules name real signals
+    check_scenario(scenario, catalogue, setup, noise_flag=bool(args.noise))
     return scenario, catalogue, setup
 
 
@@ -168,6 +194,7 @@ def run(args: argparse.Namespace) -> int:
                 ("--time-scale", args.time_scale != 1.0),
                 ("--transport", args.transport not in (None, "auto")),
                 ("--secoc", args.secoc),
+                ("--on-node-failure", args.on_node_failure != "restart"),
             )
             if given
         ]
@@ -193,6 +220,7 @@ def run(args: argparse.Namespace) -> int:
             attach=attach,
             time_scale=args.time_scale,
             secoc=args.secoc,
+            on_failure=args.on_node_failure,
         )
 
     except ValueError as exc:
@@ -202,7 +230,12 @@ def run(args: argparse.Namespace) -> int:
         result = supervisor.run()
     except TransportError as exc:
         return fail(str(exc), 2)
-    print(f"{'completed' if result.ok else 'FAILED'}: {result.reason}")
+    degraded = (
+        f" (degraded: {len(result.events)} node failure(s), see manifest.json events)"
+        if result.degraded
+        else ""
+    )
+    print(f"{'completed' if result.ok else 'FAILED'}: {result.reason}{degraded}")
     if not args.no_report and (out / "plant.log").exists():
         try:
             metrics = make_report(out, catalogue)

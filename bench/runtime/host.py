@@ -23,6 +23,8 @@ RawFrame = tuple[str, int, bytes]
 
 _U16 = 0xFFFF
 TIMEOUT_CHECK_S = 0.005
+#: Freshness values skipped on resume beyond the frames the gap could have held.
+FV_MARGIN = 16
 
 
 class NodeHost:
@@ -63,6 +65,7 @@ class NodeHost:
         self._latest: dict[str, Mapping[str, float]] = {}
         self._pending: list[Frame] = []
         self._next_timeout_check = -math.inf
+        self._resume_from: float | None = None
         self.overruns = 0  # kept up to date by the runner
         self.tx_frames = 0
         self.tx_errors = 0
@@ -79,8 +82,44 @@ class NodeHost:
         if frame is not None:
             self._pending.append(frame)
 
+    # -- checkpoints (bench.runtime.checkpoint) ----------------------------------------------
+
+    def checkpoint(self, now: float) -> dict[str, object]:
+        """What a restarted process needs to carry on: the node, and SecOC freshness."""
+        signer, verifier = self.encoder.signer, self.receiver.verifier
+        return {
+            "node": self.node,
+            "time": now,
+            "fv": dict(signer.fv) if signer else {},
+            "last_fv": dict(verifier.last_fv) if verifier else {},
+        }
+
+    def resume(self, state: dict[str, object]) -> None:
+        """Carry on from a checkpoint at the next step. Received frames and alive counters
+        start afresh (as after a reboot: receivers resynchronise after a timeout); a
+        signer's freshness values move on past any it may have sent since the checkpoint."""
+        if type(state.get("node")) is not type(self.node):
+            raise ValueError(f"the checkpoint is not of a {type(self.node).__name__}")
+        self.node = state["node"]
+        self._resume_from = float(state["time"])
+        if self.encoder.signer is not None:
+            self.encoder.signer.fv.update(state.get("fv") or {})
+        if self.receiver.verifier is not None:
+            self.receiver.verifier.last_fv.update(state.get("last_fv") or {})
+
+    def _apply_resume(self, now: float) -> None:
+        gap = max(0.0, now - self._resume_from)
+        self._resume_from = None
+        signer = self.encoder.signer
+        if signer is not None:
+            cycles = [self.catalogue[name].cycle_time for name in signer.fv]
+            if cycles:
+                signer.skip(math.ceil(gap / min(cycles)) + FV_MARGIN)
+
     def step(self, now: float) -> list[RawFrame]:
         """Run the node once at ``now``; return the frames due for transmission."""
+        if self._resume_from is not None:
+            self._apply_resume(now)
         receiver = self.receiver
         if now >= self._next_timeout_check:  # timeouts are 3 cycles (30 ms+): 5 ms is plenty
             receiver.check_timeouts(now)

@@ -14,6 +14,7 @@ from pathlib import Path
 from bench.codec import Catalogue, CatalogueError
 from bench.codec.catalogue import BOTH, SEGMENTS
 from bench.codec.secoc import load_key
+from bench.runtime.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
 from bench.runtime.clock import DeadlineClock, enable_fifo
 from bench.runtime.host import NodeHost
 from bench.runtime.node import Node
@@ -80,6 +81,19 @@ def add_runner_arguments(parser: argparse.ArgumentParser) -> None:
         "every process of a bench must use the same value",
     )
     group.add_argument("--log-level", default="INFO", help="DEBUG, INFO, WARNING, ERROR")
+    group.add_argument(
+        "--checkpoint",
+        type=Path,
+        metavar="FILE",
+        help="save the node's state here every 0.5 s (nodes with state worth keeping: "
+        "plant, brake unit, driver)",
+    )
+    group.add_argument(
+        "--resume",
+        action="store_true",
+        help="carry on from --checkpoint if it exists (a restart after a crash); "
+        "without one the node starts afresh",
+    )
 
 
 def add_secoc_arguments(parser: argparse.ArgumentParser) -> None:
@@ -129,12 +143,20 @@ def run_host_process(
     make_host: Callable[[Catalogue], tuple[Host, tuple[str, ...]]],
     name: str,
     transport: Transport | None = None,
+    *,
+    checkpointable: bool = False,
 ) -> int:
     """Open the buses ``make_host`` asks for, run the host in real time, write the report.
 
     ``transport``: buses chosen by the caller (e.g. one real interface); default: from the
-    command-line bus options."""
+    command-line bus options. ``checkpointable``: the host is a :class:`NodeHost` whose
+    state ``--checkpoint`` / ``--resume`` save and restore."""
     setup_logging(args.log_level, name)
+    checkpoint_path = getattr(args, "checkpoint", None)
+    if checkpoint_path is not None and not checkpointable:
+        return fail(f"{name} keeps no state worth a checkpoint: drop --checkpoint", EXIT_USAGE)
+    if getattr(args, "resume", False) and checkpoint_path is None:
+        return fail("--resume needs --checkpoint FILE", EXIT_USAGE)
     try:
         catalogue = Catalogue.load(args.dbc)
         host, segments = make_host(catalogue)
@@ -142,9 +164,14 @@ def run_host_process(
 
     except (CatalogueError, TransportError, ValueError, OSError) as exc:
         return fail(str(exc), EXIT_USAGE)
+    resumed = _resume(host, args) if checkpoint_path is not None else None
     fifo = args.rt_priority is not None
     if not 0.0 < args.time_scale <= 1.0:
         return fail(f"--time-scale must be in (0, 1], got {args.time_scale}", EXIT_USAGE)
+    if args.duration is not None and not 0.0 < args.duration < math.inf:
+        return fail(f"--duration must be a number of seconds > 0, got {args.duration}", EXIT_USAGE)
+    if not 0.0 <= args.spin < math.inf:
+        return fail(f"--spin must be a number of seconds >= 0, got {args.spin}", EXIT_USAGE)
     if fifo:
         try:
             enable_fifo(args.rt_priority)
@@ -174,12 +201,32 @@ def run_host_process(
         duration=args.duration,
         stop=stop,
         on_started=(lambda: _touch(args.ready_file)) if args.ready_file else None,
+        checkpoint=(
+            (lambda now: save_checkpoint(checkpoint_path, host.checkpoint(now)))
+            if checkpoint_path is not None
+            else None
+        ),
     )
     report["transport"] = transport.name
+    if resumed is not None:
+        report["resumed"] = resumed
     if args.report:
         write_json(args.report, report)
     log.info("%s stopped (%s)", name, report["stopped_by"] or "end")
     return EXIT_OK
+
+
+def _resume(host: NodeHost, args: argparse.Namespace) -> dict[str, object] | None:
+    """Load the checkpoint into ``host`` if asked to; what happened, for the report."""
+    if not args.resume:
+        return None
+    try:
+        host.resume(load_checkpoint(args.checkpoint))
+    except (CheckpointError, ValueError) as exc:
+        log.warning("starting afresh: %s", exc)
+        return {"from_checkpoint": False, "why": str(exc)}
+    log.info("resuming from %s", args.checkpoint)
+    return {"from_checkpoint": True}
 
 
 def node_segments(catalogue: Catalogue, node: Node) -> tuple[str, ...]:
@@ -194,7 +241,7 @@ def run_node_process(args: argparse.Namespace, node: Node, **host_options: objec
         host = NodeHost(node, catalogue, secoc_key=secoc_key_from_args(args), **host_options)
         return host, node_segments(catalogue, node)
 
-    return run_host_process(args, make, node.name)
+    return run_host_process(args, make, node.name, checkpointable=True)
 
 
 def _touch(path: Path) -> None:

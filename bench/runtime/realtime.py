@@ -20,6 +20,7 @@ from typing import Protocol
 
 import can
 
+from bench.runtime.checkpoint import CHECKPOINT_EVERY_S
 from bench.runtime.clock import DeadlineClock
 from bench.runtime.host import RawFrame
 
@@ -100,12 +101,15 @@ def run_realtime(
     stop: StopFlag | None = None,
     max_rx_per_tick: int = 512,
     on_started: Callable[[], None] | None = None,
+    checkpoint: Callable[[float], None] | None = None,
+    checkpoint_every: float = CHECKPOINT_EVERY_S,
 ) -> dict[str, object]:
     """Run ``host`` on ``buses`` until ``stop`` is set or ``duration`` has passed.
 
     A host with an optional ``next_wakeup()`` (the gateway) is also woken for its own timed
     events between ticks. The buses are shut down on the way out, whatever happens. Returns
-    a JSON-ready report.
+    a JSON-ready report. ``checkpoint(now)`` is called every ``checkpoint_every`` seconds
+    after a step (to save the host's state; an OSError is counted, not fatal).
     """
     clock = clock or DeadlineClock()
     stop = stop or StopFlag()
@@ -117,6 +121,8 @@ def run_realtime(
     deadline = start
     end = math.inf if duration is None else start + duration
     next_wakeup = getattr(host, "next_wakeup", None)
+    next_checkpoint = start
+    checkpoints = checkpoint_failures = 0
     closed = False
     try:
         if on_started is not None:
@@ -140,6 +146,15 @@ def run_realtime(
             if host.finished:
                 stop.set("finished")
                 break
+            if checkpoint is not None and deadline >= next_checkpoint:
+                next_checkpoint = deadline + checkpoint_every
+                try:
+                    checkpoint(deadline)
+                    checkpoints += 1
+                except OSError as exc:
+                    checkpoint_failures += 1
+                    if checkpoint_failures == 1:
+                        log.warning("checkpoint failed: %s", exc)
             deadline += tick
             after = clock.now()
             if after > deadline:
@@ -166,6 +181,8 @@ def run_realtime(
         "rx_shed_ticks": io.shed_ticks,
         "rx_error_frames": io.error_frames,
         "tx_failed": io.tx_failed,
+        "checkpoints": checkpoints,
+        "checkpoint_failures": checkpoint_failures,
         "stopped_by": stop.signal_name or ("duration" if duration is not None else ""),
         "buses_closed": closed,
     }
