@@ -57,9 +57,11 @@ once the wheel is back at the reference (re-adhesion seen in its speed, whatever
 still waits for): a wheel saved from a deep slide at 250 km/h on the low-adhesion set
 with the bench's 0.3 s loop delay takes 2-3 s to spin back up, and a watchdog that
 re-applied it then would lock it again. A wheel that never comes back (a seized axle, a
-sensor reading low) still trips it. An axle whose speed is invalid never vents:
-its valve is forced to FILL and the axle is flagged. Below ``min_speed`` the WSP is inactive
-so the train can stop.
+sensor reading low) still trips it. An axle whose speed is invalid never vents: for the
+first ``bridge_s`` of the outage an axle the WSP was acting on holds its pressure (a burst of
+lost frames should not throw away a slide the WSP has under control), after that, or at
+once for an axle it was not acting on, its valve is forced to FILL and the axle is flagged.
+Below ``min_speed`` the WSP is inactive so the train can stop.
 """
 
 from __future__ import annotations
@@ -115,6 +117,7 @@ class WspConfig:
     pulse_fill_s: float = 0.03
     pulse_hold_s: float = 0.07
     refill_timeout_s: float = 2.0
+    bridge_s: float = 0.2  # a speed outage this short holds (never vents), then fills
     safety_time_s: float = 8.0
     inhibit_s: float = 1.5
     # delay compensation (0: off)
@@ -132,6 +135,7 @@ class _Axle:
     out_of_fill_since: float | None = None
     inhibit_until: float = -1.0
     valid: bool = False
+    invalid_since: float = 0.0
     accel: float = 0.0
     slip: float = 0.0
     cycles: int = 0
@@ -241,8 +245,11 @@ class WheelSlideProtection:
         if v is None:
             if axle.valid:
                 self.invalid_events += 1
+                axle.invalid_since = now
             axle.valid = False
-            axle.speeds.clear()
+            axle.speeds.clear()  # a slope across the gap would be made up
+            if axle.state != AxleState.ADHESION and now - axle.invalid_since <= c.bridge_s:
+                return HOLD  # bridge a short outage: keep the pressure, never vent blind
             self._enter(axle, AxleState.ADHESION, now)
             axle.out_of_fill_since = None
             return FILL  # never release brakes on stale data

@@ -88,6 +88,23 @@ def test_invalid_axle_is_never_vented() -> None:
     assert wsp.invalid_events == 1
 
 
+def test_a_short_speed_outage_mid_slide_holds_then_fills() -> None:
+    """Lost speed frames while the WSP acts on a slide: hold (never vent blind) for up to
+    ``bridge_s``, then fail safe to FILL; a slide caught again afterwards is vented again."""
+    wsp = WheelSlideProtection(WspConfig(wheel_radius_m=R))
+    _, t = feed(wsp, 2.0, lambda t: [train(t)] * 4)
+    out, t = feed(wsp, 0.5, lambda t: [train(t) - 8.0 * (t - 2.0), *[train(t)] * 3], t0=t)
+    assert out[-1][1][0] == VENT
+    gap, t = feed(wsp, 0.4, lambda t: [None, *[train(t)] * 3], t0=t)
+    bridged = [v[0] for tt, v in gap if tt < 2.5 + wsp.config.bridge_s - 0.005]
+    after = [v[0] for tt, v in gap if tt > 2.5 + wsp.config.bridge_s + 0.005]
+    assert bridged and set(bridged) == {HOLD}
+    assert after and set(after) == {FILL}
+    assert wsp.invalid_events == 1
+    back, _ = feed(wsp, 0.5, lambda t: [train(t) - 4.0, *[train(t)] * 3], t0=t)
+    assert VENT in [v[0] for _, v in back]
+
+
 def test_safety_timer_ends_a_long_vent() -> None:
     config = WspConfig(wheel_radius_m=R, safety_time_s=1.0, inhibit_s=0.5)
     wsp = WheelSlideProtection(config)
