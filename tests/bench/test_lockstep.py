@@ -102,7 +102,8 @@ def _files(run: Path) -> set[str]:
     return {
         str(p.relative_to(run))
         for p in run.rglob("*")
-        if p.is_file() and p.suffix not in (".out", ".ready")  # process logs and pid files
+        # process logs, pid files and checkpoints belong to processes, not to the run's data
+        if p.is_file() and p.suffix not in (".out", ".ready", ".ckpt")
     }
 
 
