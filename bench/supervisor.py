@@ -19,6 +19,7 @@ problem, not a crash).
 from __future__ import annotations
 
 import contextlib
+import ctypes
 import json
 import math
 import os
@@ -44,6 +45,7 @@ from bench.scenario import GatewaySetup, Scenario
 from bench.transport import Transport
 
 SENSOR_WINDOW_S = 0.010
+PR_SET_PDEATHSIG = 1  # linux/prctl.h
 #: Nodes whose heartbeat must be seen before the scenario starts, and their processes.
 MONITORED = ("Plant", "BrakeUnit", "Estimator", "Gateway", "Driver")
 STATUS_OF = {node: f"{node}Status" for node in MONITORED}
@@ -298,6 +300,7 @@ class Supervisor:
         extra = spec.restart_args if restart else []
         proc = subprocess.Popen(
             [*spec.argv, *extra, "--report", str(report), "--ready-file", str(ready)],
+            preexec_fn=_die_with_parent,
             stdout=handle,
             stderr=subprocess.STDOUT,
             start_new_session=True,
@@ -551,6 +554,17 @@ class Supervisor:
         manifest["attached"] = sorted(self.attach)
         manifest["secoc"] = self.secoc_key is not None
         return manifest
+
+
+def _die_with_parent() -> None:
+    """In the child, before exec: SIGTERM when the supervisor dies, however it dies (a
+    SIGKILLed supervisor must not leave a rig running forever). Linux only; elsewhere the
+    children rely on the supervisor's clean shutdown."""
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        libc.prctl(PR_SET_PDEATHSIG, signal.SIGTERM)
+    except (OSError, AttributeError):
+        pass
 
 
 def _tail(path: Path, lines: int = 3) -> str:

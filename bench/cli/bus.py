@@ -34,6 +34,22 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     check.add_argument("--count", type=int, default=20, help="frames per segment (20)")
     check.add_argument("--timeout", type=float, default=1.0, help="seconds to wait per frame")
     check.set_defaults(func=run_check)
+    flood = sub.add_parser(
+        "flood",
+        help="send frames as fast as the transport takes them: a rogue node",
+        description="A rogue node for robustness tests: send one frame over and over, as "
+        "fast as the transport accepts it, on one segment, then print the rate reached. "
+        "The bench's nodes must keep their cycle times through it (frames they cannot "
+        "take are shed and counted). Only ever on the bench's own segments.",
+    )
+    add_bus_arguments(flood)
+    flood.add_argument("--segment", choices=SEGMENTS, default="vehicle")
+    flood.add_argument("--duration", type=float, default=5.0, help="seconds (5)")
+    flood.add_argument(
+        "--id", type=lambda text: int(text, 0), default=0x7FF, help="frame ID (0x7FF)"
+    )
+    flood.add_argument("--dlc", type=int, default=8, choices=range(9), help="length (8)")
+    flood.set_defaults(func=run_flood)
     setup = sub.add_parser(
         "setup",
         help="create vcan0 / vcan1 if this process may, and say which transport auto picks",
@@ -78,6 +94,43 @@ def run_setup(args: argparse.Namespace) -> int:
         for sig in (signal.SIGTERM, signal.SIGINT):
             signal.signal(sig, lambda *_: stop.set())
         stop.wait()
+    return 0
+
+
+def run_flood(args: argparse.Namespace) -> int:
+    if not 0.0 < args.duration <= 3600.0:
+        return fail(f"--duration must be in (0, 3600] s, got {args.duration}", 2)
+    if not 0 <= args.id <= 0x7FF:
+        return fail(f"--id must be an 11-bit identifier (0..0x7FF), got {args.id:#x}", 2)
+    try:
+        bus = transport_from_args(args).open(args.segment)
+    except TransportError as exc:
+        return fail(str(exc), 2)
+    msg = can.Message(arbitration_id=args.id, data=bytes(args.dlc), is_extended_id=False)
+    repeat = getattr(bus, "send_repeatedly", None)
+    stop = threading.Event()
+    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    sent = failed = 0
+    start = time.monotonic()
+    try:
+        while not stop.is_set() and time.monotonic() - start < args.duration:
+            if repeat is not None:
+                sent += repeat(msg, 256)
+                continue
+            try:
+                bus.send(msg)
+                sent += 1
+            except can.CanError:
+                failed += 1  # a full transmit queue: the transport's own limit
+    except KeyboardInterrupt:
+        pass
+    finally:
+        bus.shutdown()
+    wall = time.monotonic() - start
+    print(
+        f"flood on {args.segment}: {sent} frames in {wall:.1f} s ({sent / wall:.0f} frames/s)"
+        + (f", {failed} refused by the transport" if failed else "")
+    )
     return 0
 
 

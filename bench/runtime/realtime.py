@@ -100,6 +100,7 @@ def run_realtime(
     duration: float | None = None,
     stop: StopFlag | None = None,
     max_rx_per_tick: int = 512,
+    rx_time_share: float = 0.3,
     on_started: Callable[[], None] | None = None,
     checkpoint: Callable[[float], None] | None = None,
     checkpoint_every: float = CHECKPOINT_EVERY_S,
@@ -108,12 +109,17 @@ def run_realtime(
 
     A host with an optional ``next_wakeup()`` (the gateway) is also woken for its own timed
     events between ticks. The buses are shut down on the way out, whatever happens. Returns
-    a JSON-ready report. ``checkpoint(now)`` is called every ``checkpoint_every`` seconds
+    a JSON-ready report. Receiving takes at most ``rx_time_share`` of a tick (and
+    ``max_rx_per_tick`` frames per bus): under a flood the rest waits in the socket, whose
+    buffer is bounded (the kernel drops and counts the overflow), and the node keeps its
+    cycle. ``checkpoint(now)`` is called every ``checkpoint_every`` seconds
     after a step (to save the host's state; an OSError is counted, not fatal).
     """
     clock = clock or DeadlineClock()
     stop = stop or StopFlag()
-    io = _BusIO(host, buses, epoch_offset(), max_rx_per_tick, clock.scale)
+    io = _BusIO(
+        host, buses, epoch_offset(), max_rx_per_tick, clock.scale, rx_time_share * host.tick_period
+    )
     tick = host.tick_period
     lateness = array("d")
     skipped_ticks = 0
@@ -164,6 +170,7 @@ def run_realtime(
                     skipped_ticks += behind
                     deadline += behind * tick
     finally:
+        kernel_drops = io.kernel_drops()
         for bus in buses.values():
             try:
                 bus.shutdown()
@@ -179,6 +186,8 @@ def run_realtime(
         "overruns": host.overruns,
         "skipped_ticks": skipped_ticks,
         "rx_shed_ticks": io.shed_ticks,
+        "rx_frames": io.frames,
+        "rx_kernel_dropped": kernel_drops,
         "rx_error_frames": io.error_frames,
         "tx_failed": io.tx_failed,
         "checkpoints": checkpoints,
@@ -198,25 +207,32 @@ class _BusIO:
         offset: float,
         budget: int,
         scale: float = 1.0,
+        time_budget: float = 0.0005,
     ) -> None:
         self.host = host
         self.buses = buses
         self.offset = offset
         self.budget = budget
         self.scale = scale
+        self.time_budget = time_budget
         self.shed_ticks = 0
+        self.frames = 0
         self.error_frames = 0
         self.tx_failed = 0
 
     def drain(self) -> None:
-        """Hand every waiting frame to the host (at most ``budget`` per bus and call; the
-        rest stays in the socket buffer for the next call)."""
+        """Hand every waiting frame to the host (at most ``budget`` per bus and
+        ``time_budget`` seconds per call; the rest stays in the socket buffer for the next
+        call)."""
         receive, offset, scale = self.host.receive, self.offset, self.scale
-        for segment, bus in self.buses.items():
-            for _ in range(self.budget):
+        share = self.time_budget / max(1, len(self.buses))  # a flood on one segment must
+        for segment, bus in self.buses.items():  # not starve the other
+            give_up = time.monotonic() + share
+            for n in range(1, self.budget + 1):
                 msg = bus.recv(0.0)
                 if msg is None:
                     break
+                self.frames += 1
                 if msg.is_error_frame or msg.is_remote_frame:
                     self.error_frames += 1
                     continue
@@ -224,9 +240,19 @@ class _BusIO:
                 receive(
                     segment, msg.arbitration_id, bytes(msg.data), (msg.timestamp - offset) * scale
                 )
-
+                if n % 4 == 0 and time.monotonic() > give_up:
+                    self.shed_ticks += 1
+                    break
             else:
                 self.shed_ticks += 1
+
+    def kernel_drops(self) -> dict[str, int | None]:
+        """Frames each bus's socket lost to a full buffer, where the transport can tell."""
+        out = {}
+        for segment, bus in self.buses.items():
+            probe = getattr(bus, "kernel_drops", None)
+            out[segment] = probe() if callable(probe) else None
+        return out
 
     def send(self, frames: list[RawFrame]) -> None:
         for segment, frame_id, data in frames:

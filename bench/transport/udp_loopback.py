@@ -23,6 +23,7 @@ from typing import Any
 
 import can
 from can.interfaces.udp_multicast import UdpMulticastBus
+from can.interfaces.udp_multicast.utils import pack_message
 
 IP_MULTICAST_ALL = getattr(socket, "IP_MULTICAST_ALL", 49)
 SO_RCVBUFFORCE = getattr(socket, "SO_RCVBUFFORCE", 33)
@@ -78,6 +79,35 @@ class LoopbackMulticastBus(UdpMulticastBus):
             raise can.CanInitializationError(
                 f"cannot pin multicast group {group} to {interface_address}: {exc}"
             ) from exc
+
+    def send_repeatedly(self, msg: can.Message, count: int) -> int:
+        """Send ``msg`` ``count`` times as fast as the socket takes it (packed once: a flood
+        for robustness tests); returns how many the kernel accepted."""
+        msg.channel = self._token
+        data = pack_message(msg)
+        sock, destination = self._multicast._socket, self._multicast._send_destination
+        sent = 0
+        for _ in range(count):
+            try:
+                sock.sendto(data, destination)
+            except OSError:
+                continue
+            sent += 1
+        return sent
+
+    def kernel_drops(self) -> int | None:
+        """Datagrams the kernel dropped because this socket's buffer was full (from
+        /proc/net/udp; None where that is not available)."""
+        try:
+            inode = os.fstat(self._multicast._socket.fileno()).st_ino
+            with open("/proc/net/udp") as table:
+                for line in table:
+                    fields = line.split()
+                    if len(fields) > 12 and fields[9] == str(inode):
+                        return int(fields[-1])
+        except (OSError, ValueError):
+            return None
+        return None
 
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
         channel = msg.channel

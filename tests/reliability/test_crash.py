@@ -242,3 +242,31 @@ def test_abort_policy_ends_the_run_on_the_first_crash(tmp_path: Path, udp_port: 
             or "zombie" in Path(f"/proc/{pid}/status").read_text().lower()
         ), ready.stem
     assert not (out / "nodes" / "plant.json").exists()  # killed: it never wrote a report
+
+
+@pytest.mark.timeout(120)
+def test_a_killed_supervisor_takes_its_rig_with_it(tmp_path: Path, udp_port: int) -> None:
+    """SIGKILL cannot be caught: the children must notice their parent is gone (and stop
+    cleanly, with their reports) instead of running on forever."""
+    out = tmp_path / "run"
+    proc = _bench(out, Path("smoke"), udp_port, "--no-report")
+    _wait_for(out / "nodes" / "driver.ready", proc)
+    pids = {r.stem: int(r.read_text()) for r in (out / "nodes").glob("*.ready")}
+    assert len(pids) == 6
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait()
+    deadline = time.monotonic() + 15.0
+    alive = dict(pids)
+    while alive and time.monotonic() < deadline:
+        alive = {n: p for n, p in alive.items() if _running(p)}
+        time.sleep(0.1)
+    assert not alive, f"still running after their supervisor died: {sorted(alive)}"
+    assert len(list((out / "nodes").glob("*.json"))) == 6  # each stopped cleanly
+
+
+def _running(pid: int) -> bool:
+    try:
+        status = Path(f"/proc/{pid}/status").read_text()
+    except OSError:
+        return False
+    return "zombie" not in status.lower()

@@ -1,0 +1,110 @@
+"""Bus flooding: a rogue process (``bench bus flood``) sends on a node's segment as fast as the
+transport takes frames while the node runs as a real process. The node must keep its cycle
+(lateness p99 <= 2 ms, every periodic message sent), shed what it cannot take and count it,
+and its memory must not grow."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from bench.codec import Catalogue
+
+from ..conftest import REPO, Processes, wait_for_file
+
+FLOOD_S = 4.0
+NODES = {
+    # process, its segment to flood, the DBC node it runs
+    "plant": (["-m", "plant", "--scenario", "C2"], "plant", "Plant"),
+    "brake_unit": (["-m", "brake_unit_emulator"], "vehicle", "BrakeUnit"),
+    "estimator": (["-m", "estimator_node"], "vehicle", "Estimator"),
+    "gateway": (["-m", "bench.gateway", "--scenario", "C1"], "plant", "Gateway"),
+}
+
+
+def rss_kib(pid: int) -> int:
+    for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+        if line.startswith("VmRSS:"):
+            return int(line.split()[1])
+    raise AssertionError(f"no VmRSS for {pid}")
+
+
+def expected_tx(catalogue: Catalogue, node: str, seconds: float) -> float:
+    """Frames a node sends in ``seconds`` by the DBC's cycle times (one per segment for
+    the gateway's status, which goes on both)."""
+    total = 0.0
+    for spec in catalogue.sent_by(node):
+        total += seconds / spec.cycle_time
+    return total
+
+
+@pytest.mark.timeout(120)
+@pytest.mark.parametrize("name", list(NODES))
+def test_node_keeps_its_cycle_through_a_flood(
+    name: str, procs: Processes, tmp_path: Path, udp_port: int, catalogue: Catalogue
+) -> None:
+    argv, segment, dbc_node = NODES[name]
+    bus = ["--transport", "udp_multicast", "--udp-port", str(udp_port)]
+    ready, report_path = tmp_path / "ready", tmp_path / "report.json"
+    node = procs.spawn(
+        [*argv, *bus, "--ready-file", str(ready), "--report", str(report_path)], name
+    )
+    wait_for_file(ready, 60, node)
+    time.sleep(0.5)
+    before = rss_kib(node.pid)
+    rogue = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "bench",
+            "bus",
+            "flood",
+            "--segment",
+            segment,
+            *bus,
+            "--duration",
+            str(FLOOD_S),
+        ],
+        cwd=REPO,
+        stdout=subprocess.PIPE,
+        text=True,
+    )
+    samples = []
+    while rogue.poll() is None:
+        time.sleep(0.25)
+        samples.append(rss_kib(node.pid))
+    out, _ = rogue.communicate()
+    assert rogue.returncode == 0, out
+    sent = int(out.split(":")[1].split()[0])
+    time.sleep(0.3)
+    os.kill(node.pid, signal.SIGTERM)
+    assert node.wait(timeout=20) == 0, procs.log(node)
+    report = json.loads(report_path.read_text())
+
+    assert sent > 100_000, out  # a real flood: the transport's rate, not a trickle
+    # the cycle is kept
+    assert report["lateness"]["p99_ms"] <= 2.0, report["lateness"]
+    assert report["overruns"] <= 0.01 * report["ticks"], report
+    assert report["host"]["tx_frames"] >= 0.97 * expected_tx(catalogue, dbc_node, report["wall_s"])
+    # what it could not take was shed, and counted: the frames it read plus those the
+    # kernel dropped from its full buffer account for the flood (less what was still
+    # queued when it stopped, at most a buffer's worth)
+    dropped = report["rx_kernel_dropped"][segment]
+    assert report["rx_shed_ticks"] > 0
+    assert dropped is not None and dropped > 0
+    assert 0.85 * sent <= report["rx_frames"] + dropped <= sent + 20_000
+    # memory: bounded buffers, no growth during the flood
+    assert max(samples) - before < 8 * 1024, (before, samples)
+    assert samples[-1] - samples[len(samples) // 4] < 2 * 1024, samples
+    print(
+        f"{name}: flood {sent / FLOOD_S:.0f} frames/s, read {report['rx_frames']}, kernel "
+        f"dropped {dropped}, lateness p99 {report['lateness']['p99_ms']:.2f} ms, "
+        f"RSS {before} -> {max(samples)} KiB"
+    )
