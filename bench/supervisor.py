@@ -371,7 +371,10 @@ class Supervisor:
         while time.monotonic() < end:
             got = False
             for bus in buses.values():
-                msg = bus.recv(0.005)
+                try:
+                    msg = bus.recv(0.005)
+                except can.CanError:  # a datagram that is no CAN frame: not ours to read
+                    continue
                 if msg is None:
                     continue
                 got = True

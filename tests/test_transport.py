@@ -74,6 +74,31 @@ def test_own_frames_in_front_never_hide_the_others(udp_port: int) -> None:
         other.shutdown()
 
 
+def test_fast_read_is_recv_without_the_message_and_survives_garbage(udp_port: int) -> None:
+    from bench.transport.udp_loopback import UNDECODABLE
+
+    transport = select_transport("udp_multicast", udp_port=udp_port)
+    node, other = transport.open("plant"), transport.open("plant")
+    try:
+        other.send(_msg(1))
+        raw = other._multicast._socket  # what a rogue can put on the group: any datagram
+        raw.sendto(b"\x93not a frame", other._multicast._send_destination)
+        other.send(_msg(2))
+        time.sleep(0.05)
+        first = node.read_nowait()
+        assert first is not None and first[1:] == (0x705, bytes([1] * 8))
+        assert abs(first[0] - time.time()) < 1.0  # the kernel's receive time (wall clock)
+        assert node.read_nowait() is UNDECODABLE
+        assert node.read_nowait()[1:] == (0x705, bytes([2] * 8))
+        assert node.read_nowait() is None
+        raw.sendto(b"\x93not a frame", other._multicast._send_destination)
+        with pytest.raises(can.CanOperationError):  # python-can's own recv raises on it
+            node.recv(1.0)
+    finally:
+        node.shutdown()
+        other.shutdown()
+
+
 def _tx_packets(interface: str) -> int:
     path = Path("/sys/class/net", interface, "statistics", "tx_packets")
     return int(path.read_text()) if path.exists() else 0

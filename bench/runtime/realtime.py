@@ -23,6 +23,7 @@ import can
 from bench.runtime.checkpoint import CHECKPOINT_EVERY_S
 from bench.runtime.clock import DeadlineClock
 from bench.runtime.host import RawFrame
+from bench.transport.udp_loopback import UNDECODABLE
 
 log = logging.getLogger(__name__)
 
@@ -188,7 +189,7 @@ def run_realtime(
         "rx_shed_ticks": io.shed_ticks,
         "rx_frames": io.frames,
         "rx_kernel_dropped": kernel_drops,
-        "rx_error_frames": io.error_frames,
+        "rx_not_frames": io.error_frames,  # error / remote frames, undecodable datagrams
         "tx_failed": io.tx_failed,
         "checkpoints": checkpoints,
         "checkpoint_failures": checkpoint_failures,
@@ -228,23 +229,42 @@ class _BusIO:
         share = self.time_budget / max(1, len(self.buses))  # a flood on one segment must
         for segment, bus in self.buses.items():  # not starve the other
             give_up = time.monotonic() + share
+            read = getattr(bus, "read_nowait", None) or self._reader(bus)
             for n in range(1, self.budget + 1):
-                msg = bus.recv(0.0)
-                if msg is None:
+                item = read()
+                if item is None:
                     break
                 self.frames += 1
-                if msg.is_error_frame or msg.is_remote_frame:
+                if item is UNDECODABLE:
                     self.error_frames += 1
                     continue
+                stamp, frame_id, data = item
                 # kernel time stamps (wall clock) onto the nodes' clock
-                receive(
-                    segment, msg.arbitration_id, bytes(msg.data), (msg.timestamp - offset) * scale
-                )
+                receive(segment, frame_id, data, (stamp - offset) * scale)
                 if n % 4 == 0 and time.monotonic() > give_up:
                     self.shed_ticks += 1
                     break
             else:
                 self.shed_ticks += 1
+
+    def _reader(self, bus: can.BusABC) -> Callable[[], tuple[float, int, bytes] | object | None]:
+        """``read_nowait`` for any python-can bus: error and remote frames, and anything the
+        interface cannot deliver (it raises), count as not-a-frame."""
+
+        def read() -> tuple[float, int, bytes] | object | None:
+            try:
+                msg = bus.recv(0.0)
+            except can.CanError as exc:
+                if self.error_frames == 0:
+                    log.warning("receive failed: %s", exc)
+                return UNDECODABLE
+            if msg is None:
+                return None
+            if msg.is_error_frame or msg.is_remote_frame:
+                return UNDECODABLE
+            return msg.timestamp, msg.arbitration_id, bytes(msg.data)
+
+        return read
 
     def kernel_drops(self) -> dict[str, int | None]:
         """Frames each bus's socket lost to a full buffer, where the transport can tell."""

@@ -19,13 +19,20 @@ import socket
 import struct
 import time
 import uuid
+from socket import MSG_DONTWAIT
 from typing import Any
 
 import can
+import msgpack
 from can.interfaces.udp_multicast import UdpMulticastBus
 from can.interfaces.udp_multicast.utils import pack_message
 
 IP_MULTICAST_ALL = getattr(socket, "IP_MULTICAST_ALL", 49)
+SO_TIMESTAMPNS = getattr(socket, "SO_TIMESTAMPNS", 35)
+_TIMESPEC = struct.Struct("@ll")
+#: What :meth:`LoopbackMulticastBus.read_nowait` returns for a datagram that is not a CAN
+#: frame (anyone can send anything to a multicast group).
+UNDECODABLE = object()
 SO_RCVBUFFORCE = getattr(socket, "SO_RCVBUFFORCE", 33)
 
 #: Receive buffer asked for: the default (~210 kB) holds only ~250 datagrams, about 0.2 s of
@@ -94,6 +101,45 @@ class LoopbackMulticastBus(UdpMulticastBus):
                 continue
             sent += 1
         return sent
+
+    def read_nowait(self) -> tuple[float, int, bytes] | object | None:
+        """The next foreign frame as ``(kernel time stamp, identifier, payload)`` without
+        waiting: None when the socket is empty, :data:`UNDECODABLE` for a datagram that is
+        not a classic CAN data frame. The fast path of the nodes' receive loop: a third of
+        the cost of ``recv`` (no Message object), and garbage never raises (python-can's
+        ``recv`` raises on a datagram it cannot unpack)."""
+        multicast = self._multicast
+        sock = multicast._socket
+        while True:
+            try:
+                data, ancillary, _flags, _addr = sock.recvmsg(
+                    multicast.max_buffer, multicast.received_ancillary_buffer_size, MSG_DONTWAIT
+                )
+            except (BlockingIOError, InterruptedError):
+                return None
+            try:
+                fields = msgpack.unpackb(data, raw=False)
+                if fields.get("channel") == self._token:
+                    continue
+                frame_id, payload = fields["arbitration_id"], fields["data"]
+                if (
+                    fields.get("is_error_frame")
+                    or fields.get("is_remote_frame")
+                    or fields.get("is_fd")
+                    or not isinstance(frame_id, int)
+                    or not 0 <= frame_id < 1 << 29
+                    or not isinstance(payload, bytes | bytearray)
+                    or len(payload) > 8
+                ):
+                    return UNDECODABLE
+            except Exception:  # not msgpack, not a dict, missing fields: not ours to parse
+                return UNDECODABLE
+            stamp = None
+            for level, kind, cmsg in ancillary:
+                if level == socket.SOL_SOCKET and kind == SO_TIMESTAMPNS:
+                    seconds, nanoseconds = _TIMESPEC.unpack_from(cmsg)
+                    stamp = seconds + nanoseconds * 1e-9
+            return (time.time() if stamp is None else stamp), frame_id, bytes(payload)
 
     def kernel_drops(self) -> int | None:
         """Datagrams the kernel dropped because this socket's buffer was full (from

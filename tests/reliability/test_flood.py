@@ -108,3 +108,45 @@ def test_node_keeps_its_cycle_through_a_flood(
         f"dropped {dropped}, lateness p99 {report['lateness']['p99_ms']:.2f} ms, "
         f"RSS {before} -> {max(samples)} KiB"
     )
+
+
+@pytest.mark.timeout(120)
+def test_datagrams_that_are_no_can_frames_are_counted_not_fatal(
+    procs: Processes, tmp_path: Path, udp_port: int
+) -> None:
+    """Anyone can send anything to a multicast group: python-can's recv raises on what it
+    cannot unpack, which would have ended the node."""
+    from bench.transport import select_transport
+
+    bus = ["--transport", "udp_multicast", "--udp-port", str(udp_port)]
+    ready, report_path = tmp_path / "ready", tmp_path / "report.json"
+    node = procs.spawn(
+        [
+            "-m",
+            "brake_unit_emulator",
+            *bus,
+            "--ready-file",
+            str(ready),
+            "--report",
+            str(report_path),
+        ],
+        "brake_unit",
+    )
+    wait_for_file(ready, 60, node)
+    rogue = select_transport("udp_multicast", udp_port=udp_port).open("vehicle")
+    sock, destination = rogue._multicast._socket, rogue._multicast._send_destination
+    garbage = [b"", b"\x00", b"\x93\x01\x02", b"\x81\xa4data\xc0", bytes(range(256)) * 4]
+    try:
+        for k in range(1000):
+            sock.sendto(garbage[k % len(garbage)], destination)
+            if k % 100 == 0:
+                time.sleep(0.01)
+    finally:
+        rogue.shutdown()
+    time.sleep(0.3)
+    assert node.poll() is None, procs.log(node)
+    os.kill(node.pid, signal.SIGTERM)
+    assert node.wait(timeout=20) == 0, procs.log(node)
+    report = json.loads(report_path.read_text())
+    assert report["rx_not_frames"] == 1000
+    assert report["host"]["rx"]["received"] == 0  # none of it reached the codec as a frame
