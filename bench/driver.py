@@ -13,6 +13,7 @@ import argparse
 import sys
 from collections.abc import Sequence
 
+from bench.argparsing import ArgumentParser
 from bench.config import ConfigError
 from bench.runtime import Health, Inputs
 from bench.runtime.process import (
@@ -71,7 +72,7 @@ class DriverNode:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = ArgumentParser(
         prog="bench-driver",
         description="The driver's brake controller: releases for the scenario's lead-in, then "
         "plays its [[brake]] steps as BrakeCommand frames (20 ms) with the load's car mass.",
@@ -86,8 +87,12 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
+        from plant.node import build_train
+
         scenario = load_scenario(args.scenario)
-        mass = load_vehicle(scenario.vehicle).mass(scenario.train.load)
+        vehicle = load_vehicle(scenario.vehicle)
+        build_train(scenario, vehicle)  # what the plant rejects, the driver rejects too
+        mass = vehicle.mass(scenario.train.load)
     except (ConfigError, ValueError) as exc:
         return fail(str(exc), EXIT_USAGE)
     return run_node_process(args, DriverNode(scenario, mass))

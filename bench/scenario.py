@@ -125,6 +125,11 @@ class Scenario:
     seed: int = 0
     source: str = ""
 
+    @property
+    def label(self) -> str:
+        """How error messages name this scenario's file: ``scenario C1.toml``."""
+        return f"scenario {Path(self.source).name if self.source else self.name}"
+
 
 def scenario_path(name_or_path: str | Path) -> Path:
     """A built-in scenario name (``C1``) or a path to a TOML file."""

@@ -3,9 +3,11 @@
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 from collections.abc import Sequence
 
+from bench.argparsing import ArgumentParser
 from bench.config import ConfigError
 from bench.runtime.process import (
     EXIT_USAGE,
@@ -20,7 +22,7 @@ from brake_unit_emulator.node import BrakeUnitNode
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = ArgumentParser(
         prog="brake-unit-node",
         description="Air braking unit emulator: brake control unit (release / service / "
         "emergency / fail-safe FSM with load weighing), EP + relay valve pneumatics, one "
@@ -60,8 +62,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         if not 0.0 <= args.wsp_loop_delay <= 2.0:
             raise ValueError(f"--wsp-loop-delay must be 0..2 s, got {args.wsp_loop_delay}")
-        if args.startup_timeout < 0:
-            raise ValueError(f"--startup-timeout must be >= 0, got {args.startup_timeout}")
+        if not 0.0 <= args.startup_timeout < math.inf:
+            raise ValueError(f"--startup-timeout must be >= 0 s, got {args.startup_timeout}")
         node = BrakeUnitNode.from_vehicle(
             load_vehicle(args.vehicle),
             wsp=not args.no_wsp,

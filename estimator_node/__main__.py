@@ -8,11 +8,13 @@ estimator-node offline --csv data.csv --out estimates.csv [options]
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 from collections.abc import Sequence
 
 import can
 
+from bench.argparsing import ArgumentParser
 from bench.codec import Catalogue, CatalogueError
 from bench.config import ConfigError
 from bench.runtime import NodeHost
@@ -82,7 +84,22 @@ def add_estimator_arguments(parser: argparse.ArgumentParser, default_delay: str)
     group.add_argument("--measurement-sigma", type=float, help="kalman: speed sigma (0.05)")
 
 
+_POSITIVE = (
+    "wheel_radius",
+    "inertia",
+    "mass",
+    "filter_bandwidth",
+    "forgetting",
+    "force_noise",
+    "measurement_sigma",
+)
+
+
 def make_bank(args: argparse.Namespace) -> EstimatorBank:
+    for name in _POSITIVE:
+        value = getattr(args, name)
+        if value is not None and not 0.0 < value < math.inf:
+            raise ValueError(f"--{name.replace('_', '-')} must be a number > 0, got {value}")
     vehicle = load_vehicle(args.vehicle)
     assumptions = assumptions_from_vehicle(vehicle, args.wheel_radius, args.inertia, args.mass)
     overrides = {
@@ -109,7 +126,7 @@ def make_bank(args: argparse.Namespace) -> EstimatorBank:
 
 
 def build_run_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = ArgumentParser(
         prog="estimator-node",
         description="Online wheel-rail adhesion estimator (seed paper section 3), one instance "
         "per axle. Consumes AxleSpeed1..4, BrakeCylinderPressure1..4 and BrakeCommand; "
@@ -174,7 +191,7 @@ def run(argv: Sequence[str]) -> int:
 
 
 def build_replay_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = ArgumentParser(
         prog="estimator-node replay",
         description="Run the estimator on a CAN log (candump .log, .asc, .blf, .csv, any "
         "format python-can reads) encoded with dbc/bench.dbc, on the frames' own time stamps, "
@@ -207,7 +224,7 @@ def replay(argv: Sequence[str]) -> int:
 
 
 def build_offline_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = ArgumentParser(
         prog="estimator-node offline",
         description="Run the estimator on a plain CSV of measurements with the columns time "
         "(s), axle (1..n), omega (rad/s), pressure (kPa gauge), load (kg). Writes time, axle, "

@@ -6,6 +6,7 @@ import argparse
 import sys
 from collections.abc import Sequence
 
+from bench.argparsing import ArgumentParser
 from bench.config import ConfigError
 from bench.runtime.process import (
     EXIT_USAGE,
@@ -20,7 +21,7 @@ from plant.node import PlantNode
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = ArgumentParser(
         prog="plant-node",
         description="Real-time train plant: one car, 4 wheelsets, Polach adhesion, brake force "
         "from brake cylinder pressure (seed eq. 2), toothed-wheel axle speed sensors. "

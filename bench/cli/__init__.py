@@ -7,13 +7,14 @@ import sys
 from collections.abc import Sequence
 
 from bench import __version__
+from bench.argparsing import ArgumentParser
 from bench.cli import bus, dbc, report, run, scenarios, sweep
 
 SUBCOMMANDS = (run, sweep, report, scenarios, bus, dbc)
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = ArgumentParser(
         prog="bench",
         description="Software HIL bench for rail braking: train plant, air braking unit and "
         "adhesion estimator as separate processes on CAN.",

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 from datetime import datetime
 from pathlib import Path
@@ -39,8 +40,8 @@ def latency_list(text: str) -> list[float]:
             ms = float(value) * scale
         except ValueError:
             raise argparse.ArgumentTypeError(f"not a latency: {part!r}") from None
-        if ms < 0:
-            raise argparse.ArgumentTypeError(f"latency must be >= 0: {part!r}")
+        if not 0.0 <= ms < math.inf:
+            raise argparse.ArgumentTypeError(f"latency must be >= 0 (and finite): {part!r}")
         out.append(ms)
     return out
 
@@ -52,7 +53,7 @@ def number_list(text: str) -> list[float]:
         raise argparse.ArgumentTypeError(
             f"expected numbers separated by commas: {text!r}"
         ) from None
-    if not values or any(v < 0 for v in values):
+    if not values or not all(0.0 <= v < math.inf for v in values):
         raise argparse.ArgumentTypeError(f"expected numbers >= 0: {text!r}")
     return values
 
@@ -113,6 +114,8 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from bench.cli.run import check_scenario
+    from bench.codec import Catalogue, CatalogueError
     from bench.scenario import load_scenario
 
     unknown = [m for m in args.methods if m not in METHODS]
@@ -124,10 +127,14 @@ def run(args: argparse.Namespace) -> int:
         return fail("--executor dask needs --scheduler tcp://HOST:PORT", 2)
     if args.jobs is not None and args.jobs < 1:
         return fail("--jobs must be >= 1", 2)
+    if not args.conditions:
+        return fail("--conditions: no scenario given", 2)
     try:
+        catalogue = Catalogue.load()
         for condition in args.conditions:
-            load_scenario(condition)
-    except ConfigError as exc:
+            scenario = load_scenario(condition)
+            check_scenario(scenario, catalogue, scenario.gateway)
+    except (ConfigError, CatalogueError) as exc:
         return fail(str(exc), 2)
     points = grid(args.conditions, args.latency, args.noise, args.seeds)
     out = args.out or Path("runs") / f"sweep-{datetime.now():%Y%m%d-%H%M%S}"

@@ -31,6 +31,13 @@ class CatalogueError(ValueError):
     """The DBC file is missing, unreadable or breaks a bench convention."""
 
 
+class NotInCatalogueError(CatalogueError, KeyError):
+    """A message or node the bench needs is not in the DBC (a KeyError too, for lookups)."""
+
+    def __str__(self) -> str:  # KeyError would quote the message
+        return str(self.args[0]) if self.args else ""
+
+
 @dataclass(frozen=True, slots=True)
 class SignalSpec:
     """One application signal (not CRC or counter) with its physical range."""
@@ -112,7 +119,7 @@ class Catalogue:
         try:
             return self.messages[name]
         except KeyError:
-            raise KeyError(f"no message {name!r} in the catalogue") from None
+            raise NotInCatalogueError(f"no message {name!r} in the catalogue") from None
 
     def __iter__(self):
         return iter(self.messages.values())
@@ -143,13 +150,20 @@ class Catalogue:
                 continue
             family = [n for n in self.messages if n.rstrip("0123456789") == pattern]
             if not family:
-                raise KeyError(f"no message or message family {pattern!r} in the catalogue")
+                raise NotInCatalogueError(
+                    f"no message or message family {pattern!r} in the catalogue"
+                )
             out.extend(family)
         return out
 
 
+class _NodeSegments(dict[str, str]):
+    def __missing__(self, node: str) -> str:
+        raise NotInCatalogueError(f"no node {node!r} in the catalogue")
+
+
 def _node_segments(db: cantools.database.can.Database) -> dict[str, str]:
-    segments: dict[str, str] = {}
+    segments: dict[str, str] = _NodeSegments()
     for node in db.nodes:
         attribute = node.dbc.attributes.get("BenchSegment") if node.dbc else None
         if attribute is None:

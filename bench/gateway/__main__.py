@@ -6,9 +6,11 @@ import argparse
 import sys
 from collections.abc import Sequence
 
+from bench.argparsing import ArgumentParser
 from bench.config import ConfigError
 from bench.gateway.flags import add_impairment_arguments, apply_impairment_arguments
 from bench.gateway.host import GatewayHost
+from bench.gateway.impairment import check_gateway
 from bench.runtime.process import (
     EXIT_USAGE,
     add_bus_arguments,
@@ -20,7 +22,7 @@ from bench.scenario import load_scenario
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = ArgumentParser(
         prog="bench-gateway",
         description="Impairment gateway between the plant and the vehicle segment. Forwards "
         "what the DBC routes across (AxleSpeed plant->vehicle, BrakeCylinderPressure "
@@ -47,6 +49,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     seed = scenario.seed if args.seed is None else args.seed
 
     def make(catalogue):
+        check_gateway(catalogue, setup, scenario.label, noise_flag=bool(args.noise))
         return GatewayHost(catalogue, setup, seed), ("plant", "vehicle")
 
     try:

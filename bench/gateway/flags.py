@@ -7,12 +7,13 @@ message (per-direction, per-message rules live in the scenario's ``[[gateway.rul
 from __future__ import annotations
 
 import argparse
+import math
 import re
 from dataclasses import replace
 
 from bench.scenario import GatewaySetup
 
-_DURATION = re.compile(r"^\s*(\d+(?:\.\d*)?|\.\d+)\s*(ms|s)\s*$")
+_DURATION = re.compile(r"^\s*([-+]?(?:\d+(?:\.\d*)?|\.\d+))\s*(ms|s)\s*$")
 
 
 def duration(text: str) -> float:
@@ -23,6 +24,8 @@ def duration(text: str) -> float:
             f"expected a duration with a unit such as 100ms or 0.1s, got {text!r}"
         )
     value = float(match.group(1))
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"a duration must be >= 0, got {text!r}")
     return value / 1e3 if match.group(2) == "ms" else value
 
 
@@ -59,9 +62,20 @@ def noise(text: str) -> tuple[str, float]:
         sigma = float(value)
     except ValueError:
         raise argparse.ArgumentTypeError(f"noise sigma must be a number: {text!r}") from None
-    if sigma < 0:
-        raise argparse.ArgumentTypeError(f"noise sigma must be >= 0: {text!r}")
+    if not math.isfinite(sigma) or sigma < 0:
+        raise argparse.ArgumentTypeError(f"noise sigma must be a number >= 0: {text!r}")
     return key, sigma
+
+
+def scale(text: str) -> float:
+    """A finite factor >= 0."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not math.isfinite(value) or value < 0:
+        raise argparse.ArgumentTypeError(f"expected a number >= 0, got {text!r}")
+    return value
 
 
 def add_impairment_arguments(parser: argparse.ArgumentParser) -> None:
@@ -90,7 +104,7 @@ def add_impairment_arguments(parser: argparse.ArgumentParser) -> None:
         help="Gaussian noise on a signal, physical units (repeatable; replaces "
         "the scenario's noise table), e.g. AxleSpeed.Omega=0.05",
     )
-    group.add_argument("--noise-scale", type=float, help="multiply every noise sigma")
+    group.add_argument("--noise-scale", type=scale, help="multiply every noise sigma")
 
 
 def apply_impairment_arguments(setup: GatewaySetup, args: argparse.Namespace) -> GatewaySetup:

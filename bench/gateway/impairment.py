@@ -186,22 +186,42 @@ class ImpairmentModel:
         return out
 
 
-def _noise_rules(catalogue: Catalogue, setup: GatewaySetup) -> dict[tuple[str, str], float]:
-    """``{(message name, signal): sigma}`` from ``MESSAGE.SIGNAL`` keys (families allowed)."""
+def check_gateway(
+    catalogue: Catalogue, setup: GatewaySetup, scenario_label: str, noise_flag: bool = False
+) -> None:
+    """Every noise key and every rule of ``setup`` names messages and signals of
+    ``catalogue`` that cross the gateway; else a :class:`ConfigError` naming where the bad
+    one came from: the ``[gateway]`` table of ``scenario_label`` (``scenario C1.toml``), or
+    ``--noise`` when ``noise_flag`` (the flags replace the scenario's noise table)."""
+    _noise_rules(catalogue, setup, "--noise" if noise_flag else f"{scenario_label}: gateway.noise")
+    for i, rule in enumerate(setup.rules):
+        try:
+            catalogue.names(rule.messages)
+        except KeyError as exc:
+            raise ConfigError(
+                f"{scenario_label}: gateway.rule[{i}].messages: {exc.args[0]}"
+            ) from None
+
+
+def _noise_rules(
+    catalogue: Catalogue, setup: GatewaySetup, where: str = "gateway noise"
+) -> dict[tuple[str, str], float]:
+    """``{(message name, signal): sigma}`` from ``MESSAGE.SIGNAL`` keys (families allowed);
+    ``where`` starts the error messages."""
     out: dict[tuple[str, str], float] = {}
     for key, sigma in setup.noise:
         message, _, signal = key.partition(".")
         try:
             names = catalogue.names([message])
         except KeyError:
-            raise ConfigError(f"gateway noise {key!r}: no message {message!r}") from None
+            raise ConfigError(f"{where} {key!r}: no message {message!r}") from None
         for name in names:
             spec = catalogue[name]
             if not signal:
                 physical = [s.name for s in spec.signals if s.scale < 1.0 or s.is_float]
                 if len(physical) != 1:
                     raise ConfigError(
-                        f"gateway noise {key!r}: say which signal "
+                        f"{where} {key!r}: say which signal "
                         f"({', '.join(s.name for s in spec.signals)})"
                     )
                 sig = physical[0]
@@ -209,11 +229,11 @@ def _noise_rules(catalogue: Catalogue, setup: GatewaySetup) -> dict[tuple[str, s
                 sig = signal
             if sig not in {s.name for s in spec.signals}:
                 raise ConfigError(
-                    f"gateway noise {key!r}: {name} has no signal {sig!r} "
+                    f"{where} {key!r}: {name} has no signal {sig!r} "
                     f"(it has {', '.join(s.name for s in spec.signals)})"
                 )
             if spec.forwarded_to is None:
-                raise ConfigError(f"gateway noise {key!r}: {name} does not cross the gateway")
+                raise ConfigError(f"{where} {key!r}: {name} does not cross the gateway")
             out[(name, sig)] = sigma
     return out
 
