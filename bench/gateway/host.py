@@ -44,6 +44,7 @@ class GatewayHost:
         self.overruns = 0
         self.finished = False
         self.released = 0
+        self.tx_frames = 0  # its own messages (the status, on both segments)
         self.release_lateness: list[float] = []
 
     def receive(self, segment: str, frame_id: int, data: bytes, timestamp: float) -> None:
@@ -67,6 +68,7 @@ class GatewayHost:
         for name in self.schedule.due(now):
             frame_id, payload = self.encoder.encode(name, self._status())
             out.extend((segment, frame_id, payload) for segment in SEGMENTS)
+            self.tx_frames += 1
         return out
 
     def _status(self) -> dict[str, float]:
@@ -90,6 +92,7 @@ class GatewayHost:
             "node": "Gateway",
             "streams": self.model.stats(),
             "released": self.released,
+            "tx_frames": self.tx_frames,
             "in_flight": len(self._heap),
             "release_lateness_p99_ms": (
                 1e3 * lateness[int(0.99 * (len(lateness) - 1))] if lateness else None

@@ -165,6 +165,17 @@ def test_metrics_say_degraded_and_the_estimator_reconverged(crashed_run: dict) -
     assert restart["reconverged_after_s"] <= 2.0, restart
     assert (crashed_run["out"] / "figures" / "estimator-restart-1.png").stat().st_size > 10_000
     assert "## Faults" in (crashed_run["out"] / "report.md").read_text()
+    # the outages as the other nodes saw them: timeouts, and what each did about them
+    faults = metrics["faults"]
+    reactions = faults["reactions"]
+    assert reactions["brake_unit"]["speed_invalid_events"] >= 1  # the plant was down
+    assert reactions["brake_unit"]["command_invalid_events"] >= 1  # the driver was down
+    assert reactions["plant"]["pressure_hold_events"] >= 1  # the brake unit was down
+    assert min(reactions["estimator"]["held_events"]) >= 1  # its inputs were down
+    for node in ("brake_unit", "plant", "estimator"):
+        assert faults["timeouts"][node] >= 1, faults["timeouts"]
+    for node in ("Plant", "BrakeUnit", "Estimator"):  # said so in its heartbeat
+        assert faults["degraded_heartbeat_s"][node] > 0.0, faults["degraded_heartbeat_s"]
 
 
 @pytest.mark.timeout(300)

@@ -75,6 +75,10 @@ def test_node_keeps_its_cycle_through_a_flood(
         cwd=REPO,
         stdout=subprocess.PIPE,
         text=True,
+        # on a real bus the rogue is another ECU: its CPU is not the victim's. Here both
+        # share two cores, so the rogue runs at the lowest priority (it still gets a whole
+        # core and floods at the transport's full rate)
+        preexec_fn=lambda: os.nice(19),
     )
     samples = []
     while rogue.poll() is None:
