@@ -10,7 +10,9 @@ vehicle -> plant, as the DBC's receivers say), in this order:
 3. **noise**: each signal with a noise sigma gets Gaussian noise in physical units, is
    saturated to its DBC range (a sensor at the end of its range), and the frame is re-encoded
    with its own alive counter and a fresh, valid CRC: noise models measurement noise, not
-   corruption. A frame that arrives with a bad CRC is passed on untouched;
+   corruption. A frame that arrives with a wrong length, a bad CRC or a value out of its
+   range is passed on untouched (counted as ``bad_crc_passed``): the receivers reject it, as
+   they would have without the gateway;
 4. **corruption**: with ``corrupt`` one random bit of the payload is flipped (the receiver's
    CRC check will reject it);
 5. **latency**: released ``latency + jitter`` after it was received; the jitter is Gaussian
@@ -159,6 +161,12 @@ class ImpairmentModel:
             stream.counters.bad_crc_passed += 1
             return data  # not ours to repair: the receiver will reject it
         values = spec.layout.unpack(data)
+        for sig in spec.signals:  # a value the receivers will reject is passed on as it came:
+            value = values[sig.name]  # re-encoding would saturate it into a plausible one
+            half = sig.scale / 2
+            if not (math.isfinite(value) and sig.minimum - half <= value <= sig.maximum + half):
+                stream.counters.bad_crc_passed += 1
+                return data
         gauss = self.rng.gauss
         for signal, sigma in stream.impairment.noise:
             values[signal] = spec.signal(signal).clamp(values[signal] + gauss(0.0, sigma))

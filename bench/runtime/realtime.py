@@ -27,6 +27,10 @@ from bench.transport.udp_loopback import UNDECODABLE
 
 log = logging.getLogger(__name__)
 
+#: Reading a backlog between ticks stops this long before the next deadline (the last read
+#: may also process what the kernel queued behind the socket lock meanwhile).
+IDLE_DRAIN_MARGIN_S = 0.0005
+
 
 class Host(Protocol):
     """What the runner drives: a node host, the gateway, the recorder..."""
@@ -138,10 +142,13 @@ def run_realtime(
             if next_wakeup is not None:
                 event = next_wakeup()
                 if event < deadline:
+                    io.drain_until(event / clock.scale - IDLE_DRAIN_MARGIN_S)
                     clock.sleep_until(event)
                     io.drain()
                     io.send(host.step(clock.now()))
                     continue
+            # a backlog (a flood) is read while waiting, up to shortly before the deadline
+            io.drain_until(deadline / clock.scale - IDLE_DRAIN_MARGIN_S)
             now = clock.sleep_until(deadline)
             lateness.append(now - deadline)
             if now >= end:
@@ -246,6 +253,29 @@ class _BusIO:
                     break
             else:
                 self.shed_ticks += 1
+
+    def drain_until(self, end: float) -> None:
+        """Between ticks: read what is waiting, round robin over the buses, until they are
+        empty or the monotonic clock reaches ``end``. Costs one empty read per bus when
+        there is no backlog."""
+        receive, offset, scale = self.host.receive, self.offset, self.scale
+        readers = [
+            (segment, getattr(bus, "read_nowait", None) or self._reader(bus))
+            for segment, bus in self.buses.items()
+        ]
+        while readers and time.monotonic() < end:
+            for entry in list(readers):
+                segment, read = entry
+                item = read()
+                if item is None:
+                    readers.remove(entry)
+                    continue
+                self.frames += 1
+                if item is UNDECODABLE:
+                    self.error_frames += 1
+                    continue
+                stamp, frame_id, data = item
+                receive(segment, frame_id, data, (stamp - offset) * scale)
 
     def _reader(self, bus: can.BusABC) -> Callable[[], tuple[float, int, bytes] | object | None]:
         """``read_nowait`` for any python-can bus: error and remote frames, and anything the
