@@ -108,7 +108,9 @@ def test_node_keeps_its_cycle_through_a_flood(
     assert max(samples) - before < 8 * 1024, (before, samples)
     assert samples[-1] - samples[len(samples) // 4] < 2 * 1024, samples
     print(
-        f"{name}: flood {sent / FLOOD_S:.0f} frames/s, read {report['rx_frames']}, kernel "
+        f"{name}: overruns {report['overruns']}/{report['ticks']}, skipped "
+        f"{report['skipped_ticks']}, tx {report['host']['tx_frames']}; "
+        f"flood {sent / FLOOD_S:.0f} frames/s, read {report['rx_frames']}, kernel "
         f"dropped {dropped}, lateness p99 {report['lateness']['p99_ms']:.2f} ms, "
         f"RSS {before} -> {max(samples)} KiB"
     )
