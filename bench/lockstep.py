@@ -64,8 +64,10 @@ def build_hosts(
     catalogue: Catalogue,
     loop_delay_s: float,
     startup_s: float,
+    secoc_key: bytes | None = None,
 ) -> list[SimHost]:
-    """The rig's hosts, configured as ``bench run`` configures its processes."""
+    """The rig's hosts, configured as ``bench run`` configures its processes (``secoc_key``:
+    driver, brake unit and estimator authenticate BrakeCommand, as ``bench run --secoc``)."""
     from brake_unit_emulator.node import BrakeUnitNode
     from estimator_node.bank import EstimatorBank
     from estimator_node.node import EstimatorNode, assumptions_from_vehicle, make_estimator_factory
@@ -94,9 +96,9 @@ def build_hosts(
     hosts = [
         ("gateway", GatewayHost(catalogue, setup, scenario.seed), SEGMENTS),
         ("plant", NodeHost(plant, catalogue), ("plant",)),
-        ("brake_unit", NodeHost(unit, catalogue), ("vehicle",)),
-        ("estimator", NodeHost(estimator, catalogue), ("vehicle",)),
-        ("driver", NodeHost(driver, catalogue), ("vehicle",)),
+        ("brake_unit", NodeHost(unit, catalogue, secoc_key=secoc_key), ("vehicle",)),
+        ("estimator", NodeHost(estimator, catalogue, secoc_key=secoc_key), ("vehicle",)),
+        ("driver", NodeHost(driver, catalogue, secoc_key=secoc_key), ("vehicle",)),
     ]
     return [
         SimHost(
@@ -122,10 +124,11 @@ class Lockstep:
         *,
         startup_s: float = 1.0,
         stop_below_kmh: float = 0.0,
+        secoc_key: bytes | None = None,
     ) -> None:
         self.scenario = scenario
         self.catalogue = catalogue
-        self.hosts = build_hosts(scenario, setup, catalogue, loop_delay_s, startup_s)
+        self.hosts = build_hosts(scenario, setup, catalogue, loop_delay_s, startup_s, secoc_key)
         self.startup_s = startup_s
         self.stop_below = stop_below_kmh / 3.6
         self._gateway = self.hosts[0].host
@@ -217,9 +220,11 @@ def run_to_directory(
     *,
     blf: bool = True,
     progress: Callable[[float, float], None] | None = None,
+    secoc: bool = False,
 ) -> LockstepResult:
     """A lock-step run that leaves the same run directory as ``bench run``: manifest,
-    candump and BLF logs of both segments, and a report per node."""
+    candump and BLF logs of both segments, and a report per node (``secoc``: with a key
+    made for the run, ``secoc.key``, as ``bench run --secoc``)."""
     from datetime import UTC, datetime
 
     from bench.manifest import base_manifest
@@ -241,7 +246,11 @@ def run_to_directory(
         started,
     )
     write_json(run_dir / "manifest.json", manifest)
-    sim = Lockstep(scenario, setup, catalogue, loop_delay_s)
+    from bench.codec.secoc import write_key
+
+    key = write_key(run_dir / "secoc.key") if secoc else None
+    manifest["secoc"] = secoc
+    sim = Lockstep(scenario, setup, catalogue, loop_delay_s, secoc_key=key)
     result = sim.run(progress)
     write_frames(run_dir, result.frames, blf=blf)
     nodes = run_dir / "nodes"

@@ -255,3 +255,29 @@ def test_forged_and_replayed_commands_on_a_real_bus(
     assert rx["rejected_replay"] + rx["rejected_auth_failure"] == forged + replayed
     assert rx["rejected_replay"] >= 0.8 * replayed
     assert report["node_stats"]["command_invalid_events"] == 0
+
+
+def test_an_authenticated_run_is_the_same_run(catalogue: Catalogue) -> None:
+    """The smoke scenario on the lock-step with and without SecOC: every command accepted,
+    the same train, and the frames on the bus carry MACs."""
+    from bench.lockstep import Lockstep
+    from bench.scenario import load_scenario
+    from bench.supervisor import loop_delay
+
+    scenario = load_scenario("smoke")
+    setup = scenario.gateway
+    runs = {}
+    for key in (None, KEY):
+        sim = Lockstep(scenario, setup, catalogue, loop_delay(catalogue, setup), secoc_key=key)
+        runs[key] = (sim.run(), {h.name: h.host for h in sim.hosts})
+    (plain, _), (secured, hosts) = runs[None], runs[KEY]
+    rx = hosts["brake_unit"].receiver.counts()
+    assert rx["rejected_auth_failure"] == rx["rejected_replay"] == 0
+    command_id = catalogue["BrakeCommand"].frame_id
+    macs = [d[5:8] for _, f, d in secured.frames["vehicle"] if f == command_id]
+    assert len(macs) > 100 and len(set(macs)) > 0.9 * len(macs)
+    assert all(d[5:8] == b"\0\0\0" for _, f, d in plain.frames["vehicle"] if f == command_id)
+    # the physics does not know: the same stop, to the metre
+    assert hosts["plant"].node.train.x == pytest.approx(
+        runs[None][1]["plant"].node.train.x, abs=1.0
+    )

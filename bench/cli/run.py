@@ -143,6 +143,7 @@ def _run_lockstep(args, scenario, setup, catalogue, out: Path) -> int:
         out,
         loop_delay(catalogue, setup),
         progress=progress,
+        secoc=args.secoc,
     )
     if interactive:
         print()
@@ -193,7 +194,6 @@ def run(args: argparse.Namespace) -> int:
                 ("--attach", bool(args.attach)),
                 ("--time-scale", args.time_scale != 1.0),
                 ("--transport", args.transport not in (None, "auto")),
-                ("--secoc", args.secoc),
                 ("--on-node-failure", args.on_node_failure != "restart"),
             )
             if given
