@@ -413,30 +413,26 @@ class Supervisor:
             f"WSP active on {p.wsp_axles}/4 axles"
         )
 
-    def _dead_child(self) -> str:
+    def _dead_children(self) -> list[tuple[Child, int, str]]:
+        """Children that exited (a driver done with its scenario excepted): (child, exit
+        code, what to say)."""
+        dead = []
         for name, child in self.children.items():
             code = child.proc.poll()
             if code is not None and not (name == "driver" and code == 0):
-                return f"{name} exited with code {code}: {_tail(child.log)}"
-        return ""
+                dead.append((child, code, f"{name} exited with code {code}: {_tail(child.log)}"))
+        return dead
 
-    def _silent_node(self) -> str:
-        now = self._now()
-        for node, seen in self.last_seen.items():
-            if now - seen > self.heartbeat_timeout:
-                return f"no heartbeat from {node} for {now - seen:.1f} s"
-        return ""
+    def _dead_child(self) -> str:
+        dead = self._dead_children()
+        return dead[0][2] if dead else ""
 
     # -- failures mid-run -----------------------------------------------------------------
 
     def _supervise(self) -> str:
         """Handle dead and silent nodes by the failure policy; a reason to end the run, or
         "" to carry on."""
-        for name, child in list(self.children.items()):
-            code = child.proc.poll()
-            if code is None or (name == "driver" and code == 0):
-                continue
-            what = f"{name} exited with code {code}: {_tail(child.log)}"
+        for child, code, what in self._dead_children():
             if not self._recover(child, what, code):
                 return what
         now = self._now()

@@ -112,12 +112,10 @@ def _first_converged(t: np.ndarray, pct: np.ndarray) -> float | None:
     """First time from which the median error over the next span is within the bound (an
     estimate not yet Valid counts as wrong)."""
     wrong = np.where(np.isfinite(pct), pct, np.inf)
+    ends = np.searchsorted(t, t + CONVERGED_SPAN_S)  # each span's end, exclusive
     for k in range(len(t)):
         if t[-1] < t[k] + CONVERGED_SPAN_S:
             return None
-        if not np.isfinite(wrong[k]):
-            continue
-        span = (t >= t[k]) & (t < t[k] + CONVERGED_SPAN_S)
-        if np.median(wrong[span]) <= CONVERGED_PCT:
+        if np.isfinite(wrong[k]) and np.median(wrong[k : ends[k]]) <= CONVERGED_PCT:
             return float(t[k])
     return None

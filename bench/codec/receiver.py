@@ -48,7 +48,7 @@ class Frame:
 class _Track:
     spec: MessageSpec
     timeout: float
-    half_steps: tuple[tuple[str, float, float, bool], ...]
+    limits: Limits
     last: Frame | None = None
     counter: int | None = None
     timed_out: bool = False
@@ -58,14 +58,28 @@ class _Track:
 DECODE_CACHE_SIZE = 4096
 
 
-def _verdict(
-    spec: MessageSpec, half_steps: tuple[tuple[str, float, float, bool], ...], data: bytes
+#: Per signal: (name, lowest, highest accepted value, is a float); see :func:`value_limits`.
+Limits = tuple[tuple[str, float, float, bool], ...]
+
+
+def value_limits(spec: MessageSpec) -> Limits:
+    """The accepted range of each signal: its DBC range widened by half a resolution step
+    (the raw value next to a limit still rounds onto it)."""
+    return tuple(
+        (s.name, s.minimum - 0.5 * s.scale, s.maximum + 0.5 * s.scale, s.is_float)
+        for s in spec.signals
+    )
+
+
+def payload_verdict(
+    spec: MessageSpec, limits: Limits, data: bytes
 ) -> tuple[dict[str, float] | None, Rejection | None]:
-    """CRC, decoding and range checks of a frame of the right length: (values, problem)."""
+    """CRC, decoding and range checks of a frame of the right length: (values, problem).
+    Stateless: the same for every receiver of these bytes."""
     if data[0] != profile2_crc(data, spec.data_id):
         return None, Rejection.CRC_FAILURE
     values = spec.layout.unpack(data)
-    for name, low, high, is_float in half_steps:
+    for name, low, high, is_float in limits:
         value = values[name]
         if is_float and not math.isfinite(value):
             return values, Rejection.NON_FINITE
@@ -103,10 +117,7 @@ class Receiver:
             track = _Track(
                 spec=spec,
                 timeout=timeout_cycles * spec.cycle_time,
-                half_steps=tuple(
-                    (s.name, s.minimum - 0.5 * s.scale, s.maximum + 0.5 * s.scale, s.is_float)
-                    for s in spec.signals
-                ),
+                limits=value_limits(spec),
             )
             self._tracks[spec.frame_id] = track
             self._by_name[name] = track
@@ -138,7 +149,7 @@ class Receiver:
         key = (frame_id, data)
         verdict = cache.get(key)
         if verdict is None:
-            verdict = _verdict(spec, track.half_steps, data)
+            verdict = payload_verdict(spec, track.limits, data)
             if len(cache) >= DECODE_CACHE_SIZE:
                 cache.clear()
             cache[key] = verdict

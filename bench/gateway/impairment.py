@@ -32,8 +32,8 @@ import random
 from dataclasses import dataclass, field, replace
 
 from bench.codec import Catalogue, MessageSpec
-from bench.codec.e2e import profile2_crc
 from bench.codec.encoder import encode_payload
+from bench.codec.receiver import Limits, Rejection, payload_verdict, value_limits
 from bench.config import ConfigError
 from bench.scenario import GatewaySetup, ImpairmentRule
 
@@ -74,6 +74,7 @@ class _Stream:
     spec: MessageSpec
     impairment: Impairment
     target: str
+    limits: Limits = ()
     burst_left: int = 0
     last_release: float = -math.inf
     counters: Counters = field(default_factory=Counters)
@@ -99,7 +100,7 @@ class ImpairmentModel:
             )
             impairment = replace(impairment, noise=sigmas)
             self.streams[(spec.origin, spec.frame_id)] = _Stream(
-                spec, impairment, spec.forwarded_to
+                spec, impairment, spec.forwarded_to, value_limits(spec)
             )
 
     def impairment(self, name: str) -> Impairment:
@@ -157,16 +158,16 @@ class ImpairmentModel:
 
     def _add_noise(self, stream: _Stream, data: bytes) -> bytes:
         spec = stream.spec
-        if len(data) != spec.length or data[0] != profile2_crc(data, spec.data_id):
+        values, problem = (
+            payload_verdict(spec, stream.limits, data)
+            if len(data) == spec.length
+            else (None, Rejection.WRONG_DLC)
+        )
+        if problem is not None:
+            # not ours to repair: passed on as it came, the receivers reject it (re-encoding
+            # would saturate a value out of range into a plausible one)
             stream.counters.bad_crc_passed += 1
-            return data  # not ours to repair: the receiver will reject it
-        values = spec.layout.unpack(data)
-        for sig in spec.signals:  # a value the receivers will reject is passed on as it came:
-            value = values[sig.name]  # re-encoding would saturate it into a plausible one
-            half = sig.scale / 2
-            if not (math.isfinite(value) and sig.minimum - half <= value <= sig.maximum + half):
-                stream.counters.bad_crc_passed += 1
-                return data
+            return data
         gauss = self.rng.gauss
         for signal, sigma in stream.impairment.noise:
             values[signal] = spec.signal(signal).clamp(values[signal] + gauss(0.0, sigma))

@@ -227,27 +227,37 @@ class _BusIO:
         self.frames = 0
         self.error_frames = 0
         self.tx_failed = 0
+        #: one non-blocking reader per segment, chosen once (the fast path where the bus
+        #: has one)
+        self._readers = [
+            (segment, getattr(bus, "read_nowait", None) or self._reader(bus))
+            for segment, bus in buses.items()
+        ]
+
+    def _take(self, segment: str, read: Callable[[], object]) -> bool:
+        """Read one frame and hand it to the host; False when the socket is empty."""
+        item = read()
+        if item is None:
+            return False
+        self.frames += 1
+        if item is UNDECODABLE:
+            self.error_frames += 1
+            return True
+        stamp, frame_id, data = item
+        # kernel time stamps (wall clock) onto the nodes' clock
+        self.host.receive(segment, frame_id, data, (stamp - self.offset) * self.scale)
+        return True
 
     def drain(self) -> None:
         """Hand every waiting frame to the host (at most ``budget`` per bus and
         ``time_budget`` seconds per call; the rest stays in the socket buffer for the next
         call)."""
-        receive, offset, scale = self.host.receive, self.offset, self.scale
-        share = self.time_budget / max(1, len(self.buses))  # a flood on one segment must
-        for segment, bus in self.buses.items():  # not starve the other
+        share = self.time_budget / max(1, len(self._readers))  # a flood on one segment
+        for segment, read in self._readers:  # must not starve the other
             give_up = time.monotonic() + share
-            read = getattr(bus, "read_nowait", None) or self._reader(bus)
             for n in range(1, self.budget + 1):
-                item = read()
-                if item is None:
+                if not self._take(segment, read):
                     break
-                self.frames += 1
-                if item is UNDECODABLE:
-                    self.error_frames += 1
-                    continue
-                stamp, frame_id, data = item
-                # kernel time stamps (wall clock) onto the nodes' clock
-                receive(segment, frame_id, data, (stamp - offset) * scale)
                 if n % 4 == 0 and time.monotonic() > give_up:
                     self.shed_ticks += 1
                     break
@@ -258,24 +268,9 @@ class _BusIO:
         """Between ticks: read what is waiting, round robin over the buses, until they are
         empty or the monotonic clock reaches ``end``. Costs one empty read per bus when
         there is no backlog."""
-        receive, offset, scale = self.host.receive, self.offset, self.scale
-        readers = [
-            (segment, getattr(bus, "read_nowait", None) or self._reader(bus))
-            for segment, bus in self.buses.items()
-        ]
-        while readers and time.monotonic() < end:
-            for entry in list(readers):
-                segment, read = entry
-                item = read()
-                if item is None:
-                    readers.remove(entry)
-                    continue
-                self.frames += 1
-                if item is UNDECODABLE:
-                    self.error_frames += 1
-                    continue
-                stamp, frame_id, data = item
-                receive(segment, frame_id, data, (stamp - offset) * scale)
+        waiting = list(self._readers)
+        while waiting and time.monotonic() < end:
+            waiting = [entry for entry in waiting if self._take(*entry)]
 
     def _reader(self, bus: can.BusABC) -> Callable[[], tuple[float, int, bytes] | object | None]:
         """``read_nowait`` for any python-can bus: error and remote frames, and anything the

@@ -41,15 +41,22 @@ def drive(host: NodeHost, catalogue: Catalogue, t0: float, t1: float, encoder: E
     return out
 
 
-def test_restored_plant_continues_exactly(catalogue: Catalogue, tmp_path: Path) -> None:
+def checkpointed_at_2s(catalogue: Catalogue, tmp_path: Path):
+    """A plant that keeps running (and its pressure encoder), and one restored from a
+    checkpoint file of its twin taken at 2 s."""
     reference, first = plant_host(catalogue), plant_host(catalogue)
-    encoder_a, encoder_b = Encoder(catalogue), Encoder(catalogue)
-    drive(reference, catalogue, 0.0, 2.0, encoder_a)
-    drive(first, catalogue, 0.0, 2.0, encoder_b)
+    encoder = Encoder(catalogue)
+    drive(reference, catalogue, 0.0, 2.0, encoder)
+    drive(first, catalogue, 0.0, 2.0, Encoder(catalogue))
     path = tmp_path / "plant.ckpt"
     save_checkpoint(path, first.checkpoint(2.0))
     restored = plant_host(catalogue)
     restored.resume(load_checkpoint(path))
+    return reference, encoder, restored
+
+
+def test_restored_plant_continues_exactly(catalogue: Catalogue, tmp_path: Path) -> None:
+    reference, encoder_a, restored = checkpointed_at_2s(catalogue, tmp_path)
     want = [x for x in drive(reference, catalogue, 2.0, 3.0, encoder_a) if x[1] != "PlantStatus"]
     got = [
         x for x in drive(restored, catalogue, 2.0, 3.0, Encoder(catalogue)) if x[1] != "PlantStatus"
@@ -76,14 +83,7 @@ def test_resumed_plant_integrates_the_time_it_was_down(
 ) -> None:
     """Killed at 2 s, back at 3.5 s: it integrates the 1.5 s gap with the pressures it held
     (a cylinder keeps its air), so it is where a plant that never stopped would be."""
-    reference, crashed = plant_host(catalogue), plant_host(catalogue)
-    enc_a, enc_b = Encoder(catalogue), Encoder(catalogue)
-    drive(reference, catalogue, 0.0, 2.0, enc_a)
-    drive(crashed, catalogue, 0.0, 2.0, enc_b)
-    path = tmp_path / "plant.ckpt"
-    save_checkpoint(path, crashed.checkpoint(2.0))
-    restored = plant_host(catalogue)
-    restored.resume(load_checkpoint(path))
+    reference, enc_a, restored = checkpointed_at_2s(catalogue, tmp_path)
     want = drive(reference, catalogue, 2.0, 4.0, enc_a)
     got = drive(restored, catalogue, 3.5, 4.0, Encoder(catalogue))
     v_want = [s["Speed"] for t, n, s in want if n == "GroundTruthTrain" and t >= 3.9]
