@@ -215,9 +215,10 @@ def test_candump_logs_readable_across_the_recorder_crash(crashed_run: dict) -> N
         assert before and after
         assert killed - before[-1] < 0.2  # flushed every 50 ms: little lost to the kill
         assert after[0] - killed < 5.0  # the restarted recorder appends
-        assert stamps == sorted(stamps) or sum(
-            b < a for a, b in itertools.pairwise(stamps)
-        ) < 0.001 * len(stamps)
+        # time only moves on across the restart: frames of different senders may sit in
+        # the socket a few microseconds out of their kernel time stamps' order (seen:
+        # 126 of 68 748 pairs, by 3 us), never more
+        assert all(b > a - 0.001 for a, b in itertools.pairwise(stamps))
         part = out / f"{segment}.1.blf"
         assert part.exists()
         assert sum(1 for _ in can.BLFReader(str(part))) > 1000
