@@ -84,18 +84,19 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def node_from_args(args: argparse.Namespace) -> DriverNode:
+    """The driver of the scenario the flags name (a ConfigError if it is bad)."""
+    scenario = load_scenario(args.scenario)
+    return DriverNode(scenario, load_vehicle(scenario.vehicle).mass(scenario.train.load))
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
-        from plant.node import build_train
-
-        scenario = load_scenario(args.scenario)
-        vehicle = load_vehicle(scenario.vehicle)
-        build_train(scenario, vehicle)  # what the plant rejects, the driver rejects too
-        mass = vehicle.mass(scenario.train.load)
+        node = node_from_args(args)
     except (ConfigError, ValueError) as exc:
         return fail(str(exc), EXIT_USAGE)
-    return run_node_process(args, DriverNode(scenario, mass))
+    return run_node_process(args, node)
 
 
 if __name__ == "__main__":

@@ -6,36 +6,33 @@ import platform
 import sys
 from dataclasses import asdict
 from datetime import datetime
+from importlib.metadata import version
+
+import cantools
+import numpy
+import scipy
 
 from bench import __version__
-from bench.scenario import GatewaySetup, Scenario
+from bench.rig.plan import RigPlan
 
 
-def base_manifest(
-    scenario: Scenario,
-    scenario_ref: str,
-    gateway: GatewaySetup,
-    loop_delay_s: float,
-    transport: dict,
-    started: datetime,
-) -> dict:
-    import can
-    import cantools
-    import numpy
-    import scipy
-
+def base_manifest(plan: RigPlan, transport: dict, started: datetime) -> dict:
+    """The run's set-up: the plan (scenario, gateway, every node's settings) and where it
+    ran. ``transport``: how the buses were made (name, reason, segments, time scale)."""
     return {
         "bench_version": __version__,
         "started": started.isoformat(),
         "command": sys.argv,
-        "scenario": {"ref": scenario_ref, **asdict(scenario)},
-        "gateway": asdict(gateway),
-        "loop_delay_s": loop_delay_s,
+        "scenario": {"ref": plan.scenario_ref, **asdict(plan.scenario)},
+        "gateway": asdict(plan.gateway),
+        "loop_delay_s": plan.loop_delay_s,
+        "nodes_plan": {n.name: asdict(n) for n in plan.nodes},
         "transport": transport,
-        "seed": scenario.seed,
+        "seed": plan.scenario.seed,
+        "secoc": plan.secoc,
         "versions": {
             "python": platform.python_version(),
-            "python-can": can.__version__,
+            "python-can": version("python-can"),
             "cantools": cantools.__version__,
             "numpy": numpy.__version__,
             "scipy": scipy.__version__,

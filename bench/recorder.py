@@ -124,12 +124,18 @@ class RecorderHost:
 
     tick_period = 0.010
 
-    def __init__(self, writers: SegmentWriters | Callable[[], SegmentWriters]) -> None:
+    def __init__(
+        self,
+        writers: SegmentWriters | Callable[[], SegmentWriters],
+        epoch_offset_s: float | None = None,
+    ) -> None:
+        """``epoch_offset_s``: added to the nodes' clock to stamp the logs (default: the
+        wall clock's offset from the monotonic clock; a simulation passes 0)."""
         self._writers = writers if isinstance(writers, SegmentWriters) else None
         self._make_writers = writers
         self.overruns = 0
         self.finished = False
-        self._offset = epoch_offset()
+        self._offset = epoch_offset() if epoch_offset_s is None else epoch_offset_s
         self._last_flush = -1e9
 
     @property

@@ -24,7 +24,8 @@ from bench.analysis.evaluate import evaluate
 from bench.analysis.logs import RunData, read_segment
 from bench.codec import Catalogue
 from bench.codec.catalogue import SEGMENTS
-from bench.lockstep import Lockstep
+from bench.rig.lockstep import Lockstep
+from bench.rig.plan import RigPlan, make_plan
 from bench.runtime.process import write_json
 from bench.scenario import load_scenario
 
@@ -59,11 +60,9 @@ def _catalogue(path: str | None) -> Catalogue:
     return Catalogue.load(path)
 
 
-def run_point(point: Point, methods: tuple[str, ...] = METHODS, dbc: str | None = None) -> dict:
-    """One lock-step run, analysed: a flat row (JSON-ready)."""
-    from bench.supervisor import loop_delay
-
-    catalogue = _catalogue(dbc)
+def point_plan(point: Point, catalogue: Catalogue) -> RigPlan:
+    """The rig of one point: the condition's scenario (its seed moved by the point's), the
+    point's latency both ways and noise scale, no per-message rules."""
     scenario = load_scenario(point.condition)
     scenario = replace(scenario, seed=scenario.seed + point.seed)
     setup = replace(
@@ -72,11 +71,18 @@ def run_point(point: Point, methods: tuple[str, ...] = METHODS, dbc: str | None 
         rules=(),
         noise_scale=scenario.gateway.noise_scale * point.noise_scale,
     )
-    delay = loop_delay(catalogue, setup)
-    sim = Lockstep(scenario, setup, catalogue, delay)
+    return make_plan(scenario, point.condition, setup, catalogue)
+
+
+def run_point(point: Point, methods: tuple[str, ...] = METHODS, dbc: str | None = None) -> dict:
+    """One lock-step run, analysed: a flat row (JSON-ready)."""
+    catalogue = _catalogue(dbc)
+    plan = point_plan(point, catalogue)
+    scenario, setup = plan.scenario, plan.gateway
+    sim = Lockstep(plan, catalogue)
     result = sim.run()
     segments = {s: read_segment(s, result.frames[s], catalogue) for s in SEGMENTS}
-    estimator = next(h for h in sim.hosts if h.name == "estimator").host.node
+    estimator = sim.by_name["estimator"].host.node
     manifest = {"scenario": asdict(scenario), "gateway": asdict(setup)}
     nodes = {"estimator": {"host": {"node_stats": {"pressure_delay_s": estimator.bank.delay_s}}}}
     metrics = evaluate(

@@ -18,9 +18,9 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from bench.codec import Catalogue
-from bench.lockstep import Lockstep
+from bench.rig.lockstep import Lockstep
+from bench.rig.plan import make_plan
 from bench.scenario import load_scenario
-from bench.supervisor import loop_delay
 
 TARGET = 100.0
 
@@ -49,16 +49,16 @@ def main() -> None:
     args = parser.parse_args()
     catalogue = Catalogue.load()
     scenario = load_scenario(args.scenario)
-    delay = loop_delay(catalogue, scenario.gateway)
+    plan = make_plan(scenario, args.scenario, scenario.gateway, catalogue)
     runs = []
     for _ in range(args.repeat):
-        sim = Lockstep(scenario, scenario.gateway, catalogue, delay)
+        sim = Lockstep(plan, catalogue)
         result = sim.run()
         runs.append(result)
     best = max(runs, key=lambda r: r.speed_factor)
     # a separate, instrumented run for the breakdown (the timers slow it a little)
     spent: Counter = Counter()
-    sim = Lockstep(scenario, scenario.gateway, catalogue, delay)
+    sim = Lockstep(plan, catalogue)
     timed_hosts(sim, spent)
     profiled = sim.run()
     per_ms = {

@@ -57,20 +57,24 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def node_from_args(args: argparse.Namespace) -> BrakeUnitNode:
+    """The brake unit the flags describe (a ConfigError or ValueError if they are bad)."""
+    if not 0.0 <= args.wsp_loop_delay <= 2.0:
+        raise ValueError(f"--wsp-loop-delay must be 0..2 s, got {args.wsp_loop_delay}")
+    if not 0.0 <= args.startup_timeout < math.inf:
+        raise ValueError(f"--startup-timeout must be >= 0 s, got {args.startup_timeout}")
+    return BrakeUnitNode.from_vehicle(
+        load_vehicle(args.vehicle),
+        wsp=not args.no_wsp,
+        loop_delay_s=args.wsp_loop_delay,
+        startup_timeout_s=args.startup_timeout,
+    )
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
-        if not 0.0 <= args.wsp_loop_delay <= 2.0:
-            raise ValueError(f"--wsp-loop-delay must be 0..2 s, got {args.wsp_loop_delay}")
-        if not 0.0 <= args.startup_timeout < math.inf:
-            raise ValueError(f"--startup-timeout must be >= 0 s, got {args.startup_timeout}")
-        node = BrakeUnitNode.from_vehicle(
-            load_vehicle(args.vehicle),
-            wsp=not args.no_wsp,
-            loop_delay_s=args.wsp_loop_delay,
-            startup_timeout_s=args.startup_timeout,
-        )
-
+        node = node_from_args(args)
     except (ConfigError, ValueError) as exc:
         return fail(str(exc), EXIT_USAGE)
     return run_node_process(args, node)

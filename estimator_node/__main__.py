@@ -31,12 +31,7 @@ from bench.runtime.process import (
 from bench.transport import BusSpec, Transport
 from bench.vehicle import load_vehicle
 from estimator_node.bank import EstimatorBank
-from estimator_node.node import (
-    METHODS,
-    EstimatorNode,
-    assumptions_from_vehicle,
-    make_estimator_factory,
-)
+from estimator_node.node import METHODS, EstimatorNode, make_bank
 from estimator_node.replay import InputError, offline_csv, replay_log, write_rows
 
 DEFAULT_CONTEXT = "estimator"
@@ -95,13 +90,12 @@ _POSITIVE = (
 )
 
 
-def make_bank(args: argparse.Namespace) -> EstimatorBank:
+def bank_from_args(args: argparse.Namespace) -> EstimatorBank:
+    """The bank the estimator flags describe (a ValueError naming the flag if one is bad)."""
     for name in _POSITIVE:
         value = getattr(args, name)
         if value is not None and not 0.0 < value < math.inf:
             raise ValueError(f"--{name.replace('_', '-')} must be a number > 0, got {value}")
-    vehicle = load_vehicle(args.vehicle)
-    assumptions = assumptions_from_vehicle(vehicle, args.wheel_radius, args.inertia, args.mass)
     overrides = {
         key: value
         for key, value in {
@@ -121,8 +115,20 @@ def make_bank(args: argparse.Namespace) -> EstimatorBank:
         raise ValueError(
             f"--{sorted(wrong)[0].replace('_', '-')} does not apply to --method {args.method}"
         )
-    factory = make_estimator_factory(args.method, assumptions, **overrides)
-    return EstimatorBank(factory, assumptions, pressure_delay_s=args.pressure_delay)
+    return make_bank(
+        load_vehicle(args.vehicle),
+        args.method,
+        args.pressure_delay,
+        args.wheel_radius,
+        inertia_kgm2=args.inertia,
+        mass_kg=args.mass,
+        **overrides,
+    )
+
+
+def node_from_args(args: argparse.Namespace) -> EstimatorNode:
+    """The estimator node the flags describe (a ValueError naming the flag if one is bad)."""
+    return EstimatorNode(bank_from_args(args), args.method)
 
 
 def build_run_parser() -> argparse.ArgumentParser:
@@ -178,10 +184,9 @@ def run(argv: Sequence[str]) -> int:
     if args.channel and not args.interface and args.vehicle_channel is None:
         args.vehicle_channel = args.channel
     try:
-        bank = make_bank(args)
+        node = node_from_args(args)
     except (ConfigError, ValueError) as exc:
         return fail(str(exc), EXIT_USAGE)
-    node = EstimatorNode(bank, args.method)
     single = _single_bus(args)
 
     def make(catalogue: Catalogue):
@@ -209,7 +214,7 @@ def replay(argv: Sequence[str]) -> int:
     args = build_replay_parser().parse_args(argv)
     try:
         catalogue = Catalogue.load(args.dbc)
-        bank = make_bank(args)
+        bank = bank_from_args(args)
         rows, receiver = replay_log(args.log, catalogue, bank, args.channel)
         count = write_rows(args.out, rows)
     except (CatalogueError, ConfigError, InputError, ValueError, OSError) as exc:
@@ -239,7 +244,7 @@ def build_offline_parser() -> argparse.ArgumentParser:
 def offline(argv: Sequence[str]) -> int:
     args = build_offline_parser().parse_args(argv)
     try:
-        bank = make_bank(args)
+        bank = bank_from_args(args)
         count = write_rows(args.out, offline_csv(args.csv, bank))
     except (ConfigError, InputError, ValueError, OSError) as exc:
         return fail(str(exc), EXIT_USAGE)

@@ -18,8 +18,6 @@ from dataclasses import dataclass
 from estimator_node.alignment import DelayEstimator, PressureHistory
 
 GRAVITY = 9.81
-#: A speed sample is the mean over its sensor window: it stands for the wheel ~10 ms back.
-SENSOR_WINDOW_S = 0.010
 
 
 @dataclass(frozen=True)
@@ -32,6 +30,9 @@ class Assumptions:
     mass_kg: float  # used until a brake command brings the load
     application_threshold_kpa: float
     brake_force: Callable[[float, float, float], float]  # (kPa, v, v0) -> N
+    #: a speed sample is the mean over its sensor window: it stands for the wheel half a
+    #: window back, and the pressure that acted on it is the one received a window earlier
+    sensor_window_s: float
 
 
 @dataclass(frozen=True)
@@ -65,7 +66,7 @@ class EstimatorBank:
         self.history = [PressureHistory() for _ in range(n)]
         self.fixed_delay = pressure_delay_s
         self.delay_estimator = DelayEstimator() if pressure_delay_s is None else None
-        self._auto_delay = SENSOR_WINDOW_S  # until the data says otherwise: no transport delay
+        self._auto_delay = assumptions.sensor_window_s  # until the data says otherwise
         self.max_pressure_age = max_pressure_age_s
         self.mass_kg = assumptions.mass_kg
         self.v0: float | None = None

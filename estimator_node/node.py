@@ -28,6 +28,7 @@ def assumptions_from_vehicle(
         mass_kg=mass_kg or vehicle.mass_full_kg,
         application_threshold_kpa=vehicle.brake.application_threshold_kpa,
         brake_force=vehicle.brake.brake_force,
+        sensor_window_s=vehicle.sensor.window_s,
     )
 
 
@@ -43,6 +44,23 @@ def make_estimator_factory(
         kconfig = KalmanConfig(**overrides)
         return lambda: KalmanEstimator(kconfig, r, i)
     raise ValueError(f"unknown method {method!r} (known: {', '.join(METHODS)})")
+
+
+def make_bank(
+    vehicle: Vehicle,
+    method: str,
+    pressure_delay_s: float | None,
+    wheel_radius_m: float | None = None,
+    *,
+    inertia_kgm2: float | None = None,
+    mass_kg: float | None = None,
+    **overrides: float,
+) -> EstimatorBank:
+    """The estimators of every axle as ``vehicle`` and the overrides describe them
+    (``pressure_delay_s`` None: found from the data)."""
+    assumptions = assumptions_from_vehicle(vehicle, wheel_radius_m, inertia_kgm2, mass_kg)
+    factory = make_estimator_factory(method, assumptions, **overrides)
+    return EstimatorBank(factory, assumptions, pressure_delay_s=pressure_delay_s)
 
 
 ESTIMATE_METHOD_CODE = {"paper": 0, "kalman": 1}

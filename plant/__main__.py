@@ -44,12 +44,16 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def node_from_args(args: argparse.Namespace) -> PlantNode:
+    """The plant the flags describe (a ConfigError or ValueError if they are bad)."""
+    scenario = load_scenario(args.scenario)
+    return PlantNode.from_scenario(scenario, load_vehicle(args.vehicle or scenario.vehicle))
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
-        scenario = load_scenario(args.scenario)
-        vehicle = load_vehicle(args.vehicle or scenario.vehicle)
-        node = PlantNode.from_scenario(scenario, vehicle)
+        node = node_from_args(args)
     except (ConfigError, ValueError) as exc:
         return fail(str(exc), EXIT_USAGE)
     return run_node_process(args, node)

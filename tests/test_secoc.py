@@ -260,15 +260,16 @@ def test_forged_and_replayed_commands_on_a_real_bus(
 def test_an_authenticated_run_is_the_same_run(catalogue: Catalogue) -> None:
     """The smoke scenario on the lock-step with and without SecOC: every command accepted,
     the same train, and the frames on the bus carry MACs."""
-    from bench.lockstep import Lockstep
+    from bench.rig.lockstep import Lockstep
+    from bench.rig.plan import make_plan
     from bench.scenario import load_scenario
-    from bench.supervisor import loop_delay
 
     scenario = load_scenario("smoke")
     setup = scenario.gateway
     runs = {}
     for key in (None, KEY):
-        sim = Lockstep(scenario, setup, catalogue, loop_delay(catalogue, setup), secoc_key=key)
+        plan = make_plan(scenario, "smoke", setup, catalogue, secoc=key is not None)
+        sim = Lockstep(plan, catalogue, secoc_key=key)
         runs[key] = (sim.run(), {h.name: h.host for h in sim.hosts})
     (plain, _), (secured, hosts) = runs[None], runs[KEY]
     rx = hosts["brake_unit"].receiver.counts()

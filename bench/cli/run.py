@@ -8,14 +8,17 @@ import sys
 from datetime import datetime
 from pathlib import Path
 
+from bench.analysis.report import make_report
 from bench.codec import Catalogue, CatalogueError
 from bench.config import ConfigError
 from bench.gateway.flags import add_impairment_arguments, apply_impairment_arguments
-from bench.gateway.impairment import check_gateway
+from bench.rig.hosts import check_plan
+from bench.rig.lockstep import run_to_directory
+from bench.rig.plan import RigPlan, make_plan
+from bench.rig.supervisor import Supervisor
 from bench.runtime.process import add_bus_arguments, fail, transport_from_args
-from bench.scenario import GatewaySetup, Scenario, load_scenario
+from bench.scenario import load_scenario
 from bench.transport import TransportError
-from bench.vehicle import load_vehicle
 
 
 def add_subparser(subparsers: argparse._SubParsersAction) -> None:
@@ -86,17 +89,6 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     parser.set_defaults(func=run)
 
 
-def check_scenario(
-    scenario: Scenario, catalogue: Catalogue, setup: GatewaySetup, noise_flag: bool = False
-) -> None:
-    """What the nodes will find wrong with ``scenario`` (run with the gateway ``setup``),
-    found before any of them starts: a :class:`ConfigError` naming the file and field."""
-    from plant.node import build_train
-
-    build_train(scenario, load_vehicle(scenario.vehicle))  # conditions, load, radii per axle
-    check_gateway(catalogue, setup, scenario.label, noise_flag)  # noise and rules name signals
-
-
 def check_run_flags(args: argparse.Namespace) -> None:
     if not (math.isfinite(args.heartbeat_timeout) and args.heartbeat_timeout > 0):
         raise ValueError(f"--heartbeat-timeout must be > 0 s, got {args.heartbeat_timeout}")
@@ -106,27 +98,24 @@ def check_run_flags(args: argparse.Namespace) -> None:
         raise ValueError(f"--time-scale must be in (0, 1], got {args.time_scale}")
 
 
-def prepare(args: argparse.Namespace):
+def prepare(args: argparse.Namespace) -> tuple[RigPlan, Catalogue]:
     """Everything checked before any process starts: one clear error if not."""
     check_run_flags(args)
     scenario = load_scenario(args.scenario)
     catalogue = Catalogue.load(args.dbc)
     setup = apply_impairment_arguments(scenario.gateway, args)
-    check_scenario(scenario, catalogue, setup, noise_flag=bool(args.noise))
-    return scenario, catalogue, setup
+    plan = make_plan(scenario, args.scenario, setup, catalogue, secoc=args.secoc)
+    check_plan(plan, catalogue, noise_flag=bool(args.noise))
+    return plan, catalogue
 
 
-def _run_lockstep(args, scenario, setup, catalogue, out: Path) -> int:
-    from bench.analysis.report import make_report
-    from bench.lockstep import run_to_directory
-    from bench.supervisor import loop_delay
-
-    print(f"lock-step {scenario.name} -> {out}")
-    v0 = scenario.train.initial_speed_kmh / 3.6
+def _run_lockstep(args: argparse.Namespace, plan: RigPlan, catalogue: Catalogue, out: Path) -> int:
+    print(f"lock-step {plan.scenario.name} -> {out}")
+    v0 = plan.scenario.train.initial_speed_kmh / 3.6
     interactive = sys.stdout.isatty()
 
     def progress(t: float, v: float) -> None:
-        done = 1.0 - v / v0 if v0 > 0 else 1.0
+        done = 1.0 - v / v0 if v0 > 0 and math.isfinite(v) else 0.0
         line = (
             f"[{'#' * int(20 * max(0.0, min(1.0, done))):<20}] t={t:6.1f} s  v={v * 3.6:6.1f} km/h"
         )
@@ -135,26 +124,17 @@ def _run_lockstep(args, scenario, setup, catalogue, out: Path) -> int:
         elif round(t) % 10 == 0:
             print(line, flush=True)
 
-    result = run_to_directory(
-        scenario,
-        args.scenario,
-        setup,
-        catalogue,
-        out,
-        loop_delay(catalogue, setup),
-        progress=progress,
-        secoc=args.secoc,
-    )
+    result = run_to_directory(plan, catalogue, out, progress=progress)
     if interactive:
         print()
     print(
-        f"{'completed' if result.stopped else 'FAILED'}: {result.reason}; "
+        f"{'completed' if result.verdict.ok else 'FAILED'}: {result.reason}; "
         f"{result.simulated_s:.1f} s simulated in {result.wall_s:.1f} s "
         f"({result.speed_factor:.1f} x real time)"
     )
     if not args.no_report:
         _summarise(make_report(out, catalogue), out)
-    return 0 if result.stopped else 1
+    return 0 if result.verdict.ok else 1
 
 
 def _summarise(metrics: dict, out: Path) -> None:
@@ -175,16 +155,12 @@ def _summarise(metrics: dict, out: Path) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-
-    from bench.analysis.report import make_report
-    from bench.supervisor import Supervisor
-
     try:
-        scenario, catalogue, setup = prepare(args)
+        plan, catalogue = prepare(args)
         transport = transport_from_args(args)
     except (ConfigError, CatalogueError, TransportError, ValueError) as exc:
         return fail(str(exc), 2)
-    out = args.out or Path("runs") / f"{scenario.name}-{datetime.now():%Y%m%d-%H%M%S}"
+    out = args.out or Path("runs") / f"{plan.scenario.name}-{datetime.now():%Y%m%d-%H%M%S}"
     if out.exists() and any(out.iterdir()):
         return fail(f"run directory {out} exists and is not empty: choose another --out", 2)
     if args.lockstep:
@@ -204,22 +180,19 @@ def run(args: argparse.Namespace) -> int:
                 "does not apply",
                 2,
             )
-        return _run_lockstep(args, scenario, setup, catalogue, out)
-    print(f"run {scenario.name} on {transport.name} ({transport.reason}) -> {out}")
+        return _run_lockstep(args, plan, catalogue, out)
+    print(f"run {plan.scenario.name} on {transport.name} ({transport.reason}) -> {out}")
     attach = frozenset(n for n in args.attach.split(",") if n)
     try:
         supervisor = Supervisor(
-            scenario,
-            args.scenario,
+            plan,
             transport,
-            setup,
             out,
             catalogue,
             heartbeat_timeout=args.heartbeat_timeout,
             max_overrun_fraction=args.max_overruns,
             attach=attach,
             time_scale=args.time_scale,
-            secoc=args.secoc,
             on_failure=args.on_node_failure,
         )
 

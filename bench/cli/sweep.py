@@ -8,15 +8,19 @@ import sys
 from datetime import datetime
 from pathlib import Path
 
+from bench.codec import Catalogue, CatalogueError
 from bench.config import ConfigError
+from bench.rig.hosts import check_plan
 from bench.runtime.process import fail
 from bench.sweep import (
     DEFAULT_CONDITIONS,
     DEFAULT_LATENCIES_MS,
     DEFAULT_NOISE,
     METHODS,
+    Point,
     SweepError,
     grid,
+    point_plan,
     sweep,
 )
 
@@ -114,10 +118,6 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from bench.cli.run import check_scenario
-    from bench.codec import Catalogue, CatalogueError
-    from bench.scenario import load_scenario
-
     unknown = [m for m in args.methods if m not in METHODS]
     if unknown or not args.methods:
         return fail(f"--methods: unknown {', '.join(unknown) or '(none)'} (paper, kalman)", 2)
@@ -132,8 +132,7 @@ def run(args: argparse.Namespace) -> int:
     try:
         catalogue = Catalogue.load()
         for condition in args.conditions:
-            scenario = load_scenario(condition)
-            check_scenario(scenario, catalogue, scenario.gateway)
+            check_plan(point_plan(Point(condition, 0.0, 1.0), catalogue), catalogue)
     except (ConfigError, CatalogueError) as exc:
         return fail(str(exc), 2)
     points = grid(args.conditions, args.latency, args.noise, args.seeds)

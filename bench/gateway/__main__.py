@@ -18,7 +18,7 @@ from bench.runtime.process import (
     fail,
     run_host_process,
 )
-from bench.scenario import load_scenario
+from bench.scenario import GatewaySetup, Scenario, load_scenario
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -39,14 +39,19 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def setup_from_args(args: argparse.Namespace) -> tuple[Scenario, GatewaySetup, int]:
+    """The scenario, impairment and seed the flags describe (ConfigError, ValueError)."""
+    scenario = load_scenario(args.scenario)
+    setup = apply_impairment_arguments(scenario.gateway, args)
+    return scenario, setup, scenario.seed if args.seed is None else args.seed
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
-        scenario = load_scenario(args.scenario)
-        setup = apply_impairment_arguments(scenario.gateway, args)
+        scenario, setup, seed = setup_from_args(args)
     except (ConfigError, ValueError) as exc:
         return fail(str(exc), EXIT_USAGE)
-    seed = scenario.seed if args.seed is None else args.seed
 
     def make(catalogue):
         check_gateway(catalogue, setup, scenario.label, noise_flag=bool(args.noise))

@@ -1,9 +1,11 @@
-"""Node runtime: the pure node contract, the host that gives it bus conventions, and the
-real-time runner that drives a host in its own OS process."""
+"""Node runtime: the pure node contract and the host that gives it bus conventions.
+
+Importing this package loads no bus library: ``bench.runtime.realtime`` (the real-time
+runner) and ``bench.runtime.process`` (a node's process) are imported where they run.
+"""
 
 from bench.runtime.host import NodeHost, RawFrame
 from bench.runtime.node import Health, Inputs, Node, NodeState, Outputs
-from bench.runtime.realtime import StopFlag, run_realtime
 from bench.runtime.schedule import TxSchedule
 
 __all__ = [
@@ -14,7 +16,5 @@ __all__ = [
     "NodeState",
     "Outputs",
     "RawFrame",
-    "StopFlag",
     "TxSchedule",
-    "run_realtime",
 ]

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import json
 import logging
 import math
 import os
@@ -19,6 +18,7 @@ from bench.runtime.clock import DeadlineClock, enable_fifo
 from bench.runtime.host import NodeHost
 from bench.runtime.node import Node
 from bench.runtime.realtime import Host, StopFlag, install_stop_handlers, run_realtime
+from bench.runtime.report import write_json
 from bench.transport import Transport, TransportError, select_transport
 
 log = logging.getLogger(__name__)
@@ -194,7 +194,7 @@ def run_host_process(
     )
     stop = StopFlag()
     install_stop_handlers(stop)
-    report = run_realtime(
+    result = run_realtime(
         host,
         buses,
         clock=DeadlineClock(spin=args.spin, fifo=fifo, scale=args.time_scale),
@@ -207,12 +207,13 @@ def run_host_process(
             else None
         ),
     )
+    report = result.as_dict()
     report["transport"] = transport.name
     if resumed is not None:
         report["resumed"] = resumed
     if args.report:
         write_json(args.report, report)
-    log.info("%s stopped (%s)", name, report["stopped_by"] or "end")
+    log.info("%s stopped (%s)", name, result.stopped_by or "end")
     return EXIT_OK
 
 
@@ -247,24 +248,3 @@ def run_node_process(args: argparse.Namespace, node: Node, **host_options: objec
 def _touch(path: Path) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(str(os.getpid()))
-
-
-def write_json(path: Path, data: object) -> None:
-    """Write atomically (a reader never sees half a file) and as strict JSON: NaN and
-    infinities become null."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(
-        json.dumps(_finite(data), indent=2, sort_keys=True, default=str, allow_nan=False)
-    )
-    os.replace(tmp, path)
-
-
-def _finite(value: object) -> object:
-    if isinstance(value, float):
-        return value if math.isfinite(value) else None
-    if isinstance(value, dict):
-        return {k: _finite(v) for k, v in value.items()}
-    if isinstance(value, list | tuple):
-        return [_finite(v) for v in value]
-    return value

@@ -23,6 +23,7 @@ import can
 from bench.runtime.checkpoint import CHECKPOINT_EVERY_S
 from bench.runtime.clock import DeadlineClock
 from bench.runtime.host import RawFrame
+from bench.runtime.report import RunnerReport
 from bench.transport.udp_loopback import UNDECODABLE
 
 log = logging.getLogger(__name__)
@@ -109,16 +110,17 @@ def run_realtime(
     on_started: Callable[[], None] | None = None,
     checkpoint: Callable[[float], None] | None = None,
     checkpoint_every: float = CHECKPOINT_EVERY_S,
-) -> dict[str, object]:
+) -> RunnerReport:
     """Run ``host`` on ``buses`` until ``stop`` is set or ``duration`` has passed.
 
     A host with an optional ``next_wakeup()`` (the gateway) is also woken for its own timed
-    events between ticks. The buses are shut down on the way out, whatever happens. Returns
-    a JSON-ready report. Receiving takes at most ``rx_time_share`` of a tick (and
+    events between ticks. The buses are shut down on the way out, whatever happens.
+    Receiving takes at most ``rx_time_share`` of a tick (and
     ``max_rx_per_tick`` frames per bus): under a flood the rest waits in the socket, whose
     buffer is bounded (the kernel drops and counts the overflow), and the node keeps its
     cycle. ``checkpoint(now)`` is called every ``checkpoint_every`` seconds
-    after a step (to save the host's state; an OSError is counted, not fatal).
+    after a step (to save the host's state; an OSError is counted, not fatal). Returns the
+    runner's report.
     """
     clock = clock or DeadlineClock()
     stop = stop or StopFlag()
@@ -185,24 +187,24 @@ def run_realtime(
             except Exception as exc:  # shutdown must not mask the original error
                 log.warning("bus shutdown failed: %s", exc)
         closed = True
-    return {
-        "host": host.stats(),
-        "ticks": len(lateness),
-        "tick_period_s": tick,
-        "wall_s": clock.now() - start,
-        "lateness": percentiles(lateness),
-        "overruns": host.overruns,
-        "skipped_ticks": skipped_ticks,
-        "rx_shed_ticks": io.shed_ticks,
-        "rx_frames": io.frames,
-        "rx_kernel_dropped": kernel_drops,
-        "rx_not_frames": io.error_frames,  # error / remote frames, undecodable datagrams
-        "tx_failed": io.tx_failed,
-        "checkpoints": checkpoints,
-        "checkpoint_failures": checkpoint_failures,
-        "stopped_by": stop.signal_name or ("duration" if duration is not None else ""),
-        "buses_closed": closed,
-    }
+    return RunnerReport(
+        host=host.stats(),
+        ticks=len(lateness),
+        tick_period_s=tick,
+        wall_s=clock.now() - start,
+        stopped_by=stop.signal_name or ("duration" if duration is not None else ""),
+        lateness=percentiles(lateness),
+        overruns=host.overruns,
+        skipped_ticks=skipped_ticks,
+        rx_shed_ticks=io.shed_ticks,
+        rx_frames=io.frames,
+        rx_kernel_dropped=kernel_drops,
+        rx_not_frames=io.error_frames,
+        tx_failed=io.tx_failed,
+        checkpoints=checkpoints,
+        checkpoint_failures=checkpoint_failures,
+        buses_closed=closed,
+    )
 
 
 class _BusIO:

@@ -12,10 +12,10 @@ import pytest
 
 from bench.analysis.logs import read_log
 from bench.codec import Catalogue
-from bench.lockstep import Lockstep, LockstepResult
+from bench.rig.lockstep import Lockstep, LockstepResult
+from bench.rig.plan import make_plan
 from bench.runtime import NodeHost
 from bench.scenario import load_scenario
-from bench.supervisor import loop_delay
 
 from .conftest import bench
 
@@ -23,7 +23,7 @@ from .conftest import bench
 def simulate(catalogue: Catalogue, name: str = "smoke", **changes) -> LockstepResult:
     scenario = replace(load_scenario(name), **changes)
     setup = scenario.gateway
-    return Lockstep(scenario, setup, catalogue, loop_delay(catalogue, setup)).run()
+    return Lockstep(make_plan(scenario, name, setup, catalogue), catalogue).run()
 
 
 @pytest.fixture(scope="module")
@@ -80,7 +80,7 @@ def test_the_hosts_are_the_bench_node_hosts(catalogue: Catalogue) -> None:
     from plant.node import PlantNode
 
     scenario = load_scenario("smoke")
-    sim = Lockstep(scenario, scenario.gateway, catalogue, 0.2)
+    sim = Lockstep(make_plan(scenario, "smoke", scenario.gateway, catalogue), catalogue)
     by_name = {h.name: h.host for h in sim.hosts}
     assert isinstance(by_name["plant"].node, PlantNode)
     assert isinstance(by_name["brake_unit"].node, BrakeUnitNode)

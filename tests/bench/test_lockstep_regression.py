@@ -14,15 +14,15 @@ from dataclasses import replace
 import pytest
 
 from bench.codec import Catalogue
-from bench.lockstep import Lockstep
+from bench.rig.lockstep import Lockstep
+from bench.rig.plan import make_plan
 from bench.scenario import load_scenario
-from bench.supervisor import loop_delay
 
 PINS = {
     # (scenario, latency ms or None for the scenario's own, noise scale): digest
-    ("smoke", None, 1.0): "7dd1e9ba4fb066b961c09e11d31b3fcdc8d9eb5835326f0f4a71fc7d4413590d",
-    ("C1", None, 1.0): "3eacf336e2cb1e150683638e962324db520c6150fba2e60cf479e18a3e4c66d8",
-    ("C4", 50.0, 2.0): "b1ff3bb64effe88e39521ffa4b2aaad479e2861049b194c8bda639798c469cd4",
+    ("smoke", None, 1.0): "6df49011c53b4c680d2f7f6e9ec740796b76dffc0ddc6fe641e6702d816ce916",
+    ("C1", None, 1.0): "11830dd9e9bb47b3bb937209c05244cbb26073242181acdac22d8e3d699ea5b3",
+    ("C4", 50.0, 2.0): "0164bb5da41f2035dd70a4bc9a91ab1f03641ce63bc35a8296109bd3c03e1779",
 }
 
 
@@ -42,12 +42,12 @@ def test_lockstep_frames_are_pinned(
 ) -> None:
     scenario = load_scenario(name)
     setup = scenario.gateway
-    if latency_ms is not None:  # a sweep point: bench.sweep.run_point's set-up
+    if latency_ms is not None:  # a sweep point: bench.sweep.point_plan's set-up
         setup = replace(
             setup,
             latency_s=latency_ms / 1e3,
             rules=(),
             noise_scale=setup.noise_scale * noise_scale,
         )
-    result = Lockstep(scenario, setup, catalogue, loop_delay(catalogue, setup)).run()
+    result = Lockstep(make_plan(scenario, name, setup, catalogue), catalogue).run()
     assert frames_digest(result.frames) == PINS[(name, latency_ms, noise_scale)]

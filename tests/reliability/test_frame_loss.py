@@ -12,9 +12,9 @@ from bench.analysis.evaluate import evaluate
 from bench.analysis.logs import RunData, read_segment
 from bench.codec import Catalogue
 from bench.codec.catalogue import SEGMENTS
-from bench.lockstep import Lockstep
+from bench.rig.lockstep import Lockstep
+from bench.rig.plan import make_plan
 from bench.scenario import ImpairmentRule, load_scenario
-from bench.supervisor import loop_delay
 
 DROP = 0.10
 BURST_PROBABILITY = 0.01  # a burst starts at ~1 frame in 100 of each axle's 100 Hz stream
@@ -41,7 +41,7 @@ FILL mid-slide and it locked)."""
 def run(catalogue: Catalogue, rules: tuple[ImpairmentRule, ...]) -> tuple[dict, dict]:
     scenario = load_scenario("C1")
     setup = replace(scenario.gateway, rules=rules)
-    sim = Lockstep(scenario, setup, catalogue, loop_delay(catalogue, setup))
+    sim = Lockstep(make_plan(scenario, "C1", setup, catalogue), catalogue)
     result = sim.run()
     assert result.stopped, result.reason
     segments = {s: read_segment(s, result.frames[s], catalogue) for s in SEGMENTS}

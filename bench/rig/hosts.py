@@ -1,0 +1,64 @@
+"""The rig plan rendered as host objects: each node built as its own process builds it.
+
+The lock-step runs these hosts; ``check_plan`` builds them once before a real-time run, so
+whatever a node would refuse (an unknown adhesion condition, radii for the wrong number of
+axles, a noise rule on a signal that does not exist) is one error before anything starts.
+This and ``bench.analysis`` are the only places where ``bench`` reaches into the node
+packages.
+"""
+
+from __future__ import annotations
+
+from bench.codec import Catalogue
+from bench.driver import DriverNode
+from bench.gateway.host import GatewayHost
+from bench.gateway.impairment import check_gateway
+from bench.rig.plan import (
+    BrakeUnitSettings,
+    DriverSettings,
+    EstimatorSettings,
+    GatewaySettings,
+    NodePlan,
+    PlantSettings,
+    RecorderSettings,
+    RigPlan,
+)
+from bench.runtime import NodeHost
+from brake_unit_emulator.node import BrakeUnitNode
+from estimator_node.node import EstimatorNode, make_bank
+from plant.node import PlantNode
+
+Host = NodeHost | GatewayHost
+
+
+def build_host(
+    node: NodePlan, plan: RigPlan, catalogue: Catalogue, secoc_key: bytes | None = None
+) -> Host:
+    """The host of one node of the plan, built as its process builds it."""
+    s = node.settings
+    key = secoc_key if node.secured else None
+    if isinstance(s, GatewaySettings):
+        return GatewayHost(catalogue, s.setup, s.seed)
+    if isinstance(s, PlantSettings):
+        return NodeHost(PlantNode.from_scenario(plan.scenario, plan.vehicle), catalogue)
+    if isinstance(s, BrakeUnitSettings):
+        unit = BrakeUnitNode.from_vehicle(plan.vehicle, wsp=s.wsp, loop_delay_s=s.loop_delay_s)
+        return NodeHost(unit, catalogue, secoc_key=key)
+    if isinstance(s, EstimatorSettings):
+        bank = make_bank(plan.vehicle, s.method, s.pressure_delay_s, s.wheel_radius_m)
+        return NodeHost(EstimatorNode(bank, s.method), catalogue, secoc_key=key)
+    if isinstance(s, DriverSettings):
+        driver = DriverNode(plan.scenario, plan.vehicle.mass(plan.scenario.train.load))
+        return NodeHost(driver, catalogue, secoc_key=key)
+    raise TypeError(f"no simulated host for {node.name} ({type(s).__name__})")
+
+
+
+
+def check_plan(plan: RigPlan, catalogue: Catalogue, noise_flag: bool = False) -> None:
+    """What the nodes will find wrong with ``plan``, found before any of them starts: a
+    ConfigError naming the file and field (``noise_flag``: the noise came from --noise)."""
+    check_gateway(catalogue, plan.gateway, plan.scenario.label, noise_flag)
+    for node in plan.nodes:
+        if not isinstance(node.settings, RecorderSettings):
+            build_host(node, plan, catalogue)

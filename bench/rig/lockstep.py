@@ -1,0 +1,246 @@
+"""The lock-step simulator: the rig plan rendered as hosts in one process on a virtual clock.
+
+The same hosts as the real-time bench (the node hosts of plant, brake unit, estimator and
+driver, the gateway host), the same DBC encode and supervised decode with E2E, the same
+impairment model, the same run monitor, recorder files and analysis; only the clock and the
+buses are simulated:
+
+* time advances in 1 ms ticks (the finest node tick); a host steps at its own period, in the
+  plan's order;
+* a frame sent in a tick is time stamped with that tick and delivered to every other host
+  of its segment (and to the recorder) before the next tick, as a bus with ~0.1 ms of
+  latency would;
+* a host with timed events of its own (the gateway) is stepped at their exact deadlines,
+  between ticks;
+* the node that starts the scenario (the driver) starts ``startup_s`` after the others, as
+  the supervisor waits for heartbeats.
+
+Deterministic for a given seed: nothing depends on the wall clock, and every random draw
+comes from a seeded generator. As fast as the CPU allows.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from datetime import UTC, datetime
+from pathlib import Path
+
+from bench.codec import Catalogue
+from bench.codec.catalogue import SEGMENTS
+from bench.codec.secoc import write_key
+from bench.manifest import base_manifest
+from bench.recorder import RecorderHost, SegmentWriters
+from bench.rig.hosts import build_host
+from bench.rig.monitor import RunMonitor, Verdict
+from bench.rig.plan import RigPlan
+from bench.runtime import NodeHost
+from bench.runtime.report import RunnerReport, write_json
+
+TICK = 0.001
+#: frames of one simulated run: segment -> [(time, identifier, payload)]
+Frames = dict[str, list[tuple[float, int, bytes]]]
+
+
+@dataclass
+class SimHost:
+    name: str
+    host: object
+    segments: tuple[str, ...]
+    every: int  # ticks between steps
+    start_tick: int = 0
+    steps: int = 0
+    received: int = 0
+
+
+@dataclass
+class LockstepResult:
+    frames: Frames
+    simulated_s: float
+    wall_s: float
+    verdict: Verdict
+    stats: dict[str, dict] = field(default_factory=dict)
+
+    @property
+    def stopped(self) -> bool:
+        return self.verdict.reason == "train stopped"
+
+    @property
+    def reason(self) -> str:
+        return self.verdict.reason
+
+    @property
+    def speed_factor(self) -> float:
+        return self.simulated_s / self.wall_s if self.wall_s > 0 else float("inf")
+
+
+class Lockstep:
+    """Runs the plan's hosts against each other on simulated buses."""
+
+    def __init__(
+        self,
+        plan: RigPlan,
+        catalogue: Catalogue,
+        *,
+        startup_s: float = 1.0,
+        secoc_key: bytes | None = None,
+    ) -> None:
+        if plan.secoc and secoc_key is None:
+            raise ValueError("the plan authenticates BrakeCommand: give the run's secoc_key")
+        self.plan = plan
+        self.catalogue = catalogue
+        self.startup_s = startup_s
+        self.hosts: list[SimHost] = []
+        for node in plan.nodes:
+            if node.name == "recorder":
+                continue  # the frames are kept; the recorder's files are written after the run
+            host = build_host(node, plan, catalogue, secoc_key)
+            self.hosts.append(
+                SimHost(
+                    node.name,
+                    host,
+                    host.segments if isinstance(host, NodeHost) else SEGMENTS,
+                    round(host.tick_period / TICK),
+                    start_tick=round(startup_s / TICK) if node.starts_scenario else 0,
+                )
+            )
+        self.by_name = {h.name: h for h in self.hosts}
+        self.monitor = RunMonitor(catalogue, plan.scenario, plan.vehicle.axles)
+
+    def run(self, progress: Callable[[float, float], None] | None = None) -> LockstepResult:
+        """Simulate to the end; ``progress(t, v)`` is called once per simulated second."""
+        hosts = self.hosts
+        timed = [h for h in hosts if callable(getattr(h.host, "next_wakeup", None))]
+        monitor = self.monitor
+        watched = monitor.frame_ids
+        frames: Frames = {s: [] for s in SEGMENTS}
+        attached = {s: [h for h in hosts if s in h.segments] for s in SEGMENTS}
+        pending: list[tuple[str, float, int, bytes, SimHost | None]] = []
+        scenario_tick = round(self.startup_s / TICK)
+        verdict: Verdict | None = None
+        start = time.perf_counter()
+        k = 0
+        t = 0.0
+        while verdict is None:
+            t = k * TICK
+            # deliver what was sent since the last tick, and the timed releases due
+            for sim in timed:
+                wake = sim.host.next_wakeup
+                while wake() <= t:
+                    release = wake()
+                    for segment, fid, data in sim.host.step(release):
+                        pending.append((segment, release, fid, data, sim))
+            if pending:
+                for segment, ts, fid, data, sender in pending:
+                    frames[segment].append((ts, fid, data))
+                    if fid in watched:
+                        monitor.receive(fid, data, ts)
+                    for sim in attached[segment]:
+                        if sim is not sender:
+                            sim.host.receive(segment, fid, data, ts)
+                            sim.received += 1
+                pending = []
+            if k == scenario_tick:
+                monitor.start(t)
+            for sim in hosts:
+                if k >= sim.start_tick and (k - sim.start_tick) % sim.every == 0:
+                    sim.steps += 1
+                    for segment, fid, data in sim.host.step(t):
+                        pending.append((segment, t, fid, data, sim))
+            k += 1
+            if progress is not None and k % 1000 == 0:
+                progress(t, monitor.progress.speed)
+            verdict = monitor.verdict(t)
+        wall = time.perf_counter() - start
+        return LockstepResult(
+            frames=frames,
+            simulated_s=t,
+            wall_s=wall,
+            verdict=verdict,
+            stats={sim.name: sim.host.stats() for sim in hosts},
+        )
+
+    def reports(self, result: LockstepResult) -> dict[str, RunnerReport]:
+        """What each host's process would report, from the same report type."""
+        return {
+            sim.name: RunnerReport(
+                host=result.stats[sim.name],
+                ticks=sim.steps,
+                tick_period_s=sim.host.tick_period,
+                wall_s=result.wall_s,
+                stopped_by=result.reason,
+                rx_frames=sim.received,
+            )
+            for sim in self.hosts
+        }
+
+
+def write_frames(run_dir: Path, frames: Frames, blf: bool = True) -> RecorderHost:
+    """The recorder's files from simulated frames, written by the recorder's own host."""
+    recorder = RecorderHost(SegmentWriters(run_dir, blf=blf), epoch_offset_s=0.0)
+    try:
+        for segment, items in frames.items():
+            for ts, fid, data in items:
+                recorder.receive(segment, fid, data, ts)
+    finally:
+        recorder.close()
+    return recorder
+
+
+def run_to_directory(
+    plan: RigPlan,
+    catalogue: Catalogue,
+    run_dir: Path,
+    *,
+    blf: bool = True,
+    progress: Callable[[float, float], None] | None = None,
+) -> LockstepResult:
+    """A lock-step run that leaves the same run directory as ``bench run``: manifest,
+    candump and BLF logs of both segments, and a report per node (with the plan's
+    ``secoc``: a key made for the run, ``secoc.key``, as ``bench run --secoc``)."""
+    run_dir.mkdir(parents=True, exist_ok=True)
+    started = datetime.now(UTC)
+    manifest = base_manifest(
+        plan,
+        {
+            "name": "lockstep",
+            "reason": "simulated buses on a virtual clock",
+            "segments": dict.fromkeys(SEGMENTS, "simulated"),
+            "time_scale": None,
+        },
+        started,
+    )
+    write_json(run_dir / "manifest.json", manifest)
+    key = write_key(run_dir / "secoc.key") if plan.secoc else None
+    sim = Lockstep(plan, catalogue, secoc_key=key)
+    result = sim.run(progress)
+    recorder = write_frames(run_dir, result.frames, blf=blf)
+    reports = sim.reports(result)
+    reports["recorder"] = RunnerReport(
+        host=recorder.stats(),
+        ticks=0,
+        tick_period_s=recorder.tick_period,
+        wall_s=result.wall_s,
+        stopped_by=result.reason,
+        rx_frames=sum(len(f) for f in result.frames.values()),
+    )
+    for name, report in reports.items():
+        write_json(run_dir / "nodes" / f"{name}.json", report.as_dict())
+    manifest.update(
+        {
+            "finished": datetime.now(UTC).isoformat(),
+            "outcome": {
+                "ok": result.verdict.ok,
+                "reason": result.reason,
+                "interrupted": False,
+            },
+            "lockstep": {
+                "simulated_s": result.simulated_s,
+                "wall_s": result.wall_s,
+                "speed_factor": result.speed_factor,
+            },
+        }
+    )
+    write_json(run_dir / "manifest.json", manifest)
+    return result

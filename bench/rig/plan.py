@@ -1,0 +1,175 @@
+"""The rig plan: every decision about a run's nodes, taken once, in one place.
+
+Built from the scenario, the gateway set-up and the vehicle file, it says which nodes make
+the rig, in which order they start, what each is told (loop delay, pressure delay, sensor
+window...) and on which segments it sits. The supervisor renders it as processes
+(``bench.rig.processes``), the lock-step as hosts (``bench.rig.lockstep``); neither decides
+anything the plan has not.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from bench.codec import Catalogue
+from bench.gateway.impairment import ImpairmentModel
+from bench.scenario import GatewaySetup, Scenario
+from bench.vehicle import Vehicle, load_vehicle
+
+
+@dataclass(frozen=True)
+class PlantSettings:
+    """The train: everything it needs is in the scenario file and its vehicle."""
+
+    scenario_ref: str
+
+
+@dataclass(frozen=True)
+class BrakeUnitSettings:
+    vehicle: str
+    wsp: bool
+    #: delay of the WSP's loop to compensate: speeds in, pressures out, plus the sensor window
+    loop_delay_s: float
+
+
+@dataclass(frozen=True)
+class EstimatorSettings:
+    vehicle: str
+    method: str
+    #: how much earlier the pressure that acted was received than the speed (None: auto)
+    pressure_delay_s: float | None
+    wheel_radius_m: float | None
+
+
+@dataclass(frozen=True)
+class DriverSettings:
+    scenario_ref: str
+
+
+@dataclass(frozen=True)
+class GatewaySettings:
+    scenario_ref: str
+    setup: GatewaySetup
+    seed: int
+
+
+@dataclass(frozen=True)
+class RecorderSettings:
+    """Both segments to disk; the run directory is the renderer's."""
+
+
+Settings = (
+    PlantSettings
+    | BrakeUnitSettings
+    | EstimatorSettings
+    | DriverSettings
+    | GatewaySettings
+    | RecorderSettings
+)
+
+
+@dataclass(frozen=True)
+class NodePlan:
+    """One node of the rig."""
+
+    name: str
+    settings: Settings
+    #: DBC node whose ``<Node>Status`` heartbeat shows it is up (None: it sends none)
+    heartbeat: str | None
+    #: its state is checkpointed and a restart resumes from it
+    resumable: bool = False
+    #: it sends or receives the secured message (BrakeCommand)
+    secured: bool = False
+    #: started once every other node is up: its first step is the scenario's time zero
+    starts_scenario: bool = False
+
+
+@dataclass(frozen=True)
+class RigPlan:
+    scenario: Scenario
+    scenario_ref: str
+    gateway: GatewaySetup
+    vehicle: Vehicle
+    #: speed path + pressure path latency through the gateway
+    loop_delay_s: float
+    #: nodes in start order (the lock-step steps them in this order too)
+    nodes: tuple[NodePlan, ...]
+    secoc: bool = False
+
+    def node(self, name: str) -> NodePlan:
+        for plan in self.nodes:
+            if plan.name == name:
+                return plan
+        raise KeyError(f"the rig has no node {name!r}")
+
+    @property
+    def names(self) -> tuple[str, ...]:
+        return tuple(n.name for n in self.nodes)
+
+    @property
+    def heartbeats(self) -> dict[str, str]:
+        """DBC node -> rig node, for every node that sends a heartbeat."""
+        return {n.heartbeat: n.name for n in self.nodes if n.heartbeat}
+
+
+def loop_delay(catalogue: Catalogue, setup: GatewaySetup) -> float:
+    """Speed path + pressure path latency of the rig (what the WSP and the estimator face)."""
+    model = ImpairmentModel(catalogue, setup)
+    speed = model.impairment("AxleSpeed1").latency_s
+    pressure = model.impairment("BrakeCylinderPressure1").latency_s
+    return speed + pressure
+
+
+def make_plan(
+    scenario: Scenario,
+    scenario_ref: str,
+    gateway: GatewaySetup,
+    catalogue: Catalogue,
+    *,
+    secoc: bool = False,
+    vehicle: Vehicle | None = None,
+) -> RigPlan:
+    """The rig for ``scenario`` with the gateway ``setup`` (the scenario's, or flags over it)."""
+    vehicle = vehicle or load_vehicle(scenario.vehicle)
+    delay = loop_delay(catalogue, gateway)
+    # a speed sample is the mean over its sensor window: it stands for the wheel that much
+    # earlier, so both the WSP and the estimator's pairing add it to the bus delay
+    compensation = delay + vehicle.sensor.window_s
+    est = scenario.estimator
+    if est.pressure_delay == "bench":
+        pressure_delay: float | None = compensation
+    elif est.pressure_delay == "auto":
+        pressure_delay = None
+    else:
+        pressure_delay = float(est.pressure_delay)
+    nodes = (
+        NodePlan("recorder", RecorderSettings(), None, resumable=False),
+        NodePlan(
+            "gateway",
+            GatewaySettings(scenario_ref, gateway, scenario.seed),
+            "Gateway",
+        ),
+        NodePlan("plant", PlantSettings(scenario_ref), "Plant", resumable=True),
+        NodePlan(
+            "brake_unit",
+            BrakeUnitSettings(scenario.vehicle, scenario.wsp, compensation),
+            "BrakeUnit",
+            resumable=True,
+            secured=True,
+        ),
+        NodePlan(
+            "estimator",
+            EstimatorSettings(scenario.vehicle, est.method, pressure_delay, est.wheel_radius_m),
+            "Estimator",
+            secured=True,
+        ),
+        NodePlan(
+            "driver",
+            DriverSettings(scenario_ref),
+            "Driver",
+            resumable=True,
+            secured=True,
+            starts_scenario=True,
+        ),
+    )
+    return RigPlan(scenario, scenario_ref, gateway, vehicle, delay, nodes, secoc)

@@ -1,0 +1,228 @@
+"""The rig plan rendered as OS processes, and the group that starts, watches and stops them.
+
+Each node of the plan becomes the command line of its own process (``python -m plant
+--scenario C1 ...``) with the bus options of the run's transport; the process builds its
+node from those flags exactly as the lock-step builds it from the plan (a test holds the
+two renderings to the same node parameters).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import ctypes
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+from datetime import UTC, datetime
+from pathlib import Path
+
+from bench.gateway.flags import impairment_cli_args
+from bench.rig.plan import (
+    BrakeUnitSettings,
+    DriverSettings,
+    EstimatorSettings,
+    GatewaySettings,
+    NodePlan,
+    PlantSettings,
+    RecorderSettings,
+    RigPlan,
+)
+from bench.scenario import load_scenario
+
+PR_SET_PDEATHSIG = 1  # linux/prctl.h
+#: stopping order: the scenario first, the recorder last (it must see everything)
+STOP_ORDER = ("driver", "estimator", "brake_unit", "plant", "gateway", "recorder")
+
+
+@dataclass
+class ChildSpec:
+    name: str
+    argv: list[str]
+    heartbeat: str | None  # DBC node whose Status shows it is up (None: a ready file)
+    restart_args: list[str] = field(default_factory=list)  # added when restarted
+
+
+def _seconds(value: float) -> str:
+    """A float on a command line, exactly (the process must get the plan's value)."""
+    return repr(float(value))
+
+
+def node_args(node: NodePlan, run_dir: Path) -> list[str]:
+    """The module and node-specific flags of one node's process."""
+    s = node.settings
+    if isinstance(s, RecorderSettings):
+        return ["bench.recorder", "--out", str(run_dir)]
+    if isinstance(s, GatewaySettings):
+        return [
+            "bench.gateway",
+            "--scenario",
+            s.scenario_ref,
+            "--seed",
+            str(s.seed),
+            *impairment_cli_args(s.setup),
+        ]
+    if isinstance(s, PlantSettings):
+        return ["plant", "--scenario", s.scenario_ref]
+    if isinstance(s, BrakeUnitSettings):
+        argv = ["brake_unit_emulator", "--vehicle", s.vehicle]
+        argv += ["--wsp-loop-delay", _seconds(s.loop_delay_s)]
+        return argv if s.wsp else [*argv, "--no-wsp"]
+    if isinstance(s, EstimatorSettings):
+        delay = "auto" if s.pressure_delay_s is None else _seconds(s.pressure_delay_s)
+        argv = ["estimator_node", "--method", s.method, "--vehicle", s.vehicle]
+        argv += ["--pressure-delay", delay]
+        if s.wheel_radius_m is not None:
+            argv += ["--wheel-radius", _seconds(s.wheel_radius_m)]
+        return argv
+    if isinstance(s, DriverSettings):
+        return ["bench.driver", "--scenario", s.scenario_ref]
+    raise TypeError(f"no process for {node.name} ({type(s).__name__})")
+
+
+def child_specs(
+    plan: RigPlan,
+    run_dir: Path,
+    bus_args: list[str],
+    *,
+    time_scale: float = 1.0,
+    secoc_key: Path | None = None,
+) -> list[ChildSpec]:
+    """Every node of ``plan`` as a process, in the plan's start order."""
+    renderable = load_scenario(plan.scenario_ref)
+    if renderable != plan.scenario or plan.gateway.rules != plan.scenario.gateway.rules:
+        raise ValueError(
+            "a plan for processes must come from its scenario file "
+            f"({plan.scenario_ref}) with impairment flags only"
+        )
+    specs = []
+    for node in plan.nodes:
+        argv = [sys.executable, "-m", *node_args(node, run_dir), *bus_args]
+        argv += ["--time-scale", f"{time_scale:g}"]
+        restart: list[str] = []
+        if node.secured and secoc_key is not None:
+            argv += ["--secoc-key", str(secoc_key)]
+        if node.resumable:
+            argv += ["--checkpoint", str(run_dir / "nodes" / f"{node.name}.ckpt")]
+            restart = ["--resume"]
+        if isinstance(node.settings, RecorderSettings):
+            restart = ["--append"]
+        specs.append(ChildSpec(node.name, argv, node.heartbeat, restart))
+    return specs
+
+
+@dataclass
+class Child:
+    spec: ChildSpec
+    proc: subprocess.Popen
+    log: Path
+    ready: Path
+    report: Path
+    started: float
+
+
+class ProcessGroup:
+    """The rig's child processes: started with their report and ready files in the run
+    directory, each in its own session, dying with the supervisor."""
+
+    def __init__(self, run_dir: Path) -> None:
+        self.nodes_dir = run_dir / "nodes"
+        self.children: dict[str, Child] = {}
+
+    def start(self, spec: ChildSpec, restart: bool = False) -> Child:
+        log = self.nodes_dir / f"{spec.name}.out"
+        ready = self.nodes_dir / f"{spec.name}.ready"
+        report = self.nodes_dir / f"{spec.name}.json"
+        handle = open(log, "a" if restart else "w")  # noqa: SIM115 - the child's from here on
+        if restart:
+            handle.write(f"--- restarted by the supervisor ({datetime.now(UTC).isoformat()})\n")
+            handle.flush()
+        extra = spec.restart_args if restart else []
+        proc = subprocess.Popen(
+            [*spec.argv, *extra, "--report", str(report), "--ready-file", str(ready)],
+            preexec_fn=_die_with_parent,
+            stdout=handle,
+            stderr=subprocess.STDOUT,
+            start_new_session=True,
+            env={**os.environ, "PYTHONUNBUFFERED": "1"},
+        )
+        handle.close()
+        child = Child(spec, proc, log, ready, report, time.monotonic())
+        self.children[spec.name] = child
+        return child
+
+    def ready(self, name: str) -> bool:
+        child = self.children.get(name)
+        return child is not None and child.ready.exists()
+
+    def dead(self, finished_ok: frozenset[str] = frozenset()) -> list[tuple[Child, int, str]]:
+        """Children that exited (those in ``finished_ok`` excepted when they exited 0):
+        (child, exit code, what to say)."""
+        out = []
+        for name, child in self.children.items():
+            code = child.proc.poll()
+            if code is not None and not (name in finished_ok and code == 0):
+                out.append((child, code, f"{name} exited with code {code}: {_tail(child.log)}"))
+        return out
+
+    def exited_ok(self, name: str) -> bool:
+        child = self.children.get(name)
+        return child is not None and child.proc.poll() == 0
+
+    def kill(self, child: Child) -> None:
+        """A hung child goes at once."""
+        if child.proc.poll() is None:
+            with contextlib.suppress(ProcessLookupError):
+                os.killpg(child.proc.pid, signal.SIGKILL)
+            child.proc.wait(timeout=5)
+
+    def stop_all(self, grace_s: float = 10.0) -> None:
+        """SIGTERM every child in ``STOP_ORDER``, then SIGKILL what is left after
+        ``grace_s``."""
+        order = [n for n in STOP_ORDER if n in self.children]
+        order += [n for n in self.children if n not in order]
+        for name in order:
+            child = self.children[name]
+            if child.proc.poll() is None:
+                with contextlib.suppress(ProcessLookupError):
+                    os.killpg(child.proc.pid, signal.SIGTERM)
+        deadline = time.monotonic() + grace_s
+        for name in order:
+            child = self.children[name]
+            try:
+                child.proc.wait(timeout=max(0.1, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                self.kill(child)
+
+    def reports(self) -> dict[str, dict]:
+        """Exit code and report of every child."""
+        nodes: dict[str, dict] = {}
+        for name, child in self.children.items():
+            info: dict = {"exit_code": child.proc.returncode}
+            if child.report.exists():
+                with contextlib.suppress(ValueError):
+                    info["report"] = json.loads(child.report.read_text())
+            nodes[name] = info
+        return nodes
+
+
+def _die_with_parent() -> None:
+    """In the child, before exec: SIGTERM when the supervisor dies, however it dies (a
+    SIGKILLed supervisor must not leave a rig running forever). Linux only; elsewhere the
+    children rely on the supervisor's clean shutdown."""
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        libc.prctl(PR_SET_PDEATHSIG, signal.SIGTERM)
+    except (OSError, AttributeError):
+        pass
+
+
+def _tail(path: Path, lines: int = 3) -> str:
+    try:
+        text = path.read_text().strip().splitlines()
+    except OSError:
+        return "(no log)"
+    return " | ".join(text[-lines:]) if text else "(empty log)"

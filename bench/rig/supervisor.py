@@ -1,0 +1,261 @@
+"""A real-time run: the rig plan as separate OS processes on the bus, watched to the end.
+
+Order: every node of the plan but the one that starts the scenario (recorder, gateway,
+plant, brake unit, estimator); once each of them has shown its heartbeat on the bus (the
+recorder: its ready file), the driver, whose first step is the scenario's time zero. While
+the scenario plays it shows progress, polls every process and every heartbeat (the failure
+policy decides what a dead or silent node means) and ends the run when the run monitor says
+it is over, or on Ctrl-C. Every child is then stopped (SIGTERM, then SIGKILL), their reports
+are collected, and the run directory holds the logs, the manifest and the node reports. A
+node that fails during start-up always ends the run (that is a set-up problem, not a crash).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import signal
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field
+from datetime import UTC, datetime
+from pathlib import Path
+
+import can
+
+from bench.codec import Catalogue
+from bench.codec.catalogue import SEGMENTS
+from bench.codec.secoc import write_key
+from bench.manifest import base_manifest
+from bench.rig.monitor import RunMonitor
+from bench.rig.plan import RigPlan
+from bench.rig.policy import FailurePolicy
+from bench.rig.processes import ProcessGroup, child_specs
+from bench.runtime.report import write_json
+from bench.transport import Transport
+
+#: nodes the compose rig (or anyone) may start elsewhere; waited for by their heartbeat
+ATTACHABLE = ("gateway", "plant", "brake_unit", "estimator")
+
+
+@dataclass
+class RunResult:
+    ok: bool
+    reason: str
+    run_dir: Path
+    exit_code: int
+    nodes: dict[str, dict] = field(default_factory=dict)
+    events: list[dict] = field(default_factory=list)
+
+    @property
+    def degraded(self) -> bool:
+        return bool(self.events)
+
+
+class Supervisor:
+    def __init__(
+        self,
+        plan: RigPlan,
+        transport: Transport,
+        run_dir: Path,
+        catalogue: Catalogue,
+        *,
+        heartbeat_timeout: float = 1.0,
+        startup_timeout: float = 60.0,
+        max_overrun_fraction: float = 0.02,
+        show: Callable[[str], None] | None = None,
+        attach: frozenset[str] = frozenset(),
+        time_scale: float = 1.0,
+        on_failure: str = "restart",
+        max_restarts: int = 3,
+    ) -> None:
+        """``attach``: nodes started by someone else (docker compose): waited for by their
+        heartbeat, never started or stopped here. With the plan's ``secoc`` BrakeCommand is
+        authenticated with a key made for this run (``secoc.key`` in the run directory)."""
+        unknown = attach - set(ATTACHABLE)
+        if unknown:
+            raise ValueError(
+                f"cannot attach {', '.join(sorted(unknown))} ({', '.join(ATTACHABLE)})"
+            )
+        self.plan = plan
+        self.transport = transport
+        self.run_dir = run_dir
+        self.catalogue = catalogue
+        self.attach = attach
+        self.time_scale = time_scale
+        self.startup_timeout = startup_timeout
+        self.max_overrun_fraction = max_overrun_fraction
+        self.show = show or (lambda line: print(line, flush=True))
+        self.secoc_key = run_dir / "secoc.key" if plan.secoc else None
+        self.specs = child_specs(
+            plan,
+            run_dir,
+            transport.cli_args(),
+            time_scale=time_scale,
+            secoc_key=self.secoc_key,
+        )
+        self.group = ProcessGroup(run_dir)
+        self.monitor = RunMonitor(catalogue, plan.scenario, plan.vehicle.axles)
+        self.policy = FailurePolicy(
+            on_failure,
+            self.group,
+            self.monitor,
+            self._now,
+            heartbeat_timeout_s=heartbeat_timeout,
+            comeback_timeout_s=startup_timeout,
+            attached=attach,
+            max_restarts=max_restarts,
+            show=self.show,
+        )
+        self._scenario_node = next(n.name for n in plan.nodes if n.starts_scenario)
+        self._stop_reason = ""
+        self._interrupted = False
+
+    def run(self) -> RunResult:
+        previous = signal.signal(signal.SIGINT, self._on_signal)
+        previous_term = signal.signal(signal.SIGTERM, self._on_signal)
+        buses: dict[str, can.BusABC] = {}
+        ok, reason = False, ""
+        try:
+            # the buses first: if one cannot be opened, nothing is written and nothing started
+            for segment in SEGMENTS:
+                buses[segment] = self.transport.open(segment)
+            self.group.nodes_dir.mkdir(parents=True, exist_ok=True)
+            if self.secoc_key is not None:
+                write_key(self.secoc_key)
+            manifest = self._manifest(datetime.now(UTC))
+            write_json(self.run_dir / "manifest.json", manifest)
+            ok, reason = self._run(buses)
+        finally:
+            for bus in buses.values():
+                with contextlib.suppress(Exception):
+                    bus.shutdown()
+            self.group.stop_all()
+            signal.signal(signal.SIGINT, previous)
+            signal.signal(signal.SIGTERM, previous_term)
+        nodes = self.group.reports()
+        if ok:
+            ok, reason = self._check_deadlines(nodes, reason)
+        exit_code = 0 if ok else (130 if self._interrupted else 1)
+        manifest.update(
+            {
+                "finished": datetime.now(UTC).isoformat(),
+                "outcome": {"ok": ok, "reason": reason, "interrupted": self._interrupted},
+                "on_node_failure": self.policy.policy,
+                "degraded": bool(self.policy.events),
+                "events": self.policy.events,
+                "restarts": self.policy.restarts,
+                "nodes": {
+                    name: {"exit_code": info.get("exit_code")} for name, info in nodes.items()
+                },
+                "progress": asdict(self.monitor.progress),
+            }
+        )
+        write_json(self.run_dir / "manifest.json", manifest)
+        return RunResult(ok, reason, self.run_dir, exit_code, nodes, self.policy.events)
+
+    def _now(self) -> float:
+        """The nodes' clock (monotonic x time scale): what scenario times are measured on."""
+        return time.monotonic() * self.time_scale
+
+    def _on_signal(self, signum: int, _frame: object) -> None:
+        self._interrupted = True
+        self._stop_reason = f"interrupted ({signal.Signals(signum).name})"
+
+    def _run(self, buses: dict[str, can.BusABC]) -> tuple[bool, str]:
+        first = [s for s in self.specs if s.name != self._scenario_node]
+        for spec in first:
+            if spec.name not in self.attach:
+                self.group.start(spec)
+        # wait for every heartbeat and the ready file of nodes without one
+        deadline = time.monotonic() + self.startup_timeout
+        waiting = {s.heartbeat for s in first if s.heartbeat}
+        files = [s.name for s in first if not s.heartbeat and s.name not in self.attach]
+        while waiting or not all(self.group.ready(name) for name in files):
+            if self._stop_reason:
+                return False, self._stop_reason
+            dead = self.group.dead()
+            if dead:
+                return False, dead[0][2]
+            if time.monotonic() > deadline:
+                missing = ", ".join(sorted(waiting) or files)
+                return False, f"no heartbeat from {missing} within {self.startup_timeout:.0f} s"
+            self._pump(buses)
+            waiting -= set(self.monitor.last_seen)
+        self.show(
+            f"all nodes up on {self.transport.name}; starting scenario {self.plan.scenario.name}"
+        )
+        scenario_spec = next(s for s in self.specs if s.name == self._scenario_node)
+        self.group.start(scenario_spec)
+        self.monitor.start(self._now())
+        finished_ok = frozenset({self._scenario_node})  # it exits 0 when its scenario ends
+        last_line = 0.0
+        while True:
+            if self._stop_reason:
+                return False, self._stop_reason
+            failed = self.policy.check(finished_ok)
+            if failed:
+                return False, failed
+            self._pump(buses)
+            now = self._now()
+            verdict = self.monitor.verdict(now)
+            if verdict is not None:
+                return verdict.ok, verdict.reason
+            if self.group.exited_ok(self._scenario_node):
+                return True, "scenario time limit"
+            if now - last_line > self.time_scale:
+                self.show(self.monitor.progress_line())
+                last_line = now
+
+    def _pump(self, buses: dict[str, can.BusABC]) -> None:
+        """Read what is on both segments for ~50 ms into the run monitor."""
+        end = time.monotonic() + 0.05
+        monitor = self.monitor
+        while time.monotonic() < end:
+            got = False
+            for bus in buses.values():
+                try:
+                    msg = bus.recv(0.005)
+                except can.CanError:  # a datagram that is no CAN frame: not ours to read
+                    continue
+                if msg is None:
+                    continue
+                got = True
+                monitor.receive(msg.arbitration_id, bytes(msg.data), self._now())
+            if not got:
+                time.sleep(0.002)
+
+    def _check_deadlines(self, nodes: dict[str, dict], reason: str) -> tuple[bool, str]:
+        """Every node left a report and none missed more than its share of deadlines."""
+        missing = [name for name, info in nodes.items() if not info.get("report")]
+        if missing:
+            return False, f"{', '.join(missing)} left no report"
+        over = []
+        for name, info in nodes.items():
+            if name == "recorder":
+                continue  # it ticks only to flush; its lateness is not a deadline
+            report = info["report"]
+            ticks = max(1, int(report.get("ticks", 1)))
+            overruns = int(report.get("overruns", 0))
+            if overruns / ticks > self.max_overrun_fraction:
+                over.append(f"{name} missed {overruns} of {ticks} ({100 * overruns / ticks:.1f} %)")
+        if over:
+            return False, (
+                f"deadlines missed (more than {100 * self.max_overrun_fraction:g} %): "
+                + "; ".join(over)
+            )
+        return True, reason
+
+    def _manifest(self, started: datetime) -> dict:
+        manifest = base_manifest(
+            self.plan,
+            {
+                "name": self.transport.name,
+                "reason": self.transport.reason,
+                "segments": {s: self.transport.segments[s].describe() for s in SEGMENTS},
+                "time_scale": self.time_scale,
+            },
+            started,
+        )
+        manifest["children"] = [c.argv for c in self.specs]
+        manifest["attached"] = sorted(self.attach)
+        return manifest
