@@ -17,7 +17,7 @@ import can
 from bench.argparsing import ArgumentParser
 from bench.codec import Catalogue, CatalogueError
 from bench.config import ConfigError
-from bench.runtime import NodeHost
+from bench.runtime.host import NodeHost
 from bench.runtime.process import (
     EXIT_OK,
     EXIT_USAGE,

@@ -3,13 +3,16 @@
 from __future__ import annotations
 
 from collections.abc import Callable
+from typing import TYPE_CHECKING
 
-from bench.codec import Frame
 from bench.runtime import Health, Inputs, NodeState
 from bench.vehicle import Vehicle
 from estimator_node.bank import Assumptions, Estimate, EstimatorBank
 from estimator_node.kalman import KalmanConfig, KalmanEstimator
 from estimator_node.paper import PaperConfig, ParameterEstimator
+
+if TYPE_CHECKING:
+    from bench.codec import Frame
 
 METHODS = ("paper", "kalman")
 

@@ -7,7 +7,9 @@ import math
 import pytest
 
 from bench.codec import Catalogue, Encoder, Receiver
-from bench.runtime import Health, NodeHost, NodeState, TxSchedule
+from bench.runtime import Health, NodeState
+from bench.runtime.host import NodeHost
+from bench.runtime.schedule import TxSchedule
 
 
 def test_schedule_keeps_absolute_grid_without_drift() -> None:

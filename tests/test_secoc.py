@@ -18,7 +18,7 @@ import pytest
 from bench.codec import Catalogue, Encoder, Receiver
 from bench.codec.e2e import profile2_crc
 from bench.codec.secoc import Authenticator, SecOcError, Signer, Verifier, load_key, write_key
-from bench.runtime import NodeHost
+from bench.runtime.host import NodeHost
 from bench.transport import select_transport
 from bench.vehicle import load_vehicle
 from brake_unit_emulator.node import BrakeUnitNode

@@ -10,7 +10,7 @@ packages.
 from __future__ import annotations
 
 from bench.codec import Catalogue
-from bench.driver import DriverNode
+from bench.driver.node import DriverNode
 from bench.gateway.host import GatewayHost
 from bench.gateway.impairment import check_gateway
 from bench.rig.plan import (
@@ -23,7 +23,7 @@ from bench.rig.plan import (
     RecorderSettings,
     RigPlan,
 )
-from bench.runtime import NodeHost
+from bench.runtime.host import NodeHost
 from brake_unit_emulator.node import BrakeUnitNode
 from estimator_node.node import EstimatorNode, make_bank
 from plant.node import PlantNode

@@ -35,7 +35,7 @@ from bench.recorder import RecorderHost, SegmentWriters
 from bench.rig.hosts import build_host
 from bench.rig.monitor import RunMonitor, Verdict
 from bench.rig.plan import RigPlan
-from bench.runtime import NodeHost
+from bench.runtime.host import NodeHost
 from bench.runtime.report import RunnerReport, write_json
 
 TICK = 0.001

@@ -1,20 +1,11 @@
-"""Node runtime: the pure node contract and the host that gives it bus conventions.
+"""Node runtime: the pure node contract (this package), the host that gives a node the bus
+conventions (``bench.runtime.host``), and the real-time runner around a host in its own OS
+process (``bench.runtime.realtime``, ``bench.runtime.process``).
 
-Importing this package loads no bus library: ``bench.runtime.realtime`` (the real-time
-runner) and ``bench.runtime.process`` (a node's process) are imported where they run.
+Importing the contract loads neither a bus library nor the message catalogue: a node's core
+and its adapter can be imported, tested and pickled without python-can.
 """
 
-from bench.runtime.host import NodeHost, RawFrame
 from bench.runtime.node import Health, Inputs, Node, NodeState, Outputs
-from bench.runtime.schedule import TxSchedule
 
-__all__ = [
-    "Health",
-    "Inputs",
-    "Node",
-    "NodeHost",
-    "NodeState",
-    "Outputs",
-    "RawFrame",
-    "TxSchedule",
-]
+__all__ = ["Health", "Inputs", "Node", "NodeState", "Outputs"]

@@ -10,9 +10,10 @@ from __future__ import annotations
 import enum
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
-from typing import Protocol
+from typing import TYPE_CHECKING, Protocol
 
-from bench.codec import Frame, Receiver
+if TYPE_CHECKING:  # the contract loads no catalogue (and so no cantools, no python-can)
+    from bench.codec import Frame, Receiver
 
 #: Signal values per message name, e.g. ``{"AxleSpeed1": {"Omega": 12.3, "SensorStatus": 0}}``.
 Outputs = Mapping[str, Mapping[str, float]]

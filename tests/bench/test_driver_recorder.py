@@ -9,7 +9,7 @@ import time
 import can
 
 from bench.codec import Encoder
-from bench.driver import DriverNode
+from bench.driver.node import DriverNode
 from bench.scenario import BrakeStep, Scenario
 from bench.transport import select_transport
 

@@ -14,7 +14,7 @@ from bench.analysis.logs import read_log
 from bench.codec import Catalogue
 from bench.rig.lockstep import Lockstep, LockstepResult
 from bench.rig.plan import make_plan
-from bench.runtime import NodeHost
+from bench.runtime.host import NodeHost
 from bench.scenario import load_scenario
 
 from .conftest import bench

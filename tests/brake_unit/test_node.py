@@ -11,7 +11,8 @@ import can
 import pytest
 
 from bench.codec import Catalogue, Encoder, Receiver
-from bench.runtime import NodeHost, NodeState
+from bench.runtime import NodeState
+from bench.runtime.host import NodeHost
 from bench.transport import select_transport
 from bench.vehicle import load_vehicle
 from brake_unit_emulator.node import BrakeUnitNode

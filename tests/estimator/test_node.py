@@ -14,7 +14,8 @@ import can
 import pytest
 
 from bench.codec import Catalogue, Receiver
-from bench.runtime import NodeHost, NodeState
+from bench.runtime import NodeState
+from bench.runtime.host import NodeHost
 from bench.transport import select_transport
 from bench.vehicle import load_vehicle
 from estimator_node.bank import EstimatorBank

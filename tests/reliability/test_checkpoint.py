@@ -10,9 +10,9 @@ import pytest
 
 from bench.codec import Catalogue, Encoder, Receiver
 from bench.codec.secoc import Verifier
-from bench.driver import DriverNode
-from bench.runtime import NodeHost
+from bench.driver.node import DriverNode
 from bench.runtime.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
+from bench.runtime.host import NodeHost
 from bench.scenario import load_scenario
 from bench.vehicle import load_vehicle
 from plant.node import PlantNode

@@ -1,0 +1,1 @@
+"""The driver's brake controller: a pure node (``node``) and its process (``__main__``)."""

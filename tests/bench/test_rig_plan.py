@@ -1,0 +1,242 @@
+"""One rig plan, two renderings: a process builds from its command line the very node the
+lock-step builds from the plan; the run monitor's rules; the import boundaries."""
+
+from __future__ import annotations
+
+import ast
+import pickle
+import subprocess
+import sys
+from dataclasses import replace
+from pathlib import Path
+
+import pytest
+
+from bench.codec import Catalogue, Encoder
+from bench.rig.hosts import build_host
+from bench.rig.monitor import NO_BRAKE_AFTER_S, RunMonitor
+from bench.rig.plan import make_plan
+from bench.rig.processes import child_specs
+from bench.scenario import builtin_scenarios, load_scenario
+
+from ..conftest import REPO
+
+BUS = ["--transport", "udp_multicast", "--udp-port", "40000"]
+
+
+def _process_node(argv: list[str]):
+    """What the process started with ``argv`` builds: its own parser, its own builder."""
+    module, flags = argv[2], argv[3:]
+    if module == "plant":
+        from plant.__main__ import build_parser, node_from_args
+    elif module == "brake_unit_emulator":
+        from brake_unit_emulator.__main__ import build_parser, node_from_args
+    elif module == "estimator_node":
+        from estimator_node.__main__ import build_run_parser as build_parser
+        from estimator_node.__main__ import node_from_args
+    elif module == "bench.driver":
+        from bench.driver.__main__ import build_parser, node_from_args
+    elif module == "bench.gateway":
+        from bench.gateway.__main__ import build_parser, setup_from_args
+
+        _scenario, setup, seed = setup_from_args(build_parser().parse_args(flags))
+        return setup, seed
+    else:
+        raise AssertionError(f"unexpected module {module}")
+    return node_from_args(build_parser().parse_args(flags))
+
+
+def _fingerprint(name: str, built: object) -> object:
+    """A node's complete parameters and initial state: its pickle, or for the estimator
+    (whose per-axle factory is a closure) what the factory made, compared by value."""
+    if name == "estimator":
+        bank = built.bank
+        # the brake-force law is a bound method: compare the rigging it is bound to
+        assumptions = replace(bank.assumptions, brake_force=bank.assumptions.brake_force.__self__)
+        return (built.method, assumptions, bank.fixed_delay, [vars(e) for e in bank.estimators])
+    return pickle.dumps(built)
+
+
+@pytest.mark.parametrize("path", builtin_scenarios(), ids=lambda p: p.stem)
+@pytest.mark.parametrize("secoc", [False, True], ids=["plain", "secoc"])
+def test_both_renderings_build_the_same_nodes(
+    catalogue: Catalogue, tmp_path: Path, path: Path, secoc: bool
+) -> None:
+    scenario = load_scenario(path.stem)
+    plan = make_plan(scenario, path.stem, scenario.gateway, catalogue, secoc=secoc)
+    key = tmp_path / "secoc.key" if secoc else None
+    specs = {s.name: s for s in child_specs(plan, tmp_path, BUS, secoc_key=key)}
+    assert list(specs) == list(plan.names)
+    for node in plan.nodes:
+        if node.name == "recorder":
+            continue
+        argv = specs[node.name].argv
+        assert ("--secoc-key" in argv) == (secoc and node.secured), node.name
+        assert ("--checkpoint" in argv) == node.resumable, node.name
+        host = build_host(node, plan, catalogue, b"\x00" * 16 if secoc else None)
+        simulated = (host.setup, node.settings.seed) if node.name == "gateway" else host.node
+        assert _fingerprint(node.name, _process_node(argv)) == _fingerprint(
+            node.name, simulated
+        ), node.name
+
+
+def test_the_sensor_window_comes_from_the_vehicle_file(catalogue: Catalogue) -> None:
+    scenario = load_scenario("C1")
+    plan = make_plan(scenario, "C1", scenario.gateway, catalogue)
+    slow = replace(plan.vehicle, sensor=replace(plan.vehicle.sensor, window_s=0.02))
+    other = make_plan(scenario, "C1", scenario.gateway, catalogue, vehicle=slow)
+    delay = plan.loop_delay_s
+    assert plan.node("brake_unit").settings.loop_delay_s == pytest.approx(delay + 0.01)
+    assert other.node("brake_unit").settings.loop_delay_s == pytest.approx(delay + 0.02)
+    assert other.node("estimator").settings.pressure_delay_s == pytest.approx(delay + 0.02)
+    unit = build_host(other.node("brake_unit"), other, catalogue).node
+    assert unit.wsp.config.loop_delay_s == pytest.approx(delay + 0.02)
+
+
+def test_a_plan_for_processes_must_come_from_its_file(catalogue: Catalogue, tmp_path) -> None:
+    scenario = replace(load_scenario("C1"), seed=7)
+    plan = make_plan(scenario, "C1", scenario.gateway, catalogue)
+    with pytest.raises(ValueError, match="must come from its scenario file"):
+        child_specs(plan, tmp_path, BUS)
+
+
+# -- the run monitor ---------------------------------------------------------------------
+
+
+class Bus:
+    """Real encoded frames into a monitor, on a clock of the test's."""
+
+    def __init__(self, catalogue: Catalogue, monitor: RunMonitor) -> None:
+        self.encoder = Encoder(catalogue)
+        self.monitor = monitor
+
+    def send(self, t: float, name: str, **values: float) -> None:
+        self.monitor.receive(*self.encoder.encode(name, values), t)
+
+
+def _status(flags: int) -> dict[str, float]:
+    return {"State": 1, "RxRejected": 0, "Overruns": 0, "Flags": flags}
+
+
+def test_monitor_ends_a_run_when_the_train_has_stood_still_for_a_second(
+    catalogue: Catalogue,
+) -> None:
+    monitor = RunMonitor(catalogue, load_scenario("smoke"))
+    bus = Bus(catalogue, monitor)
+    monitor.start(0.0)
+    t, speed, stopped_at = 0.0, 3.0, None
+    verdict = None
+    while verdict is None and t < 20.0:
+        bus.send(t, "BrakeCommand", Mode=2, Demand=100, CarMass=64000)
+        bus.send(t, "PlantStatus", **_status(1 << 4))
+        bus.send(t, "GroundTruthTrain", Speed=speed, Distance=0)
+        if speed == 0.0 and stopped_at is None:
+            stopped_at = t
+        speed = max(0.0, speed - 0.1)
+        verdict = monitor.verdict(t)
+        t = round(t + 0.01, 6)
+    assert verdict is not None and verdict.ok and verdict.reason == "train stopped"
+    assert t - 0.01 - stopped_at == pytest.approx(1.0, abs=0.02)
+
+
+def test_monitor_ends_a_run_whose_plant_never_brakes(catalogue: Catalogue) -> None:
+    monitor = RunMonitor(catalogue, load_scenario("smoke"))
+    bus = Bus(catalogue, monitor)
+    monitor.start(0.0)
+    verdicts = []
+    for k in range(1000):
+        t = k * 0.01
+        bus.send(t, "BrakeCommand", Mode=2, Demand=100, CarMass=64000)
+        bus.send(t, "PlantStatus", **_status(0b1011))  # axles 1, 2 and 4 never got pressure
+        bus.send(t, "GroundTruthTrain", Speed=50.0, Distance=0)
+        verdicts.append((t, monitor.verdict(t)))
+    t_end, verdict = next((t, v) for t, v in verdicts if v is not None)
+    assert not verdict.ok
+    assert t_end == pytest.approx(NO_BRAKE_AFTER_S, abs=0.011)
+    assert "axles 1, 2, 4" in verdict.reason
+
+
+def test_monitor_keeps_a_braking_run_going(catalogue: Catalogue) -> None:
+    scenario = load_scenario("smoke")
+    monitor = RunMonitor(catalogue, scenario)
+    bus = Bus(catalogue, monitor)
+    monitor.start(0.0)
+    for k in range(1000):
+        t = k * 0.01
+        bus.send(t, "BrakeCommand", Mode=2, Demand=100, CarMass=64000)
+        bus.send(t, "PlantStatus", **_status(1 << 4 if t > 1.0 else 0))
+        bus.send(t, "GroundTruthTrain", Speed=50.0, Distance=0)
+        assert monitor.verdict(t) is None, t
+    limit = scenario.lead_in_s + scenario.max_duration_s
+    assert monitor.verdict(limit + 0.1).reason == "scenario time limit"
+
+
+def test_monitor_ignores_frames_it_does_not_watch_and_bad_ones(catalogue: Catalogue) -> None:
+    monitor = RunMonitor(catalogue, load_scenario("smoke"))
+    monitor.receive(0x7FF, b"\x00" * 8, 0.0)  # unknown identifier
+    frame_id, data = Encoder(catalogue).encode("GroundTruthTrain", {"Speed": 0, "Distance": 0})
+    monitor.receive(frame_id, bytes([data[0] ^ 0xFF]) + data[1:], 0.0)  # CRC failure
+    assert monitor.progress.stopped_since is None
+    assert monitor.receiver.counts()["rejected_crc_failure"] == 1
+
+
+# -- import boundaries -------------------------------------------------------------------
+
+PURE = [
+    "bench.runtime",
+    "plant.dynamics",
+    "plant.polach",
+    "plant.sensor",
+    "plant.node",
+    "brake_unit_emulator.bcu",
+    "brake_unit_emulator.pneumatics",
+    "brake_unit_emulator.wsp",
+    "brake_unit_emulator.node",
+    "estimator_node.paper",
+    "estimator_node.kalman",
+    "estimator_node.bank",
+    "estimator_node.node",
+    "bench.driver.node",
+]
+
+
+@pytest.mark.parametrize("module", PURE)
+def test_importing_a_pure_module_loads_no_bus(module: str) -> None:
+    code = (
+        f"import sys, {module}\n"
+        "loaded = [m for m in ('can', 'cantools', 'socket') if m in sys.modules]\n"
+        "print(','.join(loaded))"
+    )
+    result = subprocess.run(
+        [sys.executable, "-c", code], cwd=REPO, capture_output=True, text=True, check=True
+    )
+    assert result.stdout.strip() == "", f"{module} loads {result.stdout.strip()}"
+
+
+NODE_PACKAGES = ("plant", "brake_unit_emulator", "estimator_node")
+#: the only bench modules that may import a node package (the plan's renderer as hosts, and
+#: the analysis, which replays the estimators)
+REACH_NODES = ("bench/rig/hosts.py", "bench/analysis/")
+
+
+def _imports(path: Path) -> set[str]:
+    names: set[str] = set()
+    for node in ast.walk(ast.parse(path.read_text())):
+        if isinstance(node, ast.Import):
+            names.update(a.name.split(".")[0] for a in node.names)
+        elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+            names.add(node.module.split(".")[0])
+    return names
+
+
+def test_node_packages_meet_only_on_the_bus() -> None:
+    for package in NODE_PACKAGES:
+        for path in (REPO / package).rglob("*.py"):
+            others = _imports(path) & (set(NODE_PACKAGES) - {package})
+            assert not others, f"{path.relative_to(REPO)} imports {sorted(others)}"
+    for path in (REPO / "bench").rglob("*.py"):
+        rel = str(path.relative_to(REPO))
+        if rel.startswith(REACH_NODES):
+            continue
+        reached = _imports(path) & set(NODE_PACKAGES)
+        assert not reached, f"{rel} imports {sorted(reached)}"
