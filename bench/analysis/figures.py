@@ -1,0 +1,206 @@
+"""The run report's figures, in the style of the seed paper (PNG, in ``figures/``).
+
+* ``adhesion.png``: true and estimated adhesion coefficient per axle (paper Figs. 3, 6, 7),
+  with the Kalman baseline;
+* ``error.png``: percentage error after the lag is removed (paper Figs. 8, 9);
+* ``speeds.png``: axle speeds (as measured, times the assumed radius) against train speed;
+* ``pressures.png``: brake cylinder pressures with the anti-slip valve states;
+* ``estimator-restart-N.png``: the estimate around each estimator restart.
+
+Times are seconds after the brake command (``t0``).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from pathlib import Path
+
+import numpy as np
+from matplotlib.figure import Figure
+
+from bench.analysis.evaluate import AXLES, baseline_estimates, online_estimates, truth
+from bench.analysis.formatting import fmt
+from bench.analysis.logs import RunData
+from bench.analysis.plotting import plt, save_figure
+from bench.codec import Catalogue
+
+#: Per axle: time stamps and values of an adhesion estimate (NaN while not valid).
+Estimates = tuple[list[np.ndarray], list[np.ndarray]]
+#: The plant's true adhesion: one time base, values per axle.
+Truth = tuple[np.ndarray, list[np.ndarray]]
+
+TIME_LABEL = "time after the brake command (s)"
+DEFAULT_WHEEL_RADIUS_M = 0.42
+
+
+def run_figures(
+    run: RunData, result: dict, catalogue: Catalogue, out: Path, t0: float
+) -> list[str]:
+    """Draw into ``out`` every figure the run has the data for; their paths for report.md."""
+    made = []
+    gt = truth(run)
+    estimates = online_estimates(run)
+    if gt is not None:
+        baseline = baseline_estimates(run, catalogue, result.get("pressure_delay_s"))
+        fig = adhesion_figure(gt, estimates, baseline, _title(run), t0)
+        made.append(_save(fig, out / "adhesion.png"))
+        paper = (result.get("accuracy") or {}).get("paper")
+        if paper is not None:
+            made.append(_save(error_figure(gt, estimates, paper, t0), out / "error.png"))
+    speeds = speeds_figure(run, t0)
+    if speeds is not None:
+        made.append(_save(speeds, out / "speeds.png"))
+    made.append(_save(pressures_figure(run, t0), out / "pressures.png"))
+    if gt is not None:
+        for k, event in enumerate(_estimator_restarts(result)):
+            fig = restart_figure(gt, estimates, event, t0)
+            made.append(_save(fig, out / f"estimator-restart-{k + 1}.png"))
+    return made
+
+
+def adhesion_figure(
+    gt: Truth, estimates: Estimates, baseline: Estimates, title: str, t0: float
+) -> Figure:
+    """Truth, online estimate and Kalman baseline per axle: does the estimate track?"""
+    t_truth, mu_truth = gt
+    t_est, mu_est = estimates
+    t_base, mu_base = baseline
+    fig, axes = plt.subplots(AXLES, 1, figsize=(10, 9), sharex=True)
+    for i, ax in enumerate(axes):
+        ax.plot(t_truth - t0, mu_truth[i], color="black", lw=1.0, label="theoretical (plant)")
+        ax.plot(t_est[i] - t0, mu_est[i], color="tab:red", lw=0.9, label="estimated (paper)")
+        ax.plot(
+            t_base[i] - t0, mu_base[i], color="tab:blue", lw=0.7, ls="--", label="Kalman baseline"
+        )
+        ax.set_ylabel(f"axle {i + 1}  μ")
+        ax.grid(alpha=0.3)
+    axes[0].legend(loc="upper right", fontsize=8)
+    axes[-1].set_xlabel(TIME_LABEL)
+    fig.suptitle(f"Adhesion coefficient, theoretical and estimated: {title}")
+    return fig
+
+
+def error_figure(gt: Truth, estimates: Estimates, accuracy: dict, t0: float) -> Figure:
+    """Percentage error per axle over the accuracy window, the lag the metric found removed,
+    against the paper's ±5 %."""
+    t_truth, mu_truth = gt
+    t_est, mu_est = estimates
+    lag = accuracy["lag_s"]
+    start, end = accuracy["window_s"]
+    grid = np.arange(start, end, 0.01)
+    fig, axes = plt.subplots(AXLES, 1, figsize=(10, 8), sharex=True)
+    for i, ax in enumerate(axes):
+        true = np.interp(grid, t_truth, mu_truth[i])
+        est = np.interp(grid + lag, t_est[i], mu_est[i])
+        keep = true >= 0.01
+        pct = np.where(keep, (true - est) / np.where(keep, true, 1.0) * 100, np.nan)
+        ax.plot(grid - t0, pct, color="tab:red", lw=0.7)
+        ax.axhline(5, color="grey", ls=":")
+        ax.axhline(-5, color="grey", ls=":")
+        ax.set_ylim(-30, 30)
+        ax.set_ylabel(f"axle {i + 1}  %")
+        ax.grid(alpha=0.3)
+    axes[-1].set_xlabel(TIME_LABEL)
+    fig.suptitle(f"Percentage error after removing the {lag * 1e3:.0f} ms lag (±5 % dotted)")
+    return fig
+
+
+def speeds_figure(run: RunData, t0: float) -> Figure | None:
+    """Axle speeds as the vehicle segment received them against the train: where the
+    wheels slide. None without the plant's train speed."""
+    train = run.series("plant", "GroundTruthTrain")
+    if train is None:
+        return None
+    estimator = run.manifest.get("scenario", {}).get("estimator", {})
+    radius = estimator.get("wheel_radius_m") or DEFAULT_WHEEL_RADIUS_M
+    fig, ax = plt.subplots(figsize=(10, 4.5))
+    ax.plot(train.t - t0, 3.6 * train["Speed"], color="black", lw=1.4, label="train (plant)")
+    for i in range(AXLES):
+        s = run.series("vehicle", f"AxleSpeed{i + 1}")
+        if s is not None:
+            ax.plot(s.t - t0, 3.6 * radius * s["Omega"], lw=0.6, label=f"axle {i + 1}")
+    ax.set_xlabel(TIME_LABEL)
+    ax.set_ylabel("km/h")
+    ax.legend(fontsize=8)
+    ax.grid(alpha=0.3)
+    ax.set_title("Axle speeds (received by the vehicle segment) and train speed")
+    return fig
+
+
+def pressures_figure(run: RunData, t0: float) -> Figure:
+    """Brake cylinder pressure per axle, shaded where the anti-slip valve vents or holds."""
+    # ValveState codes of the DBC, each shaded: (code, colour, opacity, legend)
+    shading = ((2, "tab:red", 0.25, "vent"), (1, "tab:orange", 0.2, "hold"))
+    fig, axes = plt.subplots(AXLES, 1, figsize=(10, 8), sharex=True)
+    for i, ax in enumerate(axes):
+        s = run.series("vehicle", f"BrakeCylinderPressure{i + 1}")
+        if s is None:
+            continue
+        t = s.t - t0
+        ax.plot(t, s["Pressure"], color="black", lw=0.8)
+        top = max(50.0, float(np.max(s["Pressure"])) * 1.05)
+        for code, colour, alpha, label in shading:
+            ax.fill_between(
+                t,
+                0,
+                top,
+                where=s["ValveState"] == code,
+                color=colour,
+                alpha=alpha,
+                step="post",
+                label=label,
+            )
+        ax.set_ylabel(f"axle {i + 1}  kPa")
+        ax.grid(alpha=0.3)
+    axes[0].legend(loc="upper right", fontsize=8)
+    axes[-1].set_xlabel(TIME_LABEL)
+    fig.suptitle("Brake cylinder pressure and anti-slip valve state")
+    return fig
+
+
+def restart_figure(gt: Truth, estimates: Estimates, event: dict, t0: float) -> Figure:
+    """Truth and estimate around one estimator restart: how long until it is right again."""
+    t_truth, mu_truth = gt
+    t_est, mu_est = estimates
+    died, back = event["detected_epoch"], event["back_epoch"]
+    per_axle = event.get("reconverged_per_axle_s") or []
+    fig, axes = plt.subplots(AXLES, 1, figsize=(10, 8), sharex=True)
+    for i, ax in enumerate(axes):
+        near = (t_truth > died - 3) & (t_truth < back + 5)
+        ax.plot(t_truth[near] - t0, mu_truth[i][near], color="black", lw=1.0, label="truth")
+        near = (t_est[i] > died - 3) & (t_est[i] < back + 5)
+        ax.plot(t_est[i][near] - t0, mu_est[i][near], color="tab:red", lw=0.9, label="estimate")
+        ax.axvline(died - t0, color="grey", ls="--", lw=0.8)
+        ax.axvline(back - t0, color="tab:blue", ls=":", lw=0.8)
+        if i < len(per_axle):
+            ax.axvline(back + per_axle[i] - t0, color="tab:green", lw=0.8)
+        ax.set_ylabel(f"axle {i + 1}  μ")
+        ax.grid(alpha=0.3)
+    axes[0].legend(loc="upper right", fontsize=8)
+    axes[-1].set_xlabel(
+        f"{TIME_LABEL}: dashed killed (detected), dotted first frame "
+        "of the new process, green within 5 % again"
+    )
+    fig.suptitle(
+        f"Estimator restart at {died - t0:.1f} s: right again "
+        f"{fmt(event.get('reconverged_after_s'), 2, ' s')} after its first frame"
+    )
+    return fig
+
+
+def _estimator_restarts(result: dict) -> Iterator[dict]:
+    """The fault events of an estimator that came back (it sent again after its restart)."""
+    for event in (result.get("faults") or {}).get("events") or []:
+        if event.get("back_epoch") and event.get("node") == "estimator":
+            yield event
+
+
+def _save(fig: Figure, path: Path) -> str:
+    fig.tight_layout()
+    return save_figure(fig, path)
+
+
+def _title(run: RunData) -> str:
+    scenario = run.manifest.get("scenario", {})
+    short = scenario.get("description", "").split(":")[0]
+    return f"{scenario.get('name', '?')} ({short})"
