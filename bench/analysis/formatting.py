@@ -1,6 +1,8 @@
-"""How the reports write numbers."""
+"""How the reports write numbers and tables, so report.md of a run and of a sweep agree."""
 
 from __future__ import annotations
+
+from collections.abc import Iterable, Sequence
 
 
 def fmt(value: object, digits: int = 2, unit: str = "") -> str:
@@ -10,3 +12,10 @@ def fmt(value: object, digits: int = 2, unit: str = "") -> str:
     if isinstance(value, float):
         return f"{value:.{digits}f}{unit}"
     return f"{value}{unit}"
+
+
+def markdown_table(header: Sequence[str], rows: Iterable[Sequence[str]]) -> list[str]:
+    """The lines of a markdown table."""
+    lines = ["| " + " | ".join(header) + " |", "| " + " | ".join("---" for _ in header) + " |"]
+    lines += ["| " + " | ".join(row) + " |" for row in rows]
+    return lines

@@ -6,7 +6,7 @@ from pathlib import Path
 
 from bench.analysis.evaluate import AXLES, brake_application, evaluate
 from bench.analysis.figures import run_figures
-from bench.analysis.formatting import fmt
+from bench.analysis.formatting import fmt, markdown_table
 from bench.analysis.logs import RunData, load_run
 from bench.codec import Catalogue
 from bench.runtime.process import write_json
@@ -22,11 +22,157 @@ def make_report(run_dir: str | Path, catalogue: Catalogue | None = None) -> dict
     t0 = brake_application(run) or 0.0
     result["figures"] = run_figures(run, result, catalogue, figures, t0)
     write_json(run.run_dir / "metrics.json", result)
-    (run.run_dir / "report.md").write_text(_markdown(run, result))
+    (run.run_dir / "report.md").write_text(run_markdown(run, result))
     return result
 
 
-def _faults_markdown(f: dict) -> list[str]:
+def run_markdown(run: RunData, result: dict) -> str:
+    """report.md: the set-up, then each part of metrics.json as a table, then the figures."""
+    lines = [
+        *_setup_section(run.manifest),
+        *_accuracy_section(result),
+        *_braking_section(result),
+        *_bus_section(result),
+        *_nodes_section(result),
+        *_faults_section(result.get("faults") or {}),
+        "",
+        "## Figures",
+        "",
+    ]
+    for figure in result.get("figures", []):
+        lines += [f"![{Path(figure).stem}]({figure})", ""]
+    return "\n".join(lines) + "\n"
+
+
+def _setup_section(manifest: dict) -> list[str]:
+    scenario = manifest.get("scenario", {})
+    outcome = manifest.get("outcome") or {}
+    transport = manifest.get("transport", {})
+    gateway = manifest.get("gateway") or {}
+    return [
+        f"# Bench run: {scenario.get('name')}",
+        "",
+        f"{scenario.get('description', '')}",
+        "",
+        f"* started {manifest.get('started')}, transport **{transport.get('name')}** "
+        f"({transport.get('reason')})",
+        f"* outcome: {'ok' if outcome.get('ok') else 'FAILED'} ({outcome.get('reason')})",
+        f"* gateway: {1e3 * gateway.get('latency_s', 0):.0f} ms each way, "
+        f"noise {dict(gateway.get('noise', []))}, "
+        f"scale {gateway.get('noise_scale')}",
+    ]
+
+
+def _accuracy_section(result: dict) -> list[str]:
+    lines = ["", "## Accuracy (design.md section 5)", ""]
+    acc = result.get("accuracy") or {}
+    if not acc:
+        lines.append("No accuracy: the run has no braking phase with ground truth and estimates.")
+        return lines
+    rows = []
+    for method, a in acc.items():
+        for label, key in (
+            ("no", "raw"),
+            (f"yes ({a['lag_s'] * 1e3:.0f} ms, {a['lag_source']})", "lag_removed"),
+        ):
+            s = a[key]
+            rows.append(
+                [
+                    method,
+                    label,
+                    fmt(s["median"]),
+                    fmt(s["p95"]),
+                    fmt(s["max"], 1),
+                    fmt(s["rmse"], 4),
+                    str(s["samples"]),
+                ]
+            )
+    header = ["method", "lag removed", "median %", "p95 %", "max %", "RMSE of μ", "samples"]
+    lines += markdown_table(header, rows)
+    lines += ["", "Per axle, lag removed (median / p95 %):", ""]
+    lines += markdown_table(
+        ["method", *(f"axle {i + 1}" for i in range(AXLES))],
+        (
+            [method, *(f"{fmt(x['median'])} / {fmt(x['p95'])}" for x in a["per_axle"])]
+            for method, a in acc.items()
+        ),
+    )
+    window = result.get("accuracy_window_s") or [0, 0]
+    lines += [
+        "",
+        f"Window: {window[1] - window[0]:.1f} s, from 2 s after the brake command "
+        "until 5 km/h, samples with μ ≥ 0.01. The Kalman baseline ran offline on the "
+        "recorded vehicle segment: the frames the estimator received.",
+    ]
+    return lines
+
+
+def _braking_section(result: dict) -> list[str]:
+    stop = result.get("stopping") or {}
+    return [
+        "",
+        "## Braking",
+        "",
+        f"* speed at the brake command: {fmt(stop.get('speed_at_command_kmh'), 1, ' km/h')}",
+        f"* stopping distance: {fmt(stop.get('stopping_distance_m'), 1, ' m')} in "
+        f"{fmt(stop.get('stopping_time_s'), 1, ' s')}",
+        f"* WSP cycles (vents) per axle: {result.get('wsp_cycles')}",
+        f"* air consumed: {fmt(result.get('air_consumed_nl'), 0, ' NL')}",
+    ]
+
+
+def _bus_section(result: dict) -> list[str]:
+    lines = ["", "## Bus", ""]
+    lines += markdown_table(
+        ["segment", "frames", "frames/s", "load measured", "load from the DBC"],
+        (
+            [
+                name,
+                str(b["frames"]),
+                f"{b['frames_per_s']:.0f}",
+                f"{100 * b['load_measured']:.1f} %",
+                f"{100 * b['load_dbc']:.1f} %",
+            ]
+            for name, b in (result.get("bus_load") or {}).items()
+        ),
+    )
+    lines.append("")
+    lines += markdown_table(
+        ["gateway direction", "configured", "measured median", "measured p99", "frames"],
+        (
+            [
+                direction,
+                f"{g['configured_ms']:.1f} ms",
+                f"{g['median_ms']:.2f} ms",
+                f"{g['p99_ms']:.2f} ms",
+                str(g["matched_frames"]),
+            ]
+            for direction, g in (result.get("gateway_latency") or {}).items()
+        ),
+    )
+    return lines
+
+
+def _nodes_section(result: dict) -> list[str]:
+    lines = ["", "## Nodes", ""]
+    lines += markdown_table(
+        ["node", "ticks", "overruns", "lateness p99", "frames accepted", "rejected"],
+        (
+            [
+                name,
+                fmt(n["ticks"]),
+                fmt(n["overruns"]),
+                fmt(n["lateness_p99_ms"], 3, " ms"),
+                fmt(n["rx_accepted"]),
+                fmt(n["rx_rejected"]),
+            ]
+            for name, n in (result.get("nodes") or {}).items()
+        ),
+    )
+    return lines
+
+
+def _faults_section(f: dict) -> list[str]:
     lines = ["", "## Faults", ""]
     lines.append(
         f"* run {'**degraded**' if f.get('degraded') else 'not degraded'}; "
@@ -34,18 +180,21 @@ def _faults_markdown(f: dict) -> list[str]:
     )
     events = f.get("events") or []
     if events:
-        lines += [
-            "",
-            "| t (s) | node | what | action | back after | estimator right again after |",
-            "| --- | --- | --- | --- | --- | --- |",
-        ]
-        for e in events:
-            what = str(e.get("what", "")).split(":")[0]
-            lines.append(
-                f"| {fmt(e.get('scenario_time_s'), 1)} | {e.get('node')} | {what} | "
-                f"{e.get('action')} | {fmt(e.get('back_after_s'), 2, ' s')} | "
-                f"{fmt(e.get('reconverged_after_s'), 2, ' s')} |"
-            )
+        lines.append("")
+        lines += markdown_table(
+            ["t (s)", "node", "what", "action", "back after", "estimator right again after"],
+            (
+                [
+                    fmt(e.get("scenario_time_s"), 1),
+                    str(e.get("node")),
+                    str(e.get("what", "")).split(":")[0],
+                    str(e.get("action")),
+                    fmt(e.get("back_after_s"), 2, " s"),
+                    fmt(e.get("reconverged_after_s"), 2, " s"),
+                ]
+                for e in events
+            ),
+        )
     timeouts = {k: v for k, v in (f.get("timeouts") or {}).items() if v}
     lines.append(f"* input timeouts per node: {timeouts or 'none'}")
     for node, reactions in (f.get("reactions") or {}).items():
@@ -55,104 +204,3 @@ def _faults_markdown(f: dict) -> list[str]:
     degraded = {k: v for k, v in (f.get("degraded_heartbeat_s") or {}).items() if v}
     lines.append(f"* heartbeat DEGRADED or FAULT (s): {degraded or 'never'}")
     return lines
-
-
-def _markdown(run: RunData, result: dict) -> str:
-    m = run.manifest
-    scenario = m.get("scenario", {})
-    outcome = m.get("outcome") or {}
-    lines = [
-        f"# Bench run: {scenario.get('name')}",
-        "",
-        f"{scenario.get('description', '')}",
-        "",
-        f"* started {m.get('started')}, transport **{m.get('transport', {}).get('name')}** "
-        f"({m.get('transport', {}).get('reason')})",
-        f"* outcome: {'ok' if outcome.get('ok') else 'FAILED'} ({outcome.get('reason')})",
-        f"* gateway: {1e3 * (m.get('gateway') or {}).get('latency_s', 0):.0f} ms each way, "
-        f"noise {dict((m.get('gateway') or {}).get('noise', []))}, "
-        f"scale {(m.get('gateway') or {}).get('noise_scale')}",
-        "",
-        "## Accuracy (design.md section 5)",
-        "",
-    ]
-    acc = result.get("accuracy") or {}
-    if acc:
-        lines += [
-            "| method | lag removed | median % | p95 % | max % | RMSE of μ | samples |",
-            "| --- | --- | --- | --- | --- | --- | --- |",
-        ]
-        for method, a in acc.items():
-            for label, key in (
-                ("no", "raw"),
-                (f"yes ({a['lag_s'] * 1e3:.0f} ms, {a['lag_source']})", "lag_removed"),
-            ):
-                s = a[key]
-                lines.append(
-                    f"| {method} | {label} | {fmt(s['median'])} | {fmt(s['p95'])} | "
-                    f"{fmt(s['max'], 1)} | {fmt(s['rmse'], 4)} | {s['samples']} |"
-                )
-        lines += ["", "Per axle, lag removed (median / p95 %):", ""]
-        lines.append("| method | " + " | ".join(f"axle {i + 1}" for i in range(AXLES)) + " |")
-        lines.append("| --- " * (AXLES + 1) + "|")
-        for method, a in acc.items():
-            cells = [f"{fmt(x['median'])} / {fmt(x['p95'])}" for x in a["per_axle"]]
-            lines.append(f"| {method} | " + " | ".join(cells) + " |")
-        window = result.get("accuracy_window_s") or [0, 0]
-        lines += [
-            "",
-            f"Window: {window[1] - window[0]:.1f} s, from 2 s after the brake command "
-            "until 5 km/h, samples with μ ≥ 0.01. The Kalman baseline ran offline on the "
-            "recorded vehicle segment: the frames the estimator received.",
-        ]
-    else:
-        lines.append("No accuracy: the run has no braking phase with ground truth and estimates.")
-    stop = result.get("stopping") or {}
-    lines += [
-        "",
-        "## Braking",
-        "",
-        f"* speed at the brake command: {fmt(stop.get('speed_at_command_kmh'), 1, ' km/h')}",
-        f"* stopping distance: {fmt(stop.get('stopping_distance_m'), 1, ' m')} in "
-        f"{fmt(stop.get('stopping_time_s'), 1, ' s')}",
-        f"* WSP cycles (vents) per axle: {result.get('wsp_cycles')}",
-        f"* air consumed: {fmt(result.get('air_consumed_nl'), 0, ' NL')}",
-        "",
-        "## Bus",
-        "",
-        "| segment | frames | frames/s | load measured | load from the DBC |",
-        "| --- | --- | --- | --- | --- |",
-    ]
-    for name, b in (result.get("bus_load") or {}).items():
-        lines.append(
-            f"| {name} | {b['frames']} | {b['frames_per_s']:.0f} | "
-            f"{100 * b['load_measured']:.1f} % | {100 * b['load_dbc']:.1f} % |"
-        )
-    lines += [
-        "",
-        "| gateway direction | configured | measured median | measured p99 | frames |",
-        "| --- | --- | --- | --- | --- |",
-    ]
-    for direction, g in (result.get("gateway_latency") or {}).items():
-        lines.append(
-            f"| {direction} | {g['configured_ms']:.1f} ms | {g['median_ms']:.2f} ms | "
-            f"{g['p99_ms']:.2f} ms | {g['matched_frames']} |"
-        )
-    lines += [
-        "",
-        "## Nodes",
-        "",
-        "| node | ticks | overruns | lateness p99 | frames accepted | rejected |",
-        "| --- | --- | --- | --- | --- | --- |",
-    ]
-    for name, n in (result.get("nodes") or {}).items():
-        lines.append(
-            f"| {name} | {fmt(n['ticks'])} | {fmt(n['overruns'])} | "
-            f"{fmt(n['lateness_p99_ms'], 3, ' ms')} | {fmt(n['rx_accepted'])} | "
-            f"{fmt(n['rx_rejected'])} |"
-        )
-    lines += _faults_markdown(result.get("faults") or {})
-    lines += ["", "## Figures", ""]
-    for figure in result.get("figures", []):
-        lines += [f"![{Path(figure).stem}]({figure})", ""]
-    return "\n".join(lines) + "\n"

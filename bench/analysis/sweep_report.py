@@ -1,0 +1,75 @@
+"""The files of a sweep directory: results.csv, results.json, the heat maps and report.md."""
+
+from __future__ import annotations
+
+import csv
+import math
+from collections.abc import Sequence
+from pathlib import Path
+
+from bench.analysis.formatting import fmt, markdown_table
+from bench.runtime.process import write_json
+
+
+def write_results(out: Path, rows: Sequence[dict], settings: dict) -> None:
+    """Write the sweep directory ``out`` of ``rows`` (one per point) run with ``settings``."""
+    from bench.analysis.sweep_figures import heatmaps  # matplotlib only once there is a result
+
+    out.mkdir(parents=True, exist_ok=True)
+    write_csv(out / "results.csv", rows)
+    write_json(out / "results.json", {"settings": settings, "points": list(rows)})
+    figures = heatmaps(out / "figures", rows, settings["methods"])
+    (out / "report.md").write_text(sweep_markdown(rows, settings, figures))
+
+
+def write_csv(path: Path, rows: Sequence[dict]) -> None:
+    """One line per point; a failed point's row has its error and blanks."""
+    with path.open("w", newline="") as handle:
+        fields = list(dict.fromkeys(k for row in rows for k in row))  # error rows lack some
+        writer = csv.DictWriter(handle, fieldnames=fields, restval="")
+        writer.writeheader()
+        writer.writerows(rows)
+
+
+def sweep_markdown(rows: Sequence[dict], settings: dict, figures: Sequence[str]) -> str:
+    """report.md: what ran, a line per point, the heat maps."""
+    methods = settings["methods"]
+    failed = [r for r in rows if "error" in r]
+    simulated = sum(r.get("simulated_s", 0.0) for r in rows)
+    summary = (
+        f"{len(rows)} of {settings['points']} lock-step points, {settings['wall_s']:.0f} s "
+        f"wall ({settings['executor']}, {settings.get('jobs') or 'all'} workers), "
+        f"{simulated:.0f} s simulated"
+        + (", interrupted" if settings.get("interrupted") else "")
+        + (f", {len(failed)} failed (see the error column of results.csv)" if failed else "")
+        + ". Errors are percentage errors of mu with the lag removed (design.md section 5)."
+    )
+    header = ["condition", "latency ms", "noise", "seed"]
+    for m in methods:
+        header += [f"{m} median %", f"{m} p95 %"]
+    header += ["stop m", "WSP cycles/axle"]
+    table = markdown_table(header, (_point_cells(r, methods) for r in rows))
+    lines = ["# Sweep", "", summary, "", *table, ""]
+    lines += [f"![{Path(f).stem}]({f})" for f in figures]
+    return "\n".join(lines) + "\n"
+
+
+def _point_cells(row: dict, methods: Sequence[str]) -> list[str]:
+    cells = [
+        row["condition"],
+        f"{row['latency_ms']:g}",
+        f"{row['noise_scale']:g}",
+        str(row["seed"]),
+    ]
+    for m in methods:
+        cells += [fmt(_measured(row.get(f"{m}_median"))), fmt(_measured(row.get(f"{m}_p95")))]
+    cells += [
+        fmt(_measured(row.get("stopping_distance_m")), 0),
+        fmt(_measured(row.get("wsp_cycles")), 0),
+    ]
+    return cells
+
+
+def _measured(value: object) -> object:
+    """None for a statistic a point has no value of (missing, or NaN in a row)."""
+    return None if isinstance(value, float) and math.isnan(value) else value
