@@ -9,23 +9,22 @@ the same frames. Points run in parallel processes here, or on a dask.distributed
 
 from __future__ import annotations
 
-import csv
 import functools
 import itertools
 import math
 import os
 import time
-from collections.abc import Callable, Iterable, Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import asdict, dataclass, replace
 from datetime import datetime
 from pathlib import Path
 
 from bench.analysis.evaluate import evaluate
 from bench.analysis.logs import RunData, read_segment
+from bench.analysis.sweep_report import write_results
 from bench.codec import Catalogue
 from bench.codec.catalogue import SEGMENTS
 from bench.lockstep import Lockstep
-from bench.runtime.process import write_json
 from bench.scenario import load_scenario
 
 METHODS = ("paper", "kalman")
@@ -172,145 +171,6 @@ def run_points(
     return [rows[i] for i in range(len(points))]
 
 
-def write_results(out: Path, rows: Sequence[dict], settings: dict) -> None:
-    """results.csv, results.json, heat maps and report.md of a sweep."""
-    out.mkdir(parents=True, exist_ok=True)
-    with (out / "results.csv").open("w", newline="") as handle:
-        fields = list(dict.fromkeys(k for row in rows for k in row))  # error rows lack some
-        writer = csv.DictWriter(handle, fieldnames=fields, restval="")
-        writer.writeheader()
-        writer.writerows(rows)
-    write_json(out / "results.json", {"settings": settings, "points": list(rows)})
-    figures = heatmaps(out / "figures", rows, settings["methods"])
-    (out / "report.md").write_text(_markdown(rows, settings, figures))
-
-
-#: The paper's bound on the p95 error for the sliding conditions, %: cells within it are framed.
-PAPER_P95_BOUND = 5.0
-
-
-def heatmaps(folder: Path, rows: Sequence[dict], methods: Iterable[str]) -> list[str]:
-    """One figure per statistic and method: error vs latency x noise, a panel per
-    condition on one colour scale (so the conditions compare at a glance); on the p95
-    maps the cells within the paper's 5 % are framed."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    import numpy as np
-    from matplotlib.patches import Rectangle
-
-    folder.mkdir(parents=True, exist_ok=True)
-    made = []
-    conditions = sorted({r["condition"] for r in rows})
-    latencies = sorted({r["latency_ms"] for r in rows})
-    noises = sorted({r["noise_scale"] for r in rows})
-    for metric in ("p95", "median"):
-        for method in methods:
-            grids = {c: _grid(rows, c, f"{method}_{metric}", latencies, noises) for c in conditions}
-            finite = [g[np.isfinite(g)] for g in grids.values()]
-            vmax = max((float(f.max()) for f in finite if f.size), default=1.0) or 1.0
-            fig, axes = plt.subplots(
-                1,
-                len(conditions),
-                figsize=(3.2 * len(conditions) + 1.0, 3.4),
-                squeeze=False,
-                constrained_layout=True,
-            )
-            image = None
-            for ax, condition in zip(axes[0], conditions, strict=True):
-                grid_ = grids[condition]
-                image = ax.imshow(
-                    grid_, origin="lower", cmap="viridis_r", aspect="auto", vmin=0, vmax=vmax
-                )
-                for i in range(len(noises)):
-                    for j in range(len(latencies)):
-                        value = grid_[i, j]
-                        if not np.isfinite(value):
-                            continue
-                        ax.text(
-                            j,
-                            i,
-                            f"{value:.1f}",
-                            ha="center",
-                            va="center",
-                            fontsize=7,
-                            color="white" if value > 0.45 * vmax else "black",
-                        )
-                        if metric == "p95" and value <= PAPER_P95_BOUND:
-                            ax.add_patch(
-                                Rectangle(
-                                    (j - 0.5, i - 0.5), 1, 1, fill=False, edgecolor="k", lw=1.2
-                                )
-                            )
-                ax.set_xticks(range(len(latencies)), [f"{v:g}" for v in latencies])
-                ax.set_yticks(range(len(noises)), [f"{v:g}" for v in noises])
-                ax.set_xlabel("one-way latency, ms")
-                ax.set_title(condition)
-            axes[0][0].set_ylabel("noise x nominal")
-            if image is not None:
-                fig.colorbar(image, ax=axes[0].tolist(), shrink=0.85, label="%")
-            framed = (
-                f" (framed: within the paper's {PAPER_P95_BOUND:g} %)" if metric == "p95" else ""
-            )
-            fig.suptitle(f"{method}: {metric} percentage error of mu, lag removed{framed}")
-            name = f"{method}-{metric}.png"
-            fig.savefig(folder / name, dpi=90)
-            plt.close(fig)
-            made.append(f"figures/{name}")
-    return made
-
-
-def _grid(rows: Sequence[dict], condition: str, key: str, latencies: list, noises: list):
-    """noise x latency array of ``key`` for ``condition``, the mean over seeds."""
-    import numpy as np
-
-    cells: dict[tuple[int, int], list[float]] = {}
-    for r in rows:
-        if r["condition"] == condition:
-            cell = (noises.index(r["noise_scale"]), latencies.index(r["latency_ms"]))
-            cells.setdefault(cell, []).append(r.get(key, np.nan))
-    grid_ = np.full((len(noises), len(latencies)), np.nan)
-    for (i, j), values in cells.items():
-        grid_[i, j] = np.mean(values)
-    return grid_
-
-
-def _cell(value: object, spec: str) -> str:
-    if value is None or (isinstance(value, float) and math.isnan(value)):
-        return "-"
-    return format(value, spec)
-
-
-def _markdown(rows: Sequence[dict], settings: dict, figures: Sequence[str]) -> str:
-    methods = settings["methods"]
-    failed = [r for r in rows if "error" in r]
-    simulated = sum(r.get("simulated_s", 0.0) for r in rows)
-    lines = [
-        "# Sweep",
-        "",
-        f"{len(rows)} of {settings['points']} lock-step points, {settings['wall_s']:.0f} s "
-        f"wall ({settings['executor']}, {settings.get('jobs') or 'all'} workers), "
-        f"{simulated:.0f} s simulated"
-        + (", interrupted" if settings.get("interrupted") else "")
-        + (f", {len(failed)} failed (see the error column of results.csv)" if failed else "")
-        + ". Errors are percentage errors of mu with the lag removed (design.md section 5).",
-        "",
-        "| condition | latency ms | noise | seed | "
-        + " | ".join(f"{m} median % | {m} p95 %" for m in methods)
-        + " | stop m | WSP cycles/axle |",
-        "| --- | --- | --- | --- | " + " | ".join("--- | ---" for _ in methods) + " | --- | --- |",
-    ]
-    for r in rows:
-        cells = [r["condition"], f"{r['latency_ms']:g}", f"{r['noise_scale']:g}", str(r["seed"])]
-        for m in methods:
-            cells += [_cell(r.get(f"{m}_median"), ".2f"), _cell(r.get(f"{m}_p95"), ".2f")]
-        cells += [_cell(r.get("stopping_distance_m"), ".0f"), _cell(r.get("wsp_cycles"), ".0f")]
-        lines.append("| " + " | ".join(cells) + " |")
-    lines += [""] + [f"![{Path(f).stem}]({f})" for f in figures]
-    return "\n".join(lines) + "\n"
-
-
 def sweep(
     points: Sequence[Point],
     out: Path,
@@ -319,8 +179,8 @@ def sweep(
     progress: Callable[[dict], None] | None = None,
     **options,
 ) -> list[dict]:
-    """Run ``points`` (options as :func:`iter_points`) and write the sweep directory
-    ``out`` (see :func:`write_results`). Interrupted, it writes the points done so far."""
+    """Run ``points`` (options as :func:`iter_points`) and write the sweep directory ``out``
+    (bench.analysis.sweep_report). Interrupted, it writes the points done so far."""
     start = time.perf_counter()
     done: dict[int, dict] = {}
     settings = {
