@@ -249,8 +249,3 @@ def _estimator_delay(run: RunData) -> float | None:
     report = run.nodes.get("estimator", {})
     stats = report.get("host", {}).get("node_stats", {})
     return stats.get("pressure_delay_s")
-
-
-def accuracy_of(result: dict, method: str = "paper") -> dict | None:
-    acc = result.get("accuracy") or {}
-    return acc.get(method)
