@@ -19,7 +19,8 @@ from __future__ import annotations
 from bench.runtime import Health, Inputs, NodeState
 from bench.vehicle import Vehicle
 from brake_unit_emulator.bcu import BcuConfig, BcuState, BrakeControlUnit, Command, Mode
-from brake_unit_emulator.pneumatics import FILL, PneumaticConfig, Pneumatics, calibrate
+from brake_unit_emulator.calibration import calibrate
+from brake_unit_emulator.pneumatics import FILL, PneumaticConfig, Pneumatics
 from brake_unit_emulator.wsp import WheelSlideProtection, WspConfig
 
 TICK = 0.002  # 500 Hz: the pneumatics step at 2 ms, valves switch in 8-10 ms

@@ -27,15 +27,14 @@ Network (pressures absolute inside, gauge at the interface)::
 Air consumption is the free air drawn from the supply reservoir, in normal litres (0 degC,
 101.325 kPa), which is how EN 15595 judges a WSP's air use.
 
-:func:`calibrate` sizes the relay seats and the anti-slip valve seats so that the configured
-response times are met: emergency fill to 90 %, release to 10 kPa, anti-slip vent and refill.
+The seats' conductances are sized to the configured response times by
+:mod:`brake_unit_emulator.calibration`.
 """
 
 from __future__ import annotations
 
-import functools
 import math
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 P_ATM = 101_325.0  # Pa
 T0 = 293.15  # K, ISO 6358 reference temperature
@@ -91,7 +90,7 @@ class PneumaticConfig:
     asv_vent_conductance: float = 2.0e-8
     asv_delay_s: float = 0.010
     critical_ratio: float = 0.3
-    # response-time requirements that calibrate() sizes the seats for
+    # response-time requirements the calibration sizes the seats for
     fill_time_90_s: float = 1.0
     release_time_s: float = 2.5
     asv_vent_time_s: float = 0.25
@@ -158,18 +157,25 @@ class Pneumatics:
             self._asv_cmd[axle] = state
             self._asv_pending[axle].append((self.t + self.config.asv_delay_s, state))
 
+    # -- starting states ------------------------------------------------------------------
+
+    def settle(self, kpa: float) -> None:
+        """Pilot, relay output and every cylinder at ``kpa`` (gauge), as after a long
+        application; the supply reservoir keeps its pressure."""
+        p = P_ATM + 1e3 * kpa
+        self.p_pilot = self.p_relay = p
+        self.p_cyl = [p] * self.axles
+        self._sync_masses()
+
+    def set_cylinder_kpa(self, axle: int, kpa: float) -> None:
+        """Put one cylinder at ``kpa`` (gauge), its air with it."""
+        self.p_cyl[axle] = P_ATM + 1e3 * kpa
+        self._sync_masses()
+
     # -- outputs --------------------------------------------------------------------------
 
     def cylinder_kpa(self, axle: int) -> float:
         return (self.p_cyl[axle] - P_ATM) * 1e-3
-
-    @property
-    def pilot_kpa(self) -> float:
-        return (self.p_pilot - P_ATM) * 1e-3
-
-    @property
-    def relay_kpa(self) -> float:
-        return (self.p_relay - P_ATM) * 1e-3
 
     @property
     def supply_kpa(self) -> float:
@@ -314,129 +320,3 @@ class Pneumatics:
         self.p_relay = self.m_relay * rt / (1e-3 * c.relay_output_volume_l)
         self.air_drawn_kg += ep_in + relay_in
         self.air_vented_kg += vented
-
-
-# -- calibration ------------------------------------------------------------------------------
-
-
-def _time_to(pn: Pneumatics, condition, limit: float) -> float:
-    """Advance in the unit's own steps until ``condition``; the time it took."""
-    step = pn.substep
-    t = 0.0
-
-    while t < limit:
-        pn.advance(step)
-        t += step
-        if condition(pn):
-            return t
-    return math.inf
-
-
-def measure_fill_time_90(config: PneumaticConfig, target: float | None = None) -> float:
-    """Emergency application from released: time for every cylinder to reach 90 % of target."""
-    target = config.calibration_pressure_kpa if target is None else target
-    pn = Pneumatics(config)
-    pn.set_pilot_target(target)
-
-    def reached(p: Pneumatics) -> bool:
-        p.set_pilot_target(target)
-        return min(p.cylinder_kpa(i) for i in range(p.axles)) >= 0.9 * target
-
-    return _time_to(pn, reached, 10.0)
-
-
-def measure_dead_time(config: PneumaticConfig, target: float | None = None) -> float:
-    """Emergency application: time for the cylinders to reach 10 % of target."""
-    target = config.calibration_pressure_kpa if target is None else target
-    pn = Pneumatics(config)
-
-    def reached(p: Pneumatics) -> bool:
-        p.set_pilot_target(target)
-        return min(p.cylinder_kpa(i) for i in range(p.axles)) >= 0.1 * target
-
-    return _time_to(pn, reached, 10.0)
-
-
-def applied(config: PneumaticConfig, target: float | None = None) -> Pneumatics:
-    """A unit at rest at ``target``: pilot, relay output and cylinders all at that pressure."""
-    target = config.calibration_pressure_kpa if target is None else target
-    pn = Pneumatics(config)
-    p = P_ATM + 1e3 * target
-    pn.p_pilot = pn.p_relay = p
-    pn.p_cyl = [p] * pn.axles
-    pn._sync_masses()
-    return pn
-
-
-def measure_release_time(config: PneumaticConfig) -> float:
-    """From settled at the calibration pressure: time until every cylinder is below 10 kPa."""
-    pn = applied(config)
-
-    def released(p: Pneumatics) -> bool:
-        p.set_pilot_target(0.0)
-        return max(p.cylinder_kpa(i) for i in range(p.axles)) < 10.0
-
-    return _time_to(pn, released, 20.0)
-
-
-def measure_asv_vent_time(config: PneumaticConfig) -> float:
-    """Anti-slip valve of one axle to VENT from settled: time to fall below 10 % of target."""
-    pn = applied(config)
-    target = config.calibration_pressure_kpa
-    pn.set_valve(0, VENT)
-
-    def vented(p: Pneumatics) -> bool:
-        p.set_pilot_target(target)
-        return p.cylinder_kpa(0) < 0.1 * target
-
-    return _time_to(pn, vented, 10.0)
-
-
-def measure_asv_refill_time(config: PneumaticConfig) -> float:
-    """One cylinder vented to atmosphere, its anti-slip valve back to FILL: time to 90 %."""
-    pn = applied(config)
-    target = config.calibration_pressure_kpa
-    pn.p_cyl[0] = P_ATM
-    pn._sync_masses()
-
-    def refilled(p: Pneumatics) -> bool:
-        p.set_pilot_target(target)
-        return p.cylinder_kpa(0) >= 0.9 * target
-
-    return _time_to(pn, refilled, 10.0)
-
-
-def _solve(config: PneumaticConfig, field: str, measure, wanted: float) -> PneumaticConfig:
-    """Bisect ``field`` (a conductance, log scale) until ``measure`` gives ``wanted`` (1 %)."""
-    start = getattr(config, field)
-    low, high = start / 8.0, start * 8.0
-    best = config
-    for _ in range(24):
-        mid = math.sqrt(low * high)
-        best = replace(config, **{field: mid})
-        got = measure(best)
-        if abs(got - wanted) <= 0.01 * wanted:
-            return best
-        if got > wanted:  # too slow: a bigger seat
-            low = mid
-        else:
-            high = mid
-    raise ValueError(
-        f"pneumatics: cannot meet {wanted:g} s by sizing {field} (reached {got:g} s); "
-        "the other components limit the response"
-    )
-
-
-@functools.lru_cache(maxsize=16)
-def calibrate(config: PneumaticConfig) -> PneumaticConfig:
-    """Size the seats for the configured response times (cached per configuration).
-
-    Anti-slip vent seat for the vent time, relay supply seat for the emergency fill time,
-    anti-slip fill seat for the refill time (these two interact: two rounds), relay exhaust
-    seat for the release time.
-    """
-    c = _solve(config, "asv_vent_conductance", measure_asv_vent_time, config.asv_vent_time_s)
-    for _ in range(2):
-        c = _solve(c, "relay_supply_conductance", measure_fill_time_90, c.fill_time_90_s)
-        c = _solve(c, "asv_fill_conductance", measure_asv_refill_time, c.asv_refill_time_s)
-    return _solve(c, "relay_exhaust_conductance", measure_release_time, c.release_time_s)

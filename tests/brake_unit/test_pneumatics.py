@@ -7,6 +7,14 @@ from dataclasses import replace
 
 import pytest
 
+from brake_unit_emulator.calibration import (
+    calibrate,
+    measure_asv_refill_time,
+    measure_asv_vent_time,
+    measure_dead_time,
+    measure_fill_time_90,
+    measure_release_time,
+)
 from brake_unit_emulator.pneumatics import (
     FILL,
     LAMINAR_RATIO,
@@ -15,12 +23,6 @@ from brake_unit_emulator.pneumatics import (
     VENT,
     PneumaticConfig,
     Pneumatics,
-    calibrate,
-    measure_asv_refill_time,
-    measure_asv_vent_time,
-    measure_dead_time,
-    measure_fill_time_90,
-    measure_release_time,
     orifice_flow,
 )
 
