@@ -8,32 +8,63 @@ reference itself: each turning wheel's creep force is F_b + (I / R^2) a (its bra
 from the cylinder pressure one loop delay ago, the pressure behind the acceleration now
 observed, plus its inertia times its acceleration), and the train decelerates at their sum
 over the car's mass (the BCU's load-weighed mass), low-pass filtered. Learnt from the
-reference, as an earlier version did, the deceleration measures its own extrapolation
-rate; the margin then ratchets it up until the reference collapses onto four locked wheels.
-A locked wheel tells nothing (its creep force is anything up to its brake force) and is
-left out.
+reference, the deceleration would measure its own extrapolation rate, and the margin would
+ratchet it up until the reference collapsed onto four locked wheels. A locked wheel tells
+nothing (its creep force is anything up to its brake force) and is left out.
 
 Per axle, every speed sample (10 ms): slip velocity dv = v_ref - v_axle, and the axle's
-acceleration from a least-squares slope over the last ``slope_samples`` speeds (the raw
-difference would be all noise). Thresholds grow with speed (offset + ratio x v_ref):
+acceleration a from a least-squares slope over the last ``slope_samples`` speeds (the raw
+difference would be all noise). Thresholds grow with speed (offset + ratio x v_ref:
+:func:`hold_threshold`, :func:`vent_threshold`, :func:`readhesion_threshold`);
+:func:`slip_demand` adds the axle's deceleration beyond the train's:
 
 * hold:  dv > 0.4 m/s + 1 % v_ref, or the axle decelerates 1.5 m/s^2 beyond the train;
-* vent:  dv > 0.8 m/s + 2.5 % v_ref, or 4.0 m/s^2 beyond the train with dv above the fill
-  threshold;
-* re-adhesion (fill): dv < 0.25 m/s + 0.5 % v_ref and no longer decelerating.
+* vent:  dv > 0.8 m/s + 2.5 % v_ref, or 4.0 m/s^2 beyond the train with dv above the
+  re-adhesion threshold; or a hold that has lasted ``hold_limit_s`` without the slip falling
+  below where it began (:func:`hold_has_stalled`: the wheel is past the adhesion peak, where
+  holding the pressure cannot save it);
+* re-adhesion: dv < 0.25 m/s + 0.5 % v_ref.
 
-Per-axle states: ADHESION (valve FILL), HOLDING (HOLD), VENTING (VENT), RECOVERING (HOLD while
-the wheel spins back up), REFILLING. The cylinder pressure at which the slide began is kept:
-on re-adhesion the valve fills straight back to ``refill_fraction`` of it, then pulses
-(``pulse_fill_s`` fill, ``pulse_hold_s`` hold) so the pressure creeps up to the adhesion limit
-instead of jumping over it.
-A slide cycle is counted each time an axle goes from VENTING through re-adhesion. A vent
-takes off ``1 - vent_fraction`` of the pressure it started from; the WSP then holds for at
-least ``recover_wait_s`` (or the loop delay it compensates, if longer) before venting again
-(each further vent takes the same fraction
+While the watchdog inhibits an axle, neither hold nor vent is asked for.
 
-again), so that speeds which arrive late (the bench's gateway delays them) do not drive it
-to vent a wheel that is already recovering.
+Per-axle states and their valves: ADHESION (FILL), HOLDING (HOLD), VENTING (VENT),
+RECOVERING (HOLD while the wheel spins back up), REFILLING (FILL straight back to
+``refill_fraction`` of the pressure at which the slide began, then pulses of ``pulse_fill_s``
+FILL and ``pulse_hold_s`` HOLD, so the pressure creeps up to the adhesion limit instead of
+jumping over it). Transitions (:func:`next_state`), tried in this order, the first that
+matches wins; a is the axle's acceleration:
+
+===========  =================================================  ==========
+from         event                                              to
+===========  =================================================  ==========
+ADHESION,    vent                                               VENTING
+HOLDING,
+REFILLING
+ADHESION,    hold                                               HOLDING
+HOLDING,
+REFILLING
+HOLDING      re-adhesion                                        REFILLING
+REFILLING    in the state for more than ``refill_timeout_s``    ADHESION
+VENTING      a > ``reaccel`` (spinning back up), no hold, or    RECOVERING
+             the pressure below ``vent_fraction`` of where
+             the vent began
+RECOVERING   re-adhesion and a < ``reaccel``                    REFILLING
+RECOVERING   vent, a < ``reaccel`` and in the state for more    VENTING
+             than the recovery wait
+===========  =================================================  ==========
+
+Before the table, any state goes to ADHESION (valve FILL) when the train is not braking or
+the reference is below ``min_speed`` (the WSP is inactive so the train can stop), and on an
+invalid speed (below); after it, the watchdog (:func:`watchdog`) may send it to ADHESION.
+
+A slide cycle is counted on each RECOVERING -> REFILLING. A vent takes off
+``1 - vent_fraction`` of the pressure it started from; the recovery wait (``recover_wait_s``,
+or the loop delay it compensates if longer) keeps the WSP from venting again before the first
+vent can show in the speeds (each further vent takes the same fraction again), so that speeds
+which arrive late (the bench's gateway delays them) do not drive it to vent a wheel that is
+already recovering. The slide's pressure is taken when hold or vent is asked for in ADHESION,
+or in REFILLING once the cylinder is back at ``refill_fraction`` of the last one: a wheel
+still recovering would teach the WSP a needlessly low level.
 
 Delay compensation (``loop_delay_s`` > 0, off by default): when the speeds arrive late and the
 valves act late (on the bench both cross the gateway), the WSP predicts the speed it will
@@ -48,8 +79,6 @@ judged on the prediction (capped at the reference speed), while the WSP acts on 
 wheel rolling in adhesion carries any brake force increase as creep force, which the
 prediction would read as the start of a slide.
 
-
-
 Safety: a wheel may not be kept below the reference with its valve out of FILL (holding or
 venting) for more than ``safety_time_s``; the watchdog then forces FILL and inhibits
 venting on that axle for ``inhibit_s`` (EN 15595 asks for such a timer). The timer stops
@@ -61,7 +90,6 @@ sensor reading low) still trips it. An axle whose speed is invalid never vents: 
 first ``bridge_s`` of the outage an axle the WSP was acting on holds its pressure (a burst of
 lost frames should not throw away a slide the WSP has under control), after that, or at
 once for an axle it was not acting on, its valve is forced to FILL and the axle is flagged.
-Below ``min_speed`` the WSP is inactive so the train can stop.
 """
 
 from __future__ import annotations
@@ -127,6 +155,109 @@ class WspConfig:
     pad_friction: float = 0.35
 
 
+# -- per-axle decisions (pure) ----------------------------------------------------------
+
+
+def hold_threshold(config: WspConfig, v_ref: float) -> float:
+    """Slip velocity (m/s) above which the pressure is held."""
+    return config.hold_offset + config.hold_ratio * v_ref
+
+
+def vent_threshold(config: WspConfig, v_ref: float) -> float:
+    """Slip velocity (m/s) above which the cylinder is vented."""
+    return config.vent_offset + config.vent_ratio * v_ref
+
+
+def readhesion_threshold(config: WspConfig, v_ref: float) -> float:
+    """Slip velocity (m/s) below which the wheel has re-adhered."""
+    return config.fill_offset + config.fill_ratio * v_ref
+
+
+@dataclass(frozen=True, slots=True)
+class Demand:
+    """What one speed sample asks of an axle."""
+
+    hold: bool
+    vent: bool
+    readhesion: bool  # slip below the re-adhesion threshold
+
+
+def slip_demand(config: WspConfig, slip: float, v_ref: float, excess_decel: float) -> Demand:
+    """Hold, vent and re-adhesion from the slip velocity (m/s) at the reference speed and the
+    axle's deceleration beyond the train's (``excess_decel``, m/s^2)."""
+    readhesion = slip < readhesion_threshold(config, v_ref)
+    hold = slip > hold_threshold(config, v_ref) or excess_decel > config.hold_decel
+    vent = slip > vent_threshold(config, v_ref) or (
+        excess_decel > config.vent_decel and not readhesion
+    )
+    return Demand(hold=hold, vent=vent, readhesion=readhesion)
+
+
+def hold_has_stalled(config: WspConfig, held_s: float, slip: float, hold_slip: float) -> bool:
+    """A hold of ``held_s`` beyond ``hold_limit_s`` whose slip has not fallen below
+    ``hold_slip``, where it began: the wheel is past the adhesion peak."""
+    return held_s > config.hold_limit_s and slip >= hold_slip
+
+
+def next_state(
+    config: WspConfig,
+    state: AxleState,
+    demand: Demand,
+    accel: float,
+    in_state_s: float,
+    vented_deep: bool,
+) -> AxleState:
+    """The module docstring's transition table, first match wins.
+
+    ``accel``: the axle's acceleration (m/s^2); ``in_state_s``: time since the axle entered
+    ``state``; ``vented_deep``: the cylinder is below ``vent_fraction`` of where the vent began.
+    """
+    if state in (AxleState.ADHESION, AxleState.REFILLING, AxleState.HOLDING):
+        if demand.vent:
+            return AxleState.VENTING
+        if demand.hold:
+            return AxleState.HOLDING
+        if state == AxleState.HOLDING and demand.readhesion:
+            return AxleState.REFILLING
+        if state == AxleState.REFILLING and in_state_s > config.refill_timeout_s:
+            return AxleState.ADHESION
+    elif state == AxleState.VENTING:
+        if accel > config.reaccel or not demand.hold or vented_deep:
+            return AxleState.RECOVERING
+    elif state == AxleState.RECOVERING:
+        if demand.readhesion and accel < config.reaccel:
+            return AxleState.REFILLING
+        if demand.vent and accel < config.reaccel and in_state_s > recovery_wait(config):
+            # not spinning back up once the first vent had time to show (still falling
+            # behind, or held locked by a brake the rail cannot carry): vent more
+            return AxleState.VENTING
+    return state
+
+
+def recovery_wait(config: WspConfig) -> float:
+    """Time (s) in RECOVERING before venting again: long enough for a vent to show in the
+    speeds, at least the loop delay."""
+    return max(config.recover_wait_s, config.loop_delay_s)
+
+
+def watchdog(
+    config: WspConfig,
+    out_of_fill_since: float | None,
+    now: float,
+    filling: bool,
+    readhesion: bool,
+) -> tuple[float | None, bool]:
+    """The safety timer of one axle: (when its current time out of FILL below the reference
+    began, None if it is not; tripped). Trips after ``safety_time_s``, and restarts."""
+    if filling or readhesion:
+        return None, False
+    if out_of_fill_since is None:
+        return now, False
+    if now - out_of_fill_since > config.safety_time_s:
+        return None, True
+    return out_of_fill_since, False
+
+
 @dataclass
 class _Axle:
     state: AxleState = AxleState.ADHESION
@@ -162,7 +293,6 @@ class WheelSlideProtection:
         self._t_prev: float | None = None
         self.safety_trips = 0
         self.invalid_events = 0
-        self._recover_wait = max(config.recover_wait_s, config.loop_delay_s)
 
     def update(
         self,
@@ -205,8 +335,8 @@ class WheelSlideProtection:
         """(speed the WSP will observe one loop delay from now, measured acceleration).
 
         Only the speed is extrapolated. Extrapolating the acceleration too (constant creep
-        force) was tried and makes things worse: on the falling branch the creep force
-        drops as the slip grows, so the predicted recovery comes too early and vents end
+        force) would make things worse: on the falling branch the creep force drops as the
+        slip grows, so the predicted recovery would come too early and vents would end
         before the wheel is saved."""
 
         c = self.config
@@ -241,18 +371,54 @@ class WheelSlideProtection:
     # -- per axle -------------------------------------------------------------------------
 
     def _axle(self, now: float, axle: _Axle, v: float | None, braking: bool, dt: float) -> int:
+        """One axle's sample: the module docstring's transition table, then the watchdog."""
         c = self.config
         if v is None:
-            if axle.valid:
-                self.invalid_events += 1
-                axle.invalid_since = now
-            axle.valid = False
-            axle.speeds.clear()  # a slope across the gap would be made up
-            if axle.state != AxleState.ADHESION and now - axle.invalid_since <= c.bridge_s:
-                return HOLD  # bridge a short outage: keep the pressure, never vent blind
+            return self._speed_lost(now, axle)
+        slip, accel, v_ref = self._observe(now, axle, v)
+        if not braking or v_ref < c.min_speed:
+            return self._to_adhesion(axle, now)
+        demand = self._demand(now, axle, slip, v_ref, accel)
+        self._note_slide_pressure(axle, demand)
+        state = axle.state
+        vented_deep = axle.pressure < c.vent_fraction * axle.vent_from
+        new = next_state(c, state, demand, accel, now - axle.since, vented_deep)
+        if state == AxleState.RECOVERING and new == AxleState.REFILLING:
+            axle.cycles += 1
+        self._enter(axle, new, now)
+        if axle.state == AxleState.VENTING:
+            axle.vent_time += dt
+        valve = self._valve(axle, now)
+        axle.out_of_fill_since, tripped = watchdog(
+            c, axle.out_of_fill_since, now, valve == FILL, demand.readhesion
+        )
+        if tripped:
+            self.safety_trips += 1
+            axle.inhibit_until = now + c.inhibit_s
             self._enter(axle, AxleState.ADHESION, now)
-            axle.out_of_fill_since = None
-            return FILL  # never release brakes on stale data
+            valve = FILL
+        return valve
+
+    def _speed_lost(self, now: float, axle: _Axle) -> int:
+        """An invalid speed: bridge a short outage of a slide under control, else FILL."""
+        if axle.valid:
+            self.invalid_events += 1
+            axle.invalid_since = now
+        axle.valid = False
+        axle.speeds.clear()  # a slope across the gap would be made up
+        if axle.state != AxleState.ADHESION and now - axle.invalid_since <= self.config.bridge_s:
+            return HOLD  # keep the pressure, never vent blind
+        return self._to_adhesion(axle, now)  # never release brakes on stale data
+
+    def _to_adhesion(self, axle: _Axle, now: float) -> int:
+        self._enter(axle, AxleState.ADHESION, now)
+        axle.out_of_fill_since = None
+        return FILL
+
+    def _observe(self, now: float, axle: _Axle, v: float) -> tuple[float, float, float]:
+        """(slip velocity, acceleration, reference speed) of a valid speed sample, as judged:
+        on the prediction one loop delay ahead."""
+        c = self.config
         axle.valid = True
         axle.speeds.append((now, v))
         axle.accel = _slope(axle.speeds)
@@ -262,77 +428,31 @@ class WheelSlideProtection:
         v = min(v, v_ref)  # a braked wheel does not overtake the train
         slip = max(0.0, v_ref - v)
         axle.slip = slip
-        if not braking or v_ref < c.min_speed:
-            self._enter(axle, AxleState.ADHESION, now)
-            axle.out_of_fill_since = None
-            return FILL
-        hold = slip > c.hold_offset + c.hold_ratio * v_ref
-        vent = slip > c.vent_offset + c.vent_ratio * v_ref
-        fill_ok = slip < c.fill_offset + c.fill_ratio * v_ref
-        excess = -accel - self.train_decel  # deceleration beyond the train's
-        if excess > c.hold_decel:
-            hold = True
-        if excess > c.vent_decel and not fill_ok:
-            vent = True
-        state = axle.state
-        if (
-            state == AxleState.HOLDING
-            and now - axle.since > c.hold_limit_s
-            and slip >= axle.hold_slip
-            and not fill_ok
-        ):
-            # holding has not stopped the slip growing: the wheel is past the adhesion
-            # peak, where holding the pressure cannot save it
-            vent = True
+        return slip, accel, v_ref
+
+    def _demand(self, now: float, axle: _Axle, slip: float, v_ref: float, accel: float) -> Demand:
+        c = self.config
+        demand = slip_demand(c, slip, v_ref, -accel - self.train_decel)
+        vent = demand.vent or (
+            axle.state == AxleState.HOLDING
+            and not demand.readhesion
+            and hold_has_stalled(c, now - axle.since, slip, axle.hold_slip)
+        )
         if now < axle.inhibit_until:
-            vent = hold = False
-        if (vent or hold) and (
-            state == AxleState.ADHESION
+            return Demand(hold=False, vent=False, readhesion=demand.readhesion)
+        return Demand(hold=demand.hold, vent=vent, readhesion=demand.readhesion)
+
+    def _note_slide_pressure(self, axle: _Axle, demand: Demand) -> None:
+        """The pressure at which the wheel let go: in ADHESION, or in REFILLING only once
+        refilled to near the last one."""
+        if (demand.vent or demand.hold) and (
+            axle.state == AxleState.ADHESION
             or (
-                state == AxleState.REFILLING
-                and axle.pressure >= c.refill_fraction * axle.slide_pressure
+                axle.state == AxleState.REFILLING
+                and axle.pressure >= self.config.refill_fraction * axle.slide_pressure
             )
         ):
-            # the pressure at which the wheel let go: only once it was refilled to near it,
-            # so a wheel still recovering does not teach the WSP a needlessly low level
             axle.slide_pressure = axle.pressure
-        if state in (AxleState.ADHESION, AxleState.REFILLING, AxleState.HOLDING):
-            if vent:
-                self._enter(axle, AxleState.VENTING, now)
-            elif hold:
-                self._enter(axle, AxleState.HOLDING, now)
-            elif state == AxleState.HOLDING and fill_ok:
-                self._enter(axle, AxleState.REFILLING, now)
-            elif state == AxleState.REFILLING and now - axle.since > c.refill_timeout_s:
-                self._enter(axle, AxleState.ADHESION, now)
-        elif state == AxleState.VENTING:
-            deep_enough = axle.pressure < c.vent_fraction * axle.vent_from
-            if accel > c.reaccel or not hold or deep_enough:
-                self._enter(axle, AxleState.RECOVERING, now)
-        elif state == AxleState.RECOVERING:
-            if fill_ok and accel < c.reaccel:
-                axle.cycles += 1
-                self._enter(axle, AxleState.REFILLING, now)
-            elif vent and accel < c.reaccel and now - axle.since > self._recover_wait:
-                # not spinning back up once the first vent had time to show (still falling
-                # behind, or held locked by a brake the rail cannot carry): vent more
-                self._enter(axle, AxleState.VENTING, now)
-        if axle.state == AxleState.VENTING:
-            axle.vent_time += dt
-        valve = self._valve(axle, now)
-        # watchdog: never keep a wheel below the reference with its cylinder out of FILL
-        # for longer than the safety time
-        if valve == FILL or fill_ok:
-            axle.out_of_fill_since = None
-        elif axle.out_of_fill_since is None:
-            axle.out_of_fill_since = now
-        elif now - axle.out_of_fill_since > c.safety_time_s:
-            self.safety_trips += 1
-            axle.inhibit_until = now + c.inhibit_s
-            axle.out_of_fill_since = None
-            self._enter(axle, AxleState.ADHESION, now)
-            valve = FILL
-        return valve
 
     def _valve(self, axle: _Axle, now: float) -> int:
         if axle.state == AxleState.REFILLING:
