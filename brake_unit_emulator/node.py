@@ -2,8 +2,8 @@
 
 Consumes ``BrakeCommand`` (mode, demand, load) and ``AxleSpeed1..4``; publishes
 ``BrakeCylinderPressure1..4`` (pressure, anti-slip valve state, WSP flag), ``BrakeControlState``
-and ``BrakeUnitStatus``. Ticks at 1 kHz: the brake control unit and the EP electronics every
-tick, the WSP on every new set of axle speeds, the pneumatics in between.
+and ``BrakeUnitStatus``. Ticks at 500 Hz (``TICK``): the brake control unit and the EP
+electronics every tick, the WSP on every new set of axle speeds, the pneumatics in between.
 
 Fail-safe: a brake command missing or invalid for longer than the BCU's timeout brakes as in
 an emergency (latched to standstill); an axle whose speed is missing or invalid is never
@@ -74,7 +74,8 @@ class BrakeUnitNode:
         startup_timeout_s: float = 5.0,
     ) -> BrakeUnitNode:
         """``loop_delay_s``: the delay of the WSP's loop (speed in, pressure out) to
-        compensate; on the bench twice the gateway latency plus the sensor window."""
+        compensate; on the bench the gateway latencies of the speed and the pressure path plus
+        the sensor window."""
         brake = vehicle.brake
         bcu = BrakeControlUnit(
             BcuConfig(
