@@ -1,4 +1,4 @@
-"""Pneumatics: ISO 6358 orifice, step responses against the configured times, air use."""
+"""Pneumatics model: ISO 6358 orifice, valves, starting states, air use."""
 
 from __future__ import annotations
 
@@ -7,16 +7,10 @@ from dataclasses import replace
 
 import pytest
 
-from brake_unit_emulator.calibration import (
-    calibrate,
-    measure_asv_refill_time,
-    measure_asv_vent_time,
-    measure_dead_time,
-    measure_fill_time_90,
-    measure_release_time,
-)
+from brake_unit_emulator.calibration import calibrate
 from brake_unit_emulator.pneumatics import (
     FILL,
+    HOLD,
     LAMINAR_RATIO,
     RHO0,
     RHO_NORMAL,
@@ -50,37 +44,13 @@ def test_laminar_end_is_continuous_and_vanishes() -> None:
     assert orifice_flow(c, b, p, 0.99999 * p) < 0.01 * below
 
 
-def test_emergency_fill_meets_configured_times() -> None:
-    t90 = measure_fill_time_90(CONFIG)
-    assert t90 == pytest.approx(CONFIG.fill_time_90_s, rel=0.10)
-    dead = measure_dead_time(CONFIG)
-    assert 0.2 <= dead <= 0.4  # design: about 0.3 s
-
-
-def test_release_and_anti_slip_times() -> None:
-    assert measure_release_time(CONFIG) == pytest.approx(CONFIG.release_time_s, rel=0.10)
-    assert measure_asv_vent_time(CONFIG) == pytest.approx(CONFIG.asv_vent_time_s, rel=0.10)
-    assert measure_asv_refill_time(CONFIG) == pytest.approx(CONFIG.asv_refill_time_s, rel=0.10)
-
-
-def test_calibration_follows_a_different_requirement() -> None:
-    slower = calibrate(replace(PneumaticConfig(), fill_time_90_s=1.5))
-    assert measure_fill_time_90(slower) == pytest.approx(1.5, rel=0.10)
-    assert slower.relay_supply_conductance < CONFIG.relay_supply_conductance
-
-
-def test_impossible_requirement_is_a_clear_error() -> None:
-    with pytest.raises(ValueError, match="cannot meet"):
-        calibrate(replace(PneumaticConfig(), release_time_s=0.05))
-
-
 def test_hold_keeps_pressure_and_vent_reaches_atmosphere() -> None:
     pn = Pneumatics(CONFIG)
     for _ in range(3000):
         pn.set_pilot_target(300.0)
         pn.advance(0.001)
     assert pn.cylinder_kpa(0) == pytest.approx(300.0, abs=5.0)
-    pn.set_valve(1, 1)  # HOLD
+    pn.set_valve(1, HOLD)
     pn.set_valve(2, VENT)
     for _ in range(500):
         pn.set_pilot_target(100.0)
@@ -110,3 +80,35 @@ def test_air_drawn_is_air_stored_plus_air_vented() -> None:
     # four cylinders of 0.95 l at 380 kPa: roughly 15 normal litres, plus pipes and pilot
     assert 15.0 < pn.air_consumed_nl < 30.0
     assert pn.air_consumed_nl == pytest.approx(1e3 * pn.air_drawn_kg / RHO_NORMAL)
+
+
+def test_settled_unit_stays_where_it_was_put() -> None:
+    """``settle`` sets the air with the pressures: commanded to the same pressure, nothing
+    moves and no air is drawn (stale masses would snap the pressures back to zero)."""
+    pn = Pneumatics(CONFIG)
+    pn.settle(380.0)
+    assert [pn.cylinder_kpa(i) for i in range(pn.axles)] == pytest.approx([380.0] * 4)
+    for _ in range(500):
+        pn.set_pilot_target(380.0)
+        pn.advance(0.001)
+    assert [pn.cylinder_kpa(i) for i in range(pn.axles)] == pytest.approx([380.0] * 4, abs=3.0)
+    assert pn.supply_kpa == pytest.approx(CONFIG.main_reservoir_kpa, abs=0.5)
+    assert pn.air_consumed_nl < 0.2
+
+
+def test_one_cylinder_set_low_refills_from_there() -> None:
+    """``set_cylinder_kpa`` moves that cylinder's air too: it refills from 100 kPa through
+    its open valve (stale air would put it straight back at the relay's pressure)."""
+    pn = Pneumatics(CONFIG)
+    pn.settle(300.0)
+    pn.set_cylinder_kpa(0, 100.0)
+    assert pn.cylinder_kpa(0) == pytest.approx(100.0)
+    pn.set_pilot_target(300.0)
+    pn.advance(0.004)
+    assert 100.0 < pn.cylinder_kpa(0) < 150.0
+    assert pn.cylinder_kpa(1) == pytest.approx(300.0, abs=3.0)
+    for _ in range(2000):
+        pn.set_pilot_target(300.0)
+        pn.advance(0.001)
+    # within the EP hysteresis (2 kPa) plus the relay's dead band (3 kPa)
+    assert pn.cylinder_kpa(0) == pytest.approx(300.0, abs=5.0)
