@@ -145,9 +145,9 @@ def test_train_deceleration_is_observed_from_the_brake_forces() -> None:
 
 
 def test_reference_holds_the_train_speed_while_every_wheel_is_locked() -> None:
-    """The failure a latency sweep found in an earlier version: all four wheels locked
-    while the train still runs; the reference must follow the train (at the observed
-    deceleration plus the margin), not fall onto the locked wheels."""
+    """All four wheels locked while the train still runs (what the latency sweep provokes):
+    the reference must follow the train (at the observed deceleration plus the margin),
+    not fall onto the locked wheels."""
     config = WspConfig(wheel_radius_m=R)
     wsp = WheelSlideProtection(config)
     _, t = feed(wsp, 2.0, lambda t: [train(t)] * 4)
