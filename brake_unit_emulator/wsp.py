@@ -431,6 +431,7 @@ class WheelSlideProtection:
         return slip, accel, v_ref
 
     def _demand(self, now: float, axle: _Axle, slip: float, v_ref: float, accel: float) -> Demand:
+        """The thresholds' demand, a stalled hold made a vent, nothing while inhibited."""
         c = self.config
         demand = slip_demand(c, slip, v_ref, -accel - self.train_decel)
         vent = demand.vent or (
