@@ -44,7 +44,7 @@ ADHESION,    hold                                               HOLDING
 HOLDING,
 REFILLING
 HOLDING      re-adhesion                                        REFILLING
-REFILLING    in the state for more than ``refill_timeout_s``    ADHESION
+REFILLING    pulsing for more than ``refill_timeout_s``         ADHESION
 VENTING      a > ``reaccel`` (spinning back up), no hold, or    RECOVERING
              the pressure below ``vent_fraction`` of where
              the vent began
@@ -210,7 +210,8 @@ def next_state(
     """The module docstring's transition table, first match wins.
 
     ``accel``: the axle's acceleration (m/s^2); ``in_state_s``: time since the axle entered
-    ``state``; ``vented_deep``: the cylinder is below ``vent_fraction`` of where the vent began.
+    ``state`` (in REFILLING: since its pulses began); ``vented_deep``: the cylinder is below
+    ``vent_fraction`` of where the vent began.
     """
     if state in (AxleState.ADHESION, AxleState.REFILLING, AxleState.HOLDING):
         if demand.vent:
