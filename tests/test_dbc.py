@@ -2,11 +2,16 @@
 
 from __future__ import annotations
 
+import enum
+import re
+from pathlib import Path
+
 import cantools
 import pytest
 
-from bench.codec import Catalogue
+from bench.codec import Catalogue, CatalogueError
 from bench.codec.busload import frame_bits_nominal, frame_bits_worst_case, segment_load
+from bench.codec.catalogue import NotInCatalogueError
 from bench.paths import default_dbc_path
 
 PROCESS_NODES = {"Driver", "Plant", "BrakeUnit", "Estimator", "Gateway", "Recorder"}
@@ -84,3 +89,77 @@ def test_bus_load_per_segment_at_most_35_percent(catalogue: Catalogue, segment: 
     )
     assert load.bits_per_second == pytest.approx(bits)
     assert 0.05 < load.load <= 0.35
+
+
+def _listed_codes(comment: str | None) -> dict[int, str]:
+    """Codes a CM_ comment enumerates ("0 release, 1 service, ..."): code -> its words."""
+    if not comment:
+        return {}
+    found = list(re.finditer(r"(?:^|[:,]\s*)(\d+) (?=[a-z])", comment))
+    if len(found) < 2:
+        return {}
+    ends = [m.start() for m in found[1:]] + [len(comment)]
+    return {int(m.group(1)): comment[m.end() : end] for m, end in zip(found, ends, strict=True)}
+
+
+def _letters(text: str) -> str:
+    return re.sub(r"[^a-z]", "", text.lower())
+
+
+def test_every_enumerated_signal_has_its_val_table(catalogue: Catalogue) -> None:
+    """A signal whose comment lists codes has a VAL_ table of exactly those codes, each
+    labelled with the comment's word for it; and every VAL_ table has such a comment."""
+    enumerated = 0
+    for message in catalogue.db.messages:
+        for sig in message.signals:
+            listed = _listed_codes(sig.comment)
+            where = f"{message.name}.{sig.name}"
+            if not listed and not sig.choices:
+                continue
+            enumerated += 1
+            assert sig.choices, f"{where}: its comment lists codes but it has no VAL_ table"
+            assert listed, f"{where}: a VAL_ table but no comment that explains the codes"
+            assert set(listed) == set(sig.choices), where
+            for code, label in sig.choices.items():
+                assert _letters(str(label)) in _letters(listed[code]), (where, code, label)
+    # Mode, SensorStatus 1-4, ValveState 1-4, Method 1-4, FsmState, the five State
+    assert enumerated == 1 + 4 + 4 + 4 + 1 + 5
+
+
+def test_enumerated_signals_as_intenums(catalogue: Catalogue) -> None:
+    mode = catalogue.choices("BrakeCommand", "Mode")
+    assert issubclass(mode, enum.IntEnum)
+    assert [m.name for m in mode] == ["RELEASE", "SERVICE", "EMERGENCY"]
+    sensor = catalogue.choices("AxleSpeed", "SensorStatus")
+    assert catalogue.choices("AxleSpeed3", "SensorStatus") is sensor
+    assert "NO_PULSE" in sensor.__members__
+    fsm = catalogue["BrakeControlState"].dbc.get_signal_by_name("FsmState")
+    by_label = {str(label): code for code, label in fsm.choices.items()}
+    assert catalogue.code("BrakeControlState", "FsmState", "FAILSAFE") == by_label["Failsafe"]
+    with pytest.raises(NotInCatalogueError, match="no VAL_ entry SLIDE"):
+        catalogue.code("BrakeCylinderPressure1", "ValveState", "SLIDE")
+    with pytest.raises(NotInCatalogueError, match=r"BrakeCommand\.Demand"):
+        catalogue.choices("BrakeCommand", "Demand")
+
+
+def _broken(tmp_path: Path, old: str, new: str) -> Path:
+    text = default_dbc_path().read_text()
+    assert old in text
+    path = tmp_path / "broken.dbc"
+    path.write_text(text.replace(old, new, 1))
+    return path
+
+
+@pytest.mark.parametrize(
+    ("old", "new", "error"),
+    [
+        ('VAL_ 273 SensorStatus 0 "Ok"', 'VAL_ 273 SensorStatus 0 "Good"', "differs from"),
+        ('VAL_ 290 ValveState 0 "Fill" 1 "Hold" 2 "Vent" ;\n', "", "differs from"),
+        ('2 "Emergency" ;\nVAL_ 272', ";\nVAL_ 272", r"codes \[0, 1\] are not its range"),
+        ('3 "Failsafe"', '3 "Emergency"', "not a distinct identifier"),
+        ('3 "Failsafe"', '3 "Fail safe"', "not a distinct identifier"),
+    ],
+)
+def test_val_tables_are_checked_at_load(tmp_path: Path, old: str, new: str, error: str) -> None:
+    with pytest.raises(CatalogueError, match=error):
+        Catalogue.load(_broken(tmp_path, old, new))

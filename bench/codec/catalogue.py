@@ -1,11 +1,14 @@
 """The message catalogue: what the DBC says, in the shape the bench needs it.
 
-Everything about a message's layout, period, E2E data ID and who sends it comes from
-``dbc/bench.dbc`` through cantools; nothing here restates it.
+Everything about a message's layout, period, E2E data ID, who sends it and what the codes
+of its enumerated signals mean comes from ``dbc/bench.dbc`` through cantools; nothing here
+restates it.
 """
 
 from __future__ import annotations
 
+import enum
+import re
 from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
@@ -100,6 +103,14 @@ class Catalogue:
         specs = [_message_spec(m, self.node_segments) for m in db.messages]
         self.messages: dict[str, MessageSpec] = {m.name: m for m in specs}
         self.by_id: dict[int, MessageSpec] = {m.frame_id: m for m in specs}
+        #: (message family, signal) -> the codes of its VAL_ table (see :meth:`choices`)
+        self.enumerations: dict[tuple[str, str], type[enum.IntEnum]] = _enumerations(db)
+        self._choices = dict(self.enumerations)
+        for m in specs:
+            for s in m.signals:
+                bus = self.enumerations.get((family_of(m.name), s.name))
+                if bus is not None:
+                    self._choices[m.name, s.name] = bus
         #: (frame id, payload) -> stateless verdict, shared by the receivers (see Receiver)
         self.decode_cache: dict[tuple[int, bytes], tuple] = {}
 
@@ -123,6 +134,29 @@ class Catalogue:
 
     def __iter__(self):
         return iter(self.messages.values())
+
+    def choices(self, message: str, signal: str) -> type[enum.IntEnum]:
+        """The codes of an enumerated signal, as an IntEnum generated from its VAL_ table at
+        load (labels in UPPER_SNAKE: ``NoPulse`` -> ``NO_PULSE``). ``message`` may name a
+        family (``AxleSpeed``): its messages share one table."""
+        try:
+            return self._choices[message, signal]
+        except KeyError:
+            raise NotInCatalogueError(
+                f"no enumerated signal {message}.{signal} (a signal with a VAL_ table) "
+                "in the catalogue"
+            ) from None
+
+    def code(self, message: str, signal: str, name: str) -> int:
+        """The bus code of VAL_ entry ``name`` (UPPER_SNAKE) of an enumerated signal."""
+        bus = self.choices(message, signal)
+        try:
+            return int(bus[name])
+        except KeyError:
+            known = ", ".join(bus.__members__)
+            raise NotInCatalogueError(
+                f"{message}.{signal} has no VAL_ entry {name} (it has {known})"
+            ) from None
 
     def sent_by(self, node: str) -> list[MessageSpec]:
         """Messages whose DBC sender is ``node``."""
@@ -155,6 +189,72 @@ class Catalogue:
                 )
             out.extend(family)
         return out
+
+
+def family_of(message: str) -> str:
+    """The family of a numbered message (``AxleSpeed3`` -> ``AxleSpeed``); others are their
+    own family."""
+    return message.rstrip("0123456789")
+
+
+def member_name(label: str) -> str:
+    """A VAL_ label as an enum member name: ``NoPulse`` -> ``NO_PULSE``."""
+    return re.sub(r"(?<=[a-z0-9])(?=[A-Z])", "_", label).upper()
+
+
+_MEMBER = re.compile(r"[A-Z][A-Z0-9_]*")
+
+
+def _enumerations(
+    db: cantools.database.can.Database,
+) -> dict[tuple[str, str], type[enum.IntEnum]]:
+    """One IntEnum per (family, signal) with a VAL_ table; the messages of a family must
+    agree on it, and its codes must be exactly the signal's DBC range, so that the
+    receiver's range check lets through only codes with a name."""
+    tables: dict[tuple[str, str], tuple[str, dict[int, str] | None]] = {}
+    for msg in db.messages:
+        for sig in msg.signals:
+            choices = sig.choices or {}
+            table = {int(code): str(label) for code, label in choices.items()} or None
+            key = (family_of(msg.name), sig.name)
+            first = tables.setdefault(key, (msg.name, table))
+            if first[1] != table:
+                raise CatalogueError(
+                    f"{msg.name}.{sig.name}: VAL_ table differs from that of {first[0]}"
+                )
+            if table is not None:
+                _check_enumerated(msg.name, sig, table)
+    return {
+        key: _bus_enum(f"{key[0]}.{key[1]}", table)
+        for key, (_, table) in tables.items()
+        if table is not None
+    }
+
+
+def _check_enumerated(
+    message: str, sig: cantools.database.can.Signal, table: dict[int, str]
+) -> None:
+    where = f"{message}.{sig.name}"
+    if sig.is_float or sig.scale != 1 or sig.offset != 0:
+        raise CatalogueError(f"{where}: an enumerated signal must be an integer of scale 1")
+    if sig.minimum is None or sig.maximum is None:
+        raise CatalogueError(f"{where}: no [min|max] range")
+    span = set(range(int(sig.minimum), int(sig.maximum) + 1))
+    if set(table) != span:
+        raise CatalogueError(
+            f"{where}: VAL_ codes {sorted(table)} are not its range "
+            f"[{sig.minimum:g}|{sig.maximum:g}]"
+        )
+
+
+def _bus_enum(name: str, table: dict[int, str]) -> type[enum.IntEnum]:
+    members = {}
+    for code, label in sorted(table.items()):
+        member = member_name(label)
+        if not _MEMBER.fullmatch(member) or member in members:
+            raise CatalogueError(f"{name}: VAL_ label {label!r} is not a distinct identifier")
+        members[member] = code
+    return enum.IntEnum(name, members)
 
 
 class _NodeSegments(dict[str, str]):
