@@ -15,7 +15,7 @@ from collections.abc import Sequence
 
 from bench.argparsing import ArgumentParser
 from bench.config import ConfigError
-from bench.runtime import Health, Inputs
+from bench.runtime import Health, Inputs, Node
 from bench.runtime.process import (
     EXIT_USAGE,
     add_bus_arguments,
@@ -30,7 +30,7 @@ from bench.vehicle import load_vehicle
 MODE_CODE = {"release": 0, "service": 1, "emergency": 2}
 
 
-class DriverNode:
+class DriverNode(Node):
     name = "Driver"
     tick_period = 0.005
     subscribe = ()

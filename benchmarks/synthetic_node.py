@@ -14,7 +14,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from bench.codec import Catalogue
-from bench.runtime import Health
+from bench.runtime import Health, Node
 from bench.runtime.process import (
     add_bus_arguments,
     add_runner_arguments,
@@ -22,7 +22,7 @@ from bench.runtime.process import (
 )
 
 
-class SyntheticNode:
+class SyntheticNode(Node):
     subscribe = ()
 
     def __init__(self, name: str, catalogue: Catalogue, tick: float, work: int) -> None:

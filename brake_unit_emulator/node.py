@@ -16,7 +16,7 @@ fail-safe braking latched.
 
 from __future__ import annotations
 
-from bench.runtime import Health, Inputs, NodeState
+from bench.runtime import Health, Inputs, Node, NodeState
 from bench.vehicle import Vehicle
 from brake_unit_emulator.bcu import BcuConfig, BcuState, BrakeControlUnit, Command, Mode
 from brake_unit_emulator.pneumatics import FILL, PneumaticConfig, Pneumatics, calibrate
@@ -27,7 +27,7 @@ TICK = 0.002  # 500 Hz: the pneumatics step at 2 ms, valves switch in 8-10 ms
 SENSOR_FAULT = 2
 
 
-class BrakeUnitNode:
+class BrakeUnitNode(Node):
     """The air braking unit as a bench node (DBC node ``BrakeUnit``)."""
 
     name = "BrakeUnit"

@@ -5,7 +5,7 @@ from __future__ import annotations
 from collections.abc import Callable
 
 from bench.codec import Frame
-from bench.runtime import Health, Inputs, NodeState
+from bench.runtime import Health, Inputs, Node, NodeState
 from bench.vehicle import Vehicle
 from estimator_node.bank import Assumptions, Estimate, EstimatorBank
 from estimator_node.kalman import KalmanConfig, KalmanEstimator
@@ -67,7 +67,7 @@ _AXLE_OF = {
 }
 
 
-class EstimatorNode:
+class EstimatorNode(Node):
     """The adhesion estimator as a bench node (DBC node ``Estimator``).
 
     Consumes ``AxleSpeed1..4``, ``BrakeCylinderPressure1..4`` and ``BrakeCommand`` (load);

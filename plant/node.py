@@ -17,7 +17,7 @@ import functools
 from collections.abc import Sequence
 
 from bench.config import ConfigError
-from bench.runtime import Health, Inputs, NodeState
+from bench.runtime import Health, Inputs, Node, NodeState
 from bench.scenario import Condition, Scenario
 from bench.vehicle import Vehicle
 from plant.adhesion import AdhesionProfile, AdhesionZone
@@ -85,7 +85,7 @@ def build_train(scenario: Scenario, vehicle: Vehicle, dt: float = STEP) -> Train
     )
 
 
-class PlantNode:
+class PlantNode(Node):
     """The train as a bench node (DBC node ``Plant``)."""
 
     name = "Plant"

@@ -6,8 +6,9 @@ import math
 
 import pytest
 
-from bench.codec import Catalogue, Encoder, Receiver
-from bench.runtime import Health, NodeHost, NodeState, TxSchedule
+from bench.codec import Catalogue, CatalogueError, Encoder, Receiver
+from bench.paths import default_dbc_path
+from bench.runtime import Health, Node, NodeHost, NodeState, TxSchedule
 
 
 def test_schedule_keeps_absolute_grid_without_drift() -> None:
@@ -36,7 +37,7 @@ def test_schedule_rejects_bad_period() -> None:
         TxSchedule({"A": 0.0})
 
 
-class Echo:
+class Echo(Node):
     """Plant-named test node: publishes the step count on AxleSpeed1."""
 
     name = "Plant"
@@ -47,6 +48,10 @@ class Echo:
         self.steps = 0
         self.seen: list[float] = []
         self.bad_output = bad_output
+        self.ok: int | None = None
+
+    def bind(self, catalogue: Catalogue) -> None:
+        self.ok = catalogue.code("AxleSpeed", "SensorStatus", "OK")
 
     def step(self, now, inputs):
         self.steps += 1
@@ -54,7 +59,7 @@ class Echo:
             self.seen.append(frame.signals["Pressure"])
         if self.bad_output is not None:
             return self.bad_output
-        return {"AxleSpeed1": {"SensorStatus": 0, "Omega": float(self.steps)}}
+        return {"AxleSpeed1": {"SensorStatus": self.ok, "Omega": float(self.steps)}}
 
     def health(self):
         return Health(NodeState.DEGRADED, flags=0x5)
@@ -84,7 +89,7 @@ def test_host_sends_at_dbc_periods_with_heartbeat(catalogue: Catalogue) -> None:
         for _, fid, data in frames
         if fid == catalogue["PlantStatus"].frame_id
     ]
-    assert status[-1].signals["State"] == NodeState.DEGRADED
+    assert status[-1].signals["State"] == catalogue.code("PlantStatus", "State", "DEGRADED")
     assert status[-1].signals["Flags"] == 0x5
 
 
@@ -93,7 +98,12 @@ def test_host_feeds_supervised_frames_and_counts_rejections(catalogue: Catalogue
     host = NodeHost(node, catalogue)
     encoder = Encoder(catalogue)
     frame_id, payload = encoder.encode(
-        "BrakeCylinderPressure1", {"ValveState": 0, "WspActive": 0, "Pressure": 380.0}
+        "BrakeCylinderPressure1",
+        {
+            "ValveState": catalogue.code("BrakeCylinderPressure", "ValveState", "FILL"),
+            "WspActive": 0,
+            "Pressure": 380.0,
+        },
     )
     host.receive("plant", frame_id, payload, 0.0)
     host.receive("plant", frame_id, payload, 0.0)  # repeated counter: rejected
@@ -108,7 +118,8 @@ def test_host_feeds_supervised_frames_and_counts_rejections(catalogue: Catalogue
 
 
 def test_host_counts_unencodable_output_and_keeps_running(catalogue: Catalogue) -> None:
-    node = Echo(bad_output={"AxleSpeed1": {"SensorStatus": 0, "Omega": math.nan}})
+    ok = catalogue.code("AxleSpeed", "SensorStatus", "OK")
+    node = Echo(bad_output={"AxleSpeed1": {"SensorStatus": ok, "Omega": math.nan}})
     host = NodeHost(node, catalogue)
     frames = _run(host, 0.05)
     assert host.tx_errors == 5
@@ -117,6 +128,29 @@ def test_host_counts_unencodable_output_and_keeps_running(catalogue: Catalogue) 
 
 
 def test_host_refuses_messages_the_node_does_not_send(catalogue: Catalogue) -> None:
-    node = Echo(bad_output={"BrakeCommand": {"Mode": 0, "Demand": 0, "CarMass": 64000}})
+    release = catalogue.code("BrakeCommand", "Mode", "RELEASE")
+    node = Echo(bad_output={"BrakeCommand": {"Mode": release, "Demand": 0, "CarMass": 64000}})
     with pytest.raises(ValueError, match="does not send"):
         NodeHost(node, catalogue).step(0.0)
+
+
+def test_host_binds_the_node_to_the_catalogue_once_and_on_resume(catalogue: Catalogue) -> None:
+    node = Echo()
+    host = NodeHost(node, catalogue)
+    assert node.ok == catalogue.code("AxleSpeed", "SensorStatus", "OK")
+    state = host.checkpoint(1.0)
+    state["node"] = Echo()
+    host.resume(state)
+    assert host.node.ok == node.ok
+
+
+def test_a_state_missing_from_the_heartbeat_table_fails_at_start_up(tmp_path) -> None:
+    text = default_dbc_path().read_text()
+    old = 'VAL_ 1793 State 0 "Init" 1 "Running" 2 "Degraded" 3 "Fault" 4 "Stopping" ;'
+    assert old in text
+    dbc = tmp_path / "bench.dbc"
+    dbc.write_text(text.replace(old, old.replace('"Degraded"', '"Limping"')))
+    with pytest.raises(
+        CatalogueError, match=r"PlantStatus\.State has no VAL_ entry for NodeState DEGRADED"
+    ):
+        NodeHost(Echo(), Catalogue.load(dbc))

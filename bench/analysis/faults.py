@@ -9,7 +9,6 @@ from __future__ import annotations
 import numpy as np
 
 from bench.analysis.logs import RunData
-from bench.runtime.node import NodeState
 
 AXLES = 4
 #: The estimator counts as re-converged once, on every axle, the median of its percentage
@@ -68,8 +67,8 @@ def degraded_time(run: RunData) -> dict[str, float]:
         s = run.series(segment, message)
         if s is None or len(s) < 2:
             continue
-        bad = s["State"] >= NodeState.DEGRADED
-        bad = bad & (s["State"] != NodeState.STOPPING)
+        state = run.catalogue.choices(message, "State")
+        bad = np.isin(s["State"], (state.DEGRADED, state.FAULT))
         gaps = np.diff(s.t)
         out[node] = round(float(np.sum(gaps[bad[:-1]])), 3)
     return out

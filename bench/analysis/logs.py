@@ -49,6 +49,8 @@ class Segment:
     dlc_bits: int  # worst-case bits of all frames (for the measured bus load)
     rejections: dict[str, int] = field(default_factory=dict)
     items: list[tuple[float, int, bytes]] = field(default_factory=list, repr=False)
+    #: what decoded it: the meaning of the codes in its series
+    catalogue: Catalogue | None = field(default=None, repr=False, compare=False)
 
     def get(self, name: str) -> Series | None:
         return self.series.get(name)
@@ -63,6 +65,14 @@ class RunData:
 
     def series(self, segment: str, name: str) -> Series | None:
         return self.segments[segment].get(name)
+
+    @property
+    def catalogue(self) -> Catalogue:
+        """The catalogue the segments were decoded with: what their codes mean."""
+        for segment in self.segments.values():
+            if segment.catalogue is not None:
+                return segment.catalogue
+        raise RunError("the run's segments were not decoded through a catalogue")
 
 
 def read_log(path: Path) -> list[tuple[float, int, bytes]]:
@@ -124,6 +134,7 @@ def read_segment(
         dlc_bits=bits,
         rejections=counts,
         items=frames,
+        catalogue=catalogue,
     )
 
 

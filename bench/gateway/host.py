@@ -14,6 +14,7 @@ import math
 
 from bench.codec import Catalogue, Encoder, Receiver
 from bench.codec.catalogue import SEGMENTS
+from bench.codec.codes import encode_map
 from bench.gateway.impairment import ImpairmentModel
 from bench.runtime.host import RawFrame
 from bench.runtime.node import NodeState
@@ -39,6 +40,7 @@ class GatewayHost:
         self.schedule = TxSchedule(
             {STATUS: catalogue[STATUS].cycle_time}, tolerance=0.5 * self.tick_period
         )
+        self._running = encode_map(catalogue.choices(STATUS, "State"), NodeState)[NodeState.RUNNING]
         self._heap: list[tuple[float, int, str, int, bytes]] = []
         self._seq = itertools.count()
         self.overruns = 0
@@ -80,7 +82,7 @@ class GatewayHost:
             totals["corrupted"] += c.corrupted
         flags = (totals["lost"] > 0) | (totals["noised"] > 0) << 1 | (totals["corrupted"] > 0) << 2
         return {
-            "State": int(NodeState.RUNNING),
+            "State": self._running,
             "RxRejected": min(self.receiver.rejected_total, _U16),
             "Overruns": min(self.overruns, _U16),
             "Flags": flags,

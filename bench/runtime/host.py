@@ -14,8 +14,9 @@ from collections.abc import Mapping
 
 from bench.codec import Catalogue, EncodeError, Encoder, Frame, Receiver
 from bench.codec.catalogue import BOTH, SEGMENTS
+from bench.codec.codes import encode_map
 from bench.codec.secoc import Signer, Verifier
-from bench.runtime.node import Inputs, Node
+from bench.runtime.node import Inputs, Node, NodeState
 from bench.runtime.schedule import TxSchedule
 
 #: ``(segment, frame_id, payload)``: what hosts exchange with runners.
@@ -52,6 +53,12 @@ class NodeHost:
         )
         self.encoder = Encoder(catalogue, Signer(secoc_key) if secoc_key else None)
         self.status_name = getattr(catalogue.status_message(node.name), "name", None)
+        self._state_code = (
+            encode_map(catalogue.choices(self.status_name, "State"), NodeState)
+            if self.status_name
+            else {}
+        )
+        node.bind(catalogue)
         overrides = dict(period_overrides or {})
         tx = catalogue.sent_by(node.name)
         self.schedule = TxSchedule(
@@ -101,6 +108,7 @@ class NodeHost:
         if type(state.get("node")) is not type(self.node):
             raise ValueError(f"the checkpoint is not of a {type(self.node).__name__}")
         self.node = state["node"]
+        self.node.bind(self.catalogue)
         self._resume_from = float(state["time"])
         if self.encoder.signer is not None:
             self.encoder.signer.fv.update(state.get("fv") or {})
@@ -152,7 +160,7 @@ class NodeHost:
         health = self.node.health()
         rejected = self.receiver.rejected_total + self.receiver.rejected_timeout_count()
         return {
-            "State": int(health.state),
+            "State": self._state_code[health.state],
             "RxRejected": min(rejected, _U16),
             "Overruns": min(self.overruns, _U16),
             "Flags": health.flags & _U16,

@@ -12,20 +12,21 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Protocol
 
-from bench.codec import Frame, Receiver
+from bench.codec import Catalogue, Frame, Receiver
 
-#: Signal values per message name, e.g. ``{"AxleSpeed1": {"Omega": 12.3, "SensorStatus": 0}}``.
+#: Signal values per message name, e.g. ``{"GroundTruthTrain": {"Speed": 30.5, "Distance": 12.0}}``.
 Outputs = Mapping[str, Mapping[str, float]]
 
 
-class NodeState(enum.IntEnum):
-    """The ``State`` signal of every ``<Node>Status`` heartbeat."""
+class NodeState(enum.Enum):
+    """A node's state, published as the ``State`` of its ``<Node>Status`` heartbeat (the
+    host takes the code from the VAL_ table, by name)."""
 
-    INIT = 0
-    RUNNING = 1
-    DEGRADED = 2
-    FAULT = 3
-    STOPPING = 4
+    INIT = enum.auto()
+    RUNNING = enum.auto()
+    DEGRADED = enum.auto()
+    FAULT = enum.auto()
+    STOPPING = enum.auto()
 
 
 @dataclass(frozen=True, slots=True)
@@ -73,6 +74,11 @@ class Node(Protocol):
     def health(self) -> Health:
         """State and flags for the heartbeat."""
         ...
+
+    def bind(self, catalogue: Catalogue) -> None:
+        """Look up the bus codes of the enumerated signals the node reads or writes; the
+        host calls it before the first step, so a code the DBC lacks fails at start-up.
+        A node of no enumerated signal keeps this default (nodes subclass Node for it)."""
 
 
 # Optional members a node may have: ``finished`` (bool: the runner stops after this step) and

@@ -90,7 +90,8 @@ def test_node_holds_last_pressure_when_frames_stop(catalogue: Catalogue) -> None
     decel = speed_before - rig.last("GroundTruthTrain")["Speed"]
     assert decel > 0.9  # still braking at ~1 m/s^2 on the held pressure
     status = rig.last("PlantStatus")
-    assert status["State"] == NodeState.DEGRADED and int(status["Flags"]) & 0xF == 0xF
+    degraded = catalogue.code("PlantStatus", "State", "DEGRADED")
+    assert status["State"] == degraded and int(status["Flags"]) & 0xF == 0xF
     rig.run(0.2, 100.0)  # frames come back
     assert rig.node.health().state == NodeState.RUNNING
     assert rig.node.pressures == [pytest.approx(100.0)] * 4
@@ -158,6 +159,7 @@ def test_plant_process_on_a_real_bus(procs: Processes, bus_args, tmp_path, catal
     assert 0.9 < decel < 1.3  # 300 kPa on the default vehicle: ~1.05 m/s^2
     omega = [s["Omega"] for t, s in samples["AxleSpeed3"] if t > 2.5]
     assert omega[0] > omega[-1]
-    assert [s["State"] for _, s in samples["PlantStatus"]][-1] == NodeState.RUNNING
+    running = catalogue.code("PlantStatus", "State", "RUNNING")
+    assert [s["State"] for _, s in samples["PlantStatus"]][-1] == running
     data = json.loads(report.read_text())
     assert data["host"]["rx"]["accepted"] > 1000

@@ -94,7 +94,7 @@ class Outputs:
     names: list[str]
     receiver: Receiver = field(init=False)
     arrivals: dict[str, list[float]] = field(init=False)
-    states: list[tuple[float, int]] = field(default_factory=list)  # (time, status State)
+    states: list[tuple[float, str]] = field(default_factory=list)  # (time, status State name)
 
     def __post_init__(self) -> None:
         self.receiver = Receiver(self.catalogue, self.names)
@@ -105,7 +105,8 @@ class Outputs:
         if frame is not None:
             self.arrivals[frame.name].append(msg.timestamp)
             if frame.name.endswith("Status"):
-                self.states.append((msg.timestamp, int(frame.signals["State"])))
+                state = self.catalogue.choices(frame.name, "State")(int(frame.signals["State"]))
+                self.states.append((msg.timestamp, state.name))
 
     def listen(self, bus: can.BusABC, until: float) -> None:
         """Read the bus until ``until`` (monotonic); the flood's own frames are dropped by
@@ -301,4 +302,4 @@ def test_node_survives_a_malformed_flood(
     # (after the flood its inputs time out, and a node may then say it is degraded)
     states = [s for t, s in outputs.states if flood_start + 0.1 <= t <= flood_end]
     assert len(states) >= 0.9 * paced.elapsed_s / 0.1 - 2, outputs.states
-    assert set(states) == {NodeState.RUNNING}, states
+    assert set(states) == {NodeState.RUNNING.name}, states

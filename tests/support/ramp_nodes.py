@@ -16,7 +16,8 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 
-from bench.runtime import Health, Inputs
+from bench.codec import Catalogue
+from bench.runtime import Health, Inputs, Node
 from bench.runtime.process import (
     add_bus_arguments,
     add_runner_arguments,
@@ -26,7 +27,7 @@ from bench.runtime.process import (
 MESSAGE = "BrakeCommand"
 
 
-class RampSender:
+class RampSender(Node):
     name = "Driver"
     subscribe = ()
 
@@ -35,6 +36,10 @@ class RampSender:
         self.frames = frames
         self.sent = 0
         self.finished = False
+        self.service: int | None = None
+
+    def bind(self, catalogue: Catalogue) -> None:
+        self.service = catalogue.code(MESSAGE, "Mode", "SERVICE")
 
     def step(self, now: float, inputs: Inputs):
         if self.sent >= self.frames:
@@ -43,7 +48,7 @@ class RampSender:
         self.sent += 1
         self.finished = self.sent >= self.frames
         demand = round(self.sent * 0.1, 1)
-        return {MESSAGE: {"Mode": 1, "Demand": demand, "CarMass": 64000.0}}
+        return {MESSAGE: {"Mode": self.service, "Demand": demand, "CarMass": 64000.0}}
 
     def health(self) -> Health:
         return Health()
@@ -52,7 +57,7 @@ class RampSender:
         return {"sent": self.sent}
 
 
-class Sink:
+class Sink(Node):
     name = "BrakeUnit"
     subscribe = (MESSAGE,)
     tick_period = 0.001
