@@ -16,6 +16,8 @@ from __future__ import annotations
 import functools
 from collections.abc import Sequence
 
+from bench.codec import Catalogue
+from bench.codec.codes import encode_map
 from bench.config import ConfigError
 from bench.runtime import Health, Inputs, Node, NodeState
 from bench.scenario import Condition, Scenario
@@ -23,7 +25,7 @@ from bench.vehicle import Vehicle
 from plant.adhesion import AdhesionProfile, AdhesionZone
 from plant.dynamics import Train
 from plant.polach import CONDITIONS, PolachParams
-from plant.sensor import ToothedWheelSensor
+from plant.sensor import SensorStatus, ToothedWheelSensor
 
 STEP = 0.001
 
@@ -119,6 +121,7 @@ class PlantNode(Node):
         self._sum_omega = [0.0] * n
         for sensor, omega in zip(self.sensors, train.omega, strict=True):
             sensor.prime(omega)
+        self._status_code: dict[SensorStatus, int] | None = None
 
     @classmethod
     def from_scenario(cls, scenario: Scenario, vehicle: Vehicle) -> PlantNode:
@@ -135,6 +138,10 @@ class PlantNode(Node):
         return cls(train, sensors, window=vehicle.sensor.window_s)
 
     # -- node contract ----------------------------------------------------------------------
+
+    def bind(self, catalogue: Catalogue) -> None:
+        bus = catalogue.choices("AxleSpeed", "SensorStatus")
+        self._status_code = encode_map(bus, SensorStatus)
 
     def step(self, now: float, inputs: Inputs) -> dict[str, dict[str, float]]:
         for frame in inputs.frames:
@@ -182,10 +189,11 @@ class PlantNode(Node):
         train = self.train
         k = self._step_in_window
         q = train.normal_force
+        status_code = self._status_code
         out: dict[str, dict[str, float]] = {}
         for i, sensor in enumerate(self.sensors):
             omega, status = sensor.sample(train.t)
-            out[self._speed_names[i]] = {"Omega": omega, "SensorStatus": status}
+            out[self._speed_names[i]] = {"Omega": omega, "SensorStatus": status_code[status]}
             out[self._truth_names[i]] = {
                 "Mu": self._sum_mu[i] / (k * q),
                 "Creep": self._sum_creep[i] / k,

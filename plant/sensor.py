@@ -9,17 +9,22 @@ where k edges arrived in the window, t_last is the last of them and t_ref the la
 before the window. This is how real axle-speed units avoid the coarse quantisation of plain
 pulse counting (at 165 rad/s, 10 ms and 100 teeth, counting alone would quantise by 6 rad/s;
 timing quantises by about 1e-4 relative). When no edge arrives in a window the speed is
-bounded by one tooth over the time since the last edge (status NO_PULSE), and after a
+bounded by one tooth over the time since the last edge (status ``NO_PULSE``), and after a
 standstill timeout it is zero.
 """
 
 from __future__ import annotations
 
+import enum
 import math
 import random
 
-OK = 0
-NO_PULSE = 1
+
+class SensorStatus(enum.Enum):
+    """What a window's speed is worth (on the bus: the SensorStatus VAL_ entry of its name)."""
+
+    OK = enum.auto()
+    NO_PULSE = enum.auto()  # no edge in the window: the speed is an upper bound
 
 
 class ToothedWheelSensor:
@@ -69,15 +74,18 @@ class ToothedWheelSensor:
         self._count += edges
         self._index = index1
 
-    def sample(self, t: float) -> tuple[float, int]:
+    def sample(self, t: float) -> tuple[float, SensorStatus]:
         """Close the window at ``t``: (omega in rad/s, status)."""
         count = self._count
         if count and self._t_ref is not None and self._t_last > self._t_ref:
-            omega, status = count * self.pitch / (self._t_last - self._t_ref), OK
+            omega, status = count * self.pitch / (self._t_last - self._t_ref), SensorStatus.OK
         elif count >= 2 and self._t_last > self._t_first:
-            omega, status = (count - 1) * self.pitch / (self._t_last - self._t_first), OK
+            omega, status = (
+                (count - 1) * self.pitch / (self._t_last - self._t_first),
+                SensorStatus.OK,
+            )
         else:
-            status = NO_PULSE
+            status = SensorStatus.NO_PULSE
             omega = self._omega
             last = self._t_last if self._t_last is not None else self._t_ref
             if last is None or t - last > self.standstill_timeout:

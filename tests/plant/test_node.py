@@ -10,7 +10,8 @@ import time
 import can
 import pytest
 
-from bench.codec import Catalogue, Encoder, Receiver
+from bench.codec import Catalogue, CatalogueError, Encoder, Receiver
+from bench.paths import default_dbc_path
 from bench.runtime import NodeHost, NodeState
 from bench.scenario import load_scenario
 from bench.transport import select_transport
@@ -22,8 +23,9 @@ from ..conftest import Processes, wait_for_file
 PRESSURES = [f"BrakeCylinderPressure{i}" for i in range(1, 5)]
 
 
-def bcp(pressure: float) -> dict[str, float]:
-    return {"ValveState": 0, "WspActive": 0, "Pressure": pressure}
+def bcp(catalogue: Catalogue, pressure: float) -> dict[str, float]:
+    fill = catalogue.code("BrakeCylinderPressure", "ValveState", "FILL")
+    return {"ValveState": fill, "WspActive": 0, "Pressure": pressure}
 
 
 class Rig:
@@ -32,6 +34,7 @@ class Rig:
     def __init__(self, catalogue: Catalogue, scenario: str = "C2") -> None:
         self.node = PlantNode.from_scenario(load_scenario(scenario), load_vehicle())
         self.host = NodeHost(self.node, catalogue)
+        self.catalogue = catalogue
         self.encoder = Encoder(catalogue)
         self.reader = Receiver(catalogue)
         self.t = 0.0
@@ -41,7 +44,9 @@ class Rig:
         for _ in range(round(seconds / 0.001)):
             if pressure is not None and round(self.t * 1000) % 10 == 0:
                 for name in PRESSURES:
-                    self.host.receive("plant", *self.encoder.encode(name, bcp(pressure)), self.t)
+                    self.host.receive(
+                        "plant", *self.encoder.encode(name, bcp(self.catalogue, pressure)), self.t
+                    )
             for _, frame_id, data in self.host.step(self.t):
                 frame = self.reader.decode(frame_id, data, self.t)
                 if frame is not None:
@@ -73,6 +78,9 @@ def test_node_rolls_then_brakes_as_the_physics_says(catalogue: Catalogue) -> Non
     assert 0 < truth["Creep"] < 0.01
     assert rig.last("AxleSpeed1")["Omega"] == pytest.approx(truth["Omega"], abs=0.05)
     assert rig.node.health().flags & (1 << 4)  # brakes applied
+    assert rig.last("AxleSpeed1")["SensorStatus"] == catalogue.code(
+        "AxleSpeed", "SensorStatus", "OK"
+    )
 
 
 def test_node_holds_last_pressure_when_frames_stop(catalogue: Catalogue) -> None:
@@ -100,7 +108,7 @@ def test_node_holds_last_pressure_when_frames_stop(catalogue: Catalogue) -> None
 def test_bad_pressure_frames_are_rejected_not_applied(catalogue: Catalogue) -> None:
     rig = Rig(catalogue)
     rig.run(0.1, 200.0)
-    frame_id, data = rig.encoder.encode("BrakeCylinderPressure1", bcp(400.0))
+    frame_id, data = rig.encoder.encode("BrakeCylinderPressure1", bcp(catalogue, 400.0))
     corrupt = bytes([data[0] ^ 0xFF]) + data[1:]
     rig.host.receive("plant", frame_id, corrupt, rig.t)
     rig.host.receive("plant", frame_id, b"\x00", rig.t)
@@ -138,7 +146,7 @@ def test_plant_process_on_a_real_bus(procs: Processes, bus_args, tmp_path, catal
             if now >= next_send:
                 pressure = 0.0 if now - start < 1.0 else 300.0
                 for name in PRESSURES:
-                    frame_id, data = encoder.encode(name, bcp(pressure))
+                    frame_id, data = encoder.encode(name, bcp(catalogue, pressure))
                     bus.send(can.Message(arbitration_id=frame_id, data=data, is_extended_id=False))
                 next_send += 0.010
             msg = bus.recv(0.002)
@@ -163,3 +171,12 @@ def test_plant_process_on_a_real_bus(procs: Processes, bus_args, tmp_path, catal
     assert [s["State"] for _, s in samples["PlantStatus"]][-1] == running
     data = json.loads(report.read_text())
     assert data["host"]["rx"]["accepted"] > 1000
+
+
+def test_a_sensor_status_missing_from_the_dbc_fails_when_the_host_is_built(tmp_path) -> None:
+    text = default_dbc_path().read_text()
+    dbc = tmp_path / "bench.dbc"
+    dbc.write_text(text.replace('1 "NoPulse"', '1 "Silent"'))
+    node = PlantNode.from_scenario(load_scenario("C2"), load_vehicle())
+    with pytest.raises(CatalogueError, match="no VAL_ entry for SensorStatus NO_PULSE"):
+        NodeHost(node, Catalogue.load(dbc))

@@ -7,9 +7,10 @@ import statistics
 
 import pytest
 
-from plant.sensor import NO_PULSE, OK, ToothedWheelSensor
+from plant.sensor import SensorStatus, ToothedWheelSensor
 
 TEETH, RES, WINDOW, DT = 100, 1e-6, 0.010, 0.001
+OK, NO_PULSE = SensorStatus.OK, SensorStatus.NO_PULSE
 
 
 def drive(
