@@ -39,22 +39,23 @@ import enum
 from dataclasses import dataclass
 
 
-class Mode(enum.IntEnum):
-    """BrakeCommand.Mode."""
+class Mode(enum.Enum):
+    """What a brake command asks for (on the bus: the BrakeCommand Mode of its name)."""
 
-    RELEASE = 0
-    SERVICE = 1
-    EMERGENCY = 2
+    RELEASE = enum.auto()
+    SERVICE = enum.auto()
+    EMERGENCY = enum.auto()
 
 
-class BcuState(enum.IntEnum):
-    """BrakeControlState.FsmState (INIT is published as RELEASE)."""
+class BcuState(enum.Enum):
+    """The FSM's state (on the bus: the BrakeControlState FsmState of its name; INIT is
+    published as RELEASE, see :attr:`BrakeControlUnit.published_state`)."""
 
-    RELEASE = 0
-    SERVICE = 1
-    EMERGENCY = 2
-    FAILSAFE = 3
-    INIT = 4
+    RELEASE = enum.auto()
+    SERVICE = enum.auto()
+    EMERGENCY = enum.auto()
+    FAILSAFE = enum.auto()
+    INIT = enum.auto()
 
 
 @dataclass(frozen=True)
@@ -157,8 +158,9 @@ class BrakeControlUnit:
             self.state = new
 
     @property
-    def published_state(self) -> int:
-        return int(BcuState.RELEASE if self.state == BcuState.INIT else self.state)
+    def published_state(self) -> BcuState:
+        """The state for the record: INIT keeps the brakes released, so it reads RELEASE."""
+        return BcuState.RELEASE if self.state == BcuState.INIT else self.state
 
 
 def _state_for(command: Command) -> BcuState:

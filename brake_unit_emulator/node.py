@@ -16,15 +16,15 @@ fail-safe braking latched.
 
 from __future__ import annotations
 
+from bench.codec import Catalogue
+from bench.codec.codes import decode_map, encode_map
 from bench.runtime import Health, Inputs, Node, NodeState
 from bench.vehicle import Vehicle
 from brake_unit_emulator.bcu import BcuConfig, BcuState, BrakeControlUnit, Command, Mode
-from brake_unit_emulator.pneumatics import FILL, PneumaticConfig, Pneumatics, calibrate
+from brake_unit_emulator.pneumatics import FILL, PneumaticConfig, Pneumatics, Valve, calibrate
 from brake_unit_emulator.wsp import WheelSlideProtection, WspConfig
 
 TICK = 0.002  # 500 Hz: the pneumatics step at 2 ms, valves switch in 8-10 ms
-
-SENSOR_FAULT = 2
 
 
 class BrakeUnitNode(Node):
@@ -61,6 +61,11 @@ class BrakeUnitNode(Node):
         self._ever_valid = [False] * axles
         self.command_invalid_events = 0
         self.speed_invalid_events = 0
+        # bus codes, from the DBC (bind)
+        self._mode_of: dict[int, Mode] = {}
+        self._sensor_fault: int | None = None
+        self._valve_code: dict[Valve, int] = {}
+        self._state_code: dict[BcuState, int] = {}
 
     @classmethod
     def from_vehicle(
@@ -98,6 +103,15 @@ class BrakeUnitNode(Node):
         protection = WheelSlideProtection(wsp_config) if wsp else None
 
         return cls(bcu, pn, protection, axles=vehicle.axles)
+
+    def bind(self, catalogue: Catalogue) -> None:
+        self._mode_of = decode_map(catalogue.choices("BrakeCommand", "Mode"), Mode)
+        self._sensor_fault = catalogue.code("AxleSpeed", "SensorStatus", "FAULT")
+        self._valve_code = encode_map(
+            catalogue.choices("BrakeCylinderPressure", "ValveState"), Valve
+        )
+        fsm = catalogue.choices("BrakeControlState", "FsmState")
+        self._state_code = encode_map(fsm, BcuState, unpublished=(BcuState.INIT,))
 
     def step(self, now: float, inputs: Inputs) -> dict[str, dict[str, float]]:
         new_command = False
@@ -143,7 +157,7 @@ class BrakeUnitNode(Node):
         valid = inputs.valid("BrakeCommand")
         if valid:
             s = inputs.latest("BrakeCommand").signals
-            self._command = Command(Mode(int(s["Mode"])), s["Demand"], s["CarMass"])
+            self._command = Command(self._mode_of[int(s["Mode"])], s["Demand"], s["CarMass"])
         else:
             if self.command_valid:
                 self.command_invalid_events += 1
@@ -155,7 +169,7 @@ class BrakeUnitNode(Node):
             ok = inputs.valid(name)
             signals = inputs.latest(name).signals if ok else None
             if ok:
-                ok = int(signals["SensorStatus"]) != SENSOR_FAULT
+                ok = int(signals["SensorStatus"]) != self._sensor_fault
             if ok:
                 self._ever_valid[i] = True
             elif self.speed_valid[i]:
@@ -180,15 +194,16 @@ class BrakeUnitNode(Node):
     def _outputs(self) -> dict[str, dict[str, float]]:
 
         pn = self.pneumatics
+        valve_code = self._valve_code
         out: dict[str, dict[str, float]] = {}
         for i, name in enumerate(self._pressure_names):
             out[name] = {
                 "Pressure": max(0.0, pn.cylinder_kpa(i)),
-                "ValveState": pn.asv[i],
+                "ValveState": valve_code[pn.asv[i]],
                 "WspActive": int(self.wsp is not None and self.wsp.active(i)),
             }
         out["BrakeControlState"] = {
-            "FsmState": self.bcu.published_state,
+            "FsmState": self._state_code[self.bcu.published_state],
             "TargetPressure": max(0.0, self.bcu.target_kpa),
             "SupplyPressure": max(0.0, pn.supply_kpa),
             "AirConsumed": pn.air_consumed_nl,

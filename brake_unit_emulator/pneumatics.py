@@ -33,6 +33,7 @@ response times are met: emergency fill to 90 %, release to 10 kPa, anti-slip ven
 
 from __future__ import annotations
 
+import enum
 import functools
 import math
 from dataclasses import dataclass, replace
@@ -44,7 +45,16 @@ R_AIR = 287.05  # J/(kg K)
 RHO_NORMAL = 1.2922  # kg/m^3 at 0 degC and 101.325 kPa (normal litre)
 LAMINAR_RATIO = 0.995  # above this pressure ratio the flow is linear in the drop
 
-FILL, HOLD, VENT = 0, 1, 2
+
+class Valve(enum.Enum):
+    """Anti-slip valve position (on the bus: the ValveState VAL_ entry of its name)."""
+
+    FILL = enum.auto()
+    HOLD = enum.auto()
+    VENT = enum.auto()
+
+
+FILL, HOLD, VENT = Valve.FILL, Valve.HOLD, Valve.VENT
 
 
 def _psi(r: float, b: float) -> float:

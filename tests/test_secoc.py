@@ -27,8 +27,15 @@ from .conftest import Processes, wait_for_file
 
 KEY = bytes(range(16))
 OTHER_KEY = bytes(range(1, 17))
-RELEASE = {"Mode": 0, "Demand": 0.0, "CarMass": 64000.0}
-EMERGENCY = {"Mode": 2, "Demand": 100.0, "CarMass": 64000.0}
+
+
+def command(catalogue: Catalogue, mode: str) -> dict[str, float]:
+    """BrakeCommand values: RELEASE, or EMERGENCY (full demand)."""
+    demand = 100.0 if mode == "EMERGENCY" else 0.0
+    code = catalogue.code("BrakeCommand", "Mode", mode)
+    return {"Mode": code, "Demand": demand, "CarMass": 64000.0}
+
+
 CYCLE = 0.020
 
 
@@ -54,7 +61,7 @@ def test_signed_frames_are_accepted_in_sequence(catalogue: Catalogue) -> None:
     receiver = Receiver(catalogue, ["BrakeCommand"], verifier=Verifier(KEY))
     macs = set()
     for k in range(100):
-        frame_id, payload = encoder.encode("BrakeCommand", RELEASE)
+        frame_id, payload = encoder.encode("BrakeCommand", command(catalogue, "RELEASE"))
         assert payload[1] & 0x0F == k % 16  # the counter is the FV's low bits
         macs.add(payload[5:8])
         assert receiver.decode(frame_id, payload, k * CYCLE) is not None, receiver.counts()
@@ -69,17 +76,23 @@ def test_forged_tampered_replayed_and_wrong_key_are_rejected(catalogue: Catalogu
     recorded = []
     t = 0.0
     for _ in range(40):
-        frame = encoder.encode("BrakeCommand", RELEASE)
+        frame = encoder.encode("BrakeCommand", command(catalogue, "RELEASE"))
         recorded.append(frame)
         assert receiver.decode(*frame, t) is not None
         t += CYCLE
         counter = (frame[1][1] + 1) & 0x0F
-        assert receiver.decode(*forge(catalogue, EMERGENCY, counter, rng), t) is None
+        assert (
+            receiver.decode(*forge(catalogue, command(catalogue, "EMERGENCY"), counter, rng), t)
+            is None
+        )
         tampered = bytearray(frame[1])
         tampered[1] ^= 0x20  # Mode (bits 12-15): release -> emergency
         tampered[0] = profile2_crc(tampered, catalogue["BrakeCommand"].data_id)
         assert receiver.decode(frame[0], bytes(tampered), t) is None
-        assert receiver.decode(*stranger.encode("BrakeCommand", EMERGENCY), t) is None
+        assert (
+            receiver.decode(*stranger.encode("BrakeCommand", command(catalogue, "EMERGENCY")), t)
+            is None
+        )
     for frame in recorded[-30:]:  # replayed within the replay window
         assert receiver.decode(*frame, t) is None
     counts = receiver.counts()
@@ -87,14 +100,21 @@ def test_forged_tampered_replayed_and_wrong_key_are_rejected(catalogue: Catalogu
     assert counts["rejected_replay"] == 30
     assert counts["accepted"] == 40
     # the genuine sender is not disturbed by any of it
-    assert receiver.decode(*encoder.encode("BrakeCommand", RELEASE), t + CYCLE) is not None
+    assert (
+        receiver.decode(*encoder.encode("BrakeCommand", command(catalogue, "RELEASE")), t + CYCLE)
+        is not None
+    )
 
 
 def test_without_a_verifier_a_forgery_gets_through(catalogue: Catalogue) -> None:
     """The threat itself: E2E alone accepts a command from anyone."""
     receiver = Receiver(catalogue, ["BrakeCommand"])
-    frame = receiver.decode(*forge(catalogue, EMERGENCY, 0, random.Random(2)), 0.0)
-    assert frame is not None and frame.signals["Mode"] == 2
+    frame = receiver.decode(
+        *forge(catalogue, command(catalogue, "EMERGENCY"), 0, random.Random(2)), 0.0
+    )
+    assert frame is not None and frame.signals["Mode"] == catalogue.code(
+        "BrakeCommand", "Mode", "EMERGENCY"
+    )
 
 
 @pytest.mark.parametrize(("lost", "accepted"), [(3, True), (63, True), (900, True), (1100, False)])
@@ -103,10 +123,15 @@ def test_resynchronises_after_loss_up_to_the_window(
 ) -> None:
     encoder = Encoder(catalogue, Signer(KEY))
     receiver = Receiver(catalogue, ["BrakeCommand"], verifier=Verifier(KEY))
-    assert receiver.decode(*encoder.encode("BrakeCommand", RELEASE), 0.0) is not None
+    assert (
+        receiver.decode(*encoder.encode("BrakeCommand", command(catalogue, "RELEASE")), 0.0)
+        is not None
+    )
     for _ in range(lost):
-        encoder.encode("BrakeCommand", RELEASE)  # sent, never received
-    frame = receiver.decode(*encoder.encode("BrakeCommand", RELEASE), (lost + 1) * CYCLE)
+        encoder.encode("BrakeCommand", command(catalogue, "RELEASE"))  # sent, never received
+    frame = receiver.decode(
+        *encoder.encode("BrakeCommand", command(catalogue, "RELEASE")), (lost + 1) * CYCLE
+    )
     assert (frame is not None) is accepted, receiver.counts()
 
 
@@ -115,12 +140,22 @@ def test_a_restarted_sender_skips_ahead_and_is_accepted(catalogue: Catalogue) ->
     encoder = Encoder(catalogue, signer)
     receiver = Receiver(catalogue, ["BrakeCommand"], verifier=Verifier(KEY))
     for k in range(200):
-        assert receiver.decode(*encoder.encode("BrakeCommand", RELEASE), k * CYCLE) is not None
+        assert (
+            receiver.decode(
+                *encoder.encode("BrakeCommand", command(catalogue, "RELEASE")), k * CYCLE
+            )
+            is not None
+        )
     # the sender restarts from a checkpoint taken 50 frames ago, 2 s later
     resumed = Signer(KEY, {"BrakeCommand": signer.fv["BrakeCommand"] - 50})
     resumed.skip(round(2.0 / CYCLE) + 16)
     again = Encoder(catalogue, resumed)
-    assert receiver.decode(*again.encode("BrakeCommand", RELEASE), 200 * CYCLE + 2.0) is not None
+    assert (
+        receiver.decode(
+            *again.encode("BrakeCommand", command(catalogue, "RELEASE")), 200 * CYCLE + 2.0
+        )
+        is not None
+    )
 
 
 def test_key_files(tmp_path: Path) -> None:
@@ -149,11 +184,15 @@ def _brake_unit_pressure(catalogue: Catalogue, secoc_key: bytes | None) -> float
     for ms in range(3000):
         t = ms / 1000
         if ms % 20 == 0:
-            frame_id, payload = driver.encode("BrakeCommand", RELEASE)
+            frame_id, payload = driver.encode("BrakeCommand", command(catalogue, "RELEASE"))
             host.receive("vehicle", frame_id, payload, t)
             if ms >= 1000:  # the attack: a forged emergency command right after each
                 counter = (payload[1] + 1) & 0x0F
-                host.receive("vehicle", *forge(catalogue, EMERGENCY, counter, rng), t + 1e-4)
+                host.receive(
+                    "vehicle",
+                    *forge(catalogue, command(catalogue, "EMERGENCY"), counter, rng),
+                    t + 1e-4,
+                )
         for _, frame_id, data in host.step(t):
             frame = reader.decode(frame_id, data, t)
             if frame is not None and frame.name == "BrakeCylinderPressure1":
@@ -231,7 +270,9 @@ def test_forged_and_replayed_commands_on_a_real_bus(
                 data = recorded[replayed % len(recorded)]
                 bus.send(can.Message(arbitration_id=command_id, data=data, is_extended_id=False))
                 replayed += 1
-                fid, fake = forge(catalogue, EMERGENCY, rng.randrange(16), rng)
+                fid, fake = forge(
+                    catalogue, command(catalogue, "EMERGENCY"), rng.randrange(16), rng
+                )
                 bus.send(can.Message(arbitration_id=fid, data=fake, is_extended_id=False))
                 forged += 1
                 next_attack = now + 0.010

@@ -10,12 +10,15 @@ import time
 import can
 import pytest
 
-from bench.codec import Catalogue, Encoder, Receiver
+from bench.codec import Catalogue, CatalogueError, Encoder, Receiver
+from bench.codec.codes import decode_map
+from bench.paths import default_dbc_path
 from bench.runtime import NodeHost, NodeState
 from bench.transport import select_transport
 from bench.vehicle import load_vehicle
+from brake_unit_emulator.bcu import Mode
 from brake_unit_emulator.node import BrakeUnitNode
-from brake_unit_emulator.pneumatics import FILL, VENT
+from brake_unit_emulator.pneumatics import FILL, VENT, Valve
 
 from ..conftest import Processes, wait_for_file
 
@@ -23,33 +26,41 @@ SPEEDS = [f"AxleSpeed{i}" for i in range(1, 5)]
 PRESSURES = [f"BrakeCylinderPressure{i}" for i in range(1, 5)]
 
 
-def command(mode: int) -> dict[str, float]:
-    return {"Mode": mode, "Demand": 100.0, "CarMass": 64000.0}
+def command(catalogue: Catalogue, mode: Mode) -> dict[str, float]:
+    code = catalogue.code("BrakeCommand", "Mode", mode.name)
+    return {"Mode": code, "Demand": 100.0, "CarMass": 64000.0}
 
 
-def speed(v: float) -> dict[str, float]:
-    return {"Omega": max(0.0, v) / 0.42, "SensorStatus": 0}
+def speed(catalogue: Catalogue, v: float) -> dict[str, float]:
+    ok = catalogue.code("AxleSpeed", "SensorStatus", "OK")
+    return {"Omega": max(0.0, v) / 0.42, "SensorStatus": ok}
 
 
 class Rig:
     def __init__(self, catalogue: Catalogue) -> None:
         self.node = BrakeUnitNode.from_vehicle(load_vehicle())
         self.host = NodeHost(self.node, catalogue)
+        self.catalogue = catalogue
         self.encoder = Encoder(catalogue)
         self.reader = Receiver(catalogue)
+        self.valve_of = decode_map(catalogue.choices("BrakeCylinderPressure", "ValveState"), Valve)
         self.t = 0.0
 
-    def run(self, seconds: float, mode: int | None, speeds) -> None:
+    def run(self, seconds: float, mode: Mode | None, speeds) -> None:
         for _ in range(round(seconds / 0.001)):
             ms = round(self.t * 1000)
             if mode is not None and ms % 20 == 0:
                 self.host.receive(
-                    "vehicle", *self.encoder.encode("BrakeCommand", command(mode)), self.t
+                    "vehicle",
+                    *self.encoder.encode("BrakeCommand", command(self.catalogue, mode)),
+                    self.t,
                 )
             if ms % 10 == 0:
                 for name, v in zip(SPEEDS, speeds(self.t), strict=True):
                     if v is not None:
-                        self.host.receive("vehicle", *self.encoder.encode(name, speed(v)), self.t)
+                        self.host.receive(
+                            "vehicle", *self.encoder.encode(name, speed(self.catalogue, v)), self.t
+                        )
             for _, frame_id, data in self.host.step(self.t):
                 self.reader.decode(frame_id, data, self.t)
             self.t += 0.001
@@ -57,24 +68,25 @@ class Rig:
     def pressure(self, axle: int) -> float:
         return self.reader.latest(PRESSURES[axle]).signals["Pressure"]
 
-    def valve(self, axle: int) -> int:
-        return int(self.reader.latest(PRESSURES[axle]).signals["ValveState"])
+    def valve(self, axle: int) -> Valve:
+        return self.valve_of[int(self.reader.latest(PRESSURES[axle]).signals["ValveState"])]
 
 
 def test_emergency_command_fills_the_cylinders(catalogue: Catalogue) -> None:
     rig = Rig(catalogue)
-    rig.run(0.5, 0, lambda t: [60.0] * 4)
+    rig.run(0.5, Mode.RELEASE, lambda t: [60.0] * 4)
     assert rig.pressure(0) < 1.0
-    rig.run(1.5, 2, lambda t: [60.0] * 4)
+    rig.run(1.5, Mode.EMERGENCY, lambda t: [60.0] * 4)
     assert all(rig.pressure(i) > 340.0 for i in range(4))
     state = rig.reader.latest("BrakeControlState").signals
-    assert state["FsmState"] == 2 and state["TargetPressure"] > 370
+    emergency = catalogue.code("BrakeControlState", "FsmState", "EMERGENCY")
+    assert state["FsmState"] == emergency and state["TargetPressure"] > 370
     assert state["AirConsumed"] > 10.0
 
 
 def test_lost_command_brakes_within_timeout_plus_fill_time(catalogue: Catalogue) -> None:
     rig = Rig(catalogue)
-    rig.run(1.0, 0, lambda t: [60.0] * 4)  # released, commands flowing
+    rig.run(1.0, Mode.RELEASE, lambda t: [60.0] * 4)  # released, commands flowing
     lost_at = rig.t
     reached = None
     while rig.t < lost_at + 3.0 and reached is None:
@@ -90,7 +102,7 @@ def test_lost_command_brakes_within_timeout_plus_fill_time(catalogue: Catalogue)
 
 def test_axle_without_valid_speed_is_never_vented(catalogue: Catalogue) -> None:
     rig = Rig(catalogue)
-    rig.run(1.0, 2, lambda t: [60.0 - 1.0 * t] * 4)
+    rig.run(1.0, Mode.EMERGENCY, lambda t: [60.0 - 1.0 * t] * 4)
 
     def sliding(t: float):
         v = 60.0 - 1.0 * t
@@ -98,7 +110,7 @@ def test_axle_without_valid_speed_is_never_vented(catalogue: Catalogue) -> None:
 
     valves = []
     for _ in range(100):
-        rig.run(0.01, 2, sliding)
+        rig.run(0.01, Mode.EMERGENCY, sliding)
         valves.append([rig.valve(i) for i in range(4)])
     assert any(v[0] == VENT for v in valves)
     assert all(v[3] == FILL for v in valves)
@@ -133,12 +145,12 @@ def test_fail_safe_as_a_process_on_a_real_bus(
         stop_commands_at = start + 1.5
         while (now := time.monotonic()) - start < 4.0:
             if now >= next_cmd and now < stop_commands_at:
-                frame_id, data = encoder.encode("BrakeCommand", command(0))
+                frame_id, data = encoder.encode("BrakeCommand", command(catalogue, Mode.RELEASE))
                 bus.send(can.Message(arbitration_id=frame_id, data=data, is_extended_id=False))
                 next_cmd += 0.020
             if now >= next_speed:
                 for name in SPEEDS:
-                    frame_id, data = encoder.encode(name, speed(60.0))
+                    frame_id, data = encoder.encode(name, speed(catalogue, 60.0))
                     bus.send(can.Message(arbitration_id=frame_id, data=data, is_extended_id=False))
                 next_speed += 0.010
             msg = bus.recv(0.002)
@@ -159,6 +171,26 @@ def test_fail_safe_as_a_process_on_a_real_bus(
     assert braked[0] - 1.5 <= 0.1 + 0.06 + 1.1 + 0.3
     stats = json.loads(report.read_text())["host"]["node_stats"]
     assert stats["failsafe_events"] == 1 and stats["bcu_state"] == "FAILSAFE"
+
+
+@pytest.mark.parametrize(
+    ("old", "new", "error"),
+    [
+        ('2 "Vent"', '2 "Dump"', "ValveState has no VAL_ entry for Valve VENT"),
+        ('3 "Failsafe"', '3 "Tripped"', "FsmState has no VAL_ entry for BcuState FAILSAFE"),
+        ('1 "Service" 2 "Emergency" ;\nVAL_ 272', '1 "Service" 2 "Quick" ;\nVAL_ 272', "EMERGENCY"),
+        ('2 "Fault" ;', '2 "Broken" ;', "AxleSpeed.SensorStatus has no VAL_ entry FAULT"),
+    ],
+)
+def test_codes_the_unit_needs_are_checked_when_the_host_is_built(
+    tmp_path, old: str, new: str, error: str
+) -> None:
+    text = default_dbc_path().read_text()
+    assert old in text
+    dbc = tmp_path / "bench.dbc"
+    dbc.write_text(text.replace(old, new))
+    with pytest.raises(CatalogueError, match=error):
+        NodeHost(BrakeUnitNode.from_vehicle(load_vehicle()), Catalogue.load(dbc))
 
 
 @pytest.mark.parametrize("wsp", [True, False])

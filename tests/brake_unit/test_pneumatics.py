@@ -9,6 +9,7 @@ import pytest
 
 from brake_unit_emulator.pneumatics import (
     FILL,
+    HOLD,
     LAMINAR_RATIO,
     RHO0,
     RHO_NORMAL,
@@ -78,7 +79,7 @@ def test_hold_keeps_pressure_and_vent_reaches_atmosphere() -> None:
         pn.set_pilot_target(300.0)
         pn.advance(0.001)
     assert pn.cylinder_kpa(0) == pytest.approx(300.0, abs=5.0)
-    pn.set_valve(1, 1)  # HOLD
+    pn.set_valve(1, HOLD)
     pn.set_valve(2, VENT)
     for _ in range(500):
         pn.set_pilot_target(100.0)

@@ -16,6 +16,7 @@ from bench.scenario import load_scenario
 from bench.vehicle import load_vehicle
 from brake_unit_emulator.bcu import Command, Mode
 from brake_unit_emulator.node import BrakeUnitNode
+from brake_unit_emulator.pneumatics import Valve
 from plant.node import build_train, resolve_condition
 from plant.polach import peak_adhesion
 from plant.sensor import ToothedWheelSensor
@@ -35,7 +36,7 @@ class Trace:
     mu: list[list[float]] = field(default_factory=list)  # true, window mean
     creep: list[list[float]] = field(default_factory=list)
     pressure: list[list[float]] = field(default_factory=list)  # at the brake unit
-    valve: list[list[int]] = field(default_factory=list)
+    valve: list[list[Valve]] = field(default_factory=list)
     wsp_active: list[list[bool]] = field(default_factory=list)
     # what a vehicle-segment node receives at each sample time (delayed, noisy)
     omega_rx: list[list[float | None]] = field(default_factory=list)

@@ -7,6 +7,9 @@ from collections.abc import Iterator
 import can
 
 from bench.codec import Catalogue, Encoder
+from bench.codec.codes import encode_map
+from brake_unit_emulator.bcu import Mode
+from brake_unit_emulator.pneumatics import Valve
 
 from .closed_loop import ClosedLoop, Trace
 
@@ -17,10 +20,13 @@ def vehicle_frames(
     """(time, frame id, payload) of BrakeCommand, BrakeCylinderPressure and AxleSpeed frames,
     each time stamped when the estimator would receive it."""
     encoder = Encoder(catalogue)
+    mode_code = encode_map(catalogue.choices("BrakeCommand", "Mode"), Mode)
+    valve_code = encode_map(catalogue.choices("BrakeCylinderPressure", "ValveState"), Valve)
+    ok = catalogue.code("AxleSpeed", "SensorStatus", "OK")
     n = loop.vehicle.axles
     for k, t in enumerate(trace.t):
         if k % 2 == 0:
-            mode = int(loop.command.mode) if t >= loop.brake_at else 0
+            mode = mode_code[loop.command.mode if t >= loop.brake_at else Mode.RELEASE]
             yield (
                 t,
                 *encoder.encode(
@@ -35,14 +41,14 @@ def vehicle_frames(
                     f"BrakeCylinderPressure{i + 1}",
                     {
                         "Pressure": trace.pressure_rx[k][i],
-                        "ValveState": trace.valve[k][i],
+                        "ValveState": valve_code[trace.valve[k][i]],
                         "WspActive": int(trace.wsp_active[k][i]),
                     },
                 ),
             )
         for i in range(n):
             omega = trace.omega_rx[k][i]
-            yield t, *encoder.encode(f"AxleSpeed{i + 1}", {"Omega": omega, "SensorStatus": 0})
+            yield t, *encoder.encode(f"AxleSpeed{i + 1}", {"Omega": omega, "SensorStatus": ok})
 
 
 def write_log(path, frames, channel: str = "vehicle") -> int:
