@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 
-from bench.codec import Frame
+from bench.codec import Catalogue, Frame
 from bench.runtime import Health, Inputs, Node, NodeState
 from bench.vehicle import Vehicle
 from estimator_node.bank import Assumptions, Estimate, EstimatorBank
@@ -45,19 +45,21 @@ def make_estimator_factory(
     raise ValueError(f"unknown method {method!r} (known: {', '.join(METHODS)})")
 
 
-ESTIMATE_METHOD_CODE = {"paper": 0, "kalman": 1}
-SENSOR_FAULT = 2
+def sensor_fault_code(catalogue: Catalogue) -> int:
+    """The AxleSpeed SensorStatus of a faulty sensor: its speeds are not used."""
+    return catalogue.code("AxleSpeed", "SensorStatus", "FAULT")
 
 
-def apply_frame(bank: EstimatorBank, frame: Frame) -> Estimate | None:
-    """Feed one accepted frame to the bank; returns an estimate for speed frames."""
+def apply_frame(bank: EstimatorBank, frame: Frame, sensor_fault: int) -> Estimate | None:
+    """Feed one accepted frame to the bank; returns an estimate for speed frames (but for
+    those of a sensor whose SensorStatus is ``sensor_fault``, see sensor_fault_code)."""
     name = frame.name
     axle = _AXLE_OF.get(name)
     if name.startswith("BrakeCylinderPressure") and axle is not None:
         bank.pressure(axle, frame.timestamp, frame.signals["Pressure"])
     elif name == "BrakeCommand":
         bank.set_mass(frame.signals["CarMass"])
-    elif axle is not None and int(frame.signals["SensorStatus"]) != SENSOR_FAULT:
+    elif axle is not None and int(frame.signals["SensorStatus"]) != sensor_fault:
         return bank.speed(axle, frame.timestamp, frame.signals["Omega"])
     return None
 
@@ -94,11 +96,18 @@ class EstimatorNode(Node):
         self.updates = [0] * n
         self.held = [0] * n
         self._ticks = 0
+        # bus codes, from the DBC (bind)
+        self._method_code: int | None = None
+        self._sensor_fault: int | None = None
+
+    def bind(self, catalogue: Catalogue) -> None:
+        self._method_code = catalogue.code("AdhesionEstimate", "Method", self.method.upper())
+        self._sensor_fault = sensor_fault_code(catalogue)
 
     def step(self, now: float, inputs: Inputs) -> dict[str, dict[str, float]]:
         bank = self.bank
         for frame in inputs.frames:
-            estimate = apply_frame(bank, frame)
+            estimate = apply_frame(bank, frame, self._sensor_fault)
             if estimate is not None and not estimate.stale:
                 self.updates[estimate.axle] += 1
         for i in range(bank.assumptions.axles):
@@ -117,7 +126,7 @@ class EstimatorNode(Node):
         if (self._ticks - 1) % 2:
             return {}
         out: dict[str, dict[str, float]] = {}
-        code = ESTIMATE_METHOD_CODE[self.method]
+        code = self._method_code
         for i, name in enumerate(self._out_names):
             est = bank.latest[i]
             if est is None:

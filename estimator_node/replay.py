@@ -24,7 +24,7 @@ import can
 
 from bench.codec import Catalogue, Receiver
 from estimator_node.bank import EstimatorBank
-from estimator_node.node import apply_frame
+from estimator_node.node import apply_frame, sensor_fault_code
 
 CSV_COLUMNS = ("time", "axle", "omega", "pressure", "load")
 OUT_COLUMNS = ("time", "axle", "mu_hat", "F_hat", "valid")
@@ -81,12 +81,13 @@ def replay_frames(
         + ["BrakeCommand"]
     )
     receiver = Receiver(catalogue, subscribe)
+    sensor_fault = sensor_fault_code(catalogue)
     rows: list[Row] = []
     for ts, frame_id, data in frames:
         frame = receiver.decode(frame_id, data, ts)
         if frame is None:
             continue
-        estimate = apply_frame(bank, frame)
+        estimate = apply_frame(bank, frame, sensor_fault)
         if estimate is not None:
             rows.append(
                 Row(estimate.time, estimate.axle + 1, estimate.mu, estimate.force, estimate.valid)

@@ -68,7 +68,8 @@ def test_estimates_published_and_valid_after_settling(catalogue, c2) -> None:
     times = [t for t, _ in axle1]
     assert all(abs((b - a) - 0.010) < 1e-6 for a, b in itertools.pairwise(times))
     late = [s for t, s in axle1 if t > 5.0]
-    assert all(s["Valid"] == 1 and s["InputStale"] == 0 and s["Method"] == 0 for s in late)
+    paper = catalogue.code("AdhesionEstimate", "Method", "PAPER")
+    assert all(s["Valid"] == 1 and s["InputStale"] == 0 and s["Method"] == paper for s in late)
     true_mu = [m[0] for t, m in zip(trace.t, trace.mu, strict=True) if t > 5.0]
     mean_est = sum(s["Mu"] for s in late) / len(late)
     assert mean_est == pytest.approx(sum(true_mu) / len(true_mu), rel=0.03)
@@ -103,7 +104,8 @@ def test_lost_pressure_also_holds(catalogue, c2) -> None:
     p3 = catalogue["BrakeCylinderPressure3"].frame_id
     out = drive(host, [(t, f, d) for t, f, d in frames if not (f == p3 and t > 5.0)])
     axle3 = [f.signals for t, f in out if f.name == "AdhesionEstimate3" and t > 5.3]
-    assert axle3 and all(s["InputStale"] == 1 and s["Method"] == 1 for s in axle3)
+    kalman = catalogue.code("AdhesionEstimate", "Method", "KALMAN")
+    assert axle3 and all(s["InputStale"] == 1 and s["Method"] == kalman for s in axle3)
 
 
 def test_estimator_process_on_a_real_bus(

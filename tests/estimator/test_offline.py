@@ -11,7 +11,12 @@ import pytest
 
 from bench.codec import Catalogue
 from estimator_node.bank import EstimatorBank
-from estimator_node.node import apply_frame, assumptions_from_vehicle, make_estimator_factory
+from estimator_node.node import (
+    apply_frame,
+    assumptions_from_vehicle,
+    make_estimator_factory,
+    sensor_fault_code,
+)
 from estimator_node.replay import InputError, offline_csv, read_measurements, replay_log
 
 from ..conftest import REPO
@@ -42,7 +47,7 @@ def direct(catalogue, loop, trace):
     rows = []
     for t, frame_id, data in vehicle_frames(catalogue, loop, trace):
         frame = receiver.decode(frame_id, data, t)
-        est = apply_frame(bank, frame) if frame else None
+        est = apply_frame(bank, frame, sensor_fault_code(catalogue)) if frame else None
         if est is not None:
             rows.append((est.axle + 1, est.mu))
     return rows
