@@ -14,6 +14,7 @@ import sys
 from collections.abc import Sequence
 
 from bench.argparsing import ArgumentParser
+from bench.codec import Catalogue
 from bench.config import ConfigError
 from bench.runtime import Health, Inputs, Node
 from bench.runtime.process import (
@@ -24,10 +25,8 @@ from bench.runtime.process import (
     fail,
     run_node_process,
 )
-from bench.scenario import Scenario, load_scenario
+from bench.scenario import MODES, Scenario, load_scenario
 from bench.vehicle import load_vehicle
-
-MODE_CODE = {"release": 0, "service": 1, "emergency": 2}
 
 
 class DriverNode(Node):
@@ -41,6 +40,11 @@ class DriverNode(Node):
         self._t0: float | None = None
         self.finished = False
         self.mode = "release"
+        self._mode_code: dict[str, int] = {}  # from the DBC (bind)
+
+    def bind(self, catalogue: Catalogue) -> None:
+        """The BrakeCommand Mode code of every scenario mode, by name."""
+        self._mode_code = {m: catalogue.code("BrakeCommand", "Mode", m.upper()) for m in MODES}
 
     def command_at(self, tau: float) -> tuple[str, float]:
         """(mode, demand %) at ``tau`` seconds after the lead-in (negative: before)."""
@@ -61,11 +65,15 @@ class DriverNode(Node):
         if tau > self.scenario.max_duration_s:
             self.finished = True
         return {
-            "BrakeCommand": {"Mode": MODE_CODE[mode], "Demand": demand, "CarMass": self.mass_kg}
+            "BrakeCommand": {
+                "Mode": self._mode_code[mode],
+                "Demand": demand,
+                "CarMass": self.mass_kg,
+            }
         }
 
     def health(self) -> Health:
-        return Health(flags=MODE_CODE[self.mode])
+        return Health(flags=self._mode_code[self.mode])  # DriverStatus.Flags: the Mode code
 
     def stats(self) -> dict[str, object]:
         return {"mode": self.mode, "mass_kg": self.mass_kg}

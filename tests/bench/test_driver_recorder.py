@@ -8,7 +8,7 @@ import time
 
 import can
 
-from bench.codec import Encoder
+from bench.codec import Catalogue, Encoder
 from bench.driver import DriverNode
 from bench.scenario import BrakeStep, Scenario
 from bench.transport import select_transport
@@ -16,7 +16,7 @@ from bench.transport import select_transport
 from ..conftest import Processes, wait_for_file
 
 
-def test_driver_plays_lead_in_then_steps() -> None:
+def test_driver_plays_lead_in_then_steps(catalogue: Catalogue) -> None:
     scenario = Scenario(
         name="t",
         lead_in_s=2.0,
@@ -27,6 +27,9 @@ def test_driver_plays_lead_in_then_steps() -> None:
         ),
     )
     node = DriverNode(scenario, 64000.0)
+    node.bind(catalogue)
+    mode = catalogue.choices("BrakeCommand", "Mode")
+    release, service, emergency = mode.RELEASE, mode.SERVICE, mode.EMERGENCY
     seen = []
     for k in range(0, 1000):
         t = 100.0 + 0.01 * k
@@ -34,9 +37,10 @@ def test_driver_plays_lead_in_then_steps() -> None:
         seen.append(
             (round(t - 100.0, 2), out["BrakeCommand"]["Mode"], out["BrakeCommand"]["Demand"])
         )
-    assert seen[0] == (0.0, 0, 0.0)  # lead-in: released
-    assert (2.0, 1, 50.0) in seen and (1.99, 0, 0.0) in seen
-    assert (5.0, 2, 100.0) in seen and (8.0, 0, 0.0) in seen
+    assert seen[0] == (0.0, release, 0.0)  # lead-in: released
+    assert (2.0, service, 50.0) in seen and (1.99, release, 0.0) in seen
+    assert (5.0, emergency, 100.0) in seen and (8.0, release, 0.0) in seen
+    assert node.health().flags == release
     assert all(out["BrakeCommand"]["CarMass"] == 64000.0 for out in [node.step(200.0, None)])
 
 
@@ -64,7 +68,8 @@ def test_recorder_log_is_readable_after_a_kill(
     encoder = Encoder(catalogue)
     try:
         for _ in range(300):
-            fid, data = encoder.encode("AxleSpeed1", {"Omega": 12.0, "SensorStatus": 0})
+            ok = catalogue.code("AxleSpeed", "SensorStatus", "OK")
+            fid, data = encoder.encode("AxleSpeed1", {"Omega": 12.0, "SensorStatus": ok})
             bus.send(can.Message(arbitration_id=fid, data=data, is_extended_id=False))
             time.sleep(0.002)
     finally:
