@@ -26,14 +26,15 @@ from bench.codec import Catalogue
 from bench.codec.busload import segment_load
 
 AXLES = 4
-VENT = 2
 
 
 def brake_application(run: RunData) -> float | None:
+    """Time of the first brake command that is not a release."""
     command = run.series("vehicle", "BrakeCommand")
     if command is None:
         return None
-    applied = np.nonzero(command["Mode"] != 0)[0]
+    release = run.catalogue.code("BrakeCommand", "Mode", "RELEASE")
+    applied = np.nonzero(command["Mode"] != release)[0]
     return float(command.t[applied[0]]) if applied.size else None
 
 
@@ -102,13 +103,15 @@ def stopping(run: RunData, t_apply: float | None) -> dict:
 
 
 def wsp_cycles(run: RunData) -> list[int]:
+    """Vents per axle: how often its anti-slip valve went to VENT."""
+    vent = run.catalogue.code("BrakeCylinderPressure", "ValveState", "VENT")
     cycles = []
     for i in range(AXLES):
         s = run.series("vehicle", f"BrakeCylinderPressure{i + 1}")
         if s is None:
             cycles.append(0)
             continue
-        venting = s["ValveState"] == VENT
+        venting = s["ValveState"] == vent
         cycles.append(int(np.count_nonzero(venting[1:] & ~venting[:-1]) + int(venting[0])))
     return cycles
 
