@@ -63,7 +63,8 @@ def secoc_costs(catalogue: Catalogue, n: int = 5000) -> dict[str, float]:
         auth.mac(0x100, b"\x01\x02\x03\x04", i)
     mac_us = (time.perf_counter() - start) / n * 1e6
     encoder = Encoder(catalogue, Signer(key))
-    values = {"Mode": 2, "Demand": 100.0, "CarMass": 64000.0}
+    emergency = catalogue.code("BrakeCommand", "Mode", "EMERGENCY")
+    values = {"Mode": emergency, "Demand": 100.0, "CarMass": 64000.0}
     start = time.perf_counter()
     frames = [encoder.encode("BrakeCommand", values) for _ in range(n)]
     sign_us = (time.perf_counter() - start) / n * 1e6

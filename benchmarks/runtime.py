@@ -37,7 +37,7 @@ NODES = {"Plant": 0.001, "BrakeUnit": 0.001, "Estimator": 0.005, "Driver": 0.005
 
 def codec_cost(catalogue: Catalogue, n: int = 20000) -> dict[str, float]:
     encoder, receiver = Encoder(catalogue), Receiver(catalogue)
-    values = {"SensorStatus": 0, "Omega": 123.45}
+    values = {"SensorStatus": catalogue.code("AxleSpeed", "SensorStatus", "OK"), "Omega": 123.45}
     start = time.perf_counter()
     for i in range(n):
         frame_id, payload = encoder.encode("AxleSpeed1", values)

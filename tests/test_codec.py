@@ -13,7 +13,10 @@ from hypothesis import strategies as st
 from bench.codec import Catalogue, EncodeError, Encoder, Receiver, Rejection
 from bench.codec.e2e import crc8_h2f, profile2_crc
 
-AXLE = {"SensorStatus": 0, "Omega": 123.45}
+
+def axle(catalogue: Catalogue, omega: float = 123.45) -> dict[str, float]:
+    """AxleSpeed values of a working sensor."""
+    return {"SensorStatus": catalogue.code("AxleSpeed", "SensorStatus", "OK"), "Omega": omega}
 
 
 def test_crc_matches_cantools_profile2_reference(catalogue: Catalogue) -> None:
@@ -33,7 +36,7 @@ def test_round_trip_and_counter_sequence(catalogue: Catalogue) -> None:
     encoder, receiver = Encoder(catalogue), Receiver(catalogue)
     counters = []
     for i in range(20):
-        frame_id, payload = encoder.encode("AxleSpeed1", AXLE)
+        frame_id, payload = encoder.encode("AxleSpeed1", axle(catalogue))
         frame = receiver.decode(frame_id, payload, i * 0.01)
         assert frame is not None
         assert frame.signals["Omega"] == pytest.approx(123.45, abs=0.005)
@@ -44,7 +47,7 @@ def test_round_trip_and_counter_sequence(catalogue: Catalogue) -> None:
 
 def _fresh(catalogue: Catalogue) -> tuple[Encoder, Receiver]:
     encoder, receiver = Encoder(catalogue), Receiver(catalogue)
-    frame_id, payload = encoder.encode("AxleSpeed1", AXLE)
+    frame_id, payload = encoder.encode("AxleSpeed1", axle(catalogue))
     assert receiver.decode(frame_id, payload, 0.0) is not None
     return encoder, receiver
 
@@ -70,7 +73,7 @@ def test_wrong_dlc(catalogue: Catalogue, length: int) -> None:
 
 def test_crc_failure(catalogue: Catalogue) -> None:
     encoder, receiver = _fresh(catalogue)
-    frame_id, payload = encoder.encode("AxleSpeed1", AXLE)
+    frame_id, payload = encoder.encode("AxleSpeed1", axle(catalogue))
     corrupt = bytearray(payload)
     corrupt[2] ^= 0x01
     assert receiver.decode(frame_id, bytes(corrupt), 0.01) is None
@@ -80,14 +83,14 @@ def test_crc_failure(catalogue: Catalogue) -> None:
 def test_crc_with_wrong_data_id_fails(catalogue: Catalogue) -> None:
     # a frame protected with another message's data ID (masquerading) fails the check
     encoder, receiver = _fresh(catalogue)
-    frame_id, payload = encoder.encode("AxleSpeed1", AXLE)
+    frame_id, payload = encoder.encode("AxleSpeed1", axle(catalogue))
     assert receiver.decode(frame_id, _with_crc(payload, 18), 0.01) is None
     assert receiver.rejected[Rejection.CRC_FAILURE] == 1
 
 
 def test_counter_repeat(catalogue: Catalogue) -> None:
     encoder, receiver = _fresh(catalogue)
-    frame_id, payload = encoder.encode("AxleSpeed1", AXLE)
+    frame_id, payload = encoder.encode("AxleSpeed1", axle(catalogue))
     assert receiver.decode(frame_id, payload, 0.01) is not None
     assert receiver.decode(frame_id, payload, 0.02) is None
     assert receiver.rejected[Rejection.COUNTER_REPEAT] == 1
@@ -95,24 +98,24 @@ def test_counter_repeat(catalogue: Catalogue) -> None:
 
 def test_small_counter_gap_counts_lost_frames_but_accepts(catalogue: Catalogue) -> None:
     encoder, receiver = _fresh(catalogue)
-    encoder.encode("AxleSpeed1", AXLE)  # lost on the way
-    frame_id, payload = encoder.encode("AxleSpeed1", AXLE)
+    encoder.encode("AxleSpeed1", axle(catalogue))  # lost on the way
+    frame_id, payload = encoder.encode("AxleSpeed1", axle(catalogue))
     assert receiver.decode(frame_id, payload, 0.02) is not None
     assert receiver.lost("AxleSpeed1") == 1
 
 
 def test_counter_jump_rejected_then_resynchronised(catalogue: Catalogue) -> None:
     encoder, receiver = _fresh(catalogue)
-    frame_id, payload = encoder.encode("AxleSpeed1", AXLE, counter=7)  # last was 0
+    frame_id, payload = encoder.encode("AxleSpeed1", axle(catalogue), counter=7)  # last was 0
     assert receiver.decode(frame_id, payload, 0.01) is None
     assert receiver.rejected[Rejection.COUNTER_JUMP] == 1
-    frame_id, payload = encoder.encode("AxleSpeed1", AXLE, counter=8)
+    frame_id, payload = encoder.encode("AxleSpeed1", axle(catalogue), counter=8)
     assert receiver.decode(frame_id, payload, 0.02) is not None
 
 
 def test_counter_backwards_is_a_jump(catalogue: Catalogue) -> None:
     encoder, receiver = _fresh(catalogue)  # counter 0 seen
-    frame_id, payload = encoder.encode("AxleSpeed1", AXLE, counter=15)
+    frame_id, payload = encoder.encode("AxleSpeed1", axle(catalogue), counter=15)
     assert receiver.decode(frame_id, payload, 0.01) is None
     assert receiver.rejected[Rejection.COUNTER_JUMP] == 1
 
@@ -150,7 +153,7 @@ def test_timeout_counted_once_per_outage_and_validity(catalogue: Catalogue) -> N
     assert not receiver.valid("AxleSpeed1", 0.031)
     assert receiver.rejected[Rejection.TIMEOUT] == 1
     # the sender comes back (restarted: counter starts afresh) -> accepted, valid again
-    frame_id, payload = encoder.encode("AxleSpeed1", AXLE, counter=9)
+    frame_id, payload = encoder.encode("AxleSpeed1", axle(catalogue), counter=9)
     assert receiver.decode(frame_id, payload, 0.6) is not None
     assert receiver.valid("AxleSpeed1", 0.6)
 
@@ -164,15 +167,19 @@ def test_never_received_is_invalid_not_a_timeout(catalogue: Catalogue) -> None:
 
 def test_unsubscribed_known_frames_are_ignored_not_rejected(catalogue: Catalogue) -> None:
     encoder, receiver = Encoder(catalogue), Receiver(catalogue, ["AxleSpeed1"])
-    frame_id, payload = encoder.encode("AxleSpeed2", AXLE)
+    frame_id, payload = encoder.encode("AxleSpeed2", axle(catalogue))
     assert receiver.decode(frame_id, payload, 0.0) is None
     assert receiver.ignored == 1 and receiver.rejected_total == 0
 
 
 def test_every_frame_lands_in_exactly_one_bucket(catalogue: Catalogue) -> None:
     encoder, receiver = Encoder(catalogue), Receiver(catalogue, ["AxleSpeed1"])
-    frames = [encoder.encode("AxleSpeed1", AXLE) for _ in range(3)]
-    frames += [encoder.encode("AxleSpeed2", AXLE), (0x7FE, b"\x01"), (0x110, b"\x00\x00")]
+    frames = [encoder.encode("AxleSpeed1", axle(catalogue)) for _ in range(3)]
+    frames += [
+        encoder.encode("AxleSpeed2", axle(catalogue)),
+        (0x7FE, b"\x01"),
+        (0x110, b"\x00\x00"),
+    ]
     frames.append(frames[0])  # repeat
     for i, (frame_id, payload) in enumerate(frames):
         receiver.decode(frame_id, payload, i * 0.01)
@@ -184,18 +191,18 @@ def test_every_frame_lands_in_exactly_one_bucket(catalogue: Catalogue) -> None:
 def test_encoder_refuses_non_finite_and_unknown(catalogue: Catalogue) -> None:
     encoder = Encoder(catalogue)
     with pytest.raises(EncodeError, match="non-finite"):
-        encoder.encode("AxleSpeed1", {"SensorStatus": 0, "Omega": math.nan})
+        encoder.encode("AxleSpeed1", axle(catalogue, math.nan))
     with pytest.raises(EncodeError, match="missing"):
         encoder.encode("AxleSpeed1", {"Omega": 1.0})
     with pytest.raises(EncodeError, match="unknown"):
-        encoder.encode("AxleSpeed1", {"SensorStatus": 0, "Omega": 1.0, "Speed": 2.0})
+        encoder.encode("AxleSpeed1", {**axle(catalogue, 1.0), "Speed": 2.0})
     with pytest.raises(KeyError):
         encoder.encode("NoSuchMessage", {})
 
 
 def test_encoder_saturates_to_range_and_counts(catalogue: Catalogue) -> None:
     encoder, receiver = Encoder(catalogue), Receiver(catalogue)
-    frame_id, payload = encoder.encode("AxleSpeed1", {"SensorStatus": 0, "Omega": 1e6})
+    frame_id, payload = encoder.encode("AxleSpeed1", axle(catalogue, 1e6))
     frame = receiver.decode(frame_id, payload, 0.0)
     assert frame is not None and frame.signals["Omega"] == pytest.approx(300.0)
     assert encoder.saturated == {"AxleSpeed1.Omega": 1}
@@ -264,4 +271,4 @@ def test_layout_refuses_a_raw_value_beyond_its_field(catalogue: Catalogue) -> No
 
     spec = catalogue["AxleSpeed1"]
     with pytest.raises(LayoutError, match="does not fit"):
-        spec.layout.pack({"CRC": 0, "Counter": 16, "SensorStatus": 0, "Omega": 1.0})
+        spec.layout.pack({"CRC": 0, "Counter": 16, **axle(catalogue, 1.0)})

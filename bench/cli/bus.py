@@ -171,12 +171,13 @@ def _check_segment(transport, segment: str, catalogue: Catalogue, count: int, ti
         raise
     encoder = Encoder(catalogue)
     receiver = Receiver(catalogue, [CHECK_MESSAGE])
+    init = catalogue.code(CHECK_MESSAGE, "State", "INIT")
     latency: list[float] = []
     received = 0
     try:
         for i in range(count):
             frame_id, payload = encoder.encode(
-                CHECK_MESSAGE, {"State": 0, "RxRejected": i, "Overruns": 0, "Flags": 0}
+                CHECK_MESSAGE, {"State": init, "RxRejected": i, "Overruns": 0, "Flags": 0}
             )
             sent = time.monotonic()
             sender.send(can.Message(arbitration_id=frame_id, data=payload, is_extended_id=False))

@@ -100,8 +100,9 @@ def test_noise_saturates_at_the_signal_range(catalogue: Catalogue) -> None:
     setup = replace(QUIET, noise=(("BrakeCylinderPressure.Pressure", 3.0),))
     model = ImpairmentModel(catalogue, setup, seed=6)
     receiver = Receiver(catalogue)
+    fill = catalogue.code("BrakeCylinderPressure", "ValveState", "FILL")
     stream = frames(
-        catalogue, "BrakeCylinderPressure3", 500, Pressure=0.0, ValveState=0, WspActive=0
+        catalogue, "BrakeCylinderPressure3", 500, Pressure=0.0, ValveState=fill, WspActive=0
     )
     for _, copies in run(model, "vehicle", stream):
         frame = receiver.decode(copies[0][2], copies[0][3], 0.0)
@@ -203,6 +204,7 @@ def test_gateway_process_latency_loss_and_noise(
     sent: dict[tuple[int, int], float] = {}
     latencies, values = [], []
     names = [f"AxleSpeed{i}" for i in range(1, 5)]
+    speed = {"Omega": 100.0, "SensorStatus": catalogue.code("AxleSpeed", "SensorStatus", "OK")}
     n_rounds = 700
     try:
         next_send = time.monotonic()
@@ -212,7 +214,7 @@ def test_gateway_process_latency_loss_and_noise(
             now = time.monotonic()
             if rounds < n_rounds and now >= next_send:
                 for name in names:
-                    fid, data = encoder.encode(name, {"Omega": 100.0, "SensorStatus": 0})
+                    fid, data = encoder.encode(name, speed)
                     sent[(fid, rounds)] = time.time()
                     plant.send(can.Message(arbitration_id=fid, data=data, is_extended_id=False))
                 rounds += 1

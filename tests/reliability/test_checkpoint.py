@@ -17,7 +17,10 @@ from bench.scenario import load_scenario
 from bench.vehicle import load_vehicle
 from plant.node import PlantNode
 
-PRESSURE = {"Pressure": 150.0, "ValveState": 0, "WspActive": 0}
+
+def pressure(catalogue: Catalogue) -> dict[str, float]:
+    fill = catalogue.code("BrakeCylinderPressure", "ValveState", "FILL")
+    return {"Pressure": 150.0, "ValveState": fill, "WspActive": 0}
 
 
 def plant_host(catalogue: Catalogue) -> NodeHost:
@@ -32,7 +35,7 @@ def drive(host: NodeHost, catalogue: Catalogue, t0: float, t1: float, encoder: E
         t = ms / 1000
         if ms % 10 == 0:
             for i in range(1, 5):
-                frame_id, data = encoder.encode(f"BrakeCylinderPressure{i}", PRESSURE)
+                frame_id, data = encoder.encode(f"BrakeCylinderPressure{i}", pressure(catalogue))
                 host.receive("plant", frame_id, data, t)
         for _, frame_id, data in host.step(t):
             frame = reader.decode(frame_id, data, t)

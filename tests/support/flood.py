@@ -80,14 +80,13 @@ MIX = {
 #: What accepted frames carry: a car cruising at ~180 km/h, brakes released, full load.
 SANE = {
     "Omega": 120.0,  # rad/s on a 0.42 m wheel
-    "SensorStatus": 0,
     "Pressure": 0.0,
-    "ValveState": 0,
     "WspActive": 0,
-    "Mode": 0,
     "Demand": 0.0,
     "CarMass": 64_000.0,
 }
+#: ... and the VAL_ entries of its enumerated signals
+SANE_CODES = {"SensorStatus": "OK", "ValveState": "FILL", "Mode": "RELEASE"}
 
 
 def consumed(catalogue: Catalogue, node: str, segment: str) -> tuple[str, ...]:
@@ -98,9 +97,12 @@ def consumed(catalogue: Catalogue, node: str, segment: str) -> tuple[str, ...]:
     return tuple(m.name for m in catalogue.received_by(node) if segment in m.segments)
 
 
-def sane_values(spec: MessageSpec) -> dict[str, float]:
+def sane_values(catalogue: Catalogue, spec: MessageSpec) -> dict[str, float]:
     """Plausible physical values for every signal of ``spec``."""
-    return {s.name: s.clamp(SANE.get(s.name, max(s.minimum, 0.0))) for s in spec.signals}
+    values = {s.name: s.clamp(SANE.get(s.name, max(s.minimum, 0.0))) for s in spec.signals}
+    for name in values.keys() & SANE_CODES:
+        values[name] = catalogue.code(spec.name, name, SANE_CODES[name])
+    return values
 
 
 @dataclass(frozen=True)
@@ -195,7 +197,7 @@ def make_flood(
     out_of_range_specs = [spec for spec in specs if beyond[spec.name]]
     if not out_of_range_specs:
         raise ValueError(f"no signal of {subscribe} can go beyond its range")
-    sane = {spec.name: sane_values(spec) for spec in specs}
+    sane = {spec.name: sane_values(catalogue, spec) for spec in specs}
 
     sizes = _class_sizes(n, MIX)
     # first one in-sequence frame per message, so every stateful class has a sequence to
