@@ -182,7 +182,7 @@ class Catalogue:
             if pattern in self.messages:
                 out.append(pattern)
                 continue
-            family = [n for n in self.messages if n.rstrip("0123456789") == pattern]
+            family = [n for n in self.messages if family_of(n) == pattern]
             if not family:
                 raise NotInCatalogueError(
                     f"no message or message family {pattern!r} in the catalogue"
