@@ -33,6 +33,7 @@ The seats' conductances are sized to the configured response times by
 
 from __future__ import annotations
 
+import enum
 import math
 from dataclasses import dataclass
 
@@ -43,7 +44,16 @@ R_AIR = 287.05  # J/(kg K)
 RHO_NORMAL = 1.2922  # kg/m^3 at 0 degC and 101.325 kPa (normal litre)
 LAMINAR_RATIO = 0.995  # above this pressure ratio the flow is linear in the drop
 
-FILL, HOLD, VENT = 0, 1, 2
+
+class Valve(enum.Enum):
+    """Anti-slip valve position (on the bus: the ValveState VAL_ entry of its name)."""
+
+    FILL = enum.auto()
+    HOLD = enum.auto()
+    VENT = enum.auto()
+
+
+FILL, HOLD, VENT = Valve.FILL, Valve.HOLD, Valve.VENT
 
 
 def _psi(r: float, b: float) -> float:

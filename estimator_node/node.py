@@ -5,14 +5,14 @@ from __future__ import annotations
 from collections.abc import Callable
 from typing import TYPE_CHECKING
 
-from bench.runtime import Health, Inputs, NodeState
+from bench.runtime import Health, Inputs, Node, NodeState
 from bench.vehicle import Vehicle
 from estimator_node.bank import Assumptions, Estimate, EstimatorBank
 from estimator_node.kalman import KalmanConfig, KalmanEstimator
 from estimator_node.paper import PaperConfig, ParameterEstimator
 
 if TYPE_CHECKING:
-    from bench.codec import Frame
+    from bench.codec import Catalogue, Frame
 
 METHODS = ("paper", "kalman")
 
@@ -66,19 +66,21 @@ def make_bank(
     return EstimatorBank(factory, assumptions, pressure_delay_s=pressure_delay_s)
 
 
-ESTIMATE_METHOD_CODE = {"paper": 0, "kalman": 1}
-SENSOR_FAULT = 2
+def sensor_fault_code(catalogue: Catalogue) -> int:
+    """The AxleSpeed SensorStatus of a faulty sensor: its speeds are not used."""
+    return catalogue.code("AxleSpeed", "SensorStatus", "FAULT")
 
 
-def apply_frame(bank: EstimatorBank, frame: Frame) -> Estimate | None:
-    """Feed one accepted frame to the bank; returns an estimate for speed frames."""
+def apply_frame(bank: EstimatorBank, frame: Frame, sensor_fault: int) -> Estimate | None:
+    """Feed one accepted frame to the bank; returns an estimate for speed frames (but for
+    those of a sensor whose SensorStatus is ``sensor_fault``, see sensor_fault_code)."""
     name = frame.name
     axle = _AXLE_OF.get(name)
     if name.startswith("BrakeCylinderPressure") and axle is not None:
         bank.pressure(axle, frame.timestamp, frame.signals["Pressure"])
     elif name == "BrakeCommand":
         bank.set_mass(frame.signals["CarMass"])
-    elif axle is not None and int(frame.signals["SensorStatus"]) != SENSOR_FAULT:
+    elif axle is not None and int(frame.signals["SensorStatus"]) != sensor_fault:
         return bank.speed(axle, frame.timestamp, frame.signals["Omega"])
     return None
 
@@ -88,7 +90,7 @@ _AXLE_OF = {
 }
 
 
-class EstimatorNode:
+class EstimatorNode(Node):
     """The adhesion estimator as a bench node (DBC node ``Estimator``).
 
     Consumes ``AxleSpeed1..4``, ``BrakeCylinderPressure1..4`` and ``BrakeCommand`` (load);
@@ -115,11 +117,18 @@ class EstimatorNode:
         self.updates = [0] * n
         self.held = [0] * n
         self._ticks = 0
+        # bus codes, from the DBC (bind)
+        self._method_code: int | None = None
+        self._sensor_fault: int | None = None
+
+    def bind(self, catalogue: Catalogue) -> None:
+        self._method_code = catalogue.code("AdhesionEstimate", "Method", self.method.upper())
+        self._sensor_fault = sensor_fault_code(catalogue)
 
     def step(self, now: float, inputs: Inputs) -> dict[str, dict[str, float]]:
         bank = self.bank
         for frame in inputs.frames:
-            estimate = apply_frame(bank, frame)
+            estimate = apply_frame(bank, frame, self._sensor_fault)
             if estimate is not None and not estimate.stale:
                 self.updates[estimate.axle] += 1
         for i in range(bank.assumptions.axles):
@@ -138,7 +147,7 @@ class EstimatorNode:
         if (self._ticks - 1) % 2:
             return {}
         out: dict[str, dict[str, float]] = {}
-        code = ESTIMATE_METHOD_CODE[self.method]
+        code = self._method_code
         for i, name in enumerate(self._out_names):
             est = bank.latest[i]
             if est is None:

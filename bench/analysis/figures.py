@@ -129,8 +129,9 @@ def speeds_figure(run: RunData, t0: float) -> Figure | None:
 
 def pressures_figure(run: RunData, t0: float) -> Figure:
     """Brake cylinder pressure per axle, shaded where the anti-slip valve vents or holds."""
-    # ValveState codes of the DBC, each shaded: (code, colour, opacity, legend)
-    shading = ((2, "tab:red", 0.25, "vent"), (1, "tab:orange", 0.2, "hold"))
+    # anti-slip valve positions, each shaded: (VAL_ entry, colour, opacity, legend)
+    valve = run.catalogue.choices("BrakeCylinderPressure", "ValveState")
+    shading = ((valve.VENT, "tab:red", 0.25, "vent"), (valve.HOLD, "tab:orange", 0.2, "hold"))
     fig, axes = plt.subplots(AXLES, 1, figsize=(10, 8), sharex=True)
     for i, ax in enumerate(axes):
         s = run.series("vehicle", f"BrakeCylinderPressure{i + 1}")

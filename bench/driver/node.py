@@ -9,13 +9,16 @@ scenario's time zero.
 
 from __future__ import annotations
 
-from bench.runtime import Health, Inputs
-from bench.scenario import Scenario
+from typing import TYPE_CHECKING
 
-MODE_CODE = {"release": 0, "service": 1, "emergency": 2}
+from bench.runtime import Health, Inputs, Node
+from bench.scenario import MODES, Scenario
+
+if TYPE_CHECKING:
+    from bench.codec import Catalogue
 
 
-class DriverNode:
+class DriverNode(Node):
     name = "Driver"
     tick_period = 0.005
     subscribe = ()
@@ -26,6 +29,11 @@ class DriverNode:
         self._t0: float | None = None
         self.finished = False
         self.mode = "release"
+        self._mode_code: dict[str, int] = {}  # from the DBC (bind)
+
+    def bind(self, catalogue: Catalogue) -> None:
+        """The BrakeCommand Mode code of every scenario mode, by name."""
+        self._mode_code = {m: catalogue.code("BrakeCommand", "Mode", m.upper()) for m in MODES}
 
     def command_at(self, tau: float) -> tuple[str, float]:
         """(mode, demand %) at ``tau`` seconds after the lead-in (negative: before)."""
@@ -46,11 +54,15 @@ class DriverNode:
         if tau > self.scenario.max_duration_s:
             self.finished = True
         return {
-            "BrakeCommand": {"Mode": MODE_CODE[mode], "Demand": demand, "CarMass": self.mass_kg}
+            "BrakeCommand": {
+                "Mode": self._mode_code[mode],
+                "Demand": demand,
+                "CarMass": self.mass_kg,
+            }
         }
 
     def health(self) -> Health:
-        return Health(flags=MODE_CODE[self.mode])
+        return Health(flags=self._mode_code[self.mode])  # DriverStatus.Flags: the Mode code
 
     def stats(self) -> dict[str, object]:
         return {"mode": self.mode, "mass_kg": self.mass_kg}

@@ -39,7 +39,7 @@ class Progress:
     speed: float = math.nan
     initial_speed: float = math.nan
     wsp_axles: int = 0
-    mode: int = 0
+    mode: int = -1  # BrakeCommand.Mode as received (the monitor starts it at RELEASE)
     stopped_since: float | None = None
     brakes_applied: bool = False
     braking_since: float | None = None
@@ -66,9 +66,10 @@ class RunMonitor:
             catalogue[name].frame_id: catalogue[name].sender for name in statuses
         }
         self._plant_status = catalogue["PlantStatus"].frame_id
-        mode = catalogue.db.get_message_by_name("BrakeCommand").get_signal_by_name("Mode")
-        self.mode_names = {int(k): str(v).lower() for k, v in (mode.choices or {}).items()}
-        self.progress = Progress(initial_speed=scenario.train.initial_speed_kmh / 3.6)
+        self.modes = catalogue.choices("BrakeCommand", "Mode")
+        self.progress = Progress(
+            initial_speed=scenario.train.initial_speed_kmh / 3.6, mode=self.modes.RELEASE
+        )
         self.last_seen: dict[str, float] = {}
         self.plant_flags = 0
         self._start: float | None = None
@@ -97,13 +98,13 @@ class RunMonitor:
                 p.brakes_applied = p.brakes_applied or bool(self.plant_flags & BRAKES_APPLIED_BIT)
         elif frame.name == "GroundTruthTrain":
             p.speed = frame.signals["Speed"]
-            if p.mode != 0 and p.speed < STILL_BELOW_M_S:
+            if p.mode != self.modes.RELEASE and p.speed < STILL_BELOW_M_S:
                 p.stopped_since = p.stopped_since if p.stopped_since is not None else now
             else:
                 p.stopped_since = None
         elif frame.name == "BrakeCommand":
             p.mode = int(frame.signals["Mode"])
-            if p.mode != 0 and p.braking_since is None:
+            if p.mode != self.modes.RELEASE and p.braking_since is None:
                 p.braking_since = now
 
     def verdict(self, now: float) -> Verdict | None:
@@ -148,7 +149,7 @@ class RunMonitor:
         v = p.speed * 3.6 if math.isfinite(p.speed) else float("nan")
         done = 1.0 - p.speed / p.initial_speed if math.isfinite(p.speed) and p.initial_speed else 0
         bar = "#" * int(20 * max(0.0, min(1.0, done)))
-        mode = self.mode_names.get(p.mode, "?")
+        mode = self.modes(p.mode).name.lower()  # the receiver accepts only codes it names
         return (
             f"[{bar:<20}] t={p.scenario_time:6.1f} s  v={v:6.1f} km/h  {mode:<9} "
             f"WSP active on {p.wsp_axles}/4 axles"

@@ -17,6 +17,7 @@ from bench.rig.hosts import build_host
 from bench.rig.monitor import NO_BRAKE_AFTER_S, RunMonitor
 from bench.rig.plan import make_plan
 from bench.rig.processes import child_specs
+from bench.runtime.host import NodeHost
 from bench.scenario import builtin_scenarios, load_scenario
 
 from ..conftest import REPO
@@ -75,7 +76,10 @@ def test_both_renderings_build_the_same_nodes(
         assert ("--checkpoint" in argv) == node.resumable, node.name
         host = build_host(node, plan, catalogue, b"\x00" * 16 if secoc else None)
         simulated = (host.setup, node.settings.seed) if node.name == "gateway" else host.node
-        assert _fingerprint(node.name, _process_node(argv)) == _fingerprint(
+        built = _process_node(argv)
+        if node.name != "gateway":  # its process puts it behind a host, which binds its codes
+            built = NodeHost(built, catalogue).node
+        assert _fingerprint(node.name, built) == _fingerprint(
             node.name, simulated
         ), node.name
 
@@ -109,13 +113,17 @@ class Bus:
     def __init__(self, catalogue: Catalogue, monitor: RunMonitor) -> None:
         self.encoder = Encoder(catalogue)
         self.monitor = monitor
+        self.emergency = catalogue.code("BrakeCommand", "Mode", "EMERGENCY")
+        self.running = catalogue.code("PlantStatus", "State", "RUNNING")
 
     def send(self, t: float, name: str, **values: float) -> None:
         self.monitor.receive(*self.encoder.encode(name, values), t)
 
+    def brake(self, t: float) -> None:
+        self.send(t, "BrakeCommand", Mode=self.emergency, Demand=100, CarMass=64000)
 
-def _status(flags: int) -> dict[str, float]:
-    return {"State": 1, "RxRejected": 0, "Overruns": 0, "Flags": flags}
+    def plant_status(self, t: float, flags: int) -> None:
+        self.send(t, "PlantStatus", State=self.running, RxRejected=0, Overruns=0, Flags=flags)
 
 
 def test_monitor_ends_a_run_when_the_train_has_stood_still_for_a_second(
@@ -127,8 +135,8 @@ def test_monitor_ends_a_run_when_the_train_has_stood_still_for_a_second(
     t, speed, stopped_at = 0.0, 3.0, None
     verdict = None
     while verdict is None and t < 20.0:
-        bus.send(t, "BrakeCommand", Mode=2, Demand=100, CarMass=64000)
-        bus.send(t, "PlantStatus", **_status(1 << 4))
+        bus.brake(t)
+        bus.plant_status(t, 1 << 4)
         bus.send(t, "GroundTruthTrain", Speed=speed, Distance=0)
         if speed == 0.0 and stopped_at is None:
             stopped_at = t
@@ -146,8 +154,8 @@ def test_monitor_ends_a_run_whose_plant_never_brakes(catalogue: Catalogue) -> No
     verdicts = []
     for k in range(1000):
         t = k * 0.01
-        bus.send(t, "BrakeCommand", Mode=2, Demand=100, CarMass=64000)
-        bus.send(t, "PlantStatus", **_status(0b1011))  # axles 1, 2 and 4 never got pressure
+        bus.brake(t)
+        bus.plant_status(t, 0b1011)  # axles 1, 2 and 4 never got pressure
         bus.send(t, "GroundTruthTrain", Speed=50.0, Distance=0)
         verdicts.append((t, monitor.verdict(t)))
     t_end, verdict = next((t, v) for t, v in verdicts if v is not None)
@@ -163,8 +171,8 @@ def test_monitor_keeps_a_braking_run_going(catalogue: Catalogue) -> None:
     monitor.start(0.0)
     for k in range(1000):
         t = k * 0.01
-        bus.send(t, "BrakeCommand", Mode=2, Demand=100, CarMass=64000)
-        bus.send(t, "PlantStatus", **_status(1 << 4 if t > 1.0 else 0))
+        bus.brake(t)
+        bus.plant_status(t, 1 << 4 if t > 1.0 else 0)
         bus.send(t, "GroundTruthTrain", Speed=50.0, Distance=0)
         assert monitor.verdict(t) is None, t
     limit = scenario.lead_in_s + scenario.max_duration_s
