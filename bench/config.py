@@ -13,9 +13,9 @@ from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
 
+from bench.errors import ConfigError
 
-class ConfigError(ValueError):
-    """A configuration file is missing, unreadable or has a bad field."""
+__all__ = ["ConfigError", "Table", "load_toml"]
 
 
 def load_toml(path: str | Path, what: str) -> Table:

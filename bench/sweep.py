@@ -24,6 +24,7 @@ from bench.analysis.evaluate import evaluate
 from bench.analysis.logs import RunData, read_segment
 from bench.codec import Catalogue
 from bench.codec.catalogue import SEGMENTS
+from bench.errors import BenchError
 from bench.lockstep import Lockstep
 from bench.runtime.process import write_json
 from bench.scenario import load_scenario
@@ -103,7 +104,7 @@ def run_point(point: Point, methods: tuple[str, ...] = METHODS, dbc: str | None 
     return row
 
 
-class SweepError(RuntimeError):
+class SweepError(BenchError, RuntimeError):
     """The sweep cannot run: a bad executor setting or an unreachable scheduler."""
 
 

@@ -23,6 +23,7 @@ from pathlib import Path
 import can
 
 from bench.codec import Catalogue, Receiver
+from bench.errors import BenchError
 from estimator_node.bank import EstimatorBank
 from estimator_node.node import apply_frame
 
@@ -30,7 +31,7 @@ CSV_COLUMNS = ("time", "axle", "omega", "pressure", "load")
 OUT_COLUMNS = ("time", "axle", "mu_hat", "F_hat", "valid")
 
 
-class InputError(ValueError):
+class InputError(BenchError, ValueError):
     """A log or CSV cannot be read; the message names the file (and line)."""
 
 

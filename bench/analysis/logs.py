@@ -17,11 +17,12 @@ import numpy as np
 
 from bench.codec import Catalogue, Receiver
 from bench.codec.catalogue import SEGMENTS
+from bench.errors import BenchError
 
 log = logging.getLogger(__name__)
 
 
-class RunError(ValueError):
+class RunError(BenchError, ValueError):
     """A run directory is missing or unreadable."""
 
 

@@ -14,6 +14,7 @@ import cantools
 import cantools.database
 
 from bench.codec.layout import Layout, LayoutError
+from bench.errors import BenchError
 from bench.paths import default_dbc_path
 
 #: Names of the two bus segments, and the value for nodes on both.
@@ -27,7 +28,7 @@ COUNTER_SIGNAL = "Counter"
 AUTH_SIGNAL = "Authenticator"
 
 
-class CatalogueError(ValueError):
+class CatalogueError(BenchError, ValueError):
     """The DBC file is missing, unreadable or breaks a bench convention."""
 
 

@@ -8,9 +8,10 @@ from collections.abc import Mapping
 from bench.codec.catalogue import AUTH_SIGNAL, COUNTER_SIGNAL, CRC_SIGNAL, Catalogue, MessageSpec
 from bench.codec.e2e import COUNTER_MODULO, profile2_crc
 from bench.codec.secoc import Signer
+from bench.errors import BenchError
 
 
-class EncodeError(ValueError):
+class EncodeError(BenchError, ValueError):
     """A value cannot be put on the bus (unknown signal, missing signal, NaN or infinity)."""
 
 

@@ -16,8 +16,10 @@ from collections.abc import Mapping
 
 import cantools.database
 
+from bench.errors import BenchError
 
-class LayoutError(ValueError):
+
+class LayoutError(BenchError, ValueError):
     """A signal the layout does not support, or a value that does not fit its field."""
 
 

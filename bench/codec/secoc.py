@@ -26,6 +26,8 @@ from pathlib import Path
 from cryptography.hazmat.primitives import cmac
 from cryptography.hazmat.primitives.ciphers import algorithms
 
+from bench.errors import BenchError
+
 KEY_BYTES = 16
 MAC_BYTES = 3
 FV_MODULO = 1 << 32
@@ -45,7 +47,7 @@ AUTH_FAILURE = "auth_failure"
 REPLAY = "replay"
 
 
-class SecOcError(ValueError):
+class SecOcError(BenchError, ValueError):
     """A key file that is missing, unreadable or not a 128-bit key."""
 
 

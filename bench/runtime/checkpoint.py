@@ -14,11 +14,13 @@ import pickle
 from pathlib import Path
 from typing import Any
 
+from bench.errors import BenchError
+
 CHECKPOINT_EVERY_S = 0.5
 FORMAT = 1
 
 
-class CheckpointError(ValueError):
+class CheckpointError(BenchError, ValueError):
     """A checkpoint that cannot be read back (missing, truncated, another format)."""
 
 

@@ -21,6 +21,7 @@ from typing import Any
 
 import can
 
+from bench.errors import BenchError
 from bench.transport.vcan import create_vcan, kernel_has_can, link_exists
 
 SEGMENTS = ("plant", "vehicle")
@@ -31,7 +32,7 @@ DEFAULT_UDP_INTERFACE = "127.0.0.1"
 SPECIAL = ("auto", "config", "udp_multicast", "virtual")
 
 
-class TransportError(RuntimeError):
+class TransportError(BenchError, RuntimeError):
     """A bus cannot be opened or a transport cannot be chosen; the message is for the user."""
 
 
