@@ -13,22 +13,26 @@ import math
 from dataclasses import dataclass, replace
 from pathlib import Path
 
-from bench.config import ConfigError, Table, load_toml
+from bench.config import Rule, load_toml, read, setting
 
 GRAVITY = 9.81
 VEHICLES_DIR = Path(__file__).resolve().parent / "vehicles"
 DEFAULT_VEHICLE = "emu_car"
 
 
+#: A wheel's rolling radius, m: new to fully worn and then some.
+WHEEL_RADIUS_M = Rule(minimum=0.2, maximum=0.7)
+
+
 @dataclass(frozen=True)
 class PadFriction:
     """phi_K(v, v0) = phi_a (v + v_a) / (k_a v + v_a) + c0 (v_r - v0), speeds in km/h."""
 
-    phi_a: float
-    v_a_kmh: float
-    k_a: float
-    c0_per_kmh: float
-    v_r_kmh: float
+    phi_a: float = setting(positive=True, maximum=1.0)
+    v_a_kmh: float = setting(positive=True)
+    k_a: float = setting(positive=True)
+    c0_per_kmh: float = setting(minimum=0.0)
+    v_r_kmh: float = setting(minimum=0.0)
 
     def __call__(self, v: float, v0: float) -> float:
         """Friction coefficient at speed ``v`` after a brake application at ``v0`` (m/s)."""
@@ -42,13 +46,13 @@ class PadFriction:
 class BrakeRigging:
     """Brake cylinder to tread force: seed eq. (2)."""
 
-    cylinder_bore_m: float
-    multiplier: float
-    efficiency: float
-    max_pressure_kpa: float
-    application_threshold_kpa: float
-    nominal_pad_friction: float
-    pad: PadFriction
+    cylinder_bore_m: float = setting(positive=True)
+    multiplier: float = setting(positive=True)
+    efficiency: float = setting(positive=True, maximum=1.0)
+    max_pressure_kpa: float = setting(positive=True, maximum=1000.0)
+    application_threshold_kpa: float = setting(positive=True)
+    nominal_pad_friction: float = setting(positive=True, maximum=1.0)
+    pad: PadFriction = setting(key="pad_friction")
 
     @property
     def piston_area_m2(self) -> float:
@@ -74,9 +78,9 @@ class BrakeRigging:
 class Resistance:
     """Davis running resistance, specific: a + b v + c v^2 N per kN of weight (v in km/h)."""
 
-    a: float
-    b: float
-    c: float
+    a: float = setting(minimum=0.0)
+    b: float = setting(minimum=0.0)
+    c: float = setting(minimum=0.0)
 
     def force(self, mass_kg: float, v: float) -> float:
         """Resistance force (N) of a car of ``mass_kg`` at ``v`` m/s; none at standstill."""
@@ -90,11 +94,11 @@ class Resistance:
 class Contact:
     """Wheel-rail contact for the Polach model."""
 
-    shear_modulus_pa: float
-    semi_axis_a_m: float
-    semi_axis_b_m: float
-    kalker_c11: float
-    contacts_per_wheelset: int
+    shear_modulus_pa: float = setting(positive=True)
+    semi_axis_a_m: float = setting(positive=True)
+    semi_axis_b_m: float = setting(positive=True)
+    kalker_c11: float = setting(positive=True)
+    contacts_per_wheelset: int = setting(minimum=1, maximum=2)
 
     @property
     def stiffness(self) -> float:
@@ -110,23 +114,23 @@ class Contact:
 
 @dataclass(frozen=True)
 class SpeedSensor:
-    teeth: int
-    timer_resolution_s: float
-    window_s: float
+    teeth: int = setting(minimum=60, maximum=300)
+    timer_resolution_s: float = setting(positive=True, maximum=1e-3)
+    window_s: float = setting(positive=True, maximum=0.1)
 
 
 @dataclass(frozen=True)
 class Vehicle:
-    name: str
-    mass_full_kg: float
-    mass_empty_kg: float
-    axles: int
-    wheel_radius_m: float
-    wheelset_inertia_kgm2: float
-    brake: BrakeRigging
-    resistance: Resistance
-    contact: Contact
-    sensor: SpeedSensor
+    name: str = setting("vehicle", kw_only=True)
+    mass_full_kg: float = setting(key="mass.full_kg", positive=True)
+    mass_empty_kg: float = setting(key="mass.empty_kg", positive=True)
+    axles: int = setting(key="wheelset.count", minimum=1, maximum=8)
+    wheel_radius_m: float = setting(key="wheelset.radius_m", rule=WHEEL_RADIUS_M)
+    wheelset_inertia_kgm2: float = setting(key="wheelset.inertia_kgm2", positive=True)
+    brake: BrakeRigging = setting()
+    resistance: Resistance = setting()
+    contact: Contact = setting()
+    sensor: SpeedSensor = setting()
 
     def mass(self, load: str | float) -> float:
         """Car mass for ``"full"``, ``"empty"`` or a mass in kg."""
@@ -145,6 +149,11 @@ class Vehicle:
     def with_changes(self, **changes: object) -> Vehicle:
         return replace(self, **changes)
 
+    def conflict(self) -> tuple[str, str] | None:
+        if self.mass_empty_kg > self.mass_full_kg:
+            return "mass.empty_kg", "exceeds mass.full_kg"
+        return None
+
 
 def vehicle_path(name_or_path: str | Path | None) -> Path:
     """A vehicle name (a file in ``bench/vehicles``) or a path."""
@@ -158,63 +167,4 @@ def vehicle_path(name_or_path: str | Path | None) -> Path:
 
 def load_vehicle(name_or_path: str | Path | None = None) -> Vehicle:
     """Read and check a vehicle file; errors name the field."""
-    root = load_toml(vehicle_path(name_or_path), "vehicle")
-    vehicle = _parse(root)
-    root.finish()
-    return vehicle
-
-
-def _parse(root: Table) -> Vehicle:
-    name = root.string("name", "vehicle")
-    mass = root.table("mass", required=True)
-    wheelset = root.table("wheelset", required=True)
-    brake = root.table("brake", required=True)
-    pad = brake.table("pad_friction", required=True)
-    resistance = root.table("resistance", required=True)
-    contact = root.table("contact", required=True)
-    sensor = root.table("sensor", required=True)
-    vehicle = Vehicle(
-        name=name,
-        mass_full_kg=mass.number("full_kg", positive=True),
-        mass_empty_kg=mass.number("empty_kg", positive=True),
-        axles=wheelset.integer("count", minimum=1, maximum=8),
-        wheel_radius_m=wheelset.number("radius_m", minimum=0.2, maximum=0.7),
-        wheelset_inertia_kgm2=wheelset.number("inertia_kgm2", positive=True),
-        brake=BrakeRigging(
-            cylinder_bore_m=brake.number("cylinder_bore_m", positive=True),
-            multiplier=brake.number("multiplier", positive=True),
-            efficiency=brake.number("efficiency", positive=True, maximum=1.0),
-            max_pressure_kpa=brake.number("max_pressure_kpa", positive=True, maximum=1000.0),
-            application_threshold_kpa=brake.number("application_threshold_kpa", positive=True),
-            nominal_pad_friction=brake.number("nominal_pad_friction", positive=True, maximum=1.0),
-            pad=PadFriction(
-                phi_a=pad.number("phi_a", positive=True, maximum=1.0),
-                v_a_kmh=pad.number("v_a_kmh", positive=True),
-                k_a=pad.number("k_a", positive=True),
-                c0_per_kmh=pad.number("c0_per_kmh", minimum=0.0),
-                v_r_kmh=pad.number("v_r_kmh", minimum=0.0),
-            ),
-        ),
-        resistance=Resistance(
-            a=resistance.number("a", minimum=0.0),
-            b=resistance.number("b", minimum=0.0),
-            c=resistance.number("c", minimum=0.0),
-        ),
-        contact=Contact(
-            shear_modulus_pa=contact.number("shear_modulus_pa", positive=True),
-            semi_axis_a_m=contact.number("semi_axis_a_m", positive=True),
-            semi_axis_b_m=contact.number("semi_axis_b_m", positive=True),
-            kalker_c11=contact.number("kalker_c11", positive=True),
-            contacts_per_wheelset=contact.integer("contacts_per_wheelset", minimum=1, maximum=2),
-        ),
-        sensor=SpeedSensor(
-            teeth=sensor.integer("teeth", minimum=60, maximum=300),
-            timer_resolution_s=sensor.number("timer_resolution_s", positive=True, maximum=1e-3),
-            window_s=sensor.number("window_s", positive=True, maximum=0.1),
-        ),
-    )
-    for table in (mass, wheelset, brake, pad, resistance, contact, sensor):
-        table.finish()
-    if vehicle.mass_empty_kg > vehicle.mass_full_kg:
-        raise ConfigError(f"{root.label}: mass.empty_kg exceeds mass.full_kg")
-    return vehicle
+    return read(Vehicle, load_toml(vehicle_path(name_or_path), "vehicle"))

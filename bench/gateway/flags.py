@@ -7,13 +7,14 @@ message (per-direction, per-message rules live in the scenario's ``[[gateway.rul
 from __future__ import annotations
 
 import argparse
-import math
 import re
+from collections.abc import Callable
 from dataclasses import replace
 
-from bench.scenario import GatewaySetup
+from bench.config import Rule, rule_of
+from bench.gateway.setup import NOISE_SIGMA, GatewaySetup
 
-_DURATION = re.compile(r"^\s*([-+]?(?:\d+(?:\.\d*)?|\.\d+))\s*(ms|s)\s*$")
+_DURATION = re.compile(r"^\s*([-+]?(?:\d+(?:\.\d*)?|\.\d+|nan|inf))\s*(ms|s)\s*$")
 
 
 def duration(text: str) -> float:
@@ -24,19 +25,34 @@ def duration(text: str) -> float:
             f"expected a duration with a unit such as 100ms or 0.1s, got {text!r}"
         )
     value = float(match.group(1))
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"a duration must be >= 0, got {text!r}")
     return value / 1e3 if match.group(2) == "ms" else value
 
 
-def probability(text: str) -> float:
+def number(text: str) -> float:
     try:
-        value = float(text)
+        return float(text)
     except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a probability, got {text!r}") from None
-    if not 0.0 <= value <= 1.0:
-        raise argparse.ArgumentTypeError(f"a probability is between 0 and 1, got {value}")
-    return value
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+
+
+def _check(rule: Rule, value: float, text: str, name: str) -> None:
+    """``value`` (in the field's unit) within ``rule``, which bounds it in file units."""
+    problem = rule.problem(value * rule.file_scale)
+    if problem is not None:
+        raise argparse.ArgumentTypeError(f"{problem} ({rule.key or name} from {text!r})")
+
+
+def knob(name: str, parse: Callable[[str], float] = number) -> Callable[[str], float]:
+    """The argparse type of the flag for ``GatewaySetup.name``: read by ``parse``, checked
+    against the range the scenario's ``[gateway]`` table has for it."""
+    rule = rule_of(GatewaySetup, name)
+
+    def convert(text: str) -> float:
+        value = parse(text)
+        _check(rule, value, text, name)
+        return value
+
+    return convert
 
 
 def burst(text: str) -> tuple[float, int]:
@@ -48,9 +64,8 @@ def burst(text: str) -> tuple[float, int]:
         frames = int(length)
     except ValueError:
         raise argparse.ArgumentTypeError(f"burst length must be an integer: {text!r}") from None
-    if frames < 1:
-        raise argparse.ArgumentTypeError(f"burst length must be >= 1: {text!r}")
-    return probability(p), frames
+    _check(rule_of(GatewaySetup, "burst_length"), frames, text, "burst_length")
+    return knob("burst_probability")(p), frames
 
 
 def noise(text: str) -> tuple[str, float]:
@@ -62,39 +77,31 @@ def noise(text: str) -> tuple[str, float]:
         sigma = float(value)
     except ValueError:
         raise argparse.ArgumentTypeError(f"noise sigma must be a number: {text!r}") from None
-    if not math.isfinite(sigma) or sigma < 0:
-        raise argparse.ArgumentTypeError(f"noise sigma must be a number >= 0: {text!r}")
+    _check(NOISE_SIGMA, sigma, text, "noise sigma")
     return key, sigma
-
-
-def scale(text: str) -> float:
-    """A finite factor >= 0."""
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
-    if not math.isfinite(value) or value < 0:
-        raise argparse.ArgumentTypeError(f"expected a number >= 0, got {text!r}")
-    return value
 
 
 def add_impairment_arguments(parser: argparse.ArgumentParser) -> None:
     group = parser.add_argument_group("impairment (override the scenario's [gateway])")
-    group.add_argument("--latency", type=duration, help="one-way latency, e.g. 100ms")
     group.add_argument(
-        "--jitter", type=duration, help="Gaussian jitter sigma (truncated at 3 sigma), e.g. 5ms"
+        "--latency", type=knob("latency_s", duration), help="one-way latency, e.g. 100ms"
     )
-    group.add_argument("--drop", type=probability, help="loss probability per frame")
+    group.add_argument(
+        "--jitter",
+        type=knob("jitter_s", duration),
+        help="Gaussian jitter sigma (truncated at 3 sigma), e.g. 5ms",
+    )
+    group.add_argument("--drop", type=knob("drop"), help="loss probability per frame")
     group.add_argument(
         "--burst",
         type=burst,
         metavar="P:LEN",
         help="burst loss: a burst of LEN frames starts with probability P",
     )
-    group.add_argument("--duplicate", type=probability, help="duplication probability")
-    group.add_argument("--reorder", type=probability, help="probability a frame is overtaken")
+    group.add_argument("--duplicate", type=knob("duplicate"), help="duplication probability")
+    group.add_argument("--reorder", type=knob("reorder"), help="probability a frame is overtaken")
     group.add_argument(
-        "--corrupt", type=probability, help="probability of one flipped bit (fails the CRC)"
+        "--corrupt", type=knob("corrupt"), help="probability of one flipped bit (fails the CRC)"
     )
     group.add_argument(
         "--noise",
@@ -104,7 +111,7 @@ def add_impairment_arguments(parser: argparse.ArgumentParser) -> None:
         help="Gaussian noise on a signal, physical units (repeatable; replaces "
         "the scenario's noise table), e.g. AxleSpeed.Omega=0.05",
     )
-    group.add_argument("--noise-scale", type=scale, help="multiply every noise sigma")
+    group.add_argument("--noise-scale", type=knob("noise_scale"), help="multiply every noise sigma")
 
 
 def apply_impairment_arguments(setup: GatewaySetup, args: argparse.Namespace) -> GatewaySetup:
@@ -122,8 +129,6 @@ def apply_impairment_arguments(setup: GatewaySetup, args: argparse.Namespace) ->
     if args.noise:
         changes["noise"] = tuple(args.noise)
     if args.noise_scale is not None:
-        if args.noise_scale < 0:
-            raise ValueError(f"--noise-scale must be >= 0, got {args.noise_scale}")
         changes["noise_scale"] = args.noise_scale
     return replace(setup, **changes)
 

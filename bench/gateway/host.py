@@ -15,10 +15,10 @@ import math
 from bench.codec import Catalogue, Encoder, Receiver
 from bench.codec.catalogue import SEGMENTS
 from bench.gateway.impairment import ImpairmentModel
+from bench.gateway.setup import GatewaySetup
 from bench.runtime.host import RawFrame
 from bench.runtime.node import NodeState
 from bench.runtime.schedule import TxSchedule
-from bench.scenario import GatewaySetup
 
 STATUS = "GatewayStatus"
 _U16 = 0xFFFF

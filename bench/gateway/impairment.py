@@ -29,30 +29,19 @@ from __future__ import annotations
 
 import math
 import random
+from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 
 from bench.codec import Catalogue, MessageSpec
 from bench.codec.encoder import encode_payload
 from bench.codec.receiver import Limits, Rejection, payload_verdict, value_limits
-from bench.config import ConfigError
-from bench.scenario import GatewaySetup, ImpairmentRule
+from bench.errors import BenchError, ConfigError, UsageError
+from bench.gateway.setup import GatewaySetup, Impairment, knobs_of
 
 DUPLICATE_GAP_S = 0.0001
 
-
-@dataclass(frozen=True)
-class Impairment:
-    """The resolved knobs for one direction and one message."""
-
-    latency_s: float = 0.100
-    jitter_s: float = 0.0
-    drop: float = 0.0
-    burst_probability: float = 0.0
-    burst_length: int = 10
-    duplicate: float = 0.0
-    reorder: float = 0.0
-    corrupt: float = 0.0
-    noise: tuple[tuple[str, float], ...] = ()  # (signal, sigma)
+#: The error for a bad key of the noise table: ``fault(key, problem)``.
+NoiseFault = Callable[[str, str], BenchError]
 
 
 @dataclass
@@ -87,12 +76,13 @@ class ImpairmentModel:
         self.catalogue = catalogue
         self.rng = random.Random(seed)
         self.streams: dict[tuple[str, int], _Stream] = {}
-        noise = _noise_rules(catalogue, setup)
+        noise = _noise_rules(catalogue, setup, _noise_in_file(""))
+        rule_names = _rule_messages(catalogue, setup, "")
         for spec in catalogue:
             if spec.forwarded_to is None:
                 continue
             direction = f"{spec.origin}->{spec.forwarded_to}"
-            impairment = _resolve(catalogue, setup, direction, spec.name)
+            impairment = _resolve(setup, rule_names, direction, spec.name)
             sigmas = tuple(
                 (sig, s * setup.noise_scale)
                 for (name, sig), s in noise.items()
@@ -199,81 +189,75 @@ def check_gateway(
     catalogue: Catalogue, setup: GatewaySetup, scenario_label: str, noise_flag: bool = False
 ) -> None:
     """Every noise key and every rule of ``setup`` names messages and signals of
-    ``catalogue`` that cross the gateway; else a :class:`ConfigError` naming where the bad
-    one came from: the ``[gateway]`` table of ``scenario_label`` (``scenario C1.toml``), or
+    ``catalogue`` that cross the gateway; else a :class:`ConfigError` naming the field of
+    ``scenario_label`` (``scenario C1.toml``) it came from, or a :class:`UsageError` naming
     ``--noise`` when ``noise_flag`` (the flags replace the scenario's noise table)."""
-    _noise_rules(catalogue, setup, "--noise" if noise_flag else f"{scenario_label}: gateway.noise")
-    for i, rule in enumerate(setup.rules):
-        try:
-            catalogue.names(rule.messages)
-        except KeyError as exc:
-            raise ConfigError(
-                f"{scenario_label}: gateway.rule[{i}].messages: {exc.args[0]}"
-            ) from None
+    fault = _noise_flag if noise_flag else _noise_in_file(scenario_label)
+    _noise_rules(catalogue, setup, fault)
+    _rule_messages(catalogue, setup, scenario_label)
+
+
+def _noise_in_file(label: str) -> NoiseFault:
+    return lambda key, problem: ConfigError(problem, label, f'gateway.noise."{key}"')
+
+
+def _noise_flag(key: str, problem: str) -> UsageError:
+    return UsageError("--noise", f"{key!r}: {problem}")
 
 
 def _noise_rules(
-    catalogue: Catalogue, setup: GatewaySetup, where: str = "gateway noise"
+    catalogue: Catalogue, setup: GatewaySetup, fault: NoiseFault
 ) -> dict[tuple[str, str], float]:
-    """``{(message name, signal): sigma}`` from ``MESSAGE.SIGNAL`` keys (families allowed);
-    ``where`` starts the error messages."""
+    """``{(message name, signal): sigma}`` from ``MESSAGE.SIGNAL`` keys (families allowed)."""
     out: dict[tuple[str, str], float] = {}
     for key, sigma in setup.noise:
         message, _, signal = key.partition(".")
         try:
             names = catalogue.names([message])
         except KeyError:
-            raise ConfigError(f"{where} {key!r}: no message {message!r}") from None
+            raise fault(key, f"no message {message!r}") from None
         for name in names:
             spec = catalogue[name]
             if not signal:
                 physical = [s.name for s in spec.signals if s.scale < 1.0 or s.is_float]
                 if len(physical) != 1:
-                    raise ConfigError(
-                        f"{where} {key!r}: say which signal "
-                        f"({', '.join(s.name for s in spec.signals)})"
+                    raise fault(
+                        key, f"say which signal ({', '.join(s.name for s in spec.signals)})"
                     )
                 sig = physical[0]
             else:
                 sig = signal
             if sig not in {s.name for s in spec.signals}:
-                raise ConfigError(
-                    f"{where} {key!r}: {name} has no signal {sig!r} "
-                    f"(it has {', '.join(s.name for s in spec.signals)})"
+                raise fault(
+                    key,
+                    f"{name} has no signal {sig!r} "
+                    f"(it has {', '.join(s.name for s in spec.signals)})",
                 )
             if spec.forwarded_to is None:
-                raise ConfigError(f"{where} {key!r}: {name} does not cross the gateway")
+                raise fault(key, f"{name} does not cross the gateway")
             out[(name, sig)] = sigma
     return out
 
 
-def _resolve(catalogue: Catalogue, setup: GatewaySetup, direction: str, name: str) -> Impairment:
-    imp = Impairment(
-        latency_s=setup.latency_s,
-        jitter_s=setup.jitter_s,
-        drop=setup.drop,
-        burst_probability=setup.burst_probability,
-        burst_length=setup.burst_length,
-        duplicate=setup.duplicate,
-        reorder=setup.reorder,
-        corrupt=setup.corrupt,
-    )
-    for rule in setup.rules:
+def _rule_messages(catalogue: Catalogue, setup: GatewaySetup, label: str) -> list[set[str]]:
+    """The message names each rule applies to (empty: every forwarded message)."""
+    out = []
+    for i, rule in enumerate(setup.rules):
+        try:
+            out.append(set(catalogue.names(rule.messages)))
+        except KeyError as exc:
+            raise ConfigError(exc.args[0], label, f"gateway.rule[{i}].messages") from None
+    return out
+
+
+def _resolve(
+    setup: GatewaySetup, rule_names: list[set[str]], direction: str, name: str
+) -> Impairment:
+    imp = Impairment(**knobs_of(setup))
+    for rule, names in zip(setup.rules, rule_names, strict=True):
         if rule.direction not in ("both", direction):
             continue
-        if rule.messages and name not in _expand(catalogue, rule):
+        if rule.messages and name not in names:
             continue
-        changes = {
-            k: v
-            for k, v in rule.__dict__.items()
-            if k not in ("direction", "messages") and v is not None
-        }
-        imp = replace(imp, **changes)
+        imp = replace(imp, **rule.changes())
     return imp
-
-
-def _expand(catalogue: Catalogue, rule: ImpairmentRule) -> set[str]:
-    try:
-        return set(catalogue.names(rule.messages))
-    except KeyError as exc:
-        raise ConfigError(f"gateway rule: {exc.args[0]}") from None
