@@ -8,22 +8,18 @@ independently of how long the bench took to start. The last zone that matches wi
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
+from bench.scenario import ZoneBounds
 from plant.polach import PolachParams
 
 
 @dataclass(frozen=True)
 class AdhesionZone:
-    params: PolachParams
-    from_m: float = -math.inf
-    to_m: float = math.inf
-    after_s: float = -math.inf
-    until_s: float = math.inf
+    """A scenario's zone with its condition resolved: the bounds are the scenario's own."""
 
-    def contains(self, distance: float, elapsed: float) -> bool:
-        return self.from_m <= distance < self.to_m and self.after_s <= elapsed < self.until_s
+    params: PolachParams
+    bounds: ZoneBounds
 
 
 @dataclass(frozen=True)
@@ -37,6 +33,6 @@ class AdhesionProfile:
         Before the brake application both are -inf; zones with finite bounds do not apply.
         """
         for zone in reversed(self.zones):
-            if zone.contains(distance, elapsed):
+            if zone.bounds.contains(distance, elapsed):
                 return zone.params
         return self.base

@@ -45,13 +45,7 @@ def resolve_condition(condition: Condition, where: str = "adhesion.condition") -
 def build_profile(scenario: Scenario) -> AdhesionProfile:
     where = f"{scenario.label}: adhesion"
     zones = tuple(
-        AdhesionZone(
-            params=resolve_condition(z.condition, f"{where}.zone[{i}].condition"),
-            from_m=z.from_m,
-            to_m=z.to_m,
-            after_s=z.after_s,
-            until_s=z.until_s,
-        )
+        AdhesionZone(resolve_condition(z.condition, f"{where}.zone[{i}].condition"), z)
         for i, z in enumerate(scenario.zones)
     )
     return AdhesionProfile(resolve_condition(scenario.adhesion, f"{where}.condition"), zones)

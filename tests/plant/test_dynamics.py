@@ -242,9 +242,11 @@ def test_mu_is_the_applied_force_over_q() -> None:
 
 
 def test_adhesion_zone_changes_condition_after_braking() -> None:
+    from bench.scenario import ZoneBounds
     from plant.adhesion import AdhesionZone
 
-    profile = AdhesionProfile(CONDITIONS["high"], (AdhesionZone(CONDITIONS["low"], after_s=2.0),))
+    zone = AdhesionZone(CONDITIONS["low"], ZoneBounds(after_s=2.0))
+    profile = AdhesionProfile(CONDITIONS["high"], (zone,))
     train = make_train("high")
     train.adhesion = profile
     mus = []
