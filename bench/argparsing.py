@@ -10,7 +10,7 @@ from __future__ import annotations
 import argparse
 from typing import NoReturn
 
-EXIT_USAGE = 2
+from bench.errors import EXIT_USAGE
 
 
 class ArgumentParser(argparse.ArgumentParser):

@@ -14,14 +14,12 @@ import sys
 from collections.abc import Sequence
 
 from bench.argparsing import ArgumentParser
-from bench.config import ConfigError
+from bench.errors import entry_point
 from bench.runtime import Health, Inputs
 from bench.runtime.process import (
-    EXIT_USAGE,
     add_bus_arguments,
     add_runner_arguments,
     add_secoc_arguments,
-    fail,
     run_node_process,
 )
 from bench.scenario import Scenario, load_scenario
@@ -84,17 +82,15 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+@entry_point
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    try:
-        from plant.node import build_train
+    from plant.node import build_train
 
-        scenario = load_scenario(args.scenario)
-        vehicle = load_vehicle(scenario.vehicle)
-        build_train(scenario, vehicle)  # what the plant rejects, the driver rejects too
-        mass = vehicle.mass(scenario.train.load)
-    except (ConfigError, ValueError) as exc:
-        return fail(str(exc), EXIT_USAGE)
+    scenario = load_scenario(args.scenario)
+    vehicle = load_vehicle(scenario.vehicle)
+    build_train(scenario, vehicle)  # what the plant rejects, the driver rejects too
+    mass = vehicle.mass(scenario.train.load)
     return run_node_process(args, DriverNode(scenario, mass))
 
 

@@ -1,7 +1,8 @@
 """The bench's error tree: everything a user can fix is a :class:`BenchError`.
 
-An entry point reports one as ``error: <message>`` (one line, exit status 2), so every
-child's message names what to fix: the file and field (:class:`ConfigError`), the flag
+Each entry point is wrapped in :func:`entry_point`, the one place a ``BenchError`` is
+caught: it prints ``error: <message>`` (one line, exit status 2), so every child's message
+names what to fix: the file and field (:class:`ConfigError`), the flag
 (:class:`UsageError`), the DBC, the bus, the run directory. Anything else escaping an
 entry point is a bug and keeps its traceback.
 
@@ -12,6 +13,16 @@ worker processes send them back).
 """
 
 from __future__ import annotations
+
+import functools
+import sys
+from collections.abc import Callable
+from typing import ParamSpec
+
+#: Exit status of a command given something it cannot use (a file, a flag, a bus).
+EXIT_USAGE = 2
+
+P = ParamSpec("P")
 
 
 class BenchError(Exception):
@@ -49,3 +60,26 @@ class UsageError(BenchError, ValueError):
 
     def __str__(self) -> str:
         return f"{self.flag} {self.problem}"
+
+
+class OutputError(BenchError):
+    """A file or directory the bench was told to write cannot be written."""
+
+
+def fail(message: str, code: int = 1) -> int:
+    """One clear line on stderr, no traceback; returns ``code`` for the caller to exit with."""
+    print(f"error: {message}", file=sys.stderr)
+    return code
+
+
+def entry_point(main: Callable[P, int]) -> Callable[P, int]:
+    """``main`` reporting a :class:`BenchError` as one ``error:`` line and exit status 2."""
+
+    @functools.wraps(main)
+    def run(*args: P.args, **kwargs: P.kwargs) -> int:
+        try:
+            return main(*args, **kwargs)
+        except BenchError as exc:
+            return fail(str(exc), EXIT_USAGE)
+
+    return run

@@ -23,13 +23,8 @@ import can
 
 from bench.argparsing import ArgumentParser
 from bench.codec.catalogue import SEGMENTS
-from bench.runtime.process import (
-    EXIT_USAGE,
-    add_bus_arguments,
-    add_runner_arguments,
-    fail,
-    run_host_process,
-)
+from bench.errors import OutputError, entry_point
+from bench.runtime.process import add_bus_arguments, add_runner_arguments, run_host_process
 from bench.runtime.realtime import epoch_offset
 
 FLUSH_EVERY_S = 0.05
@@ -172,14 +167,19 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def main(argv: Sequence[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+def _writable_directory(path: Path) -> None:
     try:
-        args.out.mkdir(parents=True, exist_ok=True)
-        if not os.access(args.out, os.W_OK | os.X_OK):
+        path.mkdir(parents=True, exist_ok=True)
+        if not os.access(path, os.W_OK | os.X_OK):
             raise PermissionError(errno.EACCES, os.strerror(errno.EACCES))
     except OSError as exc:
-        return fail(f"cannot write to {args.out}: {exc.strerror}", EXIT_USAGE)
+        raise OutputError(f"cannot write to {path}: {exc.strerror}") from None
+
+
+@entry_point
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    _writable_directory(args.out)
     # the files are created once the buses are open: a bad bus or DBC leaves --out empty
     host = RecorderHost(lambda: SegmentWriters(args.out, blf=not args.no_blf, append=args.append))
     try:

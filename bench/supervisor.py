@@ -37,6 +37,7 @@ import can
 from bench.codec import Catalogue, Receiver
 from bench.codec.catalogue import SEGMENTS
 from bench.codec.secoc import write_key
+from bench.errors import UsageError
 from bench.gateway.flags import impairment_cli_args
 from bench.gateway.impairment import ImpairmentModel
 from bench.manifest import base_manifest
@@ -135,13 +136,14 @@ class Supervisor:
         a key made for this run (``secoc.key`` in the run directory)."""
         unknown = attach - {"gateway", "plant", "brake_unit", "estimator"}
         if unknown:
-            raise ValueError(
-                f"cannot attach {', '.join(sorted(unknown))} (gateway, plant, "
-                "brake_unit, estimator)"
+            raise UsageError(
+                "--attach",
+                f"{', '.join(sorted(unknown))}: no node to attach "
+                "(gateway, plant, brake_unit, estimator)",
             )
         if on_failure not in FAILURE_POLICIES:
-            raise ValueError(
-                f"on node failure: {on_failure!r} is not one of {', '.join(FAILURE_POLICIES)}"
+            raise UsageError(
+                "--on-node-failure", f"{on_failure!r} is not one of {', '.join(FAILURE_POLICIES)}"
             )
         self.on_failure = on_failure
         self.max_restarts = max_restarts

@@ -8,13 +8,11 @@ import sys
 from collections.abc import Sequence
 
 from bench.argparsing import ArgumentParser
-from bench.config import ConfigError
+from bench.errors import UsageError, entry_point
 from bench.runtime.process import (
-    EXIT_USAGE,
     add_bus_arguments,
     add_runner_arguments,
     add_secoc_arguments,
-    fail,
     run_node_process,
 )
 from bench.vehicle import load_vehicle
@@ -57,22 +55,19 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+@entry_point
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    try:
-        if not 0.0 <= args.wsp_loop_delay <= 2.0:
-            raise ValueError(f"--wsp-loop-delay must be 0..2 s, got {args.wsp_loop_delay}")
-        if not 0.0 <= args.startup_timeout < math.inf:
-            raise ValueError(f"--startup-timeout must be >= 0 s, got {args.startup_timeout}")
-        node = BrakeUnitNode.from_vehicle(
-            load_vehicle(args.vehicle),
-            wsp=not args.no_wsp,
-            loop_delay_s=args.wsp_loop_delay,
-            startup_timeout_s=args.startup_timeout,
-        )
-
-    except (ConfigError, ValueError) as exc:
-        return fail(str(exc), EXIT_USAGE)
+    if not 0.0 <= args.wsp_loop_delay <= 2.0:
+        raise UsageError("--wsp-loop-delay", f"must be 0..2 s, got {args.wsp_loop_delay}")
+    if not 0.0 <= args.startup_timeout < math.inf:
+        raise UsageError("--startup-timeout", f"must be >= 0 s, got {args.startup_timeout}")
+    node = BrakeUnitNode.from_vehicle(
+        load_vehicle(args.vehicle),
+        wsp=not args.no_wsp,
+        loop_delay_s=args.wsp_loop_delay,
+        startup_timeout_s=args.startup_timeout,
+    )
     return run_node_process(args, node)
 
 

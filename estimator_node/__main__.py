@@ -15,16 +15,14 @@ from collections.abc import Sequence
 import can
 
 from bench.argparsing import ArgumentParser
-from bench.codec import Catalogue, CatalogueError
-from bench.config import ConfigError
+from bench.codec import Catalogue
+from bench.errors import UsageError, entry_point
 from bench.runtime import NodeHost
 from bench.runtime.process import (
     EXIT_OK,
-    EXIT_USAGE,
     add_bus_arguments,
     add_runner_arguments,
     add_secoc_arguments,
-    fail,
     run_host_process,
     secoc_key_from_args,
 )
@@ -37,7 +35,7 @@ from estimator_node.node import (
     assumptions_from_vehicle,
     make_estimator_factory,
 )
-from estimator_node.replay import InputError, offline_csv, replay_log, write_rows
+from estimator_node.replay import offline_csv, replay_log, write_rows
 
 DEFAULT_CONTEXT = "estimator"
 
@@ -99,7 +97,7 @@ def make_bank(args: argparse.Namespace) -> EstimatorBank:
     for name in _POSITIVE:
         value = getattr(args, name)
         if value is not None and not 0.0 < value < math.inf:
-            raise ValueError(f"--{name.replace('_', '-')} must be a number > 0, got {value}")
+            raise UsageError(f"--{name.replace('_', '-')}", f"must be a number > 0, got {value}")
     vehicle = load_vehicle(args.vehicle)
     assumptions = assumptions_from_vehicle(vehicle, args.wheel_radius, args.inertia, args.mass)
     overrides = {
@@ -118,8 +116,8 @@ def make_bank(args: argparse.Namespace) -> EstimatorBank:
     }[args.method]
     wrong = set(overrides) - valid
     if wrong:
-        raise ValueError(
-            f"--{sorted(wrong)[0].replace('_', '-')} does not apply to --method {args.method}"
+        raise UsageError(
+            f"--{sorted(wrong)[0].replace('_', '-')}", f"does not apply to --method {args.method}"
         )
     factory = make_estimator_factory(args.method, assumptions, **overrides)
     return EstimatorBank(factory, assumptions, pressure_delay_s=args.pressure_delay)
@@ -177,11 +175,7 @@ def run(argv: Sequence[str]) -> int:
         args.transport = args.interface
     if args.channel and not args.interface and args.vehicle_channel is None:
         args.vehicle_channel = args.channel
-    try:
-        bank = make_bank(args)
-    except (ConfigError, ValueError) as exc:
-        return fail(str(exc), EXIT_USAGE)
-    node = EstimatorNode(bank, args.method)
+    node = EstimatorNode(make_bank(args), args.method)
     single = _single_bus(args)
 
     def make(catalogue: Catalogue):
@@ -207,13 +201,10 @@ def build_replay_parser() -> argparse.ArgumentParser:
 
 def replay(argv: Sequence[str]) -> int:
     args = build_replay_parser().parse_args(argv)
-    try:
-        catalogue = Catalogue.load(args.dbc)
-        bank = make_bank(args)
-        rows, receiver = replay_log(args.log, catalogue, bank, args.channel)
-        count = write_rows(args.out, rows)
-    except (CatalogueError, ConfigError, InputError, ValueError, OSError) as exc:
-        return fail(str(exc), EXIT_USAGE)
+    catalogue = Catalogue.load(args.dbc)
+    bank = make_bank(args)
+    rows, receiver = replay_log(args.log, catalogue, bank, args.channel)
+    count = write_rows(args.out, rows)
     rejected = receiver.rejected_total
     print(
         f"{count} estimates from {receiver.received} frames "
@@ -238,15 +229,12 @@ def build_offline_parser() -> argparse.ArgumentParser:
 
 def offline(argv: Sequence[str]) -> int:
     args = build_offline_parser().parse_args(argv)
-    try:
-        bank = make_bank(args)
-        count = write_rows(args.out, offline_csv(args.csv, bank))
-    except (ConfigError, InputError, ValueError, OSError) as exc:
-        return fail(str(exc), EXIT_USAGE)
+    count = write_rows(args.out, offline_csv(args.csv, make_bank(args)))
     print(f"{count} estimates -> {args.out}")
     return EXIT_OK
 
 
+@entry_point
 def main(argv: Sequence[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     if argv and argv[0] == "replay":

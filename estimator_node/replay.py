@@ -23,7 +23,7 @@ from pathlib import Path
 import can
 
 from bench.codec import Catalogue, Receiver
-from bench.errors import BenchError
+from bench.errors import BenchError, OutputError
 from estimator_node.bank import EstimatorBank
 from estimator_node.node import apply_frame
 
@@ -100,24 +100,32 @@ def read_measurements(path: str | Path) -> Iterator[tuple[float, int, float, flo
     path = Path(path)
     if not path.is_file():
         raise InputError(f"CSV file not found: {path}")
-    with path.open(newline="") as handle:
-        reader = csv.DictReader(handle)
-        missing = [c for c in CSV_COLUMNS if c not in (reader.fieldnames or [])]
-        if missing:
-            raise InputError(
-                f"{path}: missing column(s) {', '.join(missing)} (need {', '.join(CSV_COLUMNS)})"
-            )
-        for line, record in enumerate(reader, start=2):
-            try:
-                values = [float(record[c]) for c in CSV_COLUMNS]
-            except (TypeError, ValueError):
-                raise InputError(f"{path}:{line}: not a number in {record}") from None
-            if not all(math.isfinite(v) for v in values):
-                raise InputError(f"{path}:{line}: non-finite value in {record}")
-            t, axle, omega, pressure, load = values
-            if axle != int(axle) or axle < 1:
-                raise InputError(f"{path}:{line}: axle must be 1, 2, ... (got {record['axle']})")
-            yield t, int(axle), omega, pressure, load
+    try:
+        with path.open(newline="") as handle:
+            yield from _measurements(path, csv.DictReader(handle))
+    except (OSError, UnicodeDecodeError, csv.Error) as exc:
+        raise InputError(f"cannot read {path}: {exc}") from None
+
+
+def _measurements(
+    path: Path, reader: csv.DictReader
+) -> Iterator[tuple[float, int, float, float, float]]:
+    missing = [c for c in CSV_COLUMNS if c not in (reader.fieldnames or [])]
+    if missing:
+        raise InputError(
+            f"{path}: missing column(s) {', '.join(missing)} (need {', '.join(CSV_COLUMNS)})"
+        )
+    for line, record in enumerate(reader, start=2):
+        try:
+            values = [float(record[c]) for c in CSV_COLUMNS]
+        except (TypeError, ValueError):
+            raise InputError(f"{path}:{line}: not a number in {record}") from None
+        if not all(math.isfinite(v) for v in values):
+            raise InputError(f"{path}:{line}: non-finite value in {record}")
+        t, axle, omega, pressure, load = values
+        if axle != int(axle) or axle < 1:
+            raise InputError(f"{path}:{line}: axle must be 1, 2, ... (got {record['axle']})")
+        yield t, int(axle), omega, pressure, load
 
 
 def offline_csv(path: str | Path, bank: EstimatorBank) -> list[Row]:
@@ -139,20 +147,23 @@ def offline_csv(path: str | Path, bank: EstimatorBank) -> list[Row]:
 def write_rows(path: str | Path, rows: Iterable[Row]) -> int:
     """Write the estimate CSV; returns the number of rows."""
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
     count = 0
-    with path.open("w", newline="") as handle:
-        writer = csv.writer(handle)
-        writer.writerow(OUT_COLUMNS)
-        for row in rows:
-            writer.writerow(
-                [
-                    f"{row.time:.6f}",
-                    row.axle,
-                    f"{row.mu_hat:.6f}",
-                    f"{row.force:.2f}",
-                    int(row.valid),
-                ]
-            )
-            count += 1
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        with path.open("w", newline="") as handle:
+            writer = csv.writer(handle)
+            writer.writerow(OUT_COLUMNS)
+            for row in rows:
+                writer.writerow(
+                    [
+                        f"{row.time:.6f}",
+                        row.axle,
+                        f"{row.mu_hat:.6f}",
+                        f"{row.force:.2f}",
+                        int(row.valid),
+                    ]
+                )
+                count += 1
+    except OSError as exc:
+        raise OutputError(f"cannot write {path}: {exc.strerror or exc}") from None
     return count

@@ -7,14 +7,8 @@ import sys
 from collections.abc import Sequence
 
 from bench.argparsing import ArgumentParser
-from bench.config import ConfigError
-from bench.runtime.process import (
-    EXIT_USAGE,
-    add_bus_arguments,
-    add_runner_arguments,
-    fail,
-    run_node_process,
-)
+from bench.errors import entry_point
+from bench.runtime.process import add_bus_arguments, add_runner_arguments, run_node_process
 from bench.scenario import load_scenario
 from bench.vehicle import load_vehicle
 from plant.node import PlantNode
@@ -44,15 +38,12 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+@entry_point
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    try:
-        scenario = load_scenario(args.scenario)
-        vehicle = load_vehicle(args.vehicle or scenario.vehicle)
-        node = PlantNode.from_scenario(scenario, vehicle)
-    except (ConfigError, ValueError) as exc:
-        return fail(str(exc), EXIT_USAGE)
-    return run_node_process(args, node)
+    scenario = load_scenario(args.scenario)
+    vehicle = load_vehicle(args.vehicle or scenario.vehicle)
+    return run_node_process(args, PlantNode.from_scenario(scenario, vehicle))
 
 
 if __name__ == "__main__":

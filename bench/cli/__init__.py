@@ -9,6 +9,7 @@ from collections.abc import Sequence
 from bench import __version__
 from bench.argparsing import ArgumentParser
 from bench.cli import bus, dbc, report, run, scenarios, sweep
+from bench.errors import entry_point
 
 SUBCOMMANDS = (run, sweep, report, scenarios, bus, dbc)
 
@@ -26,6 +27,7 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+@entry_point
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)

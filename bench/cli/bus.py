@@ -11,7 +11,7 @@ from pathlib import Path
 
 import can
 
-from bench.codec import Catalogue, CatalogueError, Encoder, Receiver
+from bench.codec import Catalogue, Encoder, Receiver
 from bench.codec.catalogue import SEGMENTS
 from bench.runtime.process import add_bus_arguments, fail, transport_from_args
 from bench.transport import TransportError
@@ -102,10 +102,7 @@ def run_flood(args: argparse.Namespace) -> int:
         return fail(f"--duration must be in (0, 3600] s, got {args.duration}", 2)
     if not 0 <= args.id <= 0x7FF:
         return fail(f"--id must be an 11-bit identifier (0..0x7FF), got {args.id:#x}", 2)
-    try:
-        bus = transport_from_args(args).open(args.segment)
-    except TransportError as exc:
-        return fail(str(exc), 2)
+    bus = transport_from_args(args).open(args.segment)
     msg = can.Message(arbitration_id=args.id, data=bytes(args.dlc), is_extended_id=False)
     repeat = getattr(bus, "send_repeatedly", None)
     stop = threading.Event()
@@ -135,18 +132,12 @@ def run_flood(args: argparse.Namespace) -> int:
 
 
 def run_check(args: argparse.Namespace) -> int:
-    try:
-        catalogue = Catalogue.load(args.dbc)
-        transport = transport_from_args(args)
-    except (CatalogueError, TransportError) as exc:
-        return fail(str(exc), 2)
+    catalogue = Catalogue.load(args.dbc)
+    transport = transport_from_args(args)
     print(f"transport: {transport.name} ({transport.reason})")
     ok = True
     for segment in SEGMENTS:
-        try:
-            result = _check_segment(transport, segment, catalogue, args.count, args.timeout)
-        except TransportError as exc:
-            return fail(str(exc), 2)
+        result = _check_segment(transport, segment, catalogue, args.count, args.timeout)
         ok &= result["ok"]
         latency = result["latency_ms"]
         lat = (

@@ -5,10 +5,9 @@ from __future__ import annotations
 import argparse
 import json
 
-from bench.codec import Catalogue, CatalogueError
+from bench.codec import Catalogue
 from bench.codec.busload import DEFAULT_BITRATE, frame_bits_worst_case, segment_load
 from bench.codec.catalogue import SEGMENTS
-from bench.runtime.process import fail
 
 
 def add_subparser(subparsers: argparse._SubParsersAction) -> None:
@@ -25,10 +24,7 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    try:
-        catalogue = Catalogue.load(args.dbc)
-    except CatalogueError as exc:
-        return fail(str(exc), 2)
+    catalogue = Catalogue.load(args.dbc)
     loads = {s: segment_load(catalogue, s, args.bitrate) for s in SEGMENTS}
     if args.json:
         print(

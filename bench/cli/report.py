@@ -5,11 +5,6 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from bench.analysis.logs import RunError
-from bench.codec import CatalogueError
-from bench.config import ConfigError
-from bench.runtime.process import fail
-
 
 def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     parser = subparsers.add_parser(
@@ -27,10 +22,7 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     from bench.analysis.report import make_report
 
-    try:
-        result = make_report(args.run_dir)
-    except (RunError, CatalogueError, ConfigError) as exc:
-        return fail(str(exc), 2)
+    result = make_report(args.run_dir)
     paper = (result.get("accuracy") or {}).get("paper")
     if paper:
         s = paper["lag_removed"]

@@ -8,8 +8,8 @@ import sys
 from datetime import datetime
 from pathlib import Path
 
-from bench.codec import Catalogue, CatalogueError
-from bench.config import ConfigError
+from bench.codec import Catalogue
+from bench.errors import BenchError, UsageError
 from bench.gateway.flags import add_impairment_arguments, apply_impairment_arguments
 from bench.gateway.impairment import check_gateway
 from bench.runtime.process import add_bus_arguments, fail, transport_from_args
@@ -99,11 +99,11 @@ def check_scenario(
 
 def check_run_flags(args: argparse.Namespace) -> None:
     if not (math.isfinite(args.heartbeat_timeout) and args.heartbeat_timeout > 0):
-        raise ValueError(f"--heartbeat-timeout must be > 0 s, got {args.heartbeat_timeout}")
+        raise UsageError("--heartbeat-timeout", f"must be > 0 s, got {args.heartbeat_timeout}")
     if not 0.0 <= args.max_overruns <= 1.0:
-        raise ValueError(f"--max-overruns must be a fraction in [0, 1], got {args.max_overruns}")
+        raise UsageError("--max-overruns", f"must be a fraction in [0, 1], got {args.max_overruns}")
     if not 0.0 < args.time_scale <= 1.0:
-        raise ValueError(f"--time-scale must be in (0, 1], got {args.time_scale}")
+        raise UsageError("--time-scale", f"must be in (0, 1], got {args.time_scale}")
 
 
 def prepare(args: argparse.Namespace):
@@ -182,7 +182,7 @@ def run(args: argparse.Namespace) -> int:
     try:
         scenario, catalogue, setup = prepare(args)
         transport = transport_from_args(args)
-    except (ConfigError, CatalogueError, TransportError, ValueError) as exc:
+    except BenchError as exc:
         return fail(str(exc), 2)
     out = args.out or Path("runs") / f"{scenario.name}-{datetime.now():%Y%m%d-%H%M%S}"
     if out.exists() and any(out.iterdir()):
@@ -223,7 +223,7 @@ def run(args: argparse.Namespace) -> int:
             on_failure=args.on_node_failure,
         )
 
-    except ValueError as exc:
+    except BenchError as exc:
         return fail(str(exc), 2)
 
     try:

@@ -5,7 +5,6 @@ from __future__ import annotations
 import argparse
 
 from bench.config import ConfigError
-from bench.runtime.process import fail
 from bench.scenario import builtin_scenarios, load_scenario, scenario_path
 
 
@@ -22,10 +21,7 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     if args.show:
-        try:
-            load_scenario(args.show)
-        except ConfigError as exc:
-            return fail(str(exc), 2)
+        load_scenario(args.show)
         print(scenario_path(args.show).read_text(), end="")
         return 0
     print(f"{'name':<14} {'adhesion':<9} {'braking':<16} {'load':<6} description")

@@ -8,14 +8,12 @@ import sys
 from datetime import datetime
 from pathlib import Path
 
-from bench.config import ConfigError
 from bench.runtime.process import fail
 from bench.sweep import (
     DEFAULT_CONDITIONS,
     DEFAULT_LATENCIES_MS,
     DEFAULT_NOISE,
     METHODS,
-    SweepError,
     grid,
     sweep,
 )
@@ -115,7 +113,7 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from bench.cli.run import check_scenario
-    from bench.codec import Catalogue, CatalogueError
+    from bench.codec import Catalogue
     from bench.scenario import load_scenario
 
     unknown = [m for m in args.methods if m not in METHODS]
@@ -129,13 +127,10 @@ def run(args: argparse.Namespace) -> int:
         return fail("--jobs must be >= 1", 2)
     if not args.conditions:
         return fail("--conditions: no scenario given", 2)
-    try:
-        catalogue = Catalogue.load()
-        for condition in args.conditions:
-            scenario = load_scenario(condition)
-            check_scenario(scenario, catalogue, scenario.gateway)
-    except (ConfigError, CatalogueError) as exc:
-        return fail(str(exc), 2)
+    catalogue = Catalogue.load()
+    for condition in args.conditions:
+        scenario = load_scenario(condition)
+        check_scenario(scenario, catalogue, scenario.gateway)
     points = grid(args.conditions, args.latency, args.noise, args.seeds)
     out = args.out or Path("runs") / f"sweep-{datetime.now():%Y%m%d-%H%M%S}"
     if out.exists() and any(out.iterdir()):
@@ -166,8 +161,6 @@ def run(args: argparse.Namespace) -> int:
             connect_timeout_s=args.connect_timeout,
             progress=progress,
         )
-    except SweepError as exc:
-        return fail(str(exc), 2)
     except KeyboardInterrupt:
         if bar is not None:
             bar.close()

@@ -7,17 +7,11 @@ import sys
 from collections.abc import Sequence
 
 from bench.argparsing import ArgumentParser
-from bench.config import ConfigError
+from bench.errors import entry_point
 from bench.gateway.flags import add_impairment_arguments, apply_impairment_arguments
 from bench.gateway.host import GatewayHost
 from bench.gateway.impairment import check_gateway
-from bench.runtime.process import (
-    EXIT_USAGE,
-    add_bus_arguments,
-    add_runner_arguments,
-    fail,
-    run_host_process,
-)
+from bench.runtime.process import add_bus_arguments, add_runner_arguments, run_host_process
 from bench.scenario import load_scenario
 
 
@@ -39,23 +33,18 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+@entry_point
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    try:
-        scenario = load_scenario(args.scenario)
-        setup = apply_impairment_arguments(scenario.gateway, args)
-    except (ConfigError, ValueError) as exc:
-        return fail(str(exc), EXIT_USAGE)
+    scenario = load_scenario(args.scenario)
+    setup = apply_impairment_arguments(scenario.gateway, args)
     seed = scenario.seed if args.seed is None else args.seed
 
     def make(catalogue):
         check_gateway(catalogue, setup, scenario.label, noise_flag=bool(args.noise))
         return GatewayHost(catalogue, setup, seed), ("plant", "vehicle")
 
-    try:
-        return run_host_process(args, make, "Gateway")
-    except ConfigError as exc:
-        return fail(str(exc), EXIT_USAGE)
+    return run_host_process(args, make, "Gateway")
 
 
 if __name__ == "__main__":

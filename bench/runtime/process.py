@@ -11,9 +11,12 @@ import sys
 from collections.abc import Callable
 from pathlib import Path
 
-from bench.codec import Catalogue, CatalogueError
+from bench.codec import Catalogue
 from bench.codec.catalogue import BOTH, SEGMENTS
 from bench.codec.secoc import load_key
+from bench.errors import EXIT_USAGE as EXIT_USAGE  # re-exported with fail for the CLIs
+from bench.errors import UsageError
+from bench.errors import fail as fail
 from bench.runtime.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
 from bench.runtime.clock import DeadlineClock, enable_fifo
 from bench.runtime.host import NodeHost
@@ -23,10 +26,9 @@ from bench.transport import Transport, TransportError, select_transport
 
 log = logging.getLogger(__name__)
 
-#: Exit codes of node processes.
+#: Exit codes of node processes (EXIT_USAGE: a BenchError, see bench.errors).
 EXIT_OK = 0
 EXIT_FAILED = 1
-EXIT_USAGE = 2
 
 
 def add_bus_arguments(parser: argparse.ArgumentParser) -> None:
@@ -132,12 +134,6 @@ def setup_logging(level: str, name: str) -> None:
     )
 
 
-def fail(message: str, code: int = EXIT_FAILED) -> int:
-    """One clear line on stderr, no traceback."""
-    print(f"error: {message}", file=sys.stderr)
-    return code
-
-
 def run_host_process(
     args: argparse.Namespace,
     make_host: Callable[[Catalogue], tuple[Host, tuple[str, ...]]],
@@ -150,41 +146,40 @@ def run_host_process(
 
     ``transport``: buses chosen by the caller (e.g. one real interface); default: from the
     command-line bus options. ``checkpointable``: the host is a :class:`NodeHost` whose
-    state ``--checkpoint`` / ``--resume`` save and restore."""
+    state ``--checkpoint`` / ``--resume`` save and restore. Anything wrong before the host
+    runs is a :class:`~bench.errors.BenchError` for the caller's entry point to report."""
     setup_logging(args.log_level, name)
     checkpoint_path = getattr(args, "checkpoint", None)
     if checkpoint_path is not None and not checkpointable:
-        return fail(f"{name} keeps no state worth a checkpoint: drop --checkpoint", EXIT_USAGE)
+        raise UsageError("--checkpoint", f"does not apply: {name} keeps no state worth one")
     if getattr(args, "resume", False) and checkpoint_path is None:
-        return fail("--resume needs --checkpoint FILE", EXIT_USAGE)
-    try:
-        catalogue = Catalogue.load(args.dbc)
-        host, segments = make_host(catalogue)
-        transport = transport or transport_from_args(args)
-
-    except (CatalogueError, TransportError, ValueError, OSError) as exc:
-        return fail(str(exc), EXIT_USAGE)
+        raise UsageError("--resume", "needs --checkpoint FILE")
+    catalogue = Catalogue.load(args.dbc)
+    host, segments = make_host(catalogue)
+    transport = transport or transport_from_args(args)
     resumed = _resume(host, args) if checkpoint_path is not None else None
     fifo = args.rt_priority is not None
     if not 0.0 < args.time_scale <= 1.0:
-        return fail(f"--time-scale must be in (0, 1], got {args.time_scale}", EXIT_USAGE)
+        raise UsageError("--time-scale", f"must be in (0, 1], got {args.time_scale}")
     if args.duration is not None and not 0.0 < args.duration < math.inf:
-        return fail(f"--duration must be a number of seconds > 0, got {args.duration}", EXIT_USAGE)
+        raise UsageError("--duration", f"must be a number of seconds > 0, got {args.duration}")
     if not 0.0 <= args.spin < math.inf:
-        return fail(f"--spin must be a number of seconds >= 0, got {args.spin}", EXIT_USAGE)
+        raise UsageError("--spin", f"must be a number of seconds >= 0, got {args.spin}")
     if fifo:
         try:
             enable_fifo(args.rt_priority)
         except (OSError, ValueError) as exc:
-            return fail(f"cannot enable SCHED_FIFO priority {args.rt_priority}: {exc}", EXIT_USAGE)
+            raise UsageError(
+                "--rt-priority", f"{args.rt_priority}: cannot enable SCHED_FIFO: {exc}"
+            ) from None
     buses = {}
     try:
         for segment in segments:
             buses[segment] = transport.open(segment)
-    except TransportError as exc:
+    except TransportError:
         for bus in buses.values():
             bus.shutdown()
-        return fail(str(exc), EXIT_USAGE)
+        raise
     log.info(
         "%s on %s (%s): %s",
         name,
