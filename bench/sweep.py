@@ -24,6 +24,7 @@ from bench.analysis.logs import RunData, read_segment
 from bench.analysis.sweep_report import write_results
 from bench.codec import Catalogue
 from bench.codec.catalogue import SEGMENTS
+from bench.errors import BenchError
 from bench.rig.lockstep import Lockstep
 from bench.rig.plan import RigPlan, make_plan
 from bench.scenario import load_scenario
@@ -108,7 +109,7 @@ def run_point(point: Point, methods: tuple[str, ...] = METHODS, dbc: str | None 
     return row
 
 
-class SweepError(RuntimeError):
+class SweepError(BenchError, RuntimeError):
     """The sweep cannot run: a bad executor setting or an unreachable scheduler."""
 
 

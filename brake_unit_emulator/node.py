@@ -16,14 +16,17 @@ fail-safe braking latched.
 
 from __future__ import annotations
 
-from bench.codec import Catalogue
-from bench.codec.codes import decode_map, encode_map
+from typing import TYPE_CHECKING
+
 from bench.runtime import Health, Inputs, Node, NodeState
 from bench.vehicle import Vehicle
 from brake_unit_emulator.bcu import BcuConfig, BcuState, BrakeControlUnit, Command, Mode
 from brake_unit_emulator.calibration import calibrate
 from brake_unit_emulator.pneumatics import FILL, PneumaticConfig, Pneumatics, Valve
 from brake_unit_emulator.wsp import WheelSlideProtection, WspConfig
+
+if TYPE_CHECKING:
+    from bench.codec import Catalogue
 
 TICK = 0.002  # 500 Hz: the pneumatics step at 2 ms, valves switch in 8-10 ms
 
@@ -107,13 +110,12 @@ class BrakeUnitNode(Node):
         return cls(bcu, pn, protection, axles=vehicle.axles)
 
     def bind(self, catalogue: Catalogue) -> None:
-        self._mode_of = decode_map(catalogue.choices("BrakeCommand", "Mode"), Mode)
+        self._mode_of = catalogue.decode_map("BrakeCommand", "Mode", Mode)
         self._sensor_fault = catalogue.code("AxleSpeed", "SensorStatus", "FAULT")
-        self._valve_code = encode_map(
-            catalogue.choices("BrakeCylinderPressure", "ValveState"), Valve
+        self._valve_code = catalogue.encode_map("BrakeCylinderPressure", "ValveState", Valve)
+        self._state_code = catalogue.encode_map(
+            "BrakeControlState", "FsmState", BcuState, unpublished=(BcuState.INIT,)
         )
-        fsm = catalogue.choices("BrakeControlState", "FsmState")
-        self._state_code = encode_map(fsm, BcuState, unpublished=(BcuState.INIT,))
 
     def step(self, now: float, inputs: Inputs) -> dict[str, dict[str, float]]:
         new_command = False

@@ -7,14 +7,8 @@ import sys
 from collections.abc import Sequence
 
 from bench.argparsing import ArgumentParser
-from bench.config import ConfigError
-from bench.runtime.process import (
-    EXIT_USAGE,
-    add_bus_arguments,
-    add_runner_arguments,
-    fail,
-    run_node_process,
-)
+from bench.errors import entry_point
+from bench.runtime.process import add_bus_arguments, add_runner_arguments, run_node_process
 from bench.scenario import load_scenario
 from bench.vehicle import load_vehicle
 from plant.node import PlantNode
@@ -45,18 +39,15 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def node_from_args(args: argparse.Namespace) -> PlantNode:
-    """The plant the flags describe (a ConfigError or ValueError if they are bad)."""
+    """The plant the flags describe (a BenchError if they are bad)."""
     scenario = load_scenario(args.scenario)
     return PlantNode.from_scenario(scenario, load_vehicle(args.vehicle or scenario.vehicle))
 
 
+@entry_point
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    try:
-        node = node_from_args(args)
-    except (ConfigError, ValueError) as exc:
-        return fail(str(exc), EXIT_USAGE)
-    return run_node_process(args, node)
+    return run_node_process(args, node_from_args(args))
 
 
 if __name__ == "__main__":

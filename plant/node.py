@@ -15,9 +15,8 @@ from __future__ import annotations
 
 import functools
 from collections.abc import Sequence
+from typing import TYPE_CHECKING
 
-from bench.codec import Catalogue
-from bench.codec.codes import encode_map
 from bench.config import ConfigError
 from bench.runtime import Health, Inputs, Node, NodeState
 from bench.scenario import Condition, Scenario
@@ -26,6 +25,9 @@ from plant.adhesion import AdhesionProfile, AdhesionZone
 from plant.dynamics import Train
 from plant.polach import CONDITIONS, PolachParams
 from plant.sensor import SensorStatus, ToothedWheelSensor
+
+if TYPE_CHECKING:
+    from bench.codec import Catalogue
 
 STEP = 0.001
 
@@ -47,13 +49,7 @@ def resolve_condition(condition: Condition, where: str = "adhesion.condition") -
 def build_profile(scenario: Scenario) -> AdhesionProfile:
     where = f"{scenario.label}: adhesion"
     zones = tuple(
-        AdhesionZone(
-            params=resolve_condition(z.condition, f"{where}.zone[{i}].condition"),
-            from_m=z.from_m,
-            to_m=z.to_m,
-            after_s=z.after_s,
-            until_s=z.until_s,
-        )
+        AdhesionZone(resolve_condition(z.condition, f"{where}.zone[{i}].condition"), z)
         for i, z in enumerate(scenario.zones)
     )
     return AdhesionProfile(resolve_condition(scenario.adhesion, f"{where}.condition"), zones)
@@ -140,8 +136,7 @@ class PlantNode(Node):
     # -- node contract ----------------------------------------------------------------------
 
     def bind(self, catalogue: Catalogue) -> None:
-        bus = catalogue.choices("AxleSpeed", "SensorStatus")
-        self._status_code = encode_map(bus, SensorStatus)
+        self._status_code = catalogue.encode_map("AxleSpeed", "SensorStatus", SensorStatus)
 
     def step(self, now: float, inputs: Inputs) -> dict[str, dict[str, float]]:
         for frame in inputs.frames:

@@ -7,7 +7,7 @@ import enum
 import pytest
 
 from bench.codec import Catalogue, CatalogueError
-from bench.codec.codes import decode_map, encode_map
+from bench.codec.catalogue import decode_map, encode_map
 from bench.runtime import NodeState
 from bench.scenario import MODES
 from brake_unit_emulator.bcu import BcuState, Mode

@@ -9,8 +9,8 @@ from datetime import datetime
 from pathlib import Path
 
 from bench.analysis.report import make_report
-from bench.codec import Catalogue, CatalogueError
-from bench.config import ConfigError
+from bench.codec import Catalogue
+from bench.errors import UsageError
 from bench.gateway.flags import add_impairment_arguments, apply_impairment_arguments
 from bench.rig.hosts import check_plan
 from bench.rig.lockstep import run_to_directory
@@ -18,7 +18,6 @@ from bench.rig.plan import RigPlan, make_plan
 from bench.rig.supervisor import Supervisor
 from bench.runtime.process import add_bus_arguments, fail, transport_from_args
 from bench.scenario import load_scenario
-from bench.transport import TransportError
 
 
 def add_subparser(subparsers: argparse._SubParsersAction) -> None:
@@ -91,11 +90,11 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
 
 def check_run_flags(args: argparse.Namespace) -> None:
     if not (math.isfinite(args.heartbeat_timeout) and args.heartbeat_timeout > 0):
-        raise ValueError(f"--heartbeat-timeout must be > 0 s, got {args.heartbeat_timeout}")
+        raise UsageError("--heartbeat-timeout", f"must be > 0 s, got {args.heartbeat_timeout}")
     if not 0.0 <= args.max_overruns <= 1.0:
-        raise ValueError(f"--max-overruns must be a fraction in [0, 1], got {args.max_overruns}")
+        raise UsageError("--max-overruns", f"must be a fraction in [0, 1], got {args.max_overruns}")
     if not 0.0 < args.time_scale <= 1.0:
-        raise ValueError(f"--time-scale must be in (0, 1], got {args.time_scale}")
+        raise UsageError("--time-scale", f"must be in (0, 1], got {args.time_scale}")
 
 
 def prepare(args: argparse.Namespace) -> tuple[RigPlan, Catalogue]:
@@ -155,11 +154,8 @@ def _summarise(metrics: dict, out: Path) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    try:
-        plan, catalogue = prepare(args)
-        transport = transport_from_args(args)
-    except (ConfigError, CatalogueError, TransportError, ValueError) as exc:
-        return fail(str(exc), 2)
+    plan, catalogue = prepare(args)
+    transport = transport_from_args(args)
     out = args.out or Path("runs") / f"{plan.scenario.name}-{datetime.now():%Y%m%d-%H%M%S}"
     if out.exists() and any(out.iterdir()):
         return fail(f"run directory {out} exists and is not empty: choose another --out", 2)
@@ -183,26 +179,18 @@ def run(args: argparse.Namespace) -> int:
         return _run_lockstep(args, plan, catalogue, out)
     print(f"run {plan.scenario.name} on {transport.name} ({transport.reason}) -> {out}")
     attach = frozenset(n for n in args.attach.split(",") if n)
-    try:
-        supervisor = Supervisor(
-            plan,
-            transport,
-            out,
-            catalogue,
-            heartbeat_timeout=args.heartbeat_timeout,
-            max_overrun_fraction=args.max_overruns,
-            attach=attach,
-            time_scale=args.time_scale,
-            on_failure=args.on_node_failure,
-        )
-
-    except ValueError as exc:
-        return fail(str(exc), 2)
-
-    try:
-        result = supervisor.run()
-    except TransportError as exc:
-        return fail(str(exc), 2)
+    supervisor = Supervisor(
+        plan,
+        transport,
+        out,
+        catalogue,
+        heartbeat_timeout=args.heartbeat_timeout,
+        max_overrun_fraction=args.max_overruns,
+        attach=attach,
+        time_scale=args.time_scale,
+        on_failure=args.on_node_failure,
+    )
+    result = supervisor.run()
     degraded = (
         f" (degraded: {len(result.events)} node failure(s), see manifest.json events)"
         if result.degraded

@@ -8,8 +8,7 @@ import sys
 from datetime import datetime
 from pathlib import Path
 
-from bench.codec import Catalogue, CatalogueError
-from bench.config import ConfigError
+from bench.codec import Catalogue
 from bench.rig.hosts import check_plan
 from bench.runtime.process import fail
 from bench.sweep import (
@@ -18,7 +17,6 @@ from bench.sweep import (
     DEFAULT_NOISE,
     METHODS,
     Point,
-    SweepError,
     grid,
     point_plan,
     sweep,
@@ -129,12 +127,9 @@ def run(args: argparse.Namespace) -> int:
         return fail("--jobs must be >= 1", 2)
     if not args.conditions:
         return fail("--conditions: no scenario given", 2)
-    try:
-        catalogue = Catalogue.load()
-        for condition in args.conditions:
-            check_plan(point_plan(Point(condition, 0.0, 1.0), catalogue), catalogue)
-    except (ConfigError, CatalogueError) as exc:
-        return fail(str(exc), 2)
+    catalogue = Catalogue.load()
+    for condition in args.conditions:
+        check_plan(point_plan(Point(condition, 0.0, 1.0), catalogue), catalogue)
     points = grid(args.conditions, args.latency, args.noise, args.seeds)
     out = args.out or Path("runs") / f"sweep-{datetime.now():%Y%m%d-%H%M%S}"
     if out.exists() and any(out.iterdir()):
@@ -165,8 +160,6 @@ def run(args: argparse.Namespace) -> int:
             connect_timeout_s=args.connect_timeout,
             progress=progress,
         )
-    except SweepError as exc:
-        return fail(str(exc), 2)
     except KeyboardInterrupt:
         if bar is not None:
             bar.close()

@@ -17,6 +17,7 @@ import cantools
 import cantools.database
 
 from bench.codec.layout import Layout, LayoutError
+from bench.errors import BenchError
 from bench.paths import default_dbc_path
 
 #: Names of the two bus segments, and the value for nodes on both.
@@ -30,7 +31,7 @@ COUNTER_SIGNAL = "Counter"
 AUTH_SIGNAL = "Authenticator"
 
 
-class CatalogueError(ValueError):
+class CatalogueError(BenchError, ValueError):
     """The DBC file is missing, unreadable or breaks a bench convention."""
 
 
@@ -157,6 +158,23 @@ class Catalogue:
             raise NotInCatalogueError(
                 f"{message}.{signal} has no VAL_ entry {name} (it has {known})"
             ) from None
+
+    def encode_map(
+        self,
+        message: str,
+        signal: str,
+        core: type[enum.Enum],
+        *,
+        unpublished: Iterable[enum.Enum] = (),
+    ) -> dict[enum.Enum, int]:
+        """Member of a core's own enum -> bus code of ``message.signal``, matched by name
+        (see :func:`encode_map`): built once when a node is bound, a dict lookup per frame."""
+        return encode_map(self.choices(message, signal), core, unpublished=unpublished)
+
+    def decode_map(self, message: str, signal: str, core: type[enum.Enum]) -> dict[int, enum.Enum]:
+        """Bus code of ``message.signal`` -> member of a core's own enum (see
+        :func:`decode_map`)."""
+        return decode_map(self.choices(message, signal), core)
 
     def sent_by(self, node: str) -> list[MessageSpec]:
         """Messages whose DBC sender is ``node``."""
@@ -343,3 +361,39 @@ def _layout(msg: cantools.database.can.Message) -> Layout:
         return Layout(msg)
     except LayoutError as exc:
         raise CatalogueError(str(exc)) from None
+
+
+# -- a core's own enums against the VAL_ tables ---------------------------------------------
+#
+# The pure cores (plant, brake unit, estimator) name their concepts, a valve position or an
+# FSM state, with enums whose values mean nothing on the bus; the codes are the DBC's. A node
+# adapter builds these maps once, when its host binds it, so a core member the VAL_ table
+# lacks is an error at start-up, not at the first frame. Member names match the catalogue's
+# (VAL_ labels in UPPER_SNAKE, see Catalogue.choices).
+
+
+def encode_map(
+    bus: type[enum.IntEnum], core: type[enum.Enum], *, unpublished: Iterable[enum.Enum] = ()
+) -> dict[enum.Enum, int]:
+    """Core member -> bus code, for every member the core puts on the bus (all but
+    ``unpublished``); each needs the VAL_ entry of its name."""
+    skip = set(unpublished)
+    missing = [m.name for m in core if m not in skip and m.name not in bus.__members__]
+    if missing:
+        raise CatalogueError(
+            f"{bus.__name__} has no VAL_ entry for {core.__qualname__} "
+            f"{', '.join(missing)} (it has {', '.join(bus.__members__)})"
+        )
+    return {m: int(bus[m.name]) for m in core if m not in skip}
+
+
+def decode_map(bus: type[enum.IntEnum], core: type[enum.Enum]) -> dict[int, enum.Enum]:
+    """Bus code -> core member, for every VAL_ entry (a received code always translates);
+    the table and the core enum must have the same names."""
+    encode_map(bus, core)
+    extra = [name for name in bus.__members__ if name not in core.__members__]
+    if extra:
+        raise CatalogueError(
+            f"{core.__qualname__} has no member for VAL_ entry {', '.join(extra)} of {bus.__name__}"
+        )
+    return {int(code): core[code.name] for code in bus}

@@ -7,14 +7,12 @@ import sys
 from collections.abc import Sequence
 
 from bench.argparsing import ArgumentParser
-from bench.config import ConfigError
 from bench.driver.node import DriverNode
+from bench.errors import entry_point
 from bench.runtime.process import (
-    EXIT_USAGE,
     add_bus_arguments,
     add_runner_arguments,
     add_secoc_arguments,
-    fail,
     run_node_process,
 )
 from bench.scenario import load_scenario
@@ -35,18 +33,15 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def node_from_args(args: argparse.Namespace) -> DriverNode:
-    """The driver of the scenario the flags name (a ConfigError if it is bad)."""
+    """The driver of the scenario the flags name (a BenchError if it is bad)."""
     scenario = load_scenario(args.scenario)
     return DriverNode(scenario, load_vehicle(scenario.vehicle).mass(scenario.train.load))
 
 
+@entry_point
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    try:
-        node = node_from_args(args)
-    except (ConfigError, ValueError) as exc:
-        return fail(str(exc), EXIT_USAGE)
-    return run_node_process(args, node)
+    return run_node_process(args, node_from_args(args))
 
 
 if __name__ == "__main__":

@@ -14,12 +14,11 @@ import math
 
 from bench.codec import Catalogue, Encoder, Receiver
 from bench.codec.catalogue import SEGMENTS
-from bench.codec.codes import encode_map
 from bench.gateway.impairment import ImpairmentModel
+from bench.gateway.setup import GatewaySetup
 from bench.runtime.host import RawFrame
 from bench.runtime.node import NodeState
 from bench.runtime.schedule import TxSchedule
-from bench.scenario import GatewaySetup
 
 STATUS = "GatewayStatus"
 _U16 = 0xFFFF
@@ -40,7 +39,7 @@ class GatewayHost:
         self.schedule = TxSchedule(
             {STATUS: catalogue[STATUS].cycle_time}, tolerance=0.5 * self.tick_period
         )
-        self._running = encode_map(catalogue.choices(STATUS, "State"), NodeState)[NodeState.RUNNING]
+        self._running = catalogue.encode_map(STATUS, "State", NodeState)[NodeState.RUNNING]
         self._heap: list[tuple[float, int, str, int, bytes]] = []
         self._seq = itertools.count()
         self.overruns = 0

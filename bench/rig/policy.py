@@ -12,6 +12,7 @@ from __future__ import annotations
 import time
 from collections.abc import Callable
 
+from bench.errors import UsageError
 from bench.rig.monitor import RunMonitor
 from bench.rig.processes import Child, ProcessGroup
 
@@ -35,7 +36,7 @@ class FailurePolicy:
         """``clock``: the nodes' clock (heartbeat times are on it); ``attached``: nodes
         someone else started, never restarted here."""
         if policy not in POLICIES:
-            raise ValueError(f"on node failure: {policy!r} is not one of {', '.join(POLICIES)}")
+            raise UsageError("--on-node-failure", f"{policy!r} is not one of {', '.join(POLICIES)}")
         self.policy = policy
         self.group = group
         self.monitor = monitor

@@ -25,6 +25,7 @@ import can
 from bench.codec import Catalogue
 from bench.codec.catalogue import SEGMENTS
 from bench.codec.secoc import write_key
+from bench.errors import UsageError
 from bench.manifest import base_manifest
 from bench.rig.monitor import RunMonitor
 from bench.rig.plan import RigPlan
@@ -73,8 +74,9 @@ class Supervisor:
         authenticated with a key made for this run (``secoc.key`` in the run directory)."""
         unknown = attach - set(ATTACHABLE)
         if unknown:
-            raise ValueError(
-                f"cannot attach {', '.join(sorted(unknown))} ({', '.join(ATTACHABLE)})"
+            raise UsageError(
+                "--attach",
+                f"{', '.join(sorted(unknown))}: no node to attach ({', '.join(ATTACHABLE)})",
             )
         self.plan = plan
         self.transport = transport

@@ -14,7 +14,6 @@ from collections.abc import Mapping
 
 from bench.codec import Catalogue, EncodeError, Encoder, Frame, Receiver
 from bench.codec.catalogue import BOTH, SEGMENTS
-from bench.codec.codes import encode_map
 from bench.codec.secoc import Signer, Verifier
 from bench.runtime.node import Inputs, Node, NodeState
 from bench.runtime.schedule import TxSchedule
@@ -54,7 +53,7 @@ class NodeHost:
         self.encoder = Encoder(catalogue, Signer(secoc_key) if secoc_key else None)
         self.status_name = getattr(catalogue.status_message(node.name), "name", None)
         self._state_code = (
-            encode_map(catalogue.choices(self.status_name, "State"), NodeState)
+            catalogue.encode_map(self.status_name, "State", NodeState)
             if self.status_name
             else {}
         )

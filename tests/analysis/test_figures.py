@@ -18,21 +18,30 @@ from bench.analysis.figures import (
 )
 from bench.analysis.logs import RunData, Segment, Series
 from bench.analysis.plotting import plt
+from bench.codec import Catalogue
 
 T = np.arange(0.0, 10.0, 0.01)
 LAG_S = 0.1
 T0 = 1.0
 
 
+CATALOGUE = Catalogue.load()
+VALVE = CATALOGUE.choices("BrakeCylinderPressure", "ValveState")
+
+
 def _segment(name: str, series: dict[str, Series]) -> Segment:
-    return Segment(name=name, series=series, raw={}, frames=0, span_s=0.0, dlc_bits=0)
+    return Segment(
+        name=name, series=series, raw={}, frames=0, span_s=0.0, dlc_bits=0, catalogue=CATALOGUE
+    )
 
 
 def _run(*, truth: bool = True, train: bool = True) -> RunData:
     """Four axles braking from 20 m/s; the estimate 10 % low and LAG_S late; axle 1 vents
     from 2 s to 3 s and holds from 3 s to 4 s."""
     mu = 0.1 + 0.01 * T
-    valve = np.where((T >= 2) & (T < 3), 2, np.where((T >= 3) & (T < 4), 1, 0))
+    valve = np.where(
+        (T >= 2) & (T < 3), VALVE.VENT, np.where((T >= 3) & (T < 4), VALVE.HOLD, VALVE.FILL)
+    )
     plant: dict[str, Series] = {}
     vehicle: dict[str, Series] = {}
     for i in range(1, 5):
@@ -42,8 +51,9 @@ def _run(*, truth: bool = True, train: bool = True) -> RunData:
             T + LAG_S, {"Mu": 0.9 * mu, "Valid": np.ones_like(T)}
         )
         vehicle[f"AxleSpeed{i}"] = Series(T, {"Omega": (20 - T) / 0.5})
+        state = valve if i == 1 else np.full_like(valve, VALVE.FILL)
         vehicle[f"BrakeCylinderPressure{i}"] = Series(
-            T, {"Pressure": np.full_like(T, 300.0), "ValveState": valve if i == 1 else 0 * valve}
+            T, {"Pressure": np.full_like(T, 300.0), "ValveState": state}
         )
     if train:
         plant["GroundTruthTrain"] = Series(T, {"Speed": 20 - T, "Distance": 20 * T})

@@ -11,7 +11,7 @@ import can
 import pytest
 
 from bench.codec import Catalogue, CatalogueError, Encoder, Receiver
-from bench.codec.codes import decode_map
+from bench.codec.catalogue import decode_map
 from bench.paths import default_dbc_path
 from bench.runtime import NodeState
 from bench.runtime.host import NodeHost

@@ -7,7 +7,7 @@ from collections.abc import Iterator
 import can
 
 from bench.codec import Catalogue, Encoder
-from bench.codec.codes import encode_map
+from bench.codec.catalogue import encode_map
 from brake_unit_emulator.bcu import Mode
 from brake_unit_emulator.pneumatics import Valve
 
