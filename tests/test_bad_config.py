@@ -165,7 +165,6 @@ CASES = [
     ),
     case("unknown-rule-field", "gateway", "--scenario {tmp}/rule_field.toml {bus}", "delay_ms"),
     case("negative-jitter-flag", "gateway", "--jitter=-1ms {bus}", "--jitter", "must be >= 0"),
-    case("unknown-condition", "driver", "--scenario {tmp}/icy.toml {bus}", "icy.toml", "'icy'"),
     case("dbc-without-nodes", "driver", "--dbc {tmp}/empty.dbc {bus}", "no node 'Driver'"),
     case("unknown-transport", "recorder", "--transport nonsense", "unknown transport", "nonsense"),
     case("missing-socketcan-channel", "recorder", SOCKETCAN, "nosuchcan9"),

@@ -250,6 +250,18 @@ def _rule_messages(catalogue: Catalogue, setup: GatewaySetup, label: str) -> lis
     return out
 
 
+def resolved_impairment(
+    catalogue: Catalogue, setup: GatewaySetup, name: str, label: str = ""
+) -> Impairment:
+    """What the gateway does to message ``name``, its rules applied (noise not included); a
+    rule naming an unknown message is a ConfigError of the scenario ``label``."""
+    spec = catalogue[name]
+    if spec.forwarded_to is None:
+        raise KeyError(f"{name} is not forwarded by the gateway")
+    direction = f"{spec.origin}->{spec.forwarded_to}"
+    return _resolve(setup, _rule_messages(catalogue, setup, label), direction, name)
+
+
 def _resolve(
     setup: GatewaySetup, rule_names: list[set[str]], direction: str, name: str
 ) -> Impairment:

@@ -12,7 +12,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from bench.codec import Catalogue
-from bench.gateway.impairment import ImpairmentModel
+from bench.gateway.impairment import resolved_impairment
 from bench.scenario import GatewaySetup, Scenario
 from bench.vehicle import Vehicle, load_vehicle
 
@@ -112,11 +112,11 @@ class RigPlan:
         return {n.heartbeat: n.name for n in self.nodes if n.heartbeat}
 
 
-def loop_delay(catalogue: Catalogue, setup: GatewaySetup) -> float:
-    """Speed path + pressure path latency of the rig (what the WSP and the estimator face)."""
-    model = ImpairmentModel(catalogue, setup)
-    speed = model.impairment("AxleSpeed1").latency_s
-    pressure = model.impairment("BrakeCylinderPressure1").latency_s
+def loop_delay(catalogue: Catalogue, setup: GatewaySetup, label: str = "") -> float:
+    """Speed path + pressure path latency of the rig (what the WSP and the estimator face);
+    ``label`` names the scenario file in errors."""
+    speed = resolved_impairment(catalogue, setup, "AxleSpeed1", label).latency_s
+    pressure = resolved_impairment(catalogue, setup, "BrakeCylinderPressure1", label).latency_s
     return speed + pressure
 
 
@@ -131,7 +131,7 @@ def make_plan(
 ) -> RigPlan:
     """The rig for ``scenario`` with the gateway ``setup`` (the scenario's, or flags over it)."""
     vehicle = vehicle or load_vehicle(scenario.vehicle)
-    delay = loop_delay(catalogue, gateway)
+    delay = loop_delay(catalogue, gateway, scenario.label)
     # a speed sample is the mean over its sensor window: it stands for the wheel that much
     # earlier, so both the WSP and the estimator's pairing add it to the bus delay
     compensation = delay + vehicle.sensor.window_s

@@ -51,6 +51,9 @@ class NodeHost:
             verifier=Verifier(secoc_key) if secoc_key else None,
         )
         self.encoder = Encoder(catalogue, Signer(secoc_key) if secoc_key else None)
+        # the node must be in the catalogue before its codes are looked up there
+        segment = catalogue.node_segments[node.name]
+        self.segments: tuple[str, ...] = SEGMENTS if segment == BOTH else (segment,)
         self.status_name = getattr(catalogue.status_message(node.name), "name", None)
         self._state_code = (
             catalogue.encode_map(self.status_name, "State", NodeState)
@@ -66,8 +69,6 @@ class NodeHost:
         )
         if overrides:
             raise ValueError(f"{node.name} does not send {sorted(overrides)}")
-        segment = catalogue.node_segments[node.name]
-        self.segments: tuple[str, ...] = SEGMENTS if segment == BOTH else (segment,)
         self._latest: dict[str, Mapping[str, float]] = {}
         self._pending: list[Frame] = []
         self._next_timeout_check = -math.inf
