@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import functools
 import math
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from pathlib import Path
 
 from bench.config import Rule, load_toml, read, setting
@@ -68,10 +68,6 @@ class BrakeRigging:
         if pressure_kpa <= 0.0:
             return 0.0
         return pressure_kpa * self.newton_per_kpa * self.pad(v, v0)
-
-    def pressure_for_force(self, force_n: float) -> float:
-        """Cylinder pressure (kPa) giving ``force_n`` at the nominal pad friction."""
-        return force_n / (self.newton_per_kpa * self.nominal_pad_friction)
 
 
 @dataclass(frozen=True)
@@ -145,9 +141,6 @@ class Vehicle:
     def axle_load(self, mass_kg: float) -> float:
         """Normal force per wheelset Q = m_axle g (seed eq. 1), N."""
         return mass_kg * GRAVITY / self.axles
-
-    def with_changes(self, **changes: object) -> Vehicle:
-        return replace(self, **changes)
 
     def conflict(self) -> tuple[str, str] | None:
         if self.mass_empty_kg > self.mass_full_kg:

@@ -42,7 +42,3 @@ def profile2_crc(payload: bytes | bytearray, data_id: int) -> int:
     crc = table[crc ^ (data_id & 0xFF)]
     return crc ^ 0xFF
 
-
-def counter_of(payload: bytes | bytearray) -> int:
-    """The alive counter carried in the low nibble of byte 1."""
-    return payload[1] & 0x0F

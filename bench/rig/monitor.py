@@ -27,8 +27,8 @@ STILL_FOR_S = 1.0
 NO_BRAKE_AFTER_S = 5.0
 #: PlantStatus.Flags: bits 0-3 pressure of axle 1-4 held (invalid or never received),
 #: bit 4 brakes applied
-PRESSURE_HELD_BITS = 0x0F
 BRAKES_APPLIED_BIT = 1 << 4
+
 
 
 @dataclass

@@ -106,11 +106,6 @@ class RigPlan:
     def names(self) -> tuple[str, ...]:
         return tuple(n.name for n in self.nodes)
 
-    @property
-    def heartbeats(self) -> dict[str, str]:
-        """DBC node -> rig node, for every node that sends a heartbeat."""
-        return {n.heartbeat: n.name for n in self.nodes if n.heartbeat}
-
 
 def loop_delay(catalogue: Catalogue, setup: GatewaySetup, label: str = "") -> float:
     """Speed path + pressure path latency of the rig (what the WSP and the estimator face);

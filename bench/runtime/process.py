@@ -28,7 +28,6 @@ log = logging.getLogger(__name__)
 
 #: Exit codes of node processes (EXIT_USAGE: a BenchError, see bench.errors).
 EXIT_OK = 0
-EXIT_FAILED = 1
 
 
 def add_bus_arguments(parser: argparse.ArgumentParser) -> None:

@@ -53,6 +53,3 @@ class TxSchedule:
                 self._next[name] = deadline + (missed + 1) * period
         self._earliest = min(self._next.values())
         return out
-
-    def next_deadline(self) -> float:
-        return min(self._next.values()) if self._next else math.inf
