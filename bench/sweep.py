@@ -15,6 +15,7 @@ import math
 import os
 import time
 from collections.abc import Callable, Iterator, Sequence
+from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import asdict, dataclass, replace
 from datetime import datetime
 from pathlib import Path
@@ -132,7 +133,8 @@ def iter_points(
     if executor == "dask":
         if not scheduler:
             raise SweepError("--executor dask needs --scheduler tcp://HOST:PORT")
-        from distributed import Client, as_completed
+        from distributed import Client  # an optional extra: pip install -e '.[dask]'
+        from distributed import as_completed as dask_completed
 
         try:
             client = Client(scheduler, timeout=connect_timeout_s)
@@ -141,12 +143,10 @@ def iter_points(
         with client:
             futures = client.map(task, list(points), pure=False)
             index = {f.key: i for i, f in enumerate(futures)}
-            for future in as_completed(futures):
+            for future in dask_completed(futures):
                 i = index[future.key]
                 yield i, _result(future.result, points[i])
     elif executor == "local":
-        from concurrent.futures import ProcessPoolExecutor, as_completed
-
         workers = jobs or os.cpu_count() or 1
         with ProcessPoolExecutor(max_workers=workers) as pool:
             futures = {pool.submit(task, p): i for i, p in enumerate(points)}

@@ -24,6 +24,9 @@ from bench.analysis.logs import RunData
 from bench.analysis.metrics import Accuracy, accuracy, braking_window
 from bench.codec import Catalogue
 from bench.codec.busload import segment_load
+from bench.vehicle import load_vehicle
+from estimator_node.node import make_bank
+from estimator_node.replay import replay_frames
 
 AXLES = 4
 
@@ -64,18 +67,10 @@ def baseline_estimates(
     run: RunData, catalogue: Catalogue, pressure_delay: float | None
 ) -> tuple[list[np.ndarray], list[np.ndarray]]:
     """The Kalman baseline replayed on the recorded vehicle segment."""
-    from bench.vehicle import load_vehicle
-    from estimator_node.bank import EstimatorBank
-    from estimator_node.node import assumptions_from_vehicle, make_estimator_factory
-    from estimator_node.replay import replay_frames
-
     scenario = run.manifest.get("scenario", {})
     vehicle = load_vehicle(scenario.get("vehicle", "emu_car"))
     radius = (scenario.get("estimator") or {}).get("wheel_radius_m")
-    assumptions = assumptions_from_vehicle(vehicle, radius)
-    bank = EstimatorBank(
-        make_estimator_factory("kalman", assumptions), assumptions, pressure_delay_s=pressure_delay
-    )
+    bank = make_bank(vehicle, "kalman", pressure_delay, radius)
     rows, _ = replay_frames(run.segments["vehicle"].items, catalogue, bank)
     times: list[list[float]] = [[] for _ in range(AXLES)]
     values: list[list[float]] = [[] for _ in range(AXLES)]

@@ -16,6 +16,7 @@ import can
 import numpy as np
 
 from bench.codec import Catalogue, Receiver
+from bench.codec.busload import frame_bits_worst_case
 from bench.codec.catalogue import SEGMENTS
 from bench.errors import BenchError
 
@@ -100,8 +101,6 @@ def read_segment(
     name: str, frames: list[tuple[float, int, bytes]], catalogue: Catalogue
 ) -> Segment:
     """Decode one segment's frames (from a log, or straight from the lock-step)."""
-    from bench.codec.busload import frame_bits_worst_case
-
     receiver = Receiver(catalogue)
     columns: dict[str, tuple[list[float], dict[str, list[float]]]] = {}
     raw: dict[str, tuple[list[float], list[int]]] = {}

@@ -8,13 +8,12 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from bench.analysis.formatting import fmt, markdown_table
+from bench.analysis.sweep_figures import heatmaps
 from bench.runtime.report import write_json
 
 
 def write_results(out: Path, rows: Sequence[dict], settings: dict) -> None:
     """Write the sweep directory ``out`` of ``rows`` (one per point) run with ``settings``."""
-    from bench.analysis.sweep_figures import heatmaps  # matplotlib only once there is a result
-
     out.mkdir(parents=True, exist_ok=True)
     write_csv(out / "results.csv", rows)
     write_json(out / "results.json", {"settings": settings, "points": list(rows)})

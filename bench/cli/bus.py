@@ -14,7 +14,8 @@ import can
 from bench.codec import Catalogue, Encoder, Receiver
 from bench.codec.catalogue import SEGMENTS
 from bench.runtime.process import add_bus_arguments, fail, transport_from_args
-from bench.transport import TransportError
+from bench.transport import TransportError, select_transport
+from bench.transport.vcan import create_vcan, kernel_has_can
 
 #: A real DBC message with no consumer on the bench: safe to inject for a check.
 CHECK_MESSAGE = "DriverStatus"
@@ -67,9 +68,6 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
 
 
 def run_setup(args: argparse.Namespace) -> int:
-    from bench.transport import select_transport
-    from bench.transport.vcan import create_vcan, kernel_has_can
-
     has_can, why = kernel_has_can()
     if has_can:
         ok, why = create_vcan([args.plant_channel, args.vehicle_channel])

@@ -8,6 +8,8 @@ import sys
 from datetime import datetime
 from pathlib import Path
 
+from tqdm import tqdm
+
 from bench.codec import Catalogue
 from bench.rig.hosts import check_plan
 from bench.runtime.process import fail
@@ -137,8 +139,6 @@ def run(args: argparse.Namespace) -> int:
     print(f"{len(points)} points on {args.executor} -> {out}")
     bar = None
     if not args.no_progress:
-        from tqdm import tqdm
-
         bar = tqdm(total=len(points), unit="point", smoothing=0.1)
 
     def progress(row: dict) -> None:

@@ -22,6 +22,7 @@ from typing import Any
 import can
 
 from bench.errors import BenchError
+from bench.transport.udp_loopback import LoopbackMulticastBus
 from bench.transport.vcan import create_vcan, kernel_has_can, link_exists
 
 SEGMENTS = ("plant", "vehicle")
@@ -181,8 +182,6 @@ def _auto(
 def _open(spec: BusSpec, segment: str) -> can.BusABC:
     options = dict(spec.options)
     if spec.interface == "udp_multicast":
-        from bench.transport.udp_loopback import LoopbackMulticastBus
-
         return LoopbackMulticastBus(channel=spec.channel, segment=segment, **options)
     if spec.interface == "config":
         config_kwargs: dict[str, Any] = dict(options)
