@@ -3,7 +3,8 @@
 Per segment a candump ``.log`` (one line per frame, flushed every 50 ms: readable up to the
 last line even if the run is killed) and a ``.blf`` (Vector binary logging format, complete
 when the recorder stops cleanly). Time stamps are the kernel's receive times, all on the
-recorder's one clock. The recorder never transmits. ``python -m bench.recorder --out DIR``.
+recorder's one clock, and each file is in time order (see :class:`TimeOrder`). The recorder
+never transmits. ``python -m bench.recorder --out DIR``.
 
 Restarted with ``--append`` (after a crash) it carries on in the same ``.log`` (a line cut
 short by the crash is dropped first) and starts a new BLF part, ``plant.1.blf``, ...: the
@@ -14,6 +15,8 @@ from __future__ import annotations
 
 import argparse
 import errno
+import heapq
+import math
 import os
 import sys
 from collections.abc import Callable, Sequence
@@ -33,6 +36,13 @@ from bench.runtime.process import (
 from bench.runtime.realtime import epoch_offset
 
 FLUSH_EVERY_S = 0.05
+#: How far behind the newest time stamp of a segment a frame may arrive and still be written
+#: in its place: frames of different senders reach one socket up to ~2 ms out of their
+#: kernel stamps' order on a loaded machine (seen: 1.9 ms), 10 x that is held back.
+REORDER_WINDOW_S = 0.020
+#: At most this many frames held per segment (a flood at the transport's full rate fills
+#: 20 ms with ~1000); beyond it the oldest are written at once.
+REORDER_MAX_FRAMES = 10_000
 
 
 def log_path(run_dir: Path, segment: str, suffix: str = ".log") -> Path:
@@ -69,14 +79,100 @@ def drop_partial_line(path: Path) -> int:
         return size - keep
 
 
+def last_stamp(path: Path) -> float:
+    """The time stamp of a candump log's last line (-inf for none): where an appended log
+    must carry on from."""
+    if not path.exists():
+        return -math.inf
+    with open(path, "rb") as handle:
+        size = handle.seek(0, 2)
+        handle.seek(max(0, size - 4096))
+        lines = handle.read().splitlines()
+    for line in reversed(lines):
+        if line.startswith(b"(") and b")" in line:
+            try:
+                return float(line[1 : line.index(b")")])
+            except ValueError:
+                continue
+    return -math.inf
+
+
+class TimeOrder:
+    """One segment's frames back in kernel time-stamp order, through a bounded buffer.
+
+    Kernel stamps rather than the recorder's own clock at receipt: the recorder reads its
+    sockets once per 10 ms tick, so a receipt stamp would be up to a tick (and any stall)
+    late, differently per segment, and the gateway latency the analysis measures by
+    matching frames across the two segments would carry that error. The kernel stamps to
+    the microsecond, but frames of different senders can sit in one socket slightly out of
+    their stamps' order. So frames are held until the segment's newest stamp (or, on a
+    segment that was quiet for a tick, the recorder's clock) is ``window`` past them, then
+    written in stamp order. Keyed on the newest stamp read, not on the clock, a backlog in
+    the socket (a flood) does not make its frames late. A frame that arrives after a later
+    one was written (more than ``window`` late, or pushed out by ``limit``) is written at
+    the last written stamp and counted as ``late``: the file never goes back in time.
+
+    What is held is lost if the recorder is killed: at most ``window`` of frames on top of
+    the unflushed 50 ms; a clean stop writes it all (:meth:`drain`)."""
+
+    def __init__(
+        self,
+        window: float = REORDER_WINDOW_S,
+        limit: int = REORDER_MAX_FRAMES,
+        floor: float = -math.inf,
+    ) -> None:
+        self.window = window
+        self.limit = limit
+        self.floor = floor  # the last stamp written: nothing goes out earlier
+        self.newest = -math.inf
+        self.late = 0
+        self._heap: list[tuple[float, int, int, bytes]] = []
+        self._seq = 0  # equal stamps keep their order of arrival
+
+    def __len__(self) -> int:
+        return len(self._heap)
+
+    def push(self, stamp: float, frame_id: int, data: bytes) -> None:
+        if stamp < self.floor:
+            self.late += 1
+            stamp = self.floor
+        self.newest = max(self.newest, stamp)
+        heapq.heappush(self._heap, (stamp, self._seq, frame_id, data))
+        self._seq += 1
+
+    def pop_ready(self, now: float | None = None) -> list[tuple[float, int, bytes]]:
+        """The frames whose place is settled, in order: ``window`` behind the newest stamp,
+        or behind ``now`` (same clock) when the caller knows the socket is empty."""
+        horizon = self.newest if now is None else max(self.newest, now)
+        return self._pop(horizon - self.window, len(self._heap) - self.limit)
+
+    def drain(self) -> list[tuple[float, int, bytes]]:
+        """Everything held, in order (a clean stop)."""
+        return self._pop(math.inf, 0)
+
+    def _pop(self, horizon: float, excess: int) -> list[tuple[float, int, bytes]]:
+        heap = self._heap
+        out = []
+        while heap and (heap[0][0] <= horizon or len(out) < excess):
+            stamp, _, frame_id, data = heapq.heappop(heap)
+            out.append((stamp, frame_id, data))
+        if out:
+            self.floor = out[-1][0]
+        return out
+
+
 class SegmentWriters:
-    """candump and BLF writers of both segments; pure file I/O, no bus."""
+    """candump and BLF writers of both segments; pure file I/O, no bus: frames are written
+    as given (the caller orders them). ``resumed_at``: per segment, the last stamp of the
+    log appended to (-inf for a new one)."""
 
     def __init__(self, run_dir: Path, blf: bool = True, append: bool = False) -> None:
         run_dir.mkdir(parents=True, exist_ok=True)
+        self.resumed_at = dict.fromkeys(SEGMENTS, -math.inf)
         if append:
             for s in SEGMENTS:
                 drop_partial_line(log_path(run_dir, s))
+                self.resumed_at[s] = last_stamp(log_path(run_dir, s))
         self.text = {
             s: can.CanutilsLogWriter(str(log_path(run_dir, s)), channel=s, append=append)
             for s in SEGMENTS
@@ -117,42 +213,85 @@ class SegmentWriters:
 
 
 class RecorderHost:
-    """Runner host that writes everything it receives; it sends nothing.
+    """Runner host that writes everything it receives, per segment in time order
+    (:class:`TimeOrder`); it sends nothing.
 
     ``writers`` may be a function making them: the files are then created on the first
     tick, once the buses are open (a recorder that cannot open its buses writes nothing)."""
 
     tick_period = 0.010
 
-    def __init__(self, writers: SegmentWriters | Callable[[], SegmentWriters]) -> None:
-        self._writers = writers if isinstance(writers, SegmentWriters) else None
+    def __init__(
+        self,
+        writers: SegmentWriters | Callable[[], SegmentWriters],
+        window: float = REORDER_WINDOW_S,
+        offset: float | None = None,
+    ) -> None:
+        """``offset``: epoch time minus the runner's clock (default: measured now)."""
+        self._writers = None
         self._make_writers = writers
         self.overruns = 0
         self.finished = False
-        self._offset = epoch_offset()
+        self._offset = epoch_offset() if offset is None else offset
         self._last_flush = -1e9
+        self.window = window
+        self._order = {s: TimeOrder(window) for s in SEGMENTS}
+        self._heard = dict.fromkeys(SEGMENTS, False)
+        self.received = dict.fromkeys(SEGMENTS, 0)
 
     @property
     def writers(self) -> SegmentWriters:
         if self._writers is None:
-            self._writers = self._make_writers()  # type: ignore[operator]
+            made = self._make_writers
+            self._writers = made if isinstance(made, SegmentWriters) else made()
+            for segment, order in self._order.items():  # an appended log carries on
+                order.floor = max(order.floor, self._writers.resumed_at.get(segment, -math.inf))
         return self._writers
 
     def close(self) -> None:
-        if self._writers is not None:
-            self._writers.close()
+        """Write what is held, then close the files."""
+        if self._writers is None:
+            return
+        for segment, order in self._order.items():
+            self._write(segment, order.drain())
+        self._writers.close()
 
     def receive(self, segment: str, frame_id: int, data: bytes, timestamp: float) -> None:
-        self.writers.write(segment, timestamp + self._offset, frame_id, data)
+        order = self._order[segment]
+        if self._writers is None:
+            _ = self.writers  # the files and an appended log's floor, before the first frame
+        order.push(timestamp + self._offset, frame_id, data)
+        self._heard[segment] = True
+        self.received[segment] += 1
+        if len(order) > order.limit:
+            self._write(segment, order.pop_ready())
 
     def step(self, now: float) -> list:
+        clock = now + self._offset
+        for segment, order in self._order.items():
+            # a segment that brought nothing since the last tick had an empty socket: what
+            # is held can go out by the clock
+            self._write(segment, order.pop_ready(None if self._heard[segment] else clock))
+            self._heard[segment] = False
         if now - self._last_flush >= FLUSH_EVERY_S:
             self.writers.flush()
             self._last_flush = now
         return []
 
+    def _write(self, segment: str, frames: list[tuple[float, int, bytes]]) -> None:
+        write = self.writers.write
+        for stamp, frame_id, data in frames:
+            write(segment, stamp, frame_id, data)
+
     def stats(self) -> dict[str, object]:
-        return {"node": "Recorder", "frames": dict(self.writers.frames)}
+        """``frames``: received per segment (all of them written by a clean stop);
+        ``late``: those written at an earlier frame's stamp (:class:`TimeOrder`)."""
+        return {
+            "node": "Recorder",
+            "frames": dict(self.received),
+            "late": {s: o.late for s, o in self._order.items()},
+            "reorder_window_s": self.window,
+        }
 
 
 def build_parser() -> argparse.ArgumentParser:

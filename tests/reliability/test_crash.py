@@ -215,13 +215,19 @@ def test_candump_logs_readable_across_the_recorder_crash(crashed_run: dict) -> N
         assert before and after
         assert killed - before[-1] < 0.2  # flushed every 50 ms: little lost to the kill
         assert after[0] - killed < 5.0  # the restarted recorder appends
-        # time only moves on across the restart: frames of different senders may sit in
-        # the socket a few microseconds out of their kernel time stamps' order (seen:
-        # 126 of 68 748 pairs, by 3 us), never more
-        assert all(b > a - 0.001 for a, b in itertools.pairwise(stamps))
+        # time never goes back, across the restart too (the recorder puts frames that
+        # reach its socket out of their kernel stamps' order back in order)
+        backward = [(a, b) for a, b in itertools.pairwise(stamps) if b < a]
+        assert not backward, (len(backward), backward[:5])
         part = out / f"{segment}.1.blf"
         assert part.exists()
-        assert sum(1 for _ in can.BLFReader(str(part))) > 1000
+        blf = [m.timestamp for m in can.BLFReader(str(part))]
+        assert len(blf) > 1000
+        assert all(b >= a for a, b in itertools.pairwise(blf))
+    # frames that came later than the recorder's reorder window (written at an earlier
+    # frame's stamp), as the restarted recorder counted them: for the record
+    report = json.loads((out / "nodes" / "recorder.json").read_text())
+    print("recorder, frames later than its reorder window:", report["host"].get("late"))
 
 
 @pytest.mark.timeout(180)

@@ -1,0 +1,134 @@
+"""The recorder's time order: frames of different senders reach its socket slightly out of
+their kernel stamps' order, and its files must still never go back in time."""
+
+from __future__ import annotations
+
+import itertools
+import math
+import random
+from pathlib import Path
+
+import can
+
+from bench.recorder import RecorderHost, SegmentWriters, TimeOrder, last_stamp
+
+TICK = 0.010
+
+
+def _stamps(path: Path) -> list[float]:
+    return [m.timestamp for m in can.LogReader(str(path))]
+
+
+def _shuffled_traffic(seed: int, n: int, disorder: float) -> list[tuple[float, int]]:
+    """(stamp, frame_id) on a 1 ms grid in the order a socket might hand them over: each
+    frame up to ``disorder`` seconds behind its stamp."""
+    rng = random.Random(seed)
+    stamps = [1000.0 + 0.001 * k + 1e-6 * rng.random() for k in range(n)]
+    arrival = sorted(range(n), key=lambda k: stamps[k] + disorder * rng.random())
+    return [(stamps[k], 0x100 + k % 7) for k in arrival]
+
+
+def test_time_order_sorts_within_its_window_and_counts_what_comes_later() -> None:
+    order = TimeOrder(window=0.010)
+    for stamp in (1.000, 1.004, 1.002, 1.001):
+        order.push(stamp, 1, b"")
+    assert order.pop_ready() == []  # nothing yet 10 ms behind the newest
+    order.push(1.013, 1, b"")
+    assert [s for s, _, _ in order.pop_ready()] == [1.000, 1.001, 1.002]
+    order.push(1.0005, 2, b"\x01")  # behind what is written: too late for its place
+    assert order.late == 1
+    order.push(1.003, 3, b"")  # still in time
+    rest = order.drain()
+    assert [s for s, _, _ in rest] == [1.002, 1.003, 1.004, 1.013]  # the late one at 1.002
+    assert [i for _, i, _ in rest] == [2, 3, 1, 1]
+    assert len(order) == 0
+
+
+def test_time_order_holds_at_most_its_limit() -> None:
+    order = TimeOrder(window=100.0, limit=5)
+    for k in range(8):
+        order.push(float(k), k, b"")
+    out = order.pop_ready()
+    assert [i for _, i, _ in out] == [0, 1, 2]
+    assert len(order) == 5
+
+
+def test_time_order_goes_by_the_clock_when_the_socket_is_empty() -> None:
+    order = TimeOrder(window=0.020)
+    order.push(5.000, 1, b"")
+    assert order.pop_ready() == []
+    assert order.pop_ready(now=5.010) == []
+    assert [i for _, i, _ in order.pop_ready(now=5.021)] == [1]
+
+
+def _play(host: RecorderHost, traffic: list[tuple[float, int]], per_tick: int) -> None:
+    """Hand ``traffic`` to the host ``per_tick`` frames a tick, stepping it as the runner
+    does (tick times on the same clock as the stamps)."""
+    now = traffic[0][0]
+    for start in range(0, len(traffic), per_tick):
+        for stamp, frame_id in traffic[start : start + per_tick]:
+            host.receive("plant", frame_id, bytes([frame_id & 0xFF]), stamp)
+            host.receive("vehicle", frame_id, b"", stamp + 0.0001)
+        now += TICK
+        host.step(now)
+
+
+def test_recorder_files_are_in_time_order_with_every_stamp_kept(tmp_path: Path) -> None:
+    traffic = _shuffled_traffic(seed=3, n=3000, disorder=0.005)
+    assert sum(b < a for (a, _), (b, _) in itertools.pairwise(traffic)) > 500
+    host = RecorderHost(SegmentWriters(tmp_path), offset=0.0)
+    _play(host, traffic, per_tick=10)
+    host.close()
+    want = sorted(stamp for stamp, _ in traffic)
+    for segment, shift in (("plant", 0.0), ("vehicle", 0.0001)):
+        got = _stamps(tmp_path / f"{segment}.log")
+        assert all(b >= a for a, b in itertools.pairwise(got)), segment
+        assert got == [round(s + shift, 6) for s in want]  # candump keeps microseconds
+        blf = [m.timestamp for m in can.BLFReader(str(tmp_path / f"{segment}.blf"))]
+        assert all(b >= a for a, b in itertools.pairwise(blf)), segment
+        assert len(blf) == len(want)
+    assert host.stats()["late"] == {"plant": 0, "vehicle": 0}
+    assert host.stats()["frames"] == {"plant": 3000, "vehicle": 3000}
+
+
+def test_a_frame_later_than_the_window_is_counted_and_written_in_order(
+    tmp_path: Path,
+) -> None:
+    host = RecorderHost(SegmentWriters(tmp_path, blf=False), window=0.020, offset=0.0)
+    for k in range(100):
+        host.receive("plant", 0x110, b"", 10.0 + 0.001 * k)
+        host.step(10.0 + 0.001 * k)
+    host.receive("plant", 0x111, b"", 10.0)  # 99 ms late: its place is long written
+    host.close()
+    frames = list(can.LogReader(str(tmp_path / "plant.log")))
+    stamps = [m.timestamp for m in frames]
+    assert all(b >= a for a, b in itertools.pairwise(stamps))
+    assert len(frames) == 101 and sum(m.arbitration_id == 0x111 for m in frames) == 1
+    assert host.stats()["late"]["plant"] == 1
+
+
+def test_the_log_is_on_disk_by_the_clock_once_traffic_stops(tmp_path: Path) -> None:
+    """The candump log must be readable up to shortly before a kill: a quiet segment's last
+    frames may not wait in the buffer for frames that never come."""
+    host = RecorderHost(SegmentWriters(tmp_path, blf=False), offset=0.0)
+    for k in range(50):
+        host.receive("plant", 0x110, b"", 20.0 + 0.002 * k)
+    now = 20.1
+    for _ in range(8):  # 80 ms of quiet ticks: past the window and a flush
+        now += TICK
+        host.step(now)
+    assert len(_stamps(tmp_path / "plant.log")) == 50  # without close()
+
+
+def test_an_appended_log_carries_on_from_its_last_line(tmp_path: Path) -> None:
+    first = RecorderHost(SegmentWriters(tmp_path, blf=False), offset=0.0)
+    first.receive("plant", 0x110, b"", 30.0)
+    first.close()
+    assert last_stamp(tmp_path / "plant.log") == 30.0
+    assert last_stamp(tmp_path / "nothing.log") == -math.inf
+    again = RecorderHost(SegmentWriters(tmp_path, blf=False, append=True), offset=0.0)
+    again.receive("plant", 0x110, b"", 29.5)  # a clock that went back across the restart
+    again.receive("plant", 0x110, b"", 30.5)
+    again.close()
+    assert _stamps(tmp_path / "plant.log") == [30.0, 30.0, 30.5]
+    assert again.stats()["late"]["plant"] == 1
