@@ -1,23 +1,32 @@
-"""Shared fixtures: the real catalogue, isolated udp_multicast ports, real child processes."""
+"""Shared fixtures: the real catalogue, isolated udp_multicast ports, real child processes,
+waiting on conditions, and a check that no test leaves a process or a bus behind."""
 
 from __future__ import annotations
 
 import contextlib
+import ctypes
+import ctypes.util
+import gc
 import os
 import random
 import signal
 import subprocess
 import sys
 import time
-from collections.abc import Iterator
+import weakref
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
+import can
 import pytest
 
 from bench.codec import Catalogue
 from bench.transport.vcan import kernel_has_can, link_exists
 
 REPO = Path(__file__).resolve().parents[1]
+
+#: The leak check's own test runs pytest on a leaking test file.
+pytest_plugins = ["pytester"]
 
 
 def vcan_available() -> bool:
@@ -94,15 +103,48 @@ def procs(tmp_path: Path) -> Iterator[Processes]:
     processes.close()
 
 
+def wait_until(predicate: Callable[[], object], timeout: float, what: str) -> None:
+    """Poll ``predicate`` until it is true; AssertionError naming ``what`` after ``timeout``
+    seconds. For a condition a test would otherwise sleep "long enough" for."""
+    deadline = time.monotonic() + timeout
+    while not predicate():
+        if time.monotonic() > deadline:
+            raise AssertionError(f"waited {timeout} s for {what}")
+        time.sleep(0.02)
+
+
 def wait_for_file(path: Path, timeout: float, proc: subprocess.Popen | None = None) -> None:
     """Wait until ``path`` exists; fail early if ``proc`` died."""
-    deadline = time.monotonic() + timeout
-    while not path.exists():
+
+    def there() -> bool:
         if proc is not None and proc.poll() is not None:
             raise AssertionError(f"process exited with {proc.returncode} before {path.name}")
-        if time.monotonic() > deadline:
-            raise AssertionError(f"{path} did not appear within {timeout} s")
-        time.sleep(0.02)
+        return path.exists()
+
+    wait_until(there, timeout, f"{path} to appear")
+
+
+def udp_queued(pid: int) -> int | None:
+    """Bytes waiting in the receive queues of process ``pid``'s UDP sockets (None: no such
+    socket, or the process is gone): 0 once it has read everything sent to it."""
+    try:
+        inodes = {
+            os.readlink(f"/proc/{pid}/fd/{fd}")[8:-1]
+            for fd in os.listdir(f"/proc/{pid}/fd")
+            if os.readlink(f"/proc/{pid}/fd/{fd}").startswith("socket:[")
+        }
+    except OSError:
+        return None
+    queued, found = 0, False
+    for table in ("/proc/net/udp", "/proc/net/udp6"):
+        with contextlib.suppress(OSError), open(table) as handle:
+            next(handle)
+            for line in handle:
+                fields = line.split()
+                if fields[9] in inodes:  # inode column
+                    found = True
+                    queued += int(fields[4].split(":")[1], 16)  # tx_queue:rx_queue
+    return queued if found else None
 
 
 def group_alive(pgid: int) -> list[int]:
@@ -120,3 +162,101 @@ def group_alive(pgid: int) -> list[int]:
         if pgrp == pgid and state != "Z":
             alive.append(int(entry.name))
     return alive
+
+
+# -- no test leaves a process or a bus behind ----------------------------------------------
+
+PR_SET_CHILD_SUBREAPER = 36
+#: How long processes a test stopped may take to go (a node stopping on SIGTERM writes its
+#: report first); polled, so a clean test waits no longer than its processes need.
+LEAK_GRACE_S = 5.0
+
+
+def pytest_configure(config: pytest.Config) -> None:
+    """The test process adopts orphans (a killed supervisor's nodes) instead of init, so
+    that the leak check sees a test's grandchildren too."""
+    with contextlib.suppress(OSError, AttributeError):
+        libc = ctypes.CDLL(ctypes.util.find_library("c") or None, use_errno=True)
+        libc.prctl(PR_SET_CHILD_SUBREAPER, 1, 0, 0, 0)
+
+
+def _process_table() -> dict[int, tuple[int, str, int]]:
+    """pid -> (parent pid, state, start time in clock ticks) of every process."""
+    table = {}
+    for entry in os.listdir("/proc"):
+        if not entry.isdigit():
+            continue
+        try:
+            with open(f"/proc/{entry}/stat") as handle:
+                stat = handle.read()
+        except OSError:
+            continue
+        fields = stat.rsplit(")", 1)[1].split()
+        table[int(entry)] = (int(fields[1]), fields[0], int(fields[19]))
+    return table
+
+
+def live_descendants(root: int | None = None) -> set[tuple[int, int]]:
+    """(pid, start time) of every running (not zombie) descendant of ``root`` (default:
+    this process); the start time tells a reused pid apart."""
+    root = os.getpid() if root is None else root
+    table = _process_table()
+    children: dict[int, list[int]] = {}
+    for pid, (ppid, _, _) in table.items():
+        children.setdefault(ppid, []).append(pid)
+    out, todo = set(), list(children.get(root, ()))
+    while todo:
+        pid = todo.pop()
+        todo.extend(children.get(pid, ()))
+        _, state, start = table[pid]
+        if state not in ("Z", "X"):
+            out.add((pid, start))
+    return out
+
+
+def leaked_processes(before: set[tuple[int, int]], grace: float = LEAK_GRACE_S) -> list[str]:
+    """Descendants that were not there ``before`` and are still running after ``grace``
+    seconds (polled), each as ``pid: command line``."""
+    deadline = time.monotonic() + grace
+    while (new := live_descendants() - before) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    out = []
+    for pid, _ in sorted(new):
+        try:
+            command = Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ")
+        except OSError:
+            continue
+        out.append(f"{pid}: {command.decode(errors='replace').strip()}")
+    return out
+
+
+def open_buses() -> list[can.BusABC]:
+    """Every python-can bus of this process not shut down. python-can keeps no registry of
+    its buses (but for the virtual interface): they are found among the live objects, so a
+    bus that only a reference cycle still holds is found too."""
+    return [
+        obj
+        for obj in gc.get_objects()
+        if issubclass(type(obj), can.BusABC) and not getattr(obj, "_is_shutdown", True)
+    ]
+
+
+@pytest.fixture(autouse=True)
+def no_leaks() -> Iterator[None]:
+    """Fail a test that leaves a child process or an open bus behind (and clean up after
+    it). Function-scoped and set up first: what session and module fixtures started is
+    there before and is not the test's; the test's own fixtures are torn down before it."""
+    processes = live_descendants()
+    buses = weakref.WeakSet(open_buses())
+    yield
+    problems = [f"process left running: {p}" for p in leaked_processes(processes)]
+    for bus in open_buses():
+        if bus not in buses:
+            problems.append(f"bus not shut down: {type(bus).__name__} {bus.channel_info}")
+            with contextlib.suppress(Exception):
+                bus.shutdown()
+    for pid, _ in live_descendants() - processes:
+        with contextlib.suppress(OSError):
+            os.kill(pid, signal.SIGKILL)
+    if problems:
+        pytest.fail("; ".join(problems), pytrace=False)
