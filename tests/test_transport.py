@@ -13,7 +13,7 @@ import pytest
 from bench.transport import TransportError, select_transport
 from bench.transport.vcan import kernel_has_can, link_exists
 
-from .conftest import REPO, vcan_available
+from .conftest import REPO, vcan_available, wait_until
 
 
 def _msg(i: int) -> can.Message:
@@ -26,6 +26,20 @@ def _drain(bus: can.BusABC, timeout: float = 0.3) -> list[can.Message]:
         out.append(msg)
         timeout = 0.05
     return out
+
+
+def _wait_heard(witness: can.BusABC, first_byte: int, timeout: float = 5.0) -> None:
+    """Read ``witness`` until a frame whose first byte is ``first_byte`` arrives. Loopback
+    delivers a multicast datagram to every member socket at once: then the other buses of
+    the segment have it queued too."""
+    heard = []
+
+    def arrived() -> bool:
+        while (item := witness.read_nowait()) is not None:
+            heard.append(isinstance(item, tuple) and item[2][:1] == bytes([first_byte]))
+        return any(heard)
+
+    wait_until(arrived, timeout, f"frame {first_byte} on the segment")
 
 
 def test_auto_explains_its_choice(udp_port: int) -> None:
@@ -61,17 +75,18 @@ def test_own_frames_in_front_never_hide_the_others(udp_port: int) -> None:
     (a node's burst of transmissions must not look like an empty socket)."""
     transport = select_transport("udp_multicast", udp_port=udp_port)
     node, other = transport.open("plant"), transport.open("plant")
+    witness = transport.open("plant")
     try:
         for i in range(20):
             node.send(_msg(i))
         other.send(_msg(99))
-        time.sleep(0.05)
+        _wait_heard(witness, 99)
         got = node.recv(0.0)
         assert got is not None and got.data[0] == 99
         assert node.recv(0.0) is None
     finally:
-        node.shutdown()
-        other.shutdown()
+        for bus in (node, other, witness):
+            bus.shutdown()
 
 
 def test_fast_read_is_recv_without_the_message_and_survives_garbage(udp_port: int) -> None:
@@ -79,12 +94,13 @@ def test_fast_read_is_recv_without_the_message_and_survives_garbage(udp_port: in
 
     transport = select_transport("udp_multicast", udp_port=udp_port)
     node, other = transport.open("plant"), transport.open("plant")
+    witness = transport.open("plant")
     try:
         other.send(_msg(1))
         raw = other._multicast._socket  # what a rogue can put on the group: any datagram
         raw.sendto(b"\x93not a frame", other._multicast._send_destination)
         other.send(_msg(2))
-        time.sleep(0.05)
+        _wait_heard(witness, 2)
         first = node.read_nowait()
         assert first is not None and first[1:] == (0x705, bytes([1] * 8))
         assert abs(first[0] - time.time()) < 1.0  # the kernel's receive time (wall clock)
@@ -95,8 +111,8 @@ def test_fast_read_is_recv_without_the_message_and_survives_garbage(udp_port: in
         with pytest.raises(can.CanOperationError):  # python-can's own recv raises on it
             node.recv(1.0)
     finally:
-        node.shutdown()
-        other.shutdown()
+        for bus in (node, other, witness):
+            bus.shutdown()
 
 
 def _tx_packets(interface: str) -> int:

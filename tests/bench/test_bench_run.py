@@ -113,7 +113,7 @@ def test_sigint_leaves_no_process_and_a_readable_log(tmp_path: Path, udp_port: i
         assert proc.poll() is None, proc.stdout.read()
         assert time.monotonic() < deadline, "the run did not start"
         time.sleep(0.2)
-    time.sleep(3.0)
+    time.sleep(3.0)  # a duration: three seconds of the running rig's traffic in the logs
     os.kill(proc.pid, signal.SIGINT)
     output, _ = proc.communicate(timeout=60)
     assert proc.returncode == 130, output

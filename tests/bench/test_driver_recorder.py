@@ -13,7 +13,7 @@ from bench.driver import DriverNode
 from bench.scenario import BrakeStep, Scenario
 from bench.transport import select_transport
 
-from ..conftest import Processes, wait_for_file
+from ..conftest import Processes, wait_for_file, wait_until
 
 
 def test_driver_plays_lead_in_then_steps() -> None:
@@ -66,10 +66,16 @@ def test_recorder_log_is_readable_after_a_kill(
         for _ in range(300):
             fid, data = encoder.encode("AxleSpeed1", {"Omega": 12.0, "SensorStatus": 0})
             bus.send(can.Message(arbitration_id=fid, data=data, is_extended_id=False))
-            time.sleep(0.002)
+            time.sleep(0.002)  # paced like a node's traffic, not one burst
     finally:
         bus.shutdown()
-    time.sleep(0.3)  # past the 50 ms flush
+    # written and flushed without a clean stop: the last frames of a quiet segment too
+    log = tmp_path / "plant.log"
+    wait_until(
+        lambda: log.exists() and len(log.read_bytes().splitlines()) >= 300,
+        10.0,
+        "the recorder to flush 300 frames to plant.log",
+    )
     os.kill(recorder.pid, signal.SIGKILL)
     recorder.wait(timeout=10)
     frames = list(can.LogReader(str(tmp_path / "plant.log")))

@@ -238,7 +238,7 @@ def test_abort_policy_ends_the_run_on_the_first_crash(tmp_path: Path, udp_port: 
     proc = _bench(out, scenario, udp_port, "--on-node-failure", "abort", "--no-report")
     try:
         _wait_for(out / "nodes" / "driver.ready", proc)
-        time.sleep(LEAD_IN_S + 2.0)
+        time.sleep(LEAD_IN_S + 2.0)  # a duration: the crash comes while the train brakes
         kill = _kill(out, "plant")
         stdout, _ = proc.communicate(timeout=60)
     finally:

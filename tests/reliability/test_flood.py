@@ -17,7 +17,7 @@ import pytest
 
 from bench.codec import Catalogue
 
-from ..conftest import REPO, Processes, wait_for_file
+from ..conftest import REPO, Processes, udp_queued, wait_for_file, wait_until
 
 FLOOD_S = 4.0
 NODES = {
@@ -27,6 +27,13 @@ NODES = {
     "estimator": (["-m", "estimator_node"], "vehicle", "Estimator"),
     "gateway": (["-m", "bench.gateway", "--scenario", "C1"], "plant", "Gateway"),
 }
+
+
+def read_up(pid: int) -> bool:
+    """Has the node read what was sent to it? Its socket holds at most a tick of its own
+    frames looped back (a few kB; it reads them every tick), not a backlog (megabytes)."""
+    queued = udp_queued(pid)
+    return queued is not None and queued <= 64 * 1024
 
 
 def rss_kib(pid: int) -> int:
@@ -57,7 +64,7 @@ def test_node_keeps_its_cycle_through_a_flood(
         [*argv, *bus, "--ready-file", str(ready), "--report", str(report_path)], name
     )
     wait_for_file(ready, 60, node)
-    time.sleep(0.5)
+    time.sleep(0.5)  # a duration: half a second of normal running before the baseline
     before = rss_kib(node.pid)
     rogue = subprocess.Popen(
         [
@@ -82,12 +89,12 @@ def test_node_keeps_its_cycle_through_a_flood(
     )
     samples = []
     while rogue.poll() is None:
-        time.sleep(0.25)
+        time.sleep(0.25)  # the sampling interval
         samples.append(rss_kib(node.pid))
     out, _ = rogue.communicate()
     assert rogue.returncode == 0, out
     sent = int(out.split(":")[1].split()[0])
-    time.sleep(0.3)
+    wait_until(lambda: read_up(node.pid), 20.0, f"the {name} to read the flood's backlog")
     os.kill(node.pid, signal.SIGTERM)
     assert node.wait(timeout=20) == 0, procs.log(node)
     report = json.loads(report_path.read_text())
@@ -98,8 +105,8 @@ def test_node_keeps_its_cycle_through_a_flood(
     assert report["overruns"] <= 0.01 * report["ticks"], report
     assert report["host"]["tx_frames"] >= 0.97 * expected_tx(catalogue, dbc_node, report["wall_s"])
     # what it could not take was shed, and counted: the frames it read plus those the
-    # kernel dropped from its full buffer account for the flood (less what was still
-    # queued when it stopped, at most a buffer's worth)
+    # kernel dropped from its full buffer account for the flood (less what the loopback
+    # dropped before the socket, which no socket counts)
     dropped = report["rx_kernel_dropped"][segment]
     assert report["rx_shed_ticks"] > 0
     assert dropped is not None and dropped > 0
@@ -123,6 +130,7 @@ def test_datagrams_that_are_no_can_frames_are_counted_not_fatal(
     """Anyone can send anything to a multicast group: python-can's recv raises on what it
     cannot unpack, which would have ended the node."""
     from bench.transport import select_transport
+    from bench.transport.udp_loopback import UNDECODABLE
 
     bus = ["--transport", "udp_multicast", "--udp-port", str(udp_port)]
     ready, report_path = tmp_path / "ready", tmp_path / "report.json"
@@ -139,17 +147,30 @@ def test_datagrams_that_are_no_can_frames_are_counted_not_fatal(
         "brake_unit",
     )
     wait_for_file(ready, 60, node)
-    rogue = select_transport("udp_multicast", udp_port=udp_port).open("vehicle")
+    transport = select_transport("udp_multicast", udp_port=udp_port)
+    rogue, witness = transport.open("vehicle"), transport.open("vehicle")
     sock, destination = rogue._multicast._socket, rogue._multicast._send_destination
     garbage = [b"", b"\x00", b"\x93\x01\x02", b"\x81\xa4data\xc0", bytes(range(256)) * 4]
+    heard = 0
+
+    def all_heard() -> bool:
+        nonlocal heard
+        while (item := witness.read_nowait()) is not None:
+            heard += item is UNDECODABLE  # not the brake unit's own frames
+        return heard >= 1000
+
     try:
         for k in range(1000):
             sock.sendto(garbage[k % len(garbage)], destination)
             if k % 100 == 0:
-                time.sleep(0.01)
+                time.sleep(0.01)  # in bursts, not one: a duration
+        # loopback delivers a datagram to every member socket at once: once the witness has
+        # all of them the node's socket has too; then the node must read it empty
+        wait_until(all_heard, 10.0, "the 1000 datagrams on the segment")
+        wait_until(lambda: read_up(node.pid), 10.0, "the brake unit to read them")
     finally:
         rogue.shutdown()
-    time.sleep(0.3)
+        witness.shutdown()
     assert node.poll() is None, procs.log(node)
     os.kill(node.pid, signal.SIGTERM)
     assert node.wait(timeout=20) == 0, procs.log(node)
