@@ -47,10 +47,15 @@ MONOTONIC_FROM = {"C1": 1.0, "C4": 1.0, "C5": 1.0}
 PAPER_BOUND = {"C2": ("median", 1.0), "C3": ("p95", 5.0)}
 SLIDING = ("C1", "C4", "C5")
 SLIDING_REASON = (
-    "C1/C4/C5 slide under the WSP: p95 5.8-7.3 % at 0-20 ms (slide transients, and locked "
-    "wheels whose creep force is unobservable), 9-15 % from 50 ms as the delayed WSP loop "
-    "lets slides run deeper (README, estimator accuracy)"
+    "C1/C4/C5 slide under the WSP: p95 5.8-8.7 % at 0-20 ms (slide transients, and locked "
+    "wheels whose creep force is unobservable), 9.7-14.9 % at 50-100 ms as the delayed WSP "
+    "loop lets slides run deeper (README, estimator accuracy)"
 )
+#: What the sliding conditions do hold up to 100 ms and nominal noise: p95 by latency
+#: (measured on all 36 points: at most 8.72 % at 0-20 ms, 11.98 at 50, 14.88 at 100) and
+#: the median (at most 4.52 %), with room for seed scatter.
+SLIDING_P95_BOUND = {0: 10.0, 20: 10.0, 50: 14.0, 100: 17.0}
+SLIDING_MEDIAN_BOUND = 5.5
 
 
 def _mark(point: Point) -> tuple:
@@ -92,9 +97,8 @@ def _bound_params() -> list:
             continue
         marks = list(_mark(p))
         if p.condition in SLIDING:
-            # measured p95 5.8-7.3 % at 0-20 ms, 9-15 % from 50 ms: certain failures there
-            strict = p.latency_ms >= 50
-            marks.append(pytest.mark.xfail(reason=SLIDING_REASON, strict=strict))
+            # measured p95 5.8-14.9 % on every one of these points: certain failures
+            marks.append(pytest.mark.xfail(reason=SLIDING_REASON, strict=True))
         out.append(pytest.param(p, id=_id(p), marks=marks))
     return out
 
@@ -106,6 +110,25 @@ def test_paper_bound_holds_up_to_100ms_and_nominal_noise(rows, point: Point) -> 
     assert row["stopped"], row
     statistic, bound = PAPER_BOUND.get(point.condition, ("p95", 5.0))
     assert row[f"paper_{statistic}"] <= bound, row
+
+
+def _sliding_params() -> list:
+    return [
+        pytest.param(p, id=_id(p), marks=_mark(p))
+        for p in GRID
+        if p.condition in SLIDING and p.latency_ms <= 100 and p.noise_scale <= 1
+    ]
+
+
+@pytest.mark.timeout(1800)
+@pytest.mark.parametrize("point", _sliding_params())
+def test_sliding_conditions_keep_their_measured_bound(rows, point: Point) -> None:
+    """Where the paper's 5 % is out of reach (above), the error the sliding conditions
+    reach is still bounded, and grows with the latency as measured."""
+    row = rows[point]
+    assert row["stopped"], row
+    assert row["paper_p95"] <= SLIDING_P95_BOUND[point.latency_ms], row
+    assert row["paper_median"] <= SLIDING_MEDIAN_BOUND, row
 
 
 # -- error grows with noise ---------------------------------------------------------------
