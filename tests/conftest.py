@@ -214,20 +214,40 @@ def live_descendants(root: int | None = None) -> set[tuple[int, int]]:
     return out
 
 
-def leaked_processes(before: set[tuple[int, int]], grace: float = LEAK_GRACE_S) -> list[str]:
+#: Helpers a library starts once for the whole test process and keeps until it exits: not
+#: the test's to stop (multiprocessing's, started by the first pool that needs them).
+SESSION_HELPERS = (
+    "from multiprocessing.resource_tracker import main",
+    "from multiprocessing.forkserver import main",
+)
+
+
+def _command(pid: int) -> str | None:
+    try:
+        raw = Path(f"/proc/{pid}/cmdline").read_bytes()
+    except OSError:
+        return None
+    return raw.replace(b"\0", b" ").decode(errors="replace").strip()
+
+
+def leaked_processes(
+    before: set[tuple[int, int]], grace: float = LEAK_GRACE_S
+) -> list[tuple[int, str]]:
     """Descendants that were not there ``before`` and are still running after ``grace``
-    seconds (polled), each as ``pid: command line``."""
+    seconds (polled), as (pid, command line); :data:`SESSION_HELPERS` are not leaks."""
+
+    def new() -> list[tuple[int, str]]:
+        out = []
+        for pid, _ in sorted(live_descendants() - before):
+            command = _command(pid)
+            if command is not None and not any(h in command for h in SESSION_HELPERS):
+                out.append((pid, command))
+        return out
+
     deadline = time.monotonic() + grace
-    while (new := live_descendants() - before) and time.monotonic() < deadline:
+    while (leaked := new()) and time.monotonic() < deadline:
         time.sleep(0.05)
-    out = []
-    for pid, _ in sorted(new):
-        try:
-            command = Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ")
-        except OSError:
-            continue
-        out.append(f"{pid}: {command.decode(errors='replace').strip()}")
-    return out
+    return leaked
 
 
 def open_buses() -> list[can.BusABC]:
@@ -249,14 +269,15 @@ def no_leaks() -> Iterator[None]:
     processes = live_descendants()
     buses = weakref.WeakSet(open_buses())
     yield
-    problems = [f"process left running: {p}" for p in leaked_processes(processes)]
+    leaked = leaked_processes(processes)
+    problems = [f"process left running: {pid}: {command}" for pid, command in leaked]
+    for pid, _ in leaked:
+        with contextlib.suppress(OSError):
+            os.kill(pid, signal.SIGKILL)
     for bus in open_buses():
         if bus not in buses:
             problems.append(f"bus not shut down: {type(bus).__name__} {bus.channel_info}")
             with contextlib.suppress(Exception):
                 bus.shutdown()
-    for pid, _ in live_descendants() - processes:
-        with contextlib.suppress(OSError):
-            os.kill(pid, signal.SIGKILL)
     if problems:
         pytest.fail("; ".join(problems), pytrace=False)

@@ -4,6 +4,7 @@ a bus behind, and only such a test."""
 from __future__ import annotations
 
 import subprocess
+import sys
 
 import can
 import pytest
@@ -15,8 +16,7 @@ def test_a_child_left_running_is_found_and_one_that_ends_is_not() -> None:
     before = live_descendants()
     child = subprocess.Popen(["sleep", "30"])
     try:
-        (found,) = leaked_processes(before, grace=0.2)
-        assert found.startswith(f"{child.pid}: sleep 30")
+        assert leaked_processes(before, grace=0.2) == [(child.pid, "sleep 30")]
     finally:
         child.kill()
         child.wait()
@@ -28,10 +28,24 @@ def test_an_orphaned_grandchild_is_found() -> None:
     before = live_descendants()
     subprocess.run(["sh", "-c", "sleep 30 > /dev/null 2>&1 &"], check=True)
     leaked = leaked_processes(before, grace=0.2)
-    assert len(leaked) == 1 and leaked[0].endswith("sleep 30"), leaked
-    pid = int(leaked[0].split(":")[0])
+    assert len(leaked) == 1 and leaked[0][1] == "sleep 30", leaked
+    pid = leaked[0][0]
     subprocess.run(["kill", "-9", str(pid)], check=True)
     wait_until(lambda: not leaked_processes(before, grace=0.0), 5.0, "the orphan to die")
+
+
+def test_multiprocessing_helpers_are_the_session_s() -> None:
+    before = live_descendants()
+    helper = subprocess.Popen(
+        [sys.executable, "-c", "from multiprocessing.resource_tracker import main; input()"],
+        stdin=subprocess.PIPE,
+    )
+    try:  # Popen returns once the child has exec'd: its command line is the helper's
+        assert helper.pid in {pid for pid, _ in live_descendants() - before}
+        assert leaked_processes(before, grace=0.0) == []
+    finally:
+        helper.kill()
+        helper.wait()
 
 
 def test_a_bus_not_shut_down_is_found() -> None:
