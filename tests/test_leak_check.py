@@ -59,10 +59,17 @@ def test_a_bus_not_shut_down_is_found() -> None:
 
 LEAKY = """
 import subprocess
-import time
+import sys
 
 import can
 import pytest
+
+
+SLOW = (
+    "import signal, sys, time; "
+    "signal.signal(signal.SIGTERM, lambda *_: (time.sleep(0.5), sys.exit(0))); "
+    "print('ready', flush=True); time.sleep(60)"
+)
 
 
 @pytest.fixture(scope="session")
@@ -90,8 +97,10 @@ def test_clean(server):
 
 
 def test_stops_slowly(server):
-    proc = subprocess.Popen(["sh", "-c", "trap 'sleep 0.5; kill $!; exit 0' TERM; sleep 60 & wait"])
-    time.sleep(0.2)
+    proc = subprocess.Popen(
+        [sys.executable, "-c", SLOW], stdout=subprocess.PIPE, text=True
+    )
+    assert proc.stdout.readline() == "ready\\n"
     proc.terminate()  # gone within the grace, not waited for here
 """
 
