@@ -178,7 +178,7 @@ class Lockstep:
 
 def write_frames(run_dir: Path, frames: Frames, blf: bool = True) -> RecorderHost:
     """The recorder's files from simulated frames, written by the recorder's own host."""
-    recorder = RecorderHost(SegmentWriters(run_dir, blf=blf), epoch_offset_s=0.0)
+    recorder = RecorderHost(lambda: SegmentWriters(run_dir, blf=blf), offset=0.0)
     try:
         for segment, items in frames.items():
             for ts, fid, data in items:
