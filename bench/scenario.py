@@ -38,6 +38,8 @@ __all__ = [
 
 SCENARIOS_DIR = Path(__file__).resolve().parent / "scenarios"
 MODES = ("release", "service", "emergency")
+#: the brake unit's wheel-slide protections (brake_unit_emulator's names)
+WSP_KINDS = ("adaptive", "classic", "off")
 
 
 @dataclass(frozen=True)
@@ -157,7 +159,8 @@ class Scenario:
     )
     gateway: GatewaySetup = setting(default_factory=GatewaySetup)
     estimator: EstimatorSetup = setting(default_factory=EstimatorSetup)
-    wsp: bool = setting(True, key="brake_unit.wsp")
+    #: wheel-slide protection of the brake unit: adaptive (default), classic or off
+    wsp: str = setting("adaptive", key="brake_unit.wsp", choices=WSP_KINDS)
     seed: int = setting(0, minimum=0)
     source: str = ""  # the file it was read from
 

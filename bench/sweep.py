@@ -42,6 +42,7 @@ class Point:
     latency_ms: float
     noise_scale: float
     seed: int = 0
+    wsp: str = "adaptive"
 
 
 def grid(
@@ -49,10 +50,13 @@ def grid(
     latencies_ms: Sequence[float],
     noise_scales: Sequence[float],
     seeds: int = 1,
+    wsps: Sequence[str] = ("adaptive",),
 ) -> list[Point]:
     return [
-        Point(c, lat, n, s)
-        for c, lat, n, s in itertools.product(conditions, latencies_ms, noise_scales, range(seeds))
+        Point(c, lat, n, s, w)
+        for w, c, lat, n, s in itertools.product(
+            wsps, conditions, latencies_ms, noise_scales, range(seeds)
+        )
     ]
 
 
@@ -63,7 +67,7 @@ def _catalogue(path: str | None) -> Catalogue:
 
 def point_plan(point: Point, catalogue: Catalogue) -> RigPlan:
     """The rig of one point: the condition's scenario (its seed moved by the point's), the
-    point's latency both ways and noise scale, no per-message rules."""
+    point's latency both ways and noise scale, no per-message rules, the point's WSP."""
     scenario = load_scenario(point.condition)
     scenario = replace(scenario, seed=scenario.seed + point.seed)
     setup = replace(
@@ -72,7 +76,7 @@ def point_plan(point: Point, catalogue: Catalogue) -> RigPlan:
         rules=(),
         noise_scale=scenario.gateway.noise_scale * point.noise_scale,
     )
-    return make_plan(scenario, point.condition, setup, catalogue)
+    return make_plan(scenario, point.condition, setup, catalogue, wsp=point.wsp)
 
 
 def run_point(point: Point, methods: tuple[str, ...] = METHODS, dbc: str | None = None) -> dict:
@@ -96,6 +100,7 @@ def run_point(point: Point, methods: tuple[str, ...] = METHODS, dbc: str | None 
         "stopped": result.stopped,
         "stopping_distance_m": (metrics.get("stopping") or {}).get("stopping_distance_m"),
         "wsp_cycles": sum(metrics.get("wsp_cycles") or []) / 4,
+        **_wsp_columns(metrics.get("wsp"), metrics.get("air_consumed_nl")),
     }
     accuracy = metrics.get("accuracy") or {}
     for method in methods:
@@ -108,6 +113,22 @@ def run_point(point: Point, methods: tuple[str, ...] = METHODS, dbc: str | None 
             math.isfinite(stats.get(k, math.nan)) for k in ("median", "p95", "max", "rmse")
         )
     return row
+
+
+def _wsp_columns(wsp: dict | None, air: float | None) -> dict:
+    """The WSP-test measures of a point (NaN where the run has none)."""
+    if wsp is None:
+        return dict.fromkeys(
+            ("utilisation", "stop_vs_ideal", "longest_lock_s", "deepest_slip_m_s", "air_nl"),
+            math.nan,
+        )
+    return {
+        "utilisation": 100 * wsp["utilisation"]["car"],
+        "stop_vs_ideal": wsp["stop_vs_ideal"] if wsp["stop_vs_ideal"] is not None else math.nan,
+        "longest_lock_s": max(wsp["longest_lock_s"]),
+        "deepest_slip_m_s": max(wsp["deepest_slip_m_s"]),
+        "air_nl": air if air is not None else math.nan,
+    }
 
 
 class SweepError(BenchError, RuntimeError):

@@ -27,7 +27,7 @@ import math
 from collections.abc import Callable, Sequence
 
 from plant.adhesion import AdhesionProfile
-from plant.polach import creep_force_and_slope
+from plant.polach import PeakTable, PolachParams, creep_force_and_slope
 
 #: Below this train speed the creep is referred to it instead of v (creep is w / v).
 MIN_REFERENCE_SPEED = 0.1
@@ -63,6 +63,7 @@ class Train:
         self.brake_force = brake_force
         self.resistance = resistance
         self.adhesion = adhesion
+        self._peaks: dict[PolachParams, PeakTable] = {}
         self.threshold = application_threshold
         self.cruise = cruise_until_braking
         self.dt = dt
@@ -100,6 +101,22 @@ class Train:
         """mu = F / Q of wheelset ``i`` over the last step (seed eq. 1)."""
         return self.creep_force[i] / self.normal_force
 
+    def condition(self) -> PolachParams:
+        """The wheel-rail condition now (zones count from the brake application)."""
+        if self.applied:
+            return self.adhesion.at(self.x - self.x_applied, self.t - self.t_applied)
+        return self.adhesion.at(-math.inf, -math.inf)
+
+    def available_adhesion(self) -> float:
+        """The peak of the force-creep curve at the present speed and condition: the most
+        adhesion any wheelset could use now (they share the axle load and the rail)."""
+        params = self.condition()
+        table = self._peaks.get(params)
+        if table is None:
+            table = PeakTable(params, self.normal_force, self.stiffness, self.contacts)
+            self._peaks[params] = table
+        return table(self.v)
+
     def kinetic_energy(self) -> float:
         rot = sum(w * w for w in self.omega)
         return 0.5 * self.mass * self.v * self.v + 0.5 * self.inertia * rot
@@ -123,10 +140,7 @@ class Train:
             self.v0 = v
             self.t_applied = self.t
             self.x_applied = self.x
-        if self.applied:
-            params = self.adhesion.at(self.x - self.x_applied, self.t - self.t_applied)
-        else:
-            params = self.adhesion.at(-math.inf, -math.inf)
+        params = self.condition()
         v_ref = v if v > MIN_REFERENCE_SPEED else MIN_REFERENCE_SPEED
         q = self.normal_force
         stiffness = self.stiffness

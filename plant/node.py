@@ -1,7 +1,8 @@
 """The plant on the bench: physics core in, DBC signals out.
 
 Consumes ``BrakeCylinderPressure1..4``; publishes ``AxleSpeed1..4`` (measured),
-``GroundTruthAxle1..4`` and ``GroundTruthTrain`` (plant segment only) and ``PlantStatus``.
+``GroundTruthAxle1..4``, ``GroundTruthTrain`` and ``GroundTruthAvailable`` (the peak
+adhesion at the present speed; plant segment only) and ``PlantStatus``.
 Integrates at a fixed 1 ms step up to the time it is given, however often it is called.
 
 Lost pressure: a cylinder keeps its air, so if an axle's pressure frames stop or go invalid
@@ -103,6 +104,7 @@ class PlantNode(Node):
         self._axle_of = {name: i for i, name in enumerate(self.pressure_names)}
         self._speed_names = [f"AxleSpeed{i + 1}" for i in range(n)]
         self._truth_names = [f"GroundTruthAxle{i + 1}" for i in range(n)]
+        self._available_names = [f"MuAvailable{i + 1}" for i in range(n)]
         self.window_steps = max(1, round(window / train.dt))
         self.pressures = [0.0] * n
         self.held = [True] * n  # no valid pressure yet
@@ -196,6 +198,8 @@ class PlantNode(Node):
             }
             self._sum_mu[i] = self._sum_creep[i] = self._sum_omega[i] = 0.0
         out["GroundTruthTrain"] = {"Speed": train.v, "Distance": train.x}
+        available = train.available_adhesion()
+        out["GroundTruthAvailable"] = dict.fromkeys(self._available_names, available)
         self._step_in_window = 0
         return out
 

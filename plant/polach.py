@@ -92,24 +92,83 @@ def creep_force_and_slope(
     return (force if creep >= 0.0 else -force), slope
 
 
+_GOLDEN = (math.sqrt(5.0) - 1.0) / 2.0
+#: creep searched for the peak: from 1e-5 (deep in adhesion) to 1 (a locked wheel)
+_LOG_CREEP = (-5.0, 0.0)
+
+
 def peak_adhesion(
     p: PolachParams,
     speed: float,
     normal_force: float,
     stiffness: float,
     contacts: int = 2,
-    samples: int = 2000,
+    samples: int = 60,
 ) -> tuple[float, float]:
-    """(mu_peak, creep at the peak) of the force-creep curve at train speed ``speed``.
+    """(mu_peak, creep at the peak) of the force-creep curve at train speed ``speed``: the
+    available adhesion, what a perfect wheel-slide protection would use.
 
-    Coarse search on a logarithmic creep grid: accurate to a fraction of a percent, enough
-    for ideal stopping distances and for choosing WSP thresholds.
-    """
-    best = (0.0, 0.0)
+    A logarithmic creep grid of ``samples`` points finds the peak's neighbourhood, golden-
+    section search refines it (the curve has one maximum: it rises through the adhesion
+    area, then falls as mu drops with the slip velocity, or flattens when B = 0)."""
     v = max(speed, 1e-3)
-    for i in range(samples):
-        s = 10.0 ** (-5.0 + 5.0 * i / (samples - 1))
-        force = creep_force(p, s, s * v, normal_force, stiffness, contacts)
-        if force > best[0]:
-            best = (force, s)
-    return best[0] / normal_force, best[1]
+    lo, hi = _LOG_CREEP
+
+    def mu_at(log_creep: float) -> float:
+        s = 10.0**log_creep
+        return creep_force(p, s, s * v, normal_force, stiffness, contacts) / normal_force
+
+    step = (hi - lo) / (samples - 1)
+    grid = [mu_at(lo + k * step) for k in range(samples)]
+    best = max(range(samples), key=grid.__getitem__)
+    a, b = lo + max(0, best - 1) * step, lo + min(samples - 1, best + 1) * step
+    c, d = b - _GOLDEN * (b - a), a + _GOLDEN * (b - a)
+    fc, fd = mu_at(c), mu_at(d)
+    for _ in range(40):  # the bracket shrinks to ~1e-8 of a decade
+        if fc >= fd:
+            b, d, fd = d, c, fc
+            c = b - _GOLDEN * (b - a)
+            fc = mu_at(c)
+        else:
+            a, c, fc = c, d, fd
+            d = a + _GOLDEN * (b - a)
+            fd = mu_at(d)
+    candidates = [(grid[best], lo + best * step), (fc, c), (fd, d)]
+    mu, log_creep = max(candidates)
+    return mu, 10.0**log_creep
+
+
+class PeakTable:
+    """The available adhesion of one condition and wheelset against train speed, tabulated
+    on demand every ``step`` m/s and interpolated linearly: a per-window look-up instead of
+    a search (the peak changes slowly and smoothly with speed)."""
+
+    def __init__(
+        self,
+        p: PolachParams,
+        normal_force: float,
+        stiffness: float,
+        contacts: int = 2,
+        step: float = 0.5,
+    ) -> None:
+        self.params = p
+        self.normal_force = normal_force
+        self.stiffness = stiffness
+        self.contacts = contacts
+        self.step = step
+        self._table: dict[int, float] = {}
+
+    def _node(self, k: int) -> float:
+        mu = self._table.get(k)
+        if mu is None:
+            speed = k * self.step
+            p, q, stiffness = self.params, self.normal_force, self.stiffness
+            mu = peak_adhesion(p, speed, q, stiffness, self.contacts)[0]
+            self._table[k] = mu
+        return mu
+
+    def __call__(self, speed: float) -> float:
+        x = max(0.0, speed) / self.step
+        k = int(x)
+        lower = self._node(k)
+        return lower + (x - k) * (self._node(k + 1) - lower)

@@ -5,7 +5,9 @@
   the estimator received (the recorded vehicle segment): the same information, honestly
   side by side;
 * stopping distance from the brake command to standstill, WSP cycles per axle (vents),
-  air consumed;
+  air consumed, and the WSP-test measures (bench.analysis.utilisation): adhesion
+  utilisation per axle and for the car, the stop against the ideal adhesion-limited stop,
+  the longest lock and the deepest slip;
 * bus load per segment, measured from the logs, next to the load the DBC implies;
 * the gateway's one-way latency, measured by matching each forwarded frame with its
   original on the other segment (same identifier and alive counter, nearest the configured
@@ -22,6 +24,12 @@ import numpy as np
 from bench.analysis.faults import faults
 from bench.analysis.logs import RunData
 from bench.analysis.metrics import Accuracy, accuracy, braking_window
+from bench.analysis.utilisation import (
+    deepest_slips,
+    ideal_stopping_distance,
+    longest_locks,
+    utilisation,
+)
 from bench.codec import Catalogue
 from bench.codec.busload import segment_load
 from bench.vehicle import load_vehicle
@@ -95,6 +103,49 @@ def stopping(run: RunData, t_apply: float | None) -> dict:
     else:
         out["distance_so_far_m"] = float(distance[-1]) - x_apply
     return out
+
+
+def wsp_test(run: RunData, t_apply: float | None) -> dict | None:
+    """The WSP-test measures of the run (bench.analysis.utilisation), or None without the
+    ground truth they need (a run recorded before the plant published the available
+    adhesion, or one that never braked)."""
+    axles = [run.series("plant", f"GroundTruthAxle{i + 1}") for i in range(AXLES)]
+    available = run.series("plant", "GroundTruthAvailable")
+    train = run.series("plant", "GroundTruthTrain")
+    command = run.series("vehicle", "BrakeCommand")
+    if t_apply is None or available is None or train is None or any(a is None for a in axles):
+        return None
+    t = available.t
+    speed = np.interp(t, train.t, train["Speed"])
+    mu_used = [np.interp(t, a.t, a["Mu"]) for a in axles]
+    mu_avail = [available[f"MuAvailable{i + 1}"] for i in range(AXLES)]
+    window = braking_window(train.t, train["Speed"], t_apply)
+    if window[1] <= window[0]:
+        return None
+    scenario = run.manifest.get("scenario", {})
+    vehicle = load_vehicle(scenario.get("vehicle", "emu_car"))
+    mass = float(np.median(command["CarMass"])) if command is not None else vehicle.mass_full_kg
+    v_start = float(np.interp(t_apply, train.t, train["Speed"]))
+    resistance = vehicle.resistance
+
+    def running(v: float) -> float:
+        return resistance.force(mass, v) / mass
+
+    ideal = ideal_stopping_distance(speed, np.mean(mu_avail, axis=0), v_start, running)
+    stop = stopping(run, t_apply).get("stopping_distance_m")
+    return {
+        "utilisation": utilisation(t, mu_used, mu_avail, window).as_dict(),
+        "window_s": list(window),
+        "ideal_stopping_distance_m": ideal,
+        "stop_vs_ideal": stop / ideal if stop is not None and ideal > 0 else None,
+        "longest_lock_s": longest_locks(
+            t, [np.interp(t, a.t, a["Omega"]) for a in axles], speed
+        ),
+        "deepest_slip_m_s": deepest_slips(
+            t, [np.interp(t, a.t, a["Creep"]) for a in axles], speed, window
+        ),
+        "vents_per_axle": wsp_cycles(run),
+    }
 
 
 def wsp_cycles(run: RunData) -> list[int]:
@@ -211,6 +262,9 @@ def evaluate(run: RunData, catalogue: Catalogue, baseline: bool = True) -> dict:
     state = run.series("vehicle", "BrakeControlState")
     if state is not None and len(state):
         result["air_consumed_nl"] = float(state["AirConsumed"][-1])
+    result["wsp"] = wsp_test(run, t_apply)
+    if result["wsp"] is not None:
+        result["wsp"]["air_consumed_nl"] = result.get("air_consumed_nl")
     gt = truth(run)
     train = run.series("plant", "GroundTruthTrain")
     if gt is None or train is None or t_apply is None:

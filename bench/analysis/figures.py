@@ -51,6 +51,9 @@ def run_figures(
     if speeds is not None:
         made.append(_save(speeds, out / "speeds.png"))
     made.append(_save(pressures_figure(run, t0), out / "pressures.png"))
+    used = utilisation_figure(run, result, t0)
+    if used is not None:
+        made.append(_save(used, out / "utilisation.png"))
     if gt is not None:
         for k, event in enumerate(_estimator_restarts(result)):
             fig = restart_figure(gt, estimates, event, t0)
@@ -124,6 +127,40 @@ def speeds_figure(run: RunData, t0: float) -> Figure | None:
     ax.legend(fontsize=8)
     ax.grid(alpha=0.3)
     ax.set_title("Axle speeds (received by the vehicle segment) and train speed")
+    return fig
+
+
+def utilisation_figure(run: RunData, result: dict, t0: float) -> Figure | None:
+    """Available against used adhesion per axle: how much of the rail the WSP turned into
+    braking (None without the available-adhesion ground truth)."""
+    wsp = result.get("wsp")
+    available = run.series("plant", "GroundTruthAvailable")
+    if wsp is None or available is None:
+        return None
+    start, end = wsp["window_s"]
+    fig, axes = plt.subplots(AXLES, 1, figsize=(10, 9), sharex=True)
+    for i, ax in enumerate(axes):
+        used = run.series("plant", f"GroundTruthAxle{i + 1}")
+        ax.plot(
+            available.t - t0,
+            available[f"MuAvailable{i + 1}"],
+            color="tab:green",
+            lw=1.0,
+            label="available (peak of the curve)",
+        )
+        if used is not None:
+            ax.plot(used.t - t0, used["Mu"], color="black", lw=0.7, label="used")
+        ax.axvspan(start - t0, end - t0, color="0.9", zorder=0)
+        eta = wsp["utilisation"]["axles"][i]
+        ax.set_ylabel(f"axle {i + 1}  μ\n{fmt(100 * eta, 1, ' %')}")
+        ax.grid(alpha=0.3)
+    axes[0].legend(loc="upper right", fontsize=8)
+    axes[-1].set_xlabel(TIME_LABEL)
+    car = wsp["utilisation"]["car"]
+    fig.suptitle(
+        f"Adhesion available and used (window shaded): utilisation {fmt(100 * car, 1, ' %')} "
+        f"(car): {_title(run)}"
+    )
     return fig
 
 

@@ -118,7 +118,36 @@ def _braking_section(result: dict) -> list[str]:
         f"{fmt(stop.get('stopping_time_s'), 1, ' s')}",
         f"* WSP cycles (vents) per axle: {result.get('wsp_cycles')}",
         f"* air consumed: {fmt(result.get('air_consumed_nl'), 0, ' NL')}",
+        *_wsp_lines(result.get("wsp")),
     ]
+
+
+def _wsp_lines(wsp: dict | None) -> list[str]:
+    """The WSP-test measures (bench.analysis.utilisation), README "The report"."""
+    if wsp is None:
+        return ["* WSP test: no available-adhesion ground truth in this run"]
+    u = wsp["utilisation"]
+    lines = [
+        f"* adhesion utilisation: **{fmt(100 * u['car'], 1, ' %')}** (car; available adhesion "
+        "turned into deceleration over the braking window)",
+        f"* ideal adhesion-limited stop: {fmt(wsp['ideal_stopping_distance_m'], 0, ' m')}; "
+        f"this run {fmt(wsp['stop_vs_ideal'], 2, ' ×')} of it",
+        "",
+    ]
+    lines += markdown_table(
+        ["axle", "utilisation", "longest lock", "deepest slip", "vents"],
+        (
+            [
+                str(i + 1),
+                fmt(100 * u["axles"][i], 1, " %"),
+                fmt(wsp["longest_lock_s"][i], 2, " s"),
+                fmt(wsp["deepest_slip_m_s"][i], 2, " m/s"),
+                str(wsp["vents_per_axle"][i]),
+            ]
+            for i in range(len(u["axles"]))
+        ),
+    )
+    return lines
 
 
 def _bus_section(result: dict) -> list[str]:

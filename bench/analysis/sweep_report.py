@@ -43,19 +43,49 @@ def sweep_markdown(rows: Sequence[dict], settings: dict, figures: Sequence[str])
         + (f", {len(failed)} failed (see the error column of results.csv)" if failed else "")
         + ". Errors are percentage errors of mu with the lag removed (design.md section 5)."
     )
-    header = ["condition", "latency ms", "noise", "seed"]
+    header = ["condition", "WSP", "latency ms", "noise", "seed"]
     for m in methods:
         header += [f"{m} median %", f"{m} p95 %"]
-    header += ["stop m", "WSP cycles/axle"]
+    header += ["stop m", "WSP cycles/axle", "utilisation %", "stop / ideal", "longest lock s"]
     table = markdown_table(header, (_point_cells(r, methods) for r in rows))
     lines = ["# Sweep", "", summary, "", *table, ""]
+    lines += _wsp_comparison(rows)
     lines += [f"![{Path(f).stem}]({f})" for f in figures]
     return "\n".join(lines) + "\n"
+
+
+def _wsp_comparison(rows: Sequence[dict]) -> list[str]:
+    """With more than one WSP: each point's utilisation and longest lock per WSP, side by
+    side, and the difference to the first (alphabetical) one."""
+    wsps = sorted({r["wsp"] for r in rows if "wsp" in r and "error" not in r})
+    if len(wsps) < 2:
+        return []
+    by_point: dict[tuple, dict[str, dict]] = {}
+    for r in rows:
+        if "error" not in r:
+            key = (r["condition"], r["latency_ms"], r["noise_scale"], r["seed"])
+            by_point.setdefault(key, {})[r["wsp"]] = r
+    header = ["condition", "latency ms", "noise", "seed"]
+    header += [f"{w} utilisation %" for w in wsps] + [f"{w} lock s" for w in wsps]
+    header += [f"{w} − {wsps[0]}" for w in wsps[1:]]
+    body = []
+    for (condition, latency, noise, seed), runs in sorted(by_point.items()):
+        u = {w: _measured(runs[w].get("utilisation")) if w in runs else None for w in wsps}
+        cells = [condition, f"{latency:g}", f"{noise:g}", str(seed)]
+        cells += [fmt(u[w], 1) for w in wsps]
+        locks = [_measured(runs[w].get("longest_lock_s")) if w in runs else None for w in wsps]
+        cells += [fmt(lock, 2) for lock in locks]
+        for w in wsps[1:]:
+            both = u[w] is not None and u[wsps[0]] is not None
+            cells.append(fmt(u[w] - u[wsps[0]], 1) if both else "-")
+        body.append(cells)
+    return ["## WSPs side by side", "", *markdown_table(header, body), ""]
 
 
 def _point_cells(row: dict, methods: Sequence[str]) -> list[str]:
     cells = [
         row["condition"],
+        str(row.get("wsp", "-")),
         f"{row['latency_ms']:g}",
         f"{row['noise_scale']:g}",
         str(row["seed"]),
@@ -65,6 +95,9 @@ def _point_cells(row: dict, methods: Sequence[str]) -> list[str]:
     cells += [
         fmt(_measured(row.get("stopping_distance_m")), 0),
         fmt(_measured(row.get("wsp_cycles")), 0),
+        fmt(_measured(row.get("utilisation")), 1),
+        fmt(_measured(row.get("stop_vs_ideal")), 2),
+        fmt(_measured(row.get("longest_lock_s")), 2),
     ]
     return cells
 

@@ -17,7 +17,7 @@ from bench.rig.lockstep import run_to_directory
 from bench.rig.plan import RigPlan, make_plan
 from bench.rig.supervisor import Supervisor
 from bench.runtime.process import add_bus_arguments, fail, transport_from_args
-from bench.scenario import load_scenario
+from bench.scenario import WSP_KINDS, load_scenario
 
 
 def add_subparser(subparsers: argparse._SubParsersAction) -> None:
@@ -83,6 +83,12 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
         help="authenticate BrakeCommand (SecOC style, a key made for this run in the run "
         "directory): the brake unit and the estimator reject forged and replayed commands",
     )
+    parser.add_argument(
+        "--wsp",
+        choices=WSP_KINDS,
+        help="the brake unit's wheel-slide protection: adaptive (default), classic (the "
+        "one before it) or off; overrides the scenario's [brake_unit] wsp",
+    )
     add_impairment_arguments(parser)
     add_bus_arguments(parser)
     parser.set_defaults(func=run)
@@ -103,7 +109,7 @@ def prepare(args: argparse.Namespace) -> tuple[RigPlan, Catalogue]:
     scenario = load_scenario(args.scenario)
     catalogue = Catalogue.load(args.dbc)
     setup = apply_impairment_arguments(scenario.gateway, args)
-    plan = make_plan(scenario, args.scenario, setup, catalogue, secoc=args.secoc)
+    plan = make_plan(scenario, args.scenario, setup, catalogue, secoc=args.secoc, wsp=args.wsp)
     check_plan(plan, catalogue, noise_flag=bool(args.noise))
     return plan, catalogue
 
@@ -149,6 +155,13 @@ def _summarise(metrics: dict, out: Path) -> None:
         print(
             f"stopping distance {stop['stopping_distance_m']:.0f} m, WSP cycles "
             f"{metrics.get('wsp_cycles')}"
+        )
+    wsp = metrics.get("wsp")
+    if wsp and wsp["stop_vs_ideal"] is not None:
+        print(
+            f"adhesion utilisation {100 * wsp['utilisation']['car']:.1f} % (car), stop "
+            f"{wsp['stop_vs_ideal']:.2f} x the ideal {wsp['ideal_stopping_distance_m']:.0f} m, "
+            f"longest lock {max(wsp['longest_lock_s']):.2f} s"
         )
     print(f"report: {out / 'report.md'}")
 

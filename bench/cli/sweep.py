@@ -13,6 +13,7 @@ from tqdm import tqdm
 from bench.codec import Catalogue
 from bench.rig.hosts import check_plan
 from bench.runtime.process import fail
+from bench.scenario import WSP_KINDS
 from bench.sweep import (
     DEFAULT_CONDITIONS,
     DEFAULT_LATENCIES_MS,
@@ -102,6 +103,14 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
         metavar="LIST",
         help="paper (online) and/or kalman (replayed on the same frames)",
     )
+    parser.add_argument(
+        "--wsp",
+        type=name_list,
+        default=["adaptive"],
+        metavar="LIST",
+        help="the brake unit's WSPs to run every point with (adaptive, classic, off; "
+        "default adaptive); two side by side: --wsp adaptive,classic",
+    )
     parser.add_argument("--jobs", type=int, help="local worker processes (default: cores)")
     parser.add_argument("--executor", choices=("local", "dask"), default="local")
     parser.add_argument("--scheduler", help="dask.distributed scheduler, tcp://HOST:PORT")
@@ -123,6 +132,9 @@ def run(args: argparse.Namespace) -> int:
         return fail(f"--methods: unknown {', '.join(unknown) or '(none)'} (paper, kalman)", 2)
     if args.seeds < 1:
         return fail("--seeds must be >= 1", 2)
+    wrong = [w for w in args.wsp if w not in WSP_KINDS]
+    if wrong or not args.wsp:
+        return fail(f"--wsp: unknown {', '.join(wrong) or '(none)'} ({', '.join(WSP_KINDS)})", 2)
     if args.executor == "dask" and not args.scheduler:
         return fail("--executor dask needs --scheduler tcp://HOST:PORT", 2)
     if args.jobs is not None and args.jobs < 1:
@@ -132,7 +144,7 @@ def run(args: argparse.Namespace) -> int:
     catalogue = Catalogue.load()
     for condition in args.conditions:
         check_plan(point_plan(Point(condition, 0.0, 1.0), catalogue), catalogue)
-    points = grid(args.conditions, args.latency, args.noise, args.seeds)
+    points = grid(args.conditions, args.latency, args.noise, args.seeds, args.wsp)
     out = args.out or Path("runs") / f"sweep-{datetime.now():%Y%m%d-%H%M%S}"
     if out.exists() and any(out.iterdir()):
         return fail(f"sweep directory {out} exists and is not empty", 2)
@@ -144,7 +156,7 @@ def run(args: argparse.Namespace) -> int:
     def progress(row: dict) -> None:
         if bar is not None:
             bar.set_postfix_str(
-                f"{row['condition']} {row['latency_ms']:g}ms x{row['noise_scale']:g}"
+                f"{row['condition']} {row['wsp']} {row['latency_ms']:g}ms x{row['noise_scale']:g}"
                 f" p95 {row.get('paper_p95', float('nan')):.1f}%"
             )
             bar.update()

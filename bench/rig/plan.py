@@ -27,7 +27,7 @@ class PlantSettings:
 @dataclass(frozen=True)
 class BrakeUnitSettings:
     vehicle: str
-    wsp: bool
+    wsp: str  # adaptive, classic or off
     #: delay of the WSP's loop to compensate: speeds in, pressures out, plus the sensor window
     loop_delay_s: float
 
@@ -123,8 +123,10 @@ def make_plan(
     *,
     secoc: bool = False,
     vehicle: Vehicle | None = None,
+    wsp: str | None = None,
 ) -> RigPlan:
-    """The rig for ``scenario`` with the gateway ``setup`` (the scenario's, or flags over it)."""
+    """The rig for ``scenario`` with the gateway ``setup`` (the scenario's, or flags over it)
+    and the wheel-slide protection ``wsp`` (default: the scenario's)."""
     vehicle = vehicle or load_vehicle(scenario.vehicle)
     delay = loop_delay(catalogue, gateway, scenario.label)
     # a speed sample is the mean over its sensor window: it stands for the wheel that much
@@ -147,7 +149,7 @@ def make_plan(
         NodePlan("plant", PlantSettings(scenario_ref), "Plant", resumable=True),
         NodePlan(
             "brake_unit",
-            BrakeUnitSettings(scenario.vehicle, scenario.wsp, compensation),
+            BrakeUnitSettings(scenario.vehicle, wsp or scenario.wsp, compensation),
             "BrakeUnit",
             resumable=True,
             secured=True,

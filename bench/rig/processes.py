@@ -70,7 +70,7 @@ def node_args(node: NodePlan, run_dir: Path) -> list[str]:
     if isinstance(s, BrakeUnitSettings):
         argv = ["brake_unit_emulator", "--vehicle", s.vehicle]
         argv += ["--wsp-loop-delay", _seconds(s.loop_delay_s)]
-        return argv if s.wsp else [*argv, "--no-wsp"]
+        return [*argv, "--wsp", s.wsp]
     if isinstance(s, EstimatorSettings):
         delay = "auto" if s.pressure_delay_s is None else _seconds(s.pressure_delay_s)
         argv = ["estimator_node", "--method", s.method, "--vehicle", s.vehicle]

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from bench.analysis.plotting import plt
-from bench.analysis.sweep_figures import error_grid, heatmap_figure
+from bench.analysis.sweep_figures import error_grid, error_heatmap, utilisation_heatmap
 from bench.analysis.sweep_report import sweep_markdown, write_results
 
 
@@ -26,6 +26,10 @@ def _row(condition: str, latency: float, noise: float, seed: int = 0, p95: float
         "wsp_cycles": 2.25,
         "paper_median": p95 / 3,
         "paper_p95": p95,
+        "wsp": "adaptive",
+        "utilisation": 80.0,
+        "stop_vs_ideal": 1.2,
+        "longest_lock_s": 0.0,
     }
 
 
@@ -55,7 +59,7 @@ def test_error_grid_is_noise_by_latency_and_averages_seeds() -> None:
 
 
 def test_heatmap_has_a_panel_per_condition_on_one_scale_and_frames_the_paper_bound() -> None:
-    fig = heatmap_figure(ROWS, "paper", "p95")
+    fig = error_heatmap(ROWS, "paper", "p95")
     *panels, colorbar = fig.get_axes()
     assert [ax.get_title() for ax in panels] == ["C1", "C2"]
     assert colorbar.get_ylabel() == "%"
@@ -68,9 +72,22 @@ def test_heatmap_has_a_panel_per_condition_on_one_scale_and_frames_the_paper_bou
 
 
 def test_median_map_frames_nothing() -> None:
-    fig = heatmap_figure(ROWS, "paper", "median")
+    fig = error_heatmap(ROWS, "paper", "median")
     assert not any(ax.patches for ax in fig.get_axes())
     assert "framed" not in fig.get_suptitle()
+
+
+def test_utilisation_map_is_on_a_0_to_100_scale_and_frames_the_goal() -> None:
+    rows = [
+        {**_row("C1", 0, 0), "utilisation": 91.0},
+        {**_row("C1", 100, 0), "utilisation": 70.0},
+    ]
+    fig = utilisation_heatmap(rows)
+    panel, _colorbar = fig.get_axes()
+    assert panel.get_images()[0].get_clim() == (0.0, 100.0)
+    assert [t.get_text() for t in panel.texts] == ["91.0", "70.0"]
+    assert len(panel.patches) == 1  # 91 % reaches the goal, 70 % does not
+    assert "85 %" in fig.get_suptitle()
 
 
 def test_markdown_has_a_line_per_point_and_a_dash_for_what_is_missing() -> None:
@@ -81,13 +98,26 @@ def test_markdown_has_a_line_per_point_and_a_dash_for_what_is_missing() -> None:
     assert lines[2].startswith("7 of 7 lock-step points, 12 s wall (local, 2 workers), 60 s")
     assert "1 failed" in lines[2]
     assert lines[4] == (
-        "| condition | latency ms | noise | seed | paper median % | paper p95 % "
-        "| stop m | WSP cycles/axle |"
+        "| condition | WSP | latency ms | noise | seed | paper median % | paper p95 % "
+        "| stop m | WSP cycles/axle | utilisation % | stop / ideal | longest lock s |"
     )
-    assert lines[6] == "| C2 | 0 | 0 | 0 | 0.67 | 2.00 | 120 | 2 |"
-    assert "| C1 | 100 | 1 | 0 | - | - | 120 | 2 |" in lines
-    assert "| C3 | 0 | 0 | 0 | - | - | - | - |" in lines
+    assert lines[6] == "| C2 | adaptive | 0 | 0 | 0 | 0.67 | 2.00 | 120 | 2 | 80.0 | 1.20 | 0.00 |"
+    assert "| C1 | adaptive | 100 | 1 | 0 | - | - | 120 | 2 | 80.0 | 1.20 | 0.00 |" in lines
+    assert "| C3 | - | 0 | 0 | 0 | - | - | - | - | - | - | - |" in lines
     assert lines[-1] == "![paper-p95](figures/paper-p95.png)"
+
+
+def test_two_wsps_are_compared_point_by_point(tmp_path: Path) -> None:
+    rows = [
+        {**_row("C1", 100, 1), "wsp": "classic", "utilisation": 66.0, "longest_lock_s": 0.4},
+        {**_row("C1", 100, 1), "wsp": "adaptive", "utilisation": 88.5, "longest_lock_s": 0.1},
+    ]
+    text = sweep_markdown(rows, SETTINGS, [])
+    assert "## WSPs side by side" in text
+    assert "| C1 | 100 | 1 | 0 | 88.5 | 66.0 | 0.10 | 0.40 | -22.5 |" in text
+    write_results(tmp_path, rows, SETTINGS)
+    names = sorted(p.name for p in (tmp_path / "figures").iterdir())
+    assert "utilisation-adaptive.png" in names and "utilisation-classic.png" in names
 
 
 def test_write_results_writes_the_sweep_directory(tmp_path: Path) -> None:
@@ -101,6 +131,7 @@ def test_write_results_writes_the_sweep_directory(tmp_path: Path) -> None:
     assert sorted(p.name for p in (tmp_path / "figures").iterdir()) == [
         "paper-median.png",
         "paper-p95.png",
+        "utilisation.png",
     ]
     report = (tmp_path / "report.md").read_text()
     assert (
