@@ -149,7 +149,7 @@ class PeakTable:
         normal_force: float,
         stiffness: float,
         contacts: int = 2,
-        step: float = 0.5,
+        step: float = 0.1,
     ) -> None:
         self.params = p
         self.normal_force = normal_force

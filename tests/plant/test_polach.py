@@ -7,7 +7,14 @@ import math
 
 import pytest
 
-from plant.polach import CONDITIONS, creep_force, creep_force_and_slope, friction_coefficient
+from plant.polach import (
+    CONDITIONS,
+    PeakTable,
+    creep_force,
+    creep_force_and_slope,
+    friction_coefficient,
+    peak_adhesion,
+)
 
 G, A_AXIS, B_AXIS, C11 = 80e9, 6.5e-3, 5.2e-3, 4.47
 K = 0.25 * G * math.pi * A_AXIS * B_AXIS * C11
@@ -84,3 +91,22 @@ def test_slope_is_the_derivative(name: str) -> None:
             - creep_force(p, (w - h) / v, w - h, Q, K, 2)
         ) / (2 * h)
         assert slope == pytest.approx(numeric, rel=1e-5, abs=1e-3)
+
+
+@pytest.mark.parametrize("name", list(CONDITIONS))
+@pytest.mark.parametrize("v", [0.5, 5.0, 30.0, 69.4])
+def test_peak_adhesion_is_the_maximum_of_the_closed_form(name: str, v: float) -> None:
+    """The available adhesion: no creep on a fine grid of the closed form gives more, and the
+    reported creep gives it."""
+    p = CONDITIONS[name]
+    mu, creep = peak_adhesion(p, v, Q, K)
+    grid = [10.0 ** (-5.0 + 5.0 * i / 20_000) for i in range(20_001)]
+    best = max(closed_form(p, s, v) for s in grid) / Q
+    assert mu == pytest.approx(best, rel=1e-6)
+    assert closed_form(p, creep, v) / Q == pytest.approx(mu, rel=1e-9)
+
+
+def test_peak_table_interpolates_the_peak_within_a_thousandth() -> None:
+    table = PeakTable(CONDITIONS["low"], Q, K)
+    for v in (0.3, 1.7, 12.34, 45.6, 69.4):
+        assert table(v) == pytest.approx(peak_adhesion(CONDITIONS["low"], v, Q, K)[0], rel=1e-3)
