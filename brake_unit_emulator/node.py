@@ -24,11 +24,15 @@ from brake_unit_emulator.bcu import BcuConfig, BcuState, BrakeControlUnit, Comma
 from brake_unit_emulator.calibration import calibrate
 from brake_unit_emulator.pneumatics import FILL, PneumaticConfig, Pneumatics, Valve
 from brake_unit_emulator.wsp import WheelSlideProtection, WspConfig
+from brake_unit_emulator.wsp_adaptive import AdaptiveConfig, AdaptiveSlideProtection
 
 if TYPE_CHECKING:
     from bench.codec import Catalogue
 
 TICK = 0.002  # 500 Hz: the pneumatics step at 2 ms, valves switch in 8-10 ms
+
+#: The selectable wheel-slide protections (``from_vehicle(wsp=...)``, ``--wsp``).
+WSP_KINDS = ("adaptive", "classic", "off")
 
 
 class BrakeUnitNode(Node):
@@ -41,7 +45,7 @@ class BrakeUnitNode(Node):
         self,
         bcu: BrakeControlUnit,
         pneumatics: Pneumatics,
-        wsp: WheelSlideProtection | None,
+        wsp: WheelSlideProtection | AdaptiveSlideProtection | None,
         axles: int = 4,
         publish_every: int = round(0.010 / TICK),
     ) -> None:
@@ -76,14 +80,18 @@ class BrakeUnitNode(Node):
         cls,
         vehicle: Vehicle,
         *,
-        wsp: bool = True,
+        wsp: str | bool = "adaptive",
         pneumatics: PneumaticConfig | None = None,
         loop_delay_s: float = 0.0,
         startup_timeout_s: float = 5.0,
     ) -> BrakeUnitNode:
-        """``loop_delay_s``: the delay of the WSP's loop (speed in, pressure out) to
+        """``wsp``: one of :data:`WSP_KINDS` (``True`` / ``False`` stand for the default and
+        ``"off"``). ``loop_delay_s``: the delay of the WSP's loop (speed in, pressure out) to
         compensate; on the bench the gateway latencies of the speed and the pressure path plus
         the sensor window."""
+        kind = ("adaptive" if wsp else "off") if isinstance(wsp, bool) else wsp
+        if kind not in WSP_KINDS:
+            raise ValueError(f"wsp must be one of {', '.join(WSP_KINDS)}, got {wsp!r}")
         brake = vehicle.brake
         bcu = BrakeControlUnit(
             BcuConfig(
@@ -97,15 +105,29 @@ class BrakeUnitNode(Node):
         )
 
         pn = Pneumatics(calibrate(pneumatics or PneumaticConfig()), axles=vehicle.axles)
-        wsp_config = WspConfig(
-            wheel_radius_m=vehicle.wheel_radius_m,
-            axles=vehicle.axles,
-            loop_delay_s=loop_delay_s,
-            inertia_kgm2=vehicle.wheelset_inertia_kgm2,
-            newton_per_kpa=brake.newton_per_kpa,
-            pad_friction=brake.nominal_pad_friction,
-        )
-        protection = WheelSlideProtection(wsp_config) if wsp else None
+        protection: WheelSlideProtection | AdaptiveSlideProtection | None = None
+        if kind == "classic":
+            protection = WheelSlideProtection(
+                WspConfig(
+                    wheel_radius_m=vehicle.wheel_radius_m,
+                    axles=vehicle.axles,
+                    loop_delay_s=loop_delay_s,
+                    inertia_kgm2=vehicle.wheelset_inertia_kgm2,
+                    newton_per_kpa=brake.newton_per_kpa,
+                    pad_friction=brake.nominal_pad_friction,
+                )
+            )
+        elif kind == "adaptive":
+            protection = AdaptiveSlideProtection(
+                AdaptiveConfig(
+                    wheel_radius_m=vehicle.wheel_radius_m,
+                    axles=vehicle.axles,
+                    loop_delay_s=loop_delay_s,
+                    inertia_kgm2=vehicle.wheelset_inertia_kgm2,
+                    newton_per_kpa=brake.newton_per_kpa,
+                    pad_friction=brake.nominal_pad_friction,
+                )
+            )
 
         return cls(bcu, pn, protection, axles=vehicle.axles)
 

@@ -54,7 +54,7 @@ class ClosedLoop:
         latency: float = 0.0,
         speed_noise: float = 0.0,
         pressure_noise: float = 0.0,
-        wsp: bool = True,
+        wsp: str | bool = True,
         mode: Mode = Mode.EMERGENCY,
         demand: float = 100.0,
         brake_at: float = 1.0,
@@ -62,8 +62,10 @@ class ClosedLoop:
         loop_latency: float | None = None,
         wsp_delay_compensation: bool = False,
     ) -> None:
-        """``loop_latency``: delay of the WSP's loop (speeds to the brake unit and pressures
-        to the plant) when it should differ from ``latency`` (what an estimator sees)."""
+        """``wsp``: the brake unit's WSP, a name of ``brake_unit_emulator.node.WSP_KINDS``
+        (True: the default, False: "off"). ``loop_latency``: delay of the WSP's loop (speeds
+        to the brake unit and pressures to the plant) when it should differ from ``latency``
+        (what an estimator sees)."""
         self.scenario = load_scenario(scenario)
         self.vehicle = vehicle = load_vehicle(self.scenario.vehicle)
         self.train = build_train(self.scenario, vehicle)
@@ -84,6 +86,11 @@ class ClosedLoop:
         self.command = Command(mode, demand, self.mass)
         self.brake_at = brake_at
         self.rng = random.Random(seed)
+
+    @property
+    def air_consumed_nl(self) -> float:
+        """Free air the brake unit has drawn from its supply reservoir, normal litres."""
+        return self.unit.pneumatics.air_consumed_nl
 
     def ideal_stopping_distance(self) -> float:
         """Adhesion-limited stop: every axle at the peak of its curve all the way down."""
