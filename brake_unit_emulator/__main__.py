@@ -16,7 +16,7 @@ from bench.runtime.process import (
     run_node_process,
 )
 from bench.vehicle import load_vehicle
-from brake_unit_emulator.node import BrakeUnitNode
+from brake_unit_emulator.node import WSP_KINDS, BrakeUnitNode
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -31,7 +31,15 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("--vehicle", help="vehicle file name or path (default emu_car)")
     parser.add_argument(
-        "--no-wsp", action="store_true", help="disable wheel-slide protection (valves stay FILL)"
+        "--wsp",
+        choices=WSP_KINDS,
+        default="adaptive",
+        help="wheel-slide protection: adaptive (learnt adhesion level and slip regulation on "
+        "delay-compensated speeds, default), classic (threshold vent / refill) or off "
+        "(valves stay FILL)",
+    )
+    parser.add_argument(
+        "--no-wsp", dest="wsp", action="store_const", const="off", help="same as --wsp off"
     )
     parser.add_argument(
         "--startup-timeout",
@@ -63,7 +71,7 @@ def node_from_args(args: argparse.Namespace) -> BrakeUnitNode:
         raise UsageError("--startup-timeout", f"must be >= 0 s, got {args.startup_timeout}")
     return BrakeUnitNode.from_vehicle(
         load_vehicle(args.vehicle),
-        wsp=not args.no_wsp,
+        wsp=args.wsp,
         loop_delay_s=args.wsp_loop_delay,
         startup_timeout_s=args.startup_timeout,
     )

@@ -29,8 +29,9 @@ Control law (:func:`pressure_command`): the cylinder pressure is servoed
 
 where L is the axle's learnt level: on each slide onset, ``1 - level_margin`` of the highest
 creep force seen over the last ``peak_window_s`` (the peak the wheel just passed), over k.
-While the wheel holds at the level, L creeps up by ``level_creep`` (fraction per second): the
-adhesion grows as the train slows, and the next onset re-learns it. The recovery term is a
+While the wheel holds at the level, L creeps up (:func:`level_creep_rate`: ``level_creep``
+per second right after the onset, one more such rate every ``creep_ramp_s``): the adhesion
+grows as the train slows, and the next onset re-learns it. The recovery term is a
 slip regulator linearised by the measured creep force: with a constant creep force it brings
 the predicted slip back to the set point w_set = ``set_offset`` + ``set_ratio`` v_ref (about
 the slip of the adhesion peak of a low-adhesion rail) at the rate 1 / ``recover_time_s``.
@@ -89,11 +90,12 @@ class AdaptiveConfig:
     set_offset: float = 0.2
     set_ratio: float = 0.008
     onset_decel: float = 1.5  # m/s^2 beyond the train's
-    onset_min_slip: float = 0.15  # m/s
+    onset_slip_fraction: float = 0.5  # a deceleration onset needs this fraction of w_set
     recover_time_s: float = 0.25  # slip regulator's time constant
     level_margin: float = 0.04  # the level stays this far below the learnt peak
     peak_window_s: float = 1.0
-    level_creep: float = 0.01  # 1/s
+    level_creep: float = 0.01  # 1/s, right after an onset ...
+    creep_ramp_s: float = 5.0  # ... and one more such rate every this long without one
     release_s: float = 3.0
     fill_band_kpa: float = 3.0
     vent_band_kpa: float = 6.0
@@ -167,9 +169,11 @@ def predicted_slip(
 
 def slide_onset(config: AdaptiveConfig, slip: float, v_ref: float, excess_decel: float) -> bool:
     """The wheel is past the adhesion peak: slip above the set point, or decelerating
-    ``onset_decel`` beyond the train with some slip."""
-    return slip > slip_setpoint(config, v_ref) or (
-        excess_decel > config.onset_decel and slip > config.onset_min_slip
+    ``onset_decel`` beyond the train with ``onset_slip_fraction`` of it (a brake application
+    alone decelerates the wheel beyond the train while it takes up its creep)."""
+    w_set = slip_setpoint(config, v_ref)
+    return slip > w_set or (
+        excess_decel > config.onset_decel and slip > config.onset_slip_fraction * w_set
     )
 
 
@@ -182,6 +186,13 @@ def recovered(config: AdaptiveConfig, slip: float, slip_pred: float, v_ref: floa
 def learnt_level(config: AdaptiveConfig, peak_force: float) -> float:
     """L (kPa): the pressure that brakes ``level_margin`` below the learnt peak force."""
     return (1.0 - config.level_margin) * peak_force / config.brake_n_per_kpa
+
+
+def level_creep_rate(config: AdaptiveConfig, since_onset_s: float) -> float:
+    """How fast (1/s) the level creeps up ``since_onset_s`` after the last onset: slowly
+    at first (the level was learnt just below the peak), faster the longer the wheel holds
+    (a level learnt too low is not kept for the rest of the stop)."""
+    return config.level_creep * (1.0 + max(0.0, since_onset_s) / config.creep_ramp_s)
 
 
 def pressure_command(
@@ -203,13 +214,28 @@ def pressure_command(
     return max(0.0, min(level, regulated))
 
 
-def servo_valve(config: AdaptiveConfig, pressure: float, command: float) -> Valve:
-    """FILL below the command, VENT above it, HOLD inside the band."""
-    if pressure < command - config.fill_band_kpa:
+def servo_valve(
+    config: AdaptiveConfig,
+    pressure: float,
+    command: float,
+    fill_step: float = 0.0,
+    vent_step: float = 0.0,
+) -> Valve:
+    """FILL below the command, VENT above it, HOLD inside the band. ``fill_step`` /
+    ``vent_step`` (kPa): how far one sample of FILL / VENT moved the pressure lately; a valve
+    that would overshoot by more than it corrects is not opened (the valve cannot open for
+    less than a sample)."""
+    error = command - pressure
+    if error > max(config.fill_band_kpa, 0.5 * fill_step):
         return FILL
-    if pressure > command + config.vent_band_kpa:
+    if -error > max(config.vent_band_kpa, 0.5 * vent_step):
         return VENT
     return HOLD
+
+
+def valve_step(previous: float, change: float, gain: float = 0.3) -> float:
+    """The pressure change one sample in a valve position brings, smoothed (kPa)."""
+    return previous + gain * (abs(change) - previous)
 
 
 def watchdog(
@@ -288,6 +314,7 @@ class _Axle:
     forces: deque | None = None  # (t, F) creep force estimates
     since: float = 0.0
     level: float = float("inf")
+    onset_at: float = 0.0
     valid: bool = False
     invalid_since: float = 0.0
     out_of_fill_since: float | None = None
@@ -300,6 +327,9 @@ class _Axle:
     cycles: int = 0
     vent_time: float = 0.0
     pressure: float = 0.0
+    valves: deque | None = None  # commanded at the last two samples, the older one acting
+    fill_step: float = 0.0  # kPa one sample of FILL / VENT brought lately
+    vent_step: float = 0.0
 
 
 class AdaptiveSlideProtection:
@@ -313,6 +343,7 @@ class AdaptiveSlideProtection:
                 history=PressureHistory(span),
                 speeds=deque(maxlen=c.slope_samples),
                 forces=deque(),
+                valves=deque([FILL, FILL], maxlen=2),
             )
             for _ in range(c.axles)
         ]
@@ -338,12 +369,18 @@ class AdaptiveSlideProtection:
         v_axle = [None if w is None else w * c.wheel_radius_m for w in speeds]
         self._update_reference(v_axle, dt)
         for axle, p in zip(self.axles, pressures, strict=True):
+            acting = axle.valves[0]  # the valve opens a sample after its command
+            if acting == FILL and axle.history.samples:
+                axle.fill_step = valve_step(axle.fill_step, p - axle.pressure)
+            elif acting == VENT:
+                axle.vent_step = valve_step(axle.vent_step, p - axle.pressure)
             axle.pressure = p
             axle.history.append(now, p)
-        valves = [
-            self._axle(now, axle, v, braking, dt)
-            for axle, v in zip(self.axles, v_axle, strict=True)
-        ]
+        valves = []
+        for axle, v in zip(self.axles, v_axle, strict=True):
+            valve = self._axle(now, axle, v, braking, dt)
+            axle.valves.append(valve)
+            valves.append(valve)
         self._observe_decel(v_axle, mass_kg, dt)
         return valves
 
@@ -388,6 +425,7 @@ class AdaptiveSlideProtection:
         onset = slide_onset(c, axle.slip, v_ref, excess)
         if axle.mode in (Mode.ROLLING, Mode.LEVEL) and onset:
             axle.level = learnt_level(c, self._peak_force(axle, now))
+            axle.onset_at = now
             self._enter(axle, Mode.RECOVERING, now)
         elif axle.mode == Mode.RECOVERING and recovered(c, axle.slip, axle.slip_pred, v_ref):
             axle.cycles += 1
@@ -405,7 +443,7 @@ class AdaptiveSlideProtection:
                 v_ref,
                 axle.mode == Mode.RECOVERING,
             )
-            valve = servo_valve(c, axle.pressure, axle.command)
+            valve = servo_valve(c, axle.pressure, axle.command, axle.fill_step, axle.vent_step)
         if valve == VENT:
             axle.vent_time += dt
         at_reference = axle.slip < readhesion_threshold(c, v_ref)
@@ -451,7 +489,7 @@ class AdaptiveSlideProtection:
         as the BCU lets it for ``release_s`` without a slide."""
         c = self.config
         if axle.slip < slip_setpoint(c, v_ref):
-            axle.level *= 1.0 + c.level_creep * dt
+            axle.level *= 1.0 + level_creep_rate(c, now - axle.onset_at) * dt
         if axle.level > axle.pressure + c.fill_band_kpa and axle.pressure <= axle.history.at(
             now - 0.1
         ) + 1.0:
