@@ -34,7 +34,7 @@ per second right after the onset, one more such rate every ``creep_ramp_s``): th
 grows as the train slows, and the next onset re-learns it. The recovery term is a
 slip regulator linearised by the measured creep force: with a constant creep force it brings
 the predicted slip back to the set point w_set = ``set_offset`` + ``set_ratio`` v_ref (about
-the slip of the adhesion peak of a low-adhesion rail) at the rate 1 / ``recover_time_s``.
+the slip of the adhesion peak of a low-adhesion rail; at most ``set_max_creep`` v_ref) at the rate 1 / ``recover_time_s``.
 Because it acts on the predicted slip, it refills as soon as the pressures already applied
 will have saved the wheel, not 0.2 s later.
 
@@ -89,6 +89,7 @@ class AdaptiveConfig:
     # slip set point (m/s), about the adhesion peak's slip velocity on a low-adhesion rail
     set_offset: float = 0.2
     set_ratio: float = 0.008
+    set_max_creep: float = 0.15  # at walking pace the set point is at most this creep
     onset_decel: float = 1.5  # m/s^2 beyond the train's
     onset_slip_fraction: float = 0.5  # a deceleration onset needs this fraction of w_set
     recover_time_s: float = 0.25  # slip regulator's time constant
@@ -131,8 +132,9 @@ class AdaptiveConfig:
 
 
 def slip_setpoint(config: AdaptiveConfig, v_ref: float) -> float:
-    """w_set (m/s): the slip velocity the regulator brings a sliding wheel back to."""
-    return config.set_offset + config.set_ratio * v_ref
+    """w_set (m/s): the slip velocity the regulator brings a sliding wheel back to; near
+    standstill a fixed slip velocity would be most of the speed."""
+    return min(config.set_offset + config.set_ratio * v_ref, config.set_max_creep * v_ref)
 
 
 def readhesion_threshold(config: AdaptiveConfig, v_ref: float) -> float:
