@@ -20,6 +20,8 @@ from bench.vehicle import load_vehicle
 from brake_unit_emulator.bcu import Mode
 from brake_unit_emulator.node import BrakeUnitNode
 from brake_unit_emulator.pneumatics import FILL, VENT, Valve
+from brake_unit_emulator.wsp import WheelSlideProtection
+from brake_unit_emulator.wsp_adaptive import AdaptiveSlideProtection
 
 from ..conftest import Processes, wait_for_file
 
@@ -204,3 +206,42 @@ def test_node_cli_help_and_bad_vehicle(wsp: bool, tmp_path) -> None:
         args.append("--no-wsp")
     result = subprocess.run(args, capture_output=True, text=True, timeout=60)
     assert result.returncode == 2 and "vehicle file not found" in result.stderr
+
+
+@pytest.mark.parametrize(
+    ("wsp", "kind"),
+    [
+        ("adaptive", AdaptiveSlideProtection),
+        ("classic", WheelSlideProtection),
+        ("off", type(None)),
+        (True, AdaptiveSlideProtection),
+        (False, type(None)),
+    ],
+)
+def test_wsp_is_selected_by_name(wsp, kind) -> None:
+    node = BrakeUnitNode.from_vehicle(load_vehicle(), wsp=wsp, loop_delay_s=0.21)
+    assert isinstance(node.wsp, kind)
+    if node.wsp is not None:
+        assert node.wsp.config.loop_delay_s == 0.21
+
+
+def test_default_wsp_is_adaptive_and_bad_names_are_refused() -> None:
+    assert isinstance(BrakeUnitNode.from_vehicle(load_vehicle()).wsp, AdaptiveSlideProtection)
+    with pytest.raises(ValueError, match="wsp must be one of"):
+        BrakeUnitNode.from_vehicle(load_vehicle(), wsp="fuzzy")
+
+
+@pytest.mark.parametrize(
+    ("argv", "kind"),
+    [
+        ([], AdaptiveSlideProtection),
+        (["--wsp", "classic"], WheelSlideProtection),
+        (["--wsp", "off"], type(None)),
+        (["--no-wsp"], type(None)),
+    ],
+)
+def test_cli_wsp_flag(argv, kind) -> None:
+    from brake_unit_emulator.__main__ import build_parser, node_from_args
+
+    args = build_parser().parse_args(argv)
+    assert isinstance(node_from_args(args).wsp, kind)

@@ -54,7 +54,7 @@ class ClosedLoop:
         latency: float = 0.0,
         speed_noise: float = 0.0,
         pressure_noise: float = 0.0,
-        wsp: str | bool = True,
+        wsp: str | bool = "classic",
         mode: Mode = Mode.EMERGENCY,
         demand: float = 100.0,
         brake_at: float = 1.0,
@@ -62,8 +62,9 @@ class ClosedLoop:
         loop_latency: float | None = None,
         wsp_delay_compensation: bool = False,
     ) -> None:
-        """``wsp``: the brake unit's WSP, a name of ``brake_unit_emulator.node.WSP_KINDS``
-        (True: the default, False: "off"). ``loop_latency``: delay of the WSP's loop (speeds
+        """``wsp``: the brake unit's WSP, a name of ``brake_unit_emulator.node.WSP_KINDS``;
+        True is "classic" here (what the loop's callers and the estimator's pinned numbers
+        were measured with), False "off". ``loop_latency``: delay of the WSP's loop (speeds
         to the brake unit and pressures to the plant) when it should differ from ``latency``
         (what an estimator sees)."""
         self.scenario = load_scenario(scenario)
@@ -77,7 +78,8 @@ class ClosedLoop:
             sensor.prime(omega)
         loop = latency if loop_latency is None else loop_latency
         compensate = 2 * loop + 0.01 if wsp_delay_compensation and loop > 0 else 0.0
-        self.unit = BrakeUnitNode.from_vehicle(vehicle, wsp=wsp, loop_delay_s=compensate)
+        kind = ("classic" if wsp else "off") if isinstance(wsp, bool) else wsp
+        self.unit = BrakeUnitNode.from_vehicle(vehicle, wsp=kind, loop_delay_s=compensate)
         self.mass = vehicle.mass(self.scenario.train.load)
         self.latency = latency
         self.loop_latency = latency if loop_latency is None else loop_latency
