@@ -93,6 +93,8 @@ class AdaptiveConfig:
     set_max_creep: float = 0.15  # at walking pace the set point is at most this creep
     onset_decel: float = 1.5  # m/s^2 beyond the train's
     onset_slip_fraction: float = 0.5  # a deceleration onset needs this fraction of w_set
+    noise_sigmas: float = 3.0  # onset thresholds raised by this many noise deviations
+    noise_filter_s: float = 2.0  # time constant of the speed-noise estimate
     recover_time_s: float = 0.25  # slip regulator's time constant
     level_margin: float = 0.04  # the level stays this far below the learnt peak
     peak_window_s: float = 1.0
@@ -170,14 +172,42 @@ def predicted_slip(
     return slip + (-accel - decel) * config.loop_delay_s + k_over_m * pressure_excess_integral
 
 
-def slide_onset(config: AdaptiveConfig, slip: float, v_ref: float, excess_decel: float) -> bool:
+def slide_onset(
+    config: AdaptiveConfig,
+    slip: float,
+    v_ref: float,
+    excess_decel: float,
+    speed_sigma: float = 0.0,
+) -> bool:
     """The wheel is past the adhesion peak: slip above the set point, or decelerating
     ``onset_decel`` beyond the train with ``onset_slip_fraction`` of it (a brake application
-    alone decelerates the wheel beyond the train while it takes up its creep)."""
-    w_set = slip_setpoint(config, v_ref)
-    return slip > w_set or (
-        excess_decel > config.onset_decel and slip > config.onset_slip_fraction * w_set
-    )
+    alone decelerates the wheel beyond the train while it takes up its creep). Both
+    thresholds are raised by ``noise_sigmas`` of the measured speed noise ``speed_sigma``
+    (m/s per sample; :func:`slope_sigma` for the deceleration), so noise alone is no slide."""
+    w_set = slip_setpoint(config, v_ref) + config.noise_sigmas * speed_sigma
+    decel = config.onset_decel + config.noise_sigmas * slope_sigma(config, speed_sigma)
+    return slip > w_set or (excess_decel > decel and slip > config.onset_slip_fraction * w_set)
+
+
+def slope_sigma(config: AdaptiveConfig, speed_sigma: float) -> float:
+    """Standard deviation (m/s^2) of the least-squares slope of ``slope_samples`` speeds
+    10 ms apart, each with noise ``speed_sigma``."""
+    n = config.slope_samples
+    spread = sum((0.010 * (i - 0.5 * (n - 1))) ** 2 for i in range(n))
+    return speed_sigma / spread**0.5
+
+
+def fit_residual(samples: Sequence[tuple[float, float]]) -> float | None:
+    """RMS residual (m/s) of the least-squares line through (t, v) samples (None with fewer
+    than 4): the speed noise, as long as the wheel's acceleration is steady over them."""
+    n = len(samples)
+    if n < 4:
+        return None
+    a = slope(samples)
+    mean_t = sum(t for t, _ in samples) / n
+    mean_v = sum(v for _, v in samples) / n
+    sq = sum((v - mean_v - a * (t - mean_t)) ** 2 for t, v in samples)
+    return (sq / (n - 2)) ** 0.5
 
 
 def recovered(config: AdaptiveConfig, slip: float, slip_pred: float, v_ref: float) -> bool:
@@ -318,6 +348,7 @@ class _Axle:
     since: float = 0.0
     level: float = float("inf")
     onset_at: float = 0.0
+    noise: float = 0.0  # speed noise estimate, m/s per sample
     valid: bool = False
     invalid_since: float = 0.0
     out_of_fill_since: float | None = None
@@ -425,7 +456,7 @@ class AdaptiveSlideProtection:
         if now < axle.inhibit_until:
             return self._to_rolling(axle, now)
         excess = -axle.accel - self.train_decel
-        onset = slide_onset(c, axle.slip, v_ref, excess)
+        onset = slide_onset(c, axle.slip, v_ref, excess, axle.noise)
         if axle.mode in (Mode.ROLLING, Mode.LEVEL) and onset:
             axle.level = learnt_level(c, self._peak_force(axle, now))
             axle.onset_at = now
@@ -465,6 +496,10 @@ class AdaptiveSlideProtection:
         axle.valid = True
         axle.speeds.append((now, v))
         axle.accel = slope(axle.speeds)
+        residual = fit_residual(axle.speeds)
+        if residual is not None:
+            gain = min(1.0, 0.010 / c.noise_filter_s)
+            axle.noise += gain * (residual - axle.noise)
         lag = 0.5 * (len(axle.speeds) - 1) * 0.010  # the slope's centre
         behind = now - c.loop_delay_s - lag
         if v > c.observe_min_speed and len(axle.speeds) >= 3:
