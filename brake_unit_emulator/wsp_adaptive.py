@@ -31,7 +31,9 @@ where L is the axle's learnt level: on each slide onset, ``1 - level_margin`` of
 creep force seen over the last ``peak_window_s`` (the peak the wheel just passed), over k.
 While the wheel holds at the level, L creeps up (:func:`level_creep_rate`: ``level_creep``
 per second right after the onset, one more such rate every ``creep_ramp_s``): the adhesion
-grows as the train slows, and the next onset re-learns it. The recovery term is a
+grows as the train slows, and the next onset re-learns it. Below ``creep_min_speed`` the level
+is held: there a slide locks the wheel faster than the loop delay lets the WSP see it.
+The recovery term is a
 slip regulator linearised by the measured creep force: with a constant creep force it brings
 the predicted slip back to the set point w_set = ``set_offset`` + ``set_ratio`` v_ref (about
 the slip of the adhesion peak of a low-adhesion rail; at most ``set_max_creep`` v_ref) at
@@ -100,6 +102,8 @@ class AdaptiveConfig:
     peak_window_s: float = 1.0
     level_creep: float = 0.01  # 1/s, right after an onset ...
     creep_ramp_s: float = 5.0  # ... and one more such rate every this long without one
+    creep_min_speed: float = 3.0  # m/s: slower, the level is held (a slide would outrun
+    # the loop delay: the wheel locks within ~0.2 s)
     release_s: float = 3.0
     fill_band_kpa: float = 3.0
     vent_band_kpa: float = 6.0
@@ -526,7 +530,7 @@ class AdaptiveSlideProtection:
         """At the level: L creeps up; back to ROLLING once the cylinder has filled as far
         as the BCU lets it for ``release_s`` without a slide."""
         c = self.config
-        if axle.slip < slip_setpoint(c, v_ref):
+        if axle.slip < slip_setpoint(c, v_ref) and v_ref > c.creep_min_speed:
             axle.level *= 1.0 + level_creep_rate(c, now - axle.onset_at) * dt
         if axle.level > axle.pressure + c.fill_band_kpa and axle.pressure <= axle.history.at(
             now - 0.1
