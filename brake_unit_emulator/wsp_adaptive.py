@@ -32,12 +32,11 @@ creep force seen over the last ``peak_window_s`` (the peak the wheel just passed
 While the wheel holds at the level, L creeps up (:func:`level_creep_rate`: ``level_creep``
 per second right after the onset, one more such rate every ``creep_ramp_s``): the adhesion
 grows as the train slows, and the next onset re-learns it. Below ``creep_min_speed`` the level
-is held: there a slide locks the wheel faster than the loop delay lets the WSP see it.
-The recovery term is a
-slip regulator linearised by the measured creep force: with a constant creep force it brings
-the predicted slip back to the set point w_set = ``set_offset`` + ``set_ratio`` v_ref (about
-the slip of the adhesion peak of a low-adhesion rail; at most ``set_max_creep`` v_ref) at
-the rate 1 / ``recover_time_s``.
+is held: there a slide locks the wheel faster than the loop delay lets the WSP see it. The
+recovery term is a slip regulator linearised by the measured creep force: with a constant
+creep force it brings the predicted slip back to the set point w_set = ``set_offset`` +
+``set_ratio`` v_ref (about the slip of the adhesion peak of a low-adhesion rail; at most
+``set_max_creep`` v_ref) at the rate 1 / ``recover_time_s``.
 Because it acts on the predicted slip, it refills as soon as the pressures already applied
 will have saved the wheel, not 0.2 s later.
 
