@@ -38,8 +38,6 @@ __all__ = [
 
 SCENARIOS_DIR = Path(__file__).resolve().parent / "scenarios"
 MODES = ("release", "service", "emergency")
-#: the brake unit's wheel-slide protections (brake_unit_emulator's names)
-WSP_KINDS = ("adaptive", "classic", "off")
 
 
 @dataclass(frozen=True)
@@ -159,8 +157,9 @@ class Scenario:
     )
     gateway: GatewaySetup = setting(default_factory=GatewaySetup)
     estimator: EstimatorSetup = setting(default_factory=EstimatorSetup)
-    #: wheel-slide protection of the brake unit: adaptive (default), classic or off
-    wsp: str = setting("adaptive", key="brake_unit.wsp", choices=WSP_KINDS)
+    #: wheel-slide protection of the brake unit, by the brake unit's names (checked by
+    #: bench.rig.hosts.check_plan): adaptive (default), classic or off
+    wsp: str = setting("adaptive", key="brake_unit.wsp")
     seed: int = setting(0, minimum=0)
     source: str = ""  # the file it was read from
 

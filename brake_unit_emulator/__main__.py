@@ -39,9 +39,6 @@ def build_parser() -> argparse.ArgumentParser:
         "(valves stay FILL)",
     )
     parser.add_argument(
-        "--no-wsp", dest="wsp", action="store_const", const="off", help="same as --wsp off"
-    )
-    parser.add_argument(
         "--startup-timeout",
         type=float,
         default=5.0,

@@ -80,17 +80,15 @@ class BrakeUnitNode(Node):
         cls,
         vehicle: Vehicle,
         *,
-        wsp: str | bool = "adaptive",
+        wsp: str = "adaptive",
         pneumatics: PneumaticConfig | None = None,
         loop_delay_s: float = 0.0,
         startup_timeout_s: float = 5.0,
     ) -> BrakeUnitNode:
-        """``wsp``: one of :data:`WSP_KINDS` (``True`` / ``False`` stand for the default and
-        ``"off"``). ``loop_delay_s``: the delay of the WSP's loop (speed in, pressure out) to
-        compensate; on the bench the gateway latencies of the speed and the pressure path plus
-        the sensor window."""
-        kind = ("adaptive" if wsp else "off") if isinstance(wsp, bool) else wsp
-        if kind not in WSP_KINDS:
+        """``wsp``: one of :data:`WSP_KINDS`. ``loop_delay_s``: the delay of the WSP's loop
+        (speed in, pressure out) to compensate; on the bench the gateway latencies of the speed
+        and the pressure path plus the sensor window."""
+        if wsp not in WSP_KINDS:
             raise ValueError(f"wsp must be one of {', '.join(WSP_KINDS)}, got {wsp!r}")
         brake = vehicle.brake
         bcu = BrakeControlUnit(
@@ -106,7 +104,7 @@ class BrakeUnitNode(Node):
 
         pn = Pneumatics(calibrate(pneumatics or PneumaticConfig()), axles=vehicle.axles)
         protection: WheelSlideProtection | AdaptiveSlideProtection | None = None
-        if kind == "classic":
+        if wsp == "classic":
             protection = WheelSlideProtection(
                 WspConfig(
                     wheel_radius_m=vehicle.wheel_radius_m,
@@ -117,7 +115,7 @@ class BrakeUnitNode(Node):
                     pad_friction=brake.nominal_pad_friction,
                 )
             )
-        elif kind == "adaptive":
+        elif wsp == "adaptive":
             protection = AdaptiveSlideProtection(
                 AdaptiveConfig(
                     wheel_radius_m=vehicle.wheel_radius_m,

@@ -37,6 +37,7 @@ FILES = {
     "rule_message.toml": "[[gateway.rule]]\nmessages = ['Nonsense']\ndrop = 0.1\n",
     "rule_field.toml": "[[gateway.rule]]\nmessages = ['AxleSpeed']\ndelay_ms = 5\n",
     "icy.toml": "[adhesion]\ncondition = 'icy'\n",
+    "fuzzy_wsp.toml": "[brake_unit]\nwsp = 'fuzzy'\n",
     "radii.toml": "[train]\nwheel_radius_m = [0.42, 0.42]\n",
     "with_car.toml": "vehicle = '{tmp}/car.toml'\n",
     "car.toml": EMU_CAR.replace("count = 4", "count = 4\nnoise = 1"),
@@ -125,6 +126,10 @@ CASES = [
     ),
     case("inf-jitter", "lockstep", "--scenario {tmp}/inf_jitter.toml", "jitter_ms: must be fin"),
     case("unknown-condition", "lockstep", "--scenario {tmp}/icy.toml", "icy.toml", "'icy'"),
+    case(
+        "unknown-wsp", "lockstep", "--scenario {tmp}/fuzzy_wsp.toml", "brake_unit.wsp", "'fuzzy'"
+    ),
+    case("unknown-wsp-flag", "run", "--wsp fuzzy {bus}", "--wsp", "fuzzy"),
     case("unreadable-dbc", "lockstep", "--dbc {tmp}/binary.dbc", "cannot load DBC", "binary"),
     # bench sweep: every condition checked like bench run before any point runs
     case("wrong-type", "sweep", "--conditions {tmp}/wrong_type.toml", "initial_speed_kmh: exp"),

@@ -12,12 +12,12 @@ from bench.analysis.report import make_report
 from bench.codec import Catalogue
 from bench.errors import UsageError
 from bench.gateway.flags import add_impairment_arguments, apply_impairment_arguments
-from bench.rig.hosts import check_plan
+from bench.rig.hosts import WSP_KINDS, check_plan
 from bench.rig.lockstep import run_to_directory
 from bench.rig.plan import RigPlan, make_plan
 from bench.rig.supervisor import Supervisor
 from bench.runtime.process import add_bus_arguments, fail, transport_from_args
-from bench.scenario import WSP_KINDS, load_scenario
+from bench.scenario import load_scenario
 
 
 def add_subparser(subparsers: argparse._SubParsersAction) -> None:

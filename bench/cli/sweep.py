@@ -11,9 +11,8 @@ from pathlib import Path
 from tqdm import tqdm
 
 from bench.codec import Catalogue
-from bench.rig.hosts import check_plan
+from bench.rig.hosts import WSP_KINDS, check_plan
 from bench.runtime.process import fail
-from bench.scenario import WSP_KINDS
 from bench.sweep import (
     DEFAULT_CONDITIONS,
     DEFAULT_LATENCIES_MS,

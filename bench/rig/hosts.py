@@ -11,6 +11,7 @@ from __future__ import annotations
 
 from bench.codec import Catalogue
 from bench.driver.node import DriverNode
+from bench.errors import ConfigError
 from bench.gateway.host import GatewayHost
 from bench.gateway.impairment import check_gateway
 from bench.rig.plan import (
@@ -24,11 +25,12 @@ from bench.rig.plan import (
     RigPlan,
 )
 from bench.runtime.host import NodeHost
-from brake_unit_emulator.node import BrakeUnitNode
+from brake_unit_emulator.node import WSP_KINDS, BrakeUnitNode
 from estimator_node.node import EstimatorNode, make_bank
 from plant.node import PlantNode
 
 Host = NodeHost | GatewayHost
+__all__ = ["WSP_KINDS", "build_host", "check_plan"]  # WSP_KINDS: the CLI's --wsp choices
 
 
 def build_host(
@@ -59,6 +61,10 @@ def check_plan(plan: RigPlan, catalogue: Catalogue, noise_flag: bool = False) ->
     """What the nodes will find wrong with ``plan``, found before any of them starts: a
     ConfigError naming the file and field (``noise_flag``: the noise came from --noise)."""
     check_gateway(catalogue, plan.gateway, plan.scenario.label, noise_flag)
+    unit = plan.node("brake_unit").settings
+    if unit.wsp not in WSP_KINDS:
+        problem = f"must be one of {', '.join(WSP_KINDS)}; got {unit.wsp!r}"
+        raise ConfigError(problem, plan.scenario.label, "brake_unit.wsp")
     for node in plan.nodes:
         if not isinstance(node.settings, RecorderSettings):
             build_host(node, plan, catalogue)

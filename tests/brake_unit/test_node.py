@@ -196,14 +196,13 @@ def test_codes_the_unit_needs_are_checked_when_the_host_is_built(
         NodeHost(BrakeUnitNode.from_vehicle(load_vehicle()), Catalogue.load(dbc))
 
 
-@pytest.mark.parametrize("wsp", [True, False])
-def test_node_cli_help_and_bad_vehicle(wsp: bool, tmp_path) -> None:
+@pytest.mark.parametrize("wsp", ["adaptive", "off"])
+def test_node_cli_help_and_bad_vehicle(wsp: str, tmp_path) -> None:
     import subprocess
     import sys
 
     args = [sys.executable, "-m", "brake_unit_emulator", "--vehicle", str(tmp_path / "x.toml")]
-    if not wsp:
-        args.append("--no-wsp")
+    args += ["--wsp", wsp]
     result = subprocess.run(args, capture_output=True, text=True, timeout=60)
     assert result.returncode == 2 and "vehicle file not found" in result.stderr
 
@@ -214,8 +213,6 @@ def test_node_cli_help_and_bad_vehicle(wsp: bool, tmp_path) -> None:
         ("adaptive", AdaptiveSlideProtection),
         ("classic", WheelSlideProtection),
         ("off", type(None)),
-        (True, AdaptiveSlideProtection),
-        (False, type(None)),
     ],
 )
 def test_wsp_is_selected_by_name(wsp, kind) -> None:
@@ -237,7 +234,6 @@ def test_default_wsp_is_adaptive_and_bad_names_are_refused() -> None:
         ([], AdaptiveSlideProtection),
         (["--wsp", "classic"], WheelSlideProtection),
         (["--wsp", "off"], type(None)),
-        (["--no-wsp"], type(None)),
     ],
 )
 def test_cli_wsp_flag(argv, kind) -> None:

@@ -54,7 +54,7 @@ class ClosedLoop:
         latency: float = 0.0,
         speed_noise: float = 0.0,
         pressure_noise: float = 0.0,
-        wsp: str | bool = "classic",
+        wsp: str = "classic",
         mode: Mode = Mode.EMERGENCY,
         demand: float = 100.0,
         brake_at: float = 1.0,
@@ -78,8 +78,7 @@ class ClosedLoop:
             sensor.prime(omega)
         loop = latency if loop_latency is None else loop_latency
         compensate = 2 * loop + 0.01 if wsp_delay_compensation and loop > 0 else 0.0
-        kind = ("classic" if wsp else "off") if isinstance(wsp, bool) else wsp
-        self.unit = BrakeUnitNode.from_vehicle(vehicle, wsp=kind, loop_delay_s=compensate)
+        self.unit = BrakeUnitNode.from_vehicle(vehicle, wsp=wsp, loop_delay_s=compensate)
         self.mass = vehicle.mass(self.scenario.train.load)
         self.latency = latency
         self.loop_latency = latency if loop_latency is None else loop_latency
