@@ -19,10 +19,21 @@ from bench.rig.plan import make_plan
 from bench.scenario import load_scenario
 
 PINS = {
-    # (scenario, latency ms or None for the scenario's own, noise scale): digest
-    ("smoke", None, 1.0): "6df49011c53b4c680d2f7f6e9ec740796b76dffc0ddc6fe641e6702d816ce916",
-    ("C1", None, 1.0): "11830dd9e9bb47b3bb937209c05244cbb26073242181acdac22d8e3d699ea5b3",
-    ("C4", 50.0, 2.0): "0164bb5da41f2035dd70a4bc9a91ab1f03641ce63bc35a8296109bd3c03e1779",
+    # (scenario, latency ms or None for the scenario's own, noise scale, WSP): digest
+    ("smoke", None, 1.0, "adaptive"): (
+        "1b9e8ff7cccc2e259b6d6d61fbcdf6822a08e010e5f50d7f9e76530e731ca55d"
+    ),
+    ("C1", None, 1.0, "adaptive"): (
+        "8845cf8cd1899fa351dfa371e32c88e07b760e7fa5b719aef9167a9659bd66f1"
+    ),
+    ("C4", 50.0, 2.0, "adaptive"): (
+        "8147c33653671619a1f2724d69ab51723f3c78d5082aaad882d8a05d21edcb4a"
+    ),
+    # the classic WSP: the frames it gave before the adaptive one came, bit for bit, plus the
+    # plant's GroundTruthAvailable (checked against the earlier code when the pin was made)
+    ("C1", None, 1.0, "classic"): (
+        "0a5b90b237156da31e855890edf34294c5dae53a1b0fdc34cf45de63794c9243"
+    ),
 }
 
 
@@ -36,9 +47,9 @@ def frames_digest(frames: dict[str, list[tuple[float, int, bytes]]]) -> str:
     return h.hexdigest()
 
 
-@pytest.mark.parametrize(("name", "latency_ms", "noise_scale"), list(PINS))
+@pytest.mark.parametrize(("name", "latency_ms", "noise_scale", "wsp"), list(PINS))
 def test_lockstep_frames_are_pinned(
-    catalogue: Catalogue, name: str, latency_ms: float | None, noise_scale: float
+    catalogue: Catalogue, name: str, latency_ms: float | None, noise_scale: float, wsp: str
 ) -> None:
     scenario = load_scenario(name)
     setup = scenario.gateway
@@ -49,5 +60,6 @@ def test_lockstep_frames_are_pinned(
             rules=(),
             noise_scale=setup.noise_scale * noise_scale,
         )
-    result = Lockstep(make_plan(scenario, name, setup, catalogue), catalogue).run()
-    assert frames_digest(result.frames) == PINS[(name, latency_ms, noise_scale)]
+    plan = make_plan(scenario, name, setup, catalogue, wsp=wsp)
+    result = Lockstep(plan, catalogue).run()
+    assert frames_digest(result.frames) == PINS[(name, latency_ms, noise_scale, wsp)]
