@@ -158,8 +158,8 @@ def utilisation_figure(run: RunData, result: dict, t0: float) -> Figure | None:
     axes[-1].set_xlabel(TIME_LABEL)
     car = wsp["utilisation"]["car"]
     fig.suptitle(
-        f"Adhesion available and used (window shaded): utilisation {fmt(100 * car, 1, ' %')} "
-        f"(car): {_title(run)}"
+        f"Adhesion available and used: utilisation {fmt(100 * car, 1, ' %')} (car, over the "
+        f"shaded window)\n{_title(run)}"
     )
     return fig
 
