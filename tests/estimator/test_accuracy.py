@@ -1,20 +1,15 @@
 """Accuracy against the paper's claims (design.md section 5), plant and brake-unit cores
 wired in one process with the bench's nominal impairment: 100 ms each way through the
-gateway, axle speed noise 0.05 rad/s, pressure noise 3 kPa.
+gateway, axle speed noise 0.05 rad/s, pressure noise 3 kPa, and the bench's default
+(adaptive) wheel-slide protection.
 
-C2 (median <= 1 %) and C3 (p95 <= 5 %) hold. C1, C4 and C5 do not reach p95 <= 5 %; the
-expected-failure markers carry the reason, measured (see README, "Estimator accuracy"):
-
-* it is not the estimator: with no impairment (and its noise level set to the sensor's own,
-  0.01 rad/s) C1 reaches p95 2.9 %; with the estimator's inputs delayed and noisy as on the
-  bench but the WSP's own loop undelayed, 6.3 % (the Kalman baseline 4.4 %);
-* it is the wheel-slide protection's loop on this bench: speeds reach it 100 ms late and its
-  pressures reach the plant 100 ms later, so slides run deep (1.45 x the ideal stopping
-  distance even with its delay compensation). The truth then swings from ~0.08 to ~0.015
-  within 0.1-0.2 s at each re-adhesion, where a 10 % error is 0.0015 of mu;
-* a wheel held at zero by its brake makes F_mu unobservable from omega and F_b (any creep
-  force below the holding force leaves omega at zero): such samples are wrong by
-  construction, and they are the max errors of 150-300 %.
+Every condition holds the paper's claim, p95 <= 5 % (measured on this seed: paper p95
+C1 3.09, C2 1.78, C3 2.11, C4 3.38, C5 3.53 %). The sliding conditions miss the moonshot of
+3 %, a strict expected failure below. With the classic WSP they missed even 5 % (12-15 %):
+its slides ran deep under the 200 ms loop and the truth swung from ~0.08 to ~0.015 within
+0.1-0.2 s at each re-adhesion (README, "Estimator accuracy"). A wheel held at zero by its
+brake makes F_mu unobservable from omega and F_b: such samples are wrong by construction
+and make the max errors.
 """
 
 from __future__ import annotations
@@ -26,9 +21,10 @@ import pytest
 
 from ..support.accuracy import estimate, run_condition, score
 
-SLIDES = (
-    "C1/C4/C5 slide under a WSP whose loop is delayed 200 ms by the bench's gateway: p95 "
-    "12-15 % measured (see the module docstring); unimpaired the estimator reaches 2.9 %"
+MOONSHOT = (
+    "C1/C4/C5 still slide (shallow slides under the adaptive WSP): p95 3.09 / 3.38 / 3.53 % "
+    "measured, above the 3 % moonshot; the re-adhesion transients and the brief locks near "
+    "standstill carry the largest errors"
 )
 
 
@@ -54,14 +50,15 @@ def test_c2_median_within_1_percent(results) -> None:
     assert results["C2"]["paper"].shifted.median <= 1.0
 
 
-def test_c3_p95_within_5_percent(results) -> None:
-    assert results["C3"]["paper"].shifted.p95 <= 5.0
-
-
-@pytest.mark.xfail(reason=SLIDES, strict=True)
-@pytest.mark.parametrize("name", ["C1", "C4", "C5"])
-def test_sliding_conditions_p95_within_5_percent(results, name: str) -> None:
+@pytest.mark.parametrize("name", ["C1", "C2", "C3", "C4", "C5"])
+def test_p95_within_the_papers_5_percent(results, name: str) -> None:
     assert results[name]["paper"].shifted.p95 <= 5.0
+
+
+@pytest.mark.xfail(reason=MOONSHOT, strict=True)
+@pytest.mark.parametrize("name", ["C1", "C4", "C5"])
+def test_sliding_conditions_p95_within_3_percent(results, name: str) -> None:
+    assert results[name]["paper"].shifted.p95 <= 3.0
 
 
 @pytest.mark.parametrize("name", ["C1", "C4", "C5"])

@@ -31,11 +31,14 @@ def run_condition(
     noise_scale: float = 1.0,
     seed: int = 1,
     compensate: bool = True,
+    wsp: str = "adaptive",
 ) -> tuple[ClosedLoop, Trace]:
-    """A seed condition with the bench's impairment; ``compensate``: the WSP compensates
-    its loop delay, as the bench configures it."""
+    """A seed condition with the bench's impairment and WSP (the default one unless
+    ``wsp`` says otherwise); ``compensate``: the WSP compensates its loop delay, as the
+    bench configures it."""
     loop = ClosedLoop(
         name,
+        wsp=wsp,
         latency=latency,
         speed_noise=0.05 * noise_scale,
         pressure_noise=3.0 * noise_scale,
