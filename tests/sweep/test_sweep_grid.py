@@ -2,8 +2,14 @@
 paper, not snapshots.
 
 The default ``pytest`` run takes a quick subset of the grid; ``pytest -m sweep`` runs the
-whole 150-point grid of ``bench sweep`` (about ten minutes on two cores). Only the points the
+whole 150-point grid of ``bench sweep`` with the bench's (adaptive) WSP, and the same grid
+with the classic WSP to compare them (about 25 minutes on two cores). Only the points the
 selected tests need are simulated, all of them at once in parallel processes.
+
+Measured on the whole grid (README, "Sweeps"): the paper's bound holds at every point up to
+100 ms and the nominal noise; the adaptive WSP's adhesion utilisation is at least 86.5 % on
+C1, C4 and C5 everywhere (87.6 % at 200 ms and nominal noise), its longest lock 0.29 s, and
+it is never more than 0.65 points below the classic WSP (C3, where neither slides much).
 """
 
 from __future__ import annotations
@@ -23,6 +29,7 @@ from bench.sweep import (
 )
 
 GRID = grid(DEFAULT_CONDITIONS, DEFAULT_LATENCIES_MS, DEFAULT_NOISE)
+CLASSIC = grid(DEFAULT_CONDITIONS, DEFAULT_LATENCIES_MS, DEFAULT_NOISE, wsps=("classic",))
 
 #: The subset CI runs on every change.
 QUICK = {
@@ -38,24 +45,24 @@ QUICK = {
 #: on C1-C3 and 0.16 on C4). Error may fall with more noise by up to this much.
 SEED_SCATTER_PP = {"median": 0.1, "p95": 0.5}
 
-#: Below the nominal noise the sliding conditions' error is set by the WSP's limit cycle,
-#: which a little noise reshapes (measured: C4 median at 50 ms 4.5 %, 4.0 %, 3.0 % at
-#: 0, 0.5, 1x); there the error is monotonic from the nominal noise up.
+#: Below the nominal noise the sliding conditions' error is set by how the WSP's slides go,
+#: not by the noise: at 150-200 ms the noise-free runs are the worst (measured C1 at 200 ms,
+#: p95 14.2, 6.8, 6.6 % at 0, 0.5, 1x); from the nominal noise up the error is monotonic.
 MONOTONIC_FROM = {"C1": 1.0, "C4": 1.0, "C5": 1.0}
 
 #: The paper's figures (design.md section 5): about 1 % on C2, within 5 % on the others.
-PAPER_BOUND = {"C2": ("median", 1.0), "C3": ("p95", 5.0)}
+#: (measured on the sliding conditions up to 100 ms and 1x: p95 at most 4.49 %, C1 at 100 ms
+#: without noise)
+PAPER_BOUND = {"C2": ("median", 1.0)}
 SLIDING = ("C1", "C4", "C5")
-SLIDING_REASON = (
-    "C1/C4/C5 slide under the WSP: p95 5.8-8.7 % at 0-20 ms (slide transients, and locked "
-    "wheels whose creep force is unobservable), 9.7-14.9 % at 50-100 ms as the delayed WSP "
-    "loop lets slides run deeper (README, estimator accuracy)"
-)
-#: What the sliding conditions do hold up to 100 ms and nominal noise: p95 by latency
-#: (measured on all 36 points: at most 8.72 % at 0-20 ms, 11.98 at 50, 14.88 at 100) and
-#: the median (at most 4.52 %), with room for seed scatter.
-SLIDING_P95_BOUND = {0: 10.0, 20: 10.0, 50: 14.0, 100: 17.0}
-SLIDING_MEDIAN_BOUND = 5.5
+#: The WSP's adhesion utilisation at the nominal noise, % (issue 13): at least 85 % up to
+#: the nominal 100 ms (measured 94.6-96.4 %), at least 75 % up to 200 ms (measured 87.6 %).
+UTILISATION_BOUND = {0: 85.0, 20: 85.0, 50: 85.0, 100: 85.0, 150: 75.0, 200: 75.0}
+#: No wheel locked longer than this anywhere on the grid, s (measured at most 0.29 s).
+LONGEST_LOCK_S = 0.5
+#: The adaptive WSP may trail the classic one by this much utilisation at a point, points
+#: (measured at most 0.65, on C3).
+BEHIND_CLASSIC_PP = 2.0
 
 
 def _mark(point: Point) -> tuple:
@@ -82,7 +89,9 @@ def rows(request: pytest.FixtureRequest) -> dict[Point, dict]:
                 wanted.add(Point(params.params["point"].condition, 0, 0))
         if "series" in params.params:
             wanted.update(params.params["series"])
-    points = sorted(wanted, key=lambda p: (p.condition, p.latency_ms, p.noise_scale))
+        if "pair" in params.params:
+            wanted.update(params.params["pair"])
+    points = sorted(wanted, key=lambda p: (p.wsp, p.condition, p.latency_ms, p.noise_scale))
     results = run_points(points, ("paper",), jobs=os.cpu_count())
     return dict(zip(points, results, strict=True))
 
@@ -91,16 +100,11 @@ def rows(request: pytest.FixtureRequest) -> dict[Point, dict]:
 
 
 def _bound_params() -> list:
-    out = []
-    for p in GRID:
-        if p.latency_ms > 100 or p.noise_scale > 1:
-            continue
-        marks = list(_mark(p))
-        if p.condition in SLIDING:
-            # measured p95 5.8-14.9 % on every one of these points: certain failures
-            marks.append(pytest.mark.xfail(reason=SLIDING_REASON, strict=True))
-        out.append(pytest.param(p, id=_id(p), marks=marks))
-    return out
+    return [
+        pytest.param(p, id=_id(p), marks=_mark(p))
+        for p in GRID
+        if p.latency_ms <= 100 and p.noise_scale <= 1
+    ]
 
 
 @pytest.mark.timeout(1800)
@@ -112,23 +116,45 @@ def test_paper_bound_holds_up_to_100ms_and_nominal_noise(rows, point: Point) -> 
     assert row[f"paper_{statistic}"] <= bound, row
 
 
-def _sliding_params() -> list:
+# -- the wheel-slide protection -----------------------------------------------------------
+
+
+def _utilisation_params() -> list:
     return [
         pytest.param(p, id=_id(p), marks=_mark(p))
         for p in GRID
-        if p.condition in SLIDING and p.latency_ms <= 100 and p.noise_scale <= 1
+        if p.condition in SLIDING and p.noise_scale == 1
     ]
 
 
 @pytest.mark.timeout(1800)
-@pytest.mark.parametrize("point", _sliding_params())
-def test_sliding_conditions_keep_their_measured_bound(rows, point: Point) -> None:
-    """Where the paper's 5 % is out of reach (above), the error the sliding conditions
-    reach is still bounded, and grows with the latency as measured."""
+@pytest.mark.parametrize("point", _utilisation_params())
+def test_wsp_uses_the_available_adhesion(rows, point: Point) -> None:
     row = rows[point]
     assert row["stopped"], row
-    assert row["paper_p95"] <= SLIDING_P95_BOUND[point.latency_ms], row
-    assert row["paper_median"] <= SLIDING_MEDIAN_BOUND, row
+    assert row["utilisation"] >= UTILISATION_BOUND[point.latency_ms], row
+
+
+@pytest.mark.timeout(1800)
+@pytest.mark.parametrize("point", [pytest.param(p, id=_id(p), marks=_mark(p)) for p in GRID])
+def test_no_wheel_locks_long(rows, point: Point) -> None:
+    assert rows[point]["longest_lock_s"] <= LONGEST_LOCK_S, rows[point]
+
+
+@pytest.mark.timeout(1800)
+@pytest.mark.parametrize(
+    "pair",
+    [
+        pytest.param((a, c), id=_id(a), marks=pytest.mark.sweep)
+        for a, c in zip(GRID, CLASSIC, strict=True)
+    ],
+)
+def test_never_far_behind_the_classic_wsp(rows, pair: tuple[Point, Point]) -> None:
+    adaptive, classic = (rows[p] for p in pair)
+    assert adaptive["utilisation"] >= classic["utilisation"] - BEHIND_CLASSIC_PP, (
+        adaptive,
+        classic,
+    )
 
 
 # -- error grows with noise ---------------------------------------------------------------
@@ -192,7 +218,7 @@ def test_estimator_stays_bounded(rows, point: Point) -> None:
     assert row["paper_finite"], row
     for key in ("median", "p95", "max", "rmse"):
         assert math.isfinite(row[f"paper_{key}"]), (key, row)
-    # measured at most 12 % median and 47 % p95 (C4, 4x noise)
+    # measured at most 10.5 % median and 34 % p95 (C4, 200 ms, 4x noise)
     assert row["paper_median"] < 20.0, row
     assert row["paper_p95"] < 75.0, row
     assert row["stopped"], row
@@ -213,10 +239,9 @@ def _stopping_params() -> list:
 @pytest.mark.parametrize("point", _stopping_params())
 def test_wsp_keeps_the_stopping_distance_bounded(rows, point: Point) -> None:
     """Latency and noise lengthen the stop (the WSP acts late, on noisy speeds) but the
-    WSP must never lose the train: an earlier version locked all four axles at 150 ms
-    and slid 10 km instead of 4.5 (3.2 x its undelayed stop). Measured now: at most 1.44 x.
-    The reference point (0 ms, no noise) is simulated too."""
+    WSP must never lose the train (a WSP that locks all four axles slides three times as
+    far). Measured: at most 1.03 x. The reference point (0 ms, no noise) is simulated too."""
     base = rows[Point(point.condition, 0, 0)]["stopping_distance_m"]
     distance = rows[point]["stopping_distance_m"]
     assert rows[point]["stopped"]
-    assert distance < 1.6 * base, (distance, base)
+    assert distance < 1.2 * base, (distance, base)
