@@ -16,12 +16,6 @@ import pytest
 from ..conftest import REPO, group_alive
 from .conftest import bench
 
-C1_REASON = (
-    "C1 slides under a WSP whose loop is delayed 200 ms by the gateway: p95 11-16 % measured "
-    "(tests/estimator/test_accuracy.py and the README analyse it); unimpaired the estimator "
-    "reaches 2.9 %"
-)
-
 
 @pytest.mark.timeout(900)
 def test_c1_completes_with_every_node_healthy(c1_run) -> None:
@@ -68,11 +62,27 @@ def test_c1_report_has_the_paper_metrics(c1_run) -> None:
 
 
 @pytest.mark.timeout(900)
-@pytest.mark.xfail(reason=C1_REASON, strict=True)
 def test_c1_p95_within_5_percent(c1_run) -> None:
+    """The paper's claim, end to end on the bench (measured 2.79 % with the adaptive WSP;
+    12.9-15.9 % with the classic one, whose slides ran deep under the 200 ms loop)."""
     _, out = c1_run
     metrics = json.loads((out / "metrics.json").read_text())
     assert metrics["accuracy"]["paper"]["lag_removed"]["p95"] <= 5.0
+
+
+@pytest.mark.timeout(900)
+def test_c1_wsp_uses_the_available_adhesion(c1_run) -> None:
+    """The WSP-test measures, printed and reported (measured: utilisation 94.4 %, 1.08 x the
+    ideal stop, no lock)."""
+    result, out = c1_run
+    wsp = json.loads((out / "metrics.json").read_text())["wsp"]
+    assert wsp["utilisation"]["car"] >= 0.85
+    assert min(wsp["utilisation"]["axles"]) >= 0.85
+    assert max(wsp["longest_lock_s"]) <= 0.2
+    assert 1.0 < wsp["stop_vs_ideal"] < 1.2
+    assert "adhesion utilisation" in result.stdout and "x the ideal" in result.stdout
+    assert "adhesion utilisation" in (out / "report.md").read_text()
+    assert (out / "figures" / "utilisation.png").stat().st_size > 10_000
 
 
 @pytest.mark.timeout(900)

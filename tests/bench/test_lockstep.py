@@ -138,42 +138,32 @@ def _summary(run: Path) -> dict:
     }
 
 
-AGREEMENT = """C1 at 100 ms, same seed, four real-time runs (processes on udp_multicast, this
-2-core machine) against the lock-step: median error 3.03 / 2.77 / 2.51 / 3.27 % against
-2.67 %, stopping distance 4474 / 4492 / 4461 / 4451 m against 4371 m, WSP vent cycles
-190-204 against 182-187 per axle. The real-time runs scatter among themselves (0.8 pp of
-median, 0.9 % of
-stop, +-5 cycles: the WSP limit cycle on low adhesion is chaotic, a millisecond's difference
-in when a frame is seen changes which vent catches which slide), and they stop 2-3 % longer
-than the lock-step, which seeds move by 0.7 % only: every node of a real-time run stalls
-now and then (lateness p99 0.5 ms but maxima of 26-50 ms on two cores shared by six
-processes), and a vent 30 ms late lets a slide run deeper. The lock-step is the ideal
-rig."""
+AGREEMENT = """C1 at 100 ms, same seed, adaptive WSP, two real-time runs (processes on
+udp_multicast, this 2-core machine) against the lock-step: median error 0.70 / 0.71 %
+against 0.73 %, stopping distance 3117 / 3118 m against 3109 m (0.26-0.29 %), WSP vents per
+axle [84, 100, 77, 86] / [87, 92, 91, 92] against [76, 85, 94, 95]. The stop and the
+estimate agree; the vent count per axle does not, and cannot: each axle vents some 90
+times, shallowly, and a millisecond's difference in when a frame is seen moves a vent by a
+sample, which changes the count on each axle by up to 17 in either direction while the mean
+stays within 5 %. With the classic WSP the real-time runs stopped 2-3 % longer than the
+lock-step (its deep slides made the stop sensitive to the nodes' rare stalls)."""
 
 
 @pytest.mark.timeout(900)
 def test_lockstep_agrees_with_real_time(c1_run, c1_lockstep) -> None:
-    """The measured real-time scatter on the median error (0.8 pp: the issue's 0.5 held in
-    three of four runs, 0.60 in the fourth, and real-time runs of one seed differ by 0.76
-    among themselves); on the stopping distance and the cycle count, the measured real-time
-    bias plus its scatter (3.5 %, 8 % of the mean count). The issue's 1 % and +-1 cycle are
-    the strict expected failures below.
+    """Median error and stopping distance as the issue asks (the median within 0.3 pp, the
+    stop within 1 %: measured 0.03 pp and 0.3 %); the cycle count on its mean (measured
+    within 5 %, bound 8 %). The issue's +-1 cycle per axle is the strict expected failure
+    below.
     """
     rt, ls = _summary(c1_run[1]), _summary(c1_lockstep[1])
-    assert abs(ls["median"] - rt["median"]) <= 0.8, (rt, ls)
-    assert ls["stop"] == pytest.approx(rt["stop"], rel=0.035), (rt, ls)
+    assert abs(ls["median"] - rt["median"]) <= 0.3, (rt, ls)
+    assert ls["stop"] == pytest.approx(rt["stop"], rel=0.01), (rt, ls)
     assert np.mean(ls["cycles"]) == pytest.approx(np.mean(rt["cycles"]), rel=0.08), (rt, ls)
 
 
 @pytest.mark.timeout(900)
-@pytest.mark.xfail(strict=True, reason="real-time runs stop 2-3 % longer: " + AGREEMENT)
-def test_stopping_distance_within_one_percent(c1_run, c1_lockstep) -> None:
-    rt, ls = _summary(c1_run[1]), _summary(c1_lockstep[1])
-    assert ls["stop"] == pytest.approx(rt["stop"], rel=0.01)
-
-
-@pytest.mark.timeout(900)
-@pytest.mark.xfail(strict=True, reason="about 190 vent cycles per axle, chaotic: " + AGREEMENT)
+@pytest.mark.xfail(strict=True, reason="about 90 shallow vents per axle: " + AGREEMENT)
 def test_wsp_cycle_counts_within_one(c1_run, c1_lockstep) -> None:
     rt, ls = _summary(c1_run[1]), _summary(c1_lockstep[1])
     assert all(abs(a - b) <= 1 for a, b in zip(ls["cycles"], rt["cycles"], strict=True))
