@@ -35,6 +35,7 @@ class Trace:
     omega: list[list[float]] = field(default_factory=list)  # true, window mean
     mu: list[list[float]] = field(default_factory=list)  # true, window mean
     creep: list[list[float]] = field(default_factory=list)
+    available: list[float] = field(default_factory=list)  # the peak of the curve, now
     pressure: list[list[float]] = field(default_factory=list)  # at the brake unit
     valve: list[list[Valve]] = field(default_factory=list)
     wsp_active: list[list[bool]] = field(default_factory=list)
@@ -186,6 +187,7 @@ class ClosedLoop:
                 trace.omega.append([s / steps_per_sample for s in sums["omega"]])
                 trace.mu.append([s / steps_per_sample for s in sums["mu"]])
                 trace.creep.append([s / steps_per_sample for s in sums["creep"]])
+                trace.available.append(train.available_adhesion())
                 for key in sums:
                     sums[key] = [0.0] * n
                 trace.pressure.append([pn.cylinder_kpa(i) for i in range(n)])

@@ -1,80 +1,52 @@
-"""How well a WSP used the rail on a closed-loop trace: adhesion utilisation against the
-peak of the scenario's force-creep curve, locks, deepest slip, vents."""
+"""The WSP-test measures of ``bench.analysis.utilisation`` on a closed-loop trace: the same
+code as a bench run's report, fed the trace instead of the recorded ground truth."""
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import numpy as np
 
+from bench.analysis.metrics import braking_window
+from bench.analysis.utilisation import (
+    Utilisation,
+    deepest_slips,
+    longest_locks,
+)
+from bench.analysis.utilisation import (
+    utilisation as utilisation_over,
+)
 from brake_unit_emulator.pneumatics import Valve
-from plant.node import resolve_condition
-from plant.polach import peak_adhesion
 
 from .closed_loop import ClosedLoop, Trace
 
-GRID = 0.25  # m/s between precomputed peaks
-SETTLE_S = 2.0  # the braking phase starts this long after the application
-END_SPEED = 5.0 / 3.6  # ... and ends below 5 km/h
-LOCK_OMEGA = 1e-6  # rad/s
-LOCK_MIN_TRAIN_SPEED = 0.5  # m/s
+
+def _columns(rows: list[list[float]]) -> list[np.ndarray]:
+    a = np.asarray(rows, dtype=float)
+    return [a[:, i] for i in range(a.shape[1])]
 
 
-@dataclass(frozen=True)
-class Utilisation:
-    car: float
-    axles: list[float]
-
-
-def peak_table(loop: ClosedLoop, top_speed: float) -> list[float]:
-    """mu_peak of the scenario's condition on a speed grid of ``GRID`` m/s."""
-    params = resolve_condition(loop.scenario.adhesion)
-    q = loop.vehicle.axle_load(loop.mass)
-    stiffness = loop.vehicle.contact.stiffness
-    n = int(top_speed / GRID) + 2
-    return [peak_adhesion(params, max(i * GRID, 0.3), q, stiffness, 2, 400)[0] for i in range(n)]
-
-
-def interpolate(table: list[float], v: float) -> float:
-    x = max(0.0, v) / GRID
-    i = min(int(x), len(table) - 2)
-    f = min(1.0, x - i)
-    return table[i] + (table[i + 1] - table[i]) * f
+def _window(trace: Trace) -> tuple[float, float]:
+    return braking_window(np.asarray(trace.t), np.asarray(trace.v), trace.t_apply or 0.0)
 
 
 def utilisation(loop: ClosedLoop, trace: Trace) -> Utilisation:
-    """eta per axle = sum(mu used) / sum(mu available) over the braking phase; the car's is
-    the sums over all axles (equal axle loads)."""
-    table = peak_table(loop, max(trace.v) + 1.0)
+    """Adhesion utilisation per axle and for the car over the braking window, against the
+    peak of the curve at each sample (the plant's own available adhesion)."""
     n = len(trace.mu[0])
-    used = [0.0] * n
-    avail = [0.0] * n
-    start = (trace.t_apply or 0.0) + SETTLE_S
-    for t, v, mu in zip(trace.t, trace.v, trace.mu, strict=True):
-        if t < start:
-            continue
-        if v < END_SPEED:
-            break
-        peak = interpolate(table, v)
-        for i in range(n):
-            used[i] += mu[i]
-            avail[i] += peak
-    axles = [u / a if a else 0.0 for u, a in zip(used, avail, strict=True)]
-    return Utilisation(car=sum(used) / sum(avail) if sum(avail) else 0.0, axles=axles)
+    available = np.asarray(trace.available)
+    return utilisation_over(
+        np.asarray(trace.t), _columns(trace.mu), [available] * n, _window(trace)
+    )
 
 
 def longest_lock(trace: Trace) -> float:
     """Longest time (s) a wheel stood still while the train moved faster than 0.5 m/s."""
-    longest = 0
-    for i in range(len(trace.omega[0])):
-        run = 0
-        for omega, v in zip(trace.omega, trace.v, strict=True):
-            run = run + 1 if omega[i] < LOCK_OMEGA and v > LOCK_MIN_TRAIN_SPEED else 0
-            longest = max(longest, run)
-    return longest * 0.01
+    return max(longest_locks(np.asarray(trace.t), _columns(trace.omega), np.asarray(trace.v)))
 
 
 def deepest_slip(loop: ClosedLoop, trace: Trace) -> float:
-    """Largest slip velocity (m/s, creep x train speed) of any axle."""
-    return max(max(creeps) * v for creeps, v in zip(trace.creep, trace.v, strict=True))
+    """Largest slip velocity (m/s, creep x train speed) of any axle in the braking window."""
+    t, v = np.asarray(trace.t), np.asarray(trace.v)
+    return max(deepest_slips(t, _columns(trace.creep), v, _window(trace)))
 
 
 def vents(trace: Trace) -> list[int]:
