@@ -20,13 +20,13 @@ import pytest
 
 from ..conftest import REPO
 
-#: C1 (low adhesion, emergency, full load) from 100 km/h: ~50 s of braking, so that every
-#: node can be killed while the train brakes and the WSP works.
+#: C1 (low adhesion, emergency, full load) from 140 km/h: ~46 s of braking, so that every
+#: node can be killed while the train brakes and the WSP works (the last kill at 36 s).
 SCENARIO = """
 name = "crash"
-description = "C1 from 100 km/h, for the crash test"
+description = "C1 from 140 km/h, for the crash test"
 [train]
-initial_speed_kmh = 100
+initial_speed_kmh = 140
 load = "full"
 [adhesion]
 condition = "low"

@@ -27,15 +27,12 @@ LOSS = ImpairmentRule(
     burst_length=BURST_LENGTH,
 )
 
-ANALYSIS = """C1 at 100 ms: the paper's estimator, lag removed, without loss: median 2.7 %, p95
-12.5 %; with 10 % loss and bursts of 10 (about 19 % of the speed frames lost): median 2.9 %,
-p95 14.6 %, stopping distance 4484 m against 4371 m. The p95 above 5 % is not the loss: C1's
-deep WSP slides put it at 11-15 % at 100 ms with no loss at all (issue 7's sweep), and even
-at 0 ms it is 5.8-7.4 %. Loss costs the estimator ~0.3 points on the median and ~2 on the
-p95: a lost speed frame is a longer step for its filters (they integrate over the frames'
-own time stamps), a burst of 10 holds the estimate for 0.1 s. It cost the WSP far more
-before it bridged short outages (5476 m, 315 vents per axle: every burst put the axle back to
-FILL mid-slide and it locked)."""
+ANALYSIS = """C1 at 100 ms, the bench's (adaptive) WSP: the paper's estimator, lag removed,
+without loss median 0.73 %, p95 2.74 %; with 10 % loss and bursts of 10 on the axle speeds
+(about 19 % of the speed frames lost) median 0.79 %, p95 3.30 %, stopping distance 3118 m
+against 3109 m, utilisation 94.8 % against 94.7 %. A lost speed frame is a longer step for the
+estimator's filters (they integrate over the frames' own time stamps), a burst of 10 holds
+the estimate for 0.1 s; the WSP bridges short outages by holding (never venting blind)."""
 
 
 def run(catalogue: Catalogue, rules: tuple[ImpairmentRule, ...]) -> tuple[dict, dict]:
@@ -96,6 +93,6 @@ def test_loss_costs_the_wsp_little_stopping_distance(runs: dict) -> None:
 
 
 @pytest.mark.timeout(300)
-@pytest.mark.xfail(strict=True, reason=ANALYSIS)
 def test_c1_p95_within_5_percent_under_loss(runs: dict) -> None:
-    assert _paper(runs["lossy"][0])["p95"] <= 5.0
+    """The paper's bound holds under the issue's loss (measured 3.30 %, see ANALYSIS)."""
+    assert _paper(runs["lossy"][0])["p95"] <= 5.0, ANALYSIS
