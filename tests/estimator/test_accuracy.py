@@ -22,9 +22,8 @@ import pytest
 from ..support.accuracy import estimate, run_condition, score
 
 MOONSHOT = (
-    "C1/C4/C5 still slide (shallow slides under the adaptive WSP): p95 3.09 / 3.38 / 3.53 % "
-    "measured, above the 3 % moonshot; the re-adhesion transients and the brief locks near "
-    "standstill carry the largest errors"
+    "C1/C4/C5 still slide (shallow slides under the adaptive WSP, about 90 vents per axle): "
+    "p95 3.09 / 3.38 / 3.53 % measured on this seed, above the 3 % moonshot"
 )
 
 
