@@ -242,19 +242,20 @@ def recovery_wait(config: WspConfig) -> float:
 
 
 def watchdog(
-    config: WspConfig,
+    safety_time_s: float,
     out_of_fill_since: float | None,
     now: float,
     filling: bool,
-    readhesion: bool,
+    at_reference: bool,
 ) -> tuple[float | None, bool]:
-    """The safety timer of one axle: (when its current time out of FILL below the reference
-    began, None if it is not; tripped). Trips after ``safety_time_s``, and restarts."""
-    if filling or readhesion:
+    """The safety timer of one axle (both WSPs): (when its current time out of FILL below the
+    reference began, None if it is not; tripped). Trips after ``safety_time_s``, and
+    restarts."""
+    if filling or at_reference:
         return None, False
     if out_of_fill_since is None:
         return now, False
-    if now - out_of_fill_since > config.safety_time_s:
+    if now - out_of_fill_since > safety_time_s:
         return None, True
     return out_of_fill_since, False
 
@@ -391,7 +392,7 @@ class WheelSlideProtection:
             axle.vent_time += dt
         valve = self._valve(axle, now)
         axle.out_of_fill_since, tripped = watchdog(
-            c, axle.out_of_fill_since, now, valve == FILL, demand.readhesion
+            c.safety_time_s, axle.out_of_fill_since, now, valve == FILL, demand.readhesion
         )
         if tripped:
             self.safety_trips += 1

@@ -76,6 +76,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 from brake_unit_emulator.pneumatics import FILL, HOLD, VENT, Valve
+from brake_unit_emulator.wsp import watchdog  # the same safety timer as the classic WSP
 
 
 class Mode(enum.IntEnum):
@@ -274,24 +275,6 @@ def valve_step(previous: float, change: float, gain: float = 0.3) -> float:
     return previous + gain * (abs(change) - previous)
 
 
-def watchdog(
-    config: AdaptiveConfig,
-    out_of_fill_since: float | None,
-    now: float,
-    filling: bool,
-    at_reference: bool,
-) -> tuple[float | None, bool]:
-    """The safety timer of one axle: (start of its present time out of FILL below the
-    reference, None if it is not; tripped). Trips after ``safety_time_s``, and restarts."""
-    if filling or at_reference:
-        return None, False
-    if out_of_fill_since is None:
-        return now, False
-    if now - out_of_fill_since > config.safety_time_s:
-        return None, True
-    return out_of_fill_since, False
-
-
 def slope(samples: Sequence[tuple[float, float]]) -> float:
     """Least-squares slope of (t, v) samples, m/s^2 (0 with fewer than 3)."""
     n = len(samples)
@@ -485,7 +468,7 @@ class AdaptiveSlideProtection:
             axle.vent_time += dt
         at_reference = axle.slip < readhesion_threshold(c, v_ref)
         axle.out_of_fill_since, tripped = watchdog(
-            c, axle.out_of_fill_since, now, valve == FILL, at_reference
+            c.safety_time_s, axle.out_of_fill_since, now, valve == FILL, at_reference
         )
         if tripped:
             self.safety_trips += 1

@@ -11,6 +11,7 @@ from brake_unit_emulator.wsp_adaptive import AdaptiveConfig, AdaptiveSlideProtec
 R = 0.42
 DECEL = 1.0  # m/s^2, the synthetic train's
 CONFIG = AdaptiveConfig(wheel_radius_m=R, loop_delay_s=0.21)
+SAFETY_S = CONFIG.safety_time_s
 
 
 def mass_for(config: AdaptiveConfig, pressure: float, decel: float = DECEL) -> float:
@@ -132,12 +133,12 @@ def test_pressure_history_interpolates_and_integrates_the_excess() -> None:
 
 
 def test_watchdog_trips_after_the_safety_time_and_restarts() -> None:
-    since, tripped = wa.watchdog(CONFIG, None, 1.0, filling=False, at_reference=False)
+    since, tripped = wa.watchdog(SAFETY_S, None, 1.0, filling=False, at_reference=False)
     assert since == 1.0 and not tripped
-    since, tripped = wa.watchdog(CONFIG, since, 1.0 + CONFIG.safety_time_s + 0.01, False, False)
+    since, tripped = wa.watchdog(SAFETY_S, since, 1.0 + CONFIG.safety_time_s + 0.01, False, False)
     assert since is None and tripped
-    assert wa.watchdog(CONFIG, 1.0, 5.0, filling=True, at_reference=False) == (None, False)
-    assert wa.watchdog(CONFIG, 1.0, 5.0, filling=False, at_reference=True) == (None, False)
+    assert wa.watchdog(SAFETY_S, 1.0, 5.0, filling=True, at_reference=False) == (None, False)
+    assert wa.watchdog(SAFETY_S, 1.0, 5.0, filling=False, at_reference=True) == (None, False)
 
 
 def test_slope_is_least_squares() -> None:

@@ -21,6 +21,7 @@ from brake_unit_emulator.wsp import (
 )
 
 CONFIG = WspConfig(wheel_radius_m=0.42)
+SAFETY_S = CONFIG.safety_time_s
 A, H, V, REC, REF = (
     AxleState.ADHESION,
     AxleState.HOLDING,
@@ -136,12 +137,12 @@ def test_recovery_wait_is_at_least_the_loop_delay() -> None:
 
 
 def test_watchdog_trips_after_the_safety_time_out_of_fill() -> None:
-    since, tripped = watchdog(CONFIG, None, 10.0, filling=False, readhesion=False)
+    since, tripped = watchdog(SAFETY_S, None, 10.0, filling=False, at_reference=False)
     assert (since, tripped) == (10.0, False)  # the timer starts
-    assert watchdog(CONFIG, since, 17.9, filling=False, readhesion=False) == (10.0, False)
-    assert watchdog(CONFIG, since, 18.1, filling=False, readhesion=False) == (None, True)
+    assert watchdog(SAFETY_S, since, 17.9, filling=False, at_reference=False) == (10.0, False)
+    assert watchdog(SAFETY_S, since, 18.1, filling=False, at_reference=False) == (None, True)
 
 
 def test_watchdog_stops_on_fill_or_re_adhesion() -> None:
-    assert watchdog(CONFIG, 10.0, 30.0, filling=True, readhesion=False) == (None, False)
-    assert watchdog(CONFIG, 10.0, 30.0, filling=False, readhesion=True) == (None, False)
+    assert watchdog(SAFETY_S, 10.0, 30.0, filling=True, at_reference=False) == (None, False)
+    assert watchdog(SAFETY_S, 10.0, 30.0, filling=False, at_reference=True) == (None, False)
