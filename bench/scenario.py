@@ -132,7 +132,9 @@ class BrakeStep:
 class EstimatorSetup:
     """What the estimator is told; None: the vehicle file's value or the bench's choice."""
 
-    method: str = setting("paper", choices=("paper", "kalman"))
+    method: str = setting("paper", choices=("paper", "kalman", "fixed-lag"))
+    #: fixed-lag only: the published lag, s (None: the method's default, 0.1 s)
+    lag_s: float | None = setting(None, positive=True, maximum=0.255)
     wheel_radius_m: float | None = setting(None, rule=WHEEL_RADIUS_M)
     #: "bench" (2 x latency + 0.01), "auto" (estimated from the data) or seconds, as text
     pressure_delay: str = setting(

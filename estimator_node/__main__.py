@@ -53,7 +53,8 @@ def add_estimator_arguments(parser: argparse.ArgumentParser, default_delay: str)
         "--method",
         choices=METHODS,
         default="paper",
-        help="paper (the seed paper's method, default) or kalman (baseline)",
+        help="paper (the seed paper's method, default), kalman (baseline) or fixed-lag "
+        "(beyond the paper: a centred differentiator whose estimate is of --lag earlier)",
     )
     group.add_argument(
         "--vehicle",
@@ -74,6 +75,12 @@ def add_estimator_arguments(parser: argparse.ArgumentParser, default_delay: str)
     group.add_argument("--filter-bandwidth", type=float, help="paper: lambda, 1/s (50)")
     group.add_argument("--forgetting", type=float, help="paper: beta0, 1/s (60)")
     group.add_argument("--force-noise", type=float, help="kalman: q_F, N^2/s (4e6)")
+    group.add_argument(
+        "--lag",
+        type=float,
+        help="fixed-lag: the published lag, s (default 0.1; at most 0.255, the DBC's Lag "
+        "range); each estimate is of the wheel this long before its speed sample",
+    )
     group.add_argument("--measurement-sigma", type=float, help="kalman: speed sigma (0.05)")
 
 
@@ -85,6 +92,7 @@ _POSITIVE = (
     "forgetting",
     "force_noise",
     "measurement_sigma",
+    "lag",
 )
 
 
@@ -101,18 +109,21 @@ def bank_from_args(args: argparse.Namespace) -> EstimatorBank:
             "forgetting": args.forgetting,
             "force_noise": args.force_noise,
             "measurement_sigma": args.measurement_sigma,
+            "lag_s": args.lag,
         }.items()
         if value is not None
     }
     valid = {
         "paper": {"filter_bandwidth", "forgetting"},
         "kalman": {"force_noise", "measurement_sigma"},
+        "fixed-lag": {"lag_s"},
     }[args.method]
     wrong = set(overrides) - valid
     if wrong:
-        raise UsageError(
-            f"--{sorted(wrong)[0].replace('_', '-')}", f"does not apply to --method {args.method}"
-        )
+        flag = {"lag_s": "lag"}.get(sorted(wrong)[0], sorted(wrong)[0])
+        raise UsageError(f"--{flag.replace('_', '-')}", f"does not apply to --method {args.method}")
+    if args.lag is not None and args.lag > 0.255:
+        raise UsageError("--lag", f"must be at most 0.255 s (the DBC's Lag range), got {args.lag}")
     return make_bank(
         load_vehicle(args.vehicle),
         args.method,
@@ -195,7 +206,7 @@ def build_replay_parser() -> argparse.ArgumentParser:
         prog="estimator-node replay",
         description="Run the estimator on a CAN log (candump .log, .asc, .blf, .csv, any "
         "format python-can reads) encoded with dbc/bench.dbc, on the frames' own time stamps, "
-        "as fast as possible. Writes time, axle, mu_hat, F_hat, valid.",
+        "as fast as possible. Writes time, axle, mu_hat, F_hat, valid, refers_to, observable.",
     )
     parser.add_argument("log", help="the log file")
     parser.add_argument("--out", required=True, help="CSV of estimates to write")
@@ -225,7 +236,7 @@ def build_offline_parser() -> argparse.ArgumentParser:
         prog="estimator-node offline",
         description="Run the estimator on a plain CSV of measurements with the columns time "
         "(s), axle (1..n), omega (rad/s), pressure (kPa gauge), load (kg). Writes time, axle, "
-        "mu_hat, F_hat, valid.",
+        "mu_hat, F_hat, valid, refers_to, observable.",
     )
     parser.add_argument("--csv", required=True, help="measurement CSV")
     parser.add_argument("--out", required=True, help="CSV of estimates to write")

@@ -8,6 +8,11 @@ force by the vehicle's brake-force law (seed eq. 2 with its pad friction phi_K(v
 the wheel's speed omega R, v0 the fastest wheel's speed when a cylinder pressure first
 exceeded the application threshold), the estimator update, and mu_hat = F_hat / Q with
 Q = m g / n from the load of the brake command (or the configured mass).
+
+Observability, decided from the inputs alone: a speed sample whose sensor reported no pulse
+in its window, or slower than half a tooth per sensor window, tells nothing of the adhesion
+force (a wheel held at zero by its brake does not move whatever the rail does). Such samples
+are passed on flagged; each method says whether its estimate rests on one (``observable``).
 """
 
 from __future__ import annotations
@@ -33,20 +38,28 @@ class Assumptions:
     #: a speed sample is the mean over its sensor window: it stands for the wheel half a
     #: window back, and the pressure that acted on it is the one received a window earlier
     sensor_window_s: float
+    #: slower than this (rad/s) a wheel is taken as held: half a tooth per sensor window
+    min_observable_omega: float = 0.0
 
 
 @dataclass(frozen=True)
 class Estimate:
     axle: int  # 0-based
-    time: float
+    time: float  # of the speed sample that produced it
     mu: float
     force: float
     converged: bool
     stale: bool
+    observable: bool = True
+    lag_s: float = 0.0  # the estimate is of the wheel at ``time - lag_s``
+
+    @property
+    def refers_to(self) -> float:
+        return self.time - self.lag_s
 
     @property
     def valid(self) -> bool:
-        return self.converged and not self.stale
+        return self.converged and not self.stale and self.observable
 
 
 class EstimatorBank:
@@ -89,12 +102,15 @@ class EstimatorBank:
         last = self.latest[axle]
         if last is None:
             return None
-        held = Estimate(axle, t, last.mu, last.force, last.converged, True)
+        held = Estimate(
+            axle, t, last.mu, last.force, last.converged, True, last.observable, last.lag_s
+        )
         self.latest[axle] = held
         return held
 
-    def speed(self, axle: int, t: float, omega: float) -> Estimate | None:
-        """A speed sample; returns the axle's new (or held) estimate."""
+    def speed(self, axle: int, t: float, omega: float, sensor_ok: bool = True) -> Estimate | None:
+        """A speed sample (``sensor_ok`` False: its sensor saw no pulse in the window);
+        returns the axle's new (or held) estimate."""
         a = self.assumptions
         history = self.history[axle]
         delay = self.delay_s
@@ -121,8 +137,18 @@ class EstimatorBank:
         v0 = self.v0 if self.v0 is not None else v_wheel
         brake_force = a.brake_force(pressure, v_wheel, v0)
         estimator = self.estimators[axle]
-        force = estimator.update(t, omega, brake_force)
+        observable = sensor_ok and omega >= a.min_observable_omega
+        force = estimator.update(t, omega, brake_force, observable)
         q = self.mass_kg * GRAVITY / a.axles
-        estimate = Estimate(axle, t, force / q, force, estimator.converged(t), False)
+        estimate = Estimate(
+            axle,
+            t,
+            force / q,
+            force,
+            estimator.converged(t),
+            False,
+            estimator.observable,
+            estimator.lag_s,
+        )
         self.latest[axle] = estimate
         return estimate

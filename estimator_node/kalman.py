@@ -34,6 +34,7 @@ class KalmanEstimator:
     """One axle. Pure: feed samples (time, measured speed, brake force), read ``force``."""
 
     method = "kalman"
+    lag_s = 0.0  # causal: each estimate is of its own sample time
 
     def __init__(self, config: KalmanConfig, wheel_radius: float, inertia: float) -> None:
         self.config = config
@@ -41,6 +42,7 @@ class KalmanEstimator:
         self.force = 0.0
         self._t: float | None = None
         self._started = 0.0
+        self.observable = False
 
     @property
     def started(self) -> bool:
@@ -58,8 +60,9 @@ class KalmanEstimator:
         r = c.measurement_sigma**2
         self._p = [r, 0.0, c.initial_force_sigma**2]  # P00, P01, P11
 
-    def update(self, t: float, omega: float, brake_force: float) -> float:
+    def update(self, t: float, omega: float, brake_force: float, observable: bool = True) -> float:
         c = self.config
+        self.observable = observable  # causal: the estimate rests on this sample
         if self._t is None:
             self.reset(t, omega, brake_force)
             return self.force

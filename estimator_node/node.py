@@ -2,19 +2,21 @@
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, NamedTuple
 
 from bench.runtime import Health, Inputs, Node, NodeState
 from bench.vehicle import Vehicle
 from estimator_node.bank import Assumptions, Estimate, EstimatorBank
+from estimator_node.fixed_lag import FixedLagConfig, FixedLagEstimator
 from estimator_node.kalman import KalmanConfig, KalmanEstimator
 from estimator_node.paper import PaperConfig, ParameterEstimator
 
 if TYPE_CHECKING:
     from bench.codec import Catalogue, Frame
 
-METHODS = ("paper", "kalman")
+METHODS = ("paper", "kalman", "fixed-lag")
 
 
 def assumptions_from_vehicle(
@@ -32,6 +34,7 @@ def assumptions_from_vehicle(
         application_threshold_kpa=vehicle.brake.application_threshold_kpa,
         brake_force=vehicle.brake.brake_force,
         sensor_window_s=vehicle.sensor.window_s,
+        min_observable_omega=0.5 * (2.0 * math.pi / vehicle.sensor.teeth) / vehicle.sensor.window_s,
     )
 
 
@@ -46,6 +49,9 @@ def make_estimator_factory(
     if method == "kalman":
         kconfig = KalmanConfig(**overrides)
         return lambda: KalmanEstimator(kconfig, r, i)
+    if method == "fixed-lag":
+        fconfig = FixedLagConfig(**overrides)
+        return lambda: FixedLagEstimator(fconfig, r, i)
     raise ValueError(f"unknown method {method!r} (known: {', '.join(METHODS)})")
 
 
@@ -66,22 +72,39 @@ def make_bank(
     return EstimatorBank(factory, assumptions, pressure_delay_s=pressure_delay_s)
 
 
-def sensor_fault_code(catalogue: Catalogue) -> int:
-    """The AxleSpeed SensorStatus of a faulty sensor: its speeds are not used."""
-    return catalogue.code("AxleSpeed", "SensorStatus", "FAULT")
+def method_code(catalogue: Catalogue, method: str) -> int:
+    """The AdhesionEstimate.Method code of ``method`` (VAL_ labels: ``fixed-lag`` is
+    ``FixedLag``)."""
+    return catalogue.code("AdhesionEstimate", "Method", method.upper().replace("-", "_"))
 
 
-def apply_frame(bank: EstimatorBank, frame: Frame, sensor_fault: int) -> Estimate | None:
+class SensorCodes(NamedTuple):
+    """The AxleSpeed SensorStatus codes the estimator acts on (from the DBC)."""
+
+    ok: int  # anything else but a fault: no pulse in the window, the force not observable
+    fault: int  # the sample is not used at all
+
+
+def sensor_codes(catalogue: Catalogue) -> SensorCodes:
+    return SensorCodes(
+        catalogue.code("AxleSpeed", "SensorStatus", "OK"),
+        catalogue.code("AxleSpeed", "SensorStatus", "FAULT"),
+    )
+
+
+def apply_frame(bank: EstimatorBank, frame: Frame, sensor: SensorCodes) -> Estimate | None:
     """Feed one accepted frame to the bank; returns an estimate for speed frames (but for
-    those of a sensor whose SensorStatus is ``sensor_fault``, see sensor_fault_code)."""
+    those of a faulty sensor)."""
     name = frame.name
     axle = _AXLE_OF.get(name)
     if name.startswith("BrakeCylinderPressure") and axle is not None:
         bank.pressure(axle, frame.timestamp, frame.signals["Pressure"])
     elif name == "BrakeCommand":
         bank.set_mass(frame.signals["CarMass"])
-    elif axle is not None and int(frame.signals["SensorStatus"]) != sensor_fault:
-        return bank.speed(axle, frame.timestamp, frame.signals["Omega"])
+    elif axle is not None:
+        status = int(frame.signals["SensorStatus"])
+        if status != sensor.fault:
+            return bank.speed(axle, frame.timestamp, frame.signals["Omega"], status == sensor.ok)
     return None
 
 
@@ -96,7 +119,10 @@ class EstimatorNode(Node):
     Consumes ``AxleSpeed1..4``, ``BrakeCylinderPressure1..4`` and ``BrakeCommand`` (load);
     publishes ``AdhesionEstimate1..4`` and ``EstimatorStatus``. Each speed frame, with its own
     time stamp, updates that axle's estimator. An axle whose speed or pressure is missing or
-    invalid keeps its last estimate, flagged ``InputStale`` and not ``Valid``.
+    invalid keeps its last estimate, flagged ``InputStale`` and not ``Valid``; an estimate
+    that rests on a sample where the force is not observable is flagged by ``Observable`` = 0
+    and not ``Valid``. ``Lag`` (ms) says which time the estimate is of (the method's fixed
+    lag; 0 for the causal ones).
 
     ``EstimatorStatus.Flags``: bits 0-3 inputs of axle 1-4 stale, bit 4 automatic alignment.
     """
@@ -119,16 +145,16 @@ class EstimatorNode(Node):
         self._ticks = 0
         # bus codes, from the DBC (bind)
         self._method_code: int | None = None
-        self._sensor_fault: int | None = None
+        self._sensor: SensorCodes | None = None
 
     def bind(self, catalogue: Catalogue) -> None:
-        self._method_code = catalogue.code("AdhesionEstimate", "Method", self.method.upper())
-        self._sensor_fault = sensor_fault_code(catalogue)
+        self._method_code = method_code(catalogue, self.method)
+        self._sensor = sensor_codes(catalogue)
 
     def step(self, now: float, inputs: Inputs) -> dict[str, dict[str, float]]:
         bank = self.bank
         for frame in inputs.frames:
-            estimate = apply_frame(bank, frame, self._sensor_fault)
+            estimate = apply_frame(bank, frame, self._sensor)
             if estimate is not None and not estimate.stale:
                 self.updates[estimate.axle] += 1
         for i in range(bank.assumptions.axles):
@@ -157,6 +183,8 @@ class EstimatorNode(Node):
                     "Valid": 0,
                     "Converged": 0,
                     "InputStale": 1,
+                    "Observable": 0,
+                    "Lag": round(1e3 * bank.estimators[i].lag_s),
                     "Method": code,
                 }
                 continue
@@ -164,9 +192,11 @@ class EstimatorNode(Node):
             out[name] = {
                 "Mu": est.mu,
                 "Force": est.force,
-                "Valid": int(est.converged and not stale),
+                "Valid": int(est.converged and est.observable and not stale),
                 "Converged": int(est.converged),
                 "InputStale": int(stale),
+                "Observable": int(est.observable),
+                "Lag": round(1e3 * est.lag_s),
                 "Method": code,
             }
         return out
@@ -185,6 +215,7 @@ class EstimatorNode(Node):
         return {
             "method": self.method,
             "pressure_delay_s": self.bank.delay_s,
+            "lag_s": self.bank.estimators[0].lag_s,
             "automatic_alignment": self.bank.delay_estimator is not None,
             "updates": self.updates,
             "held_events": self.held,

@@ -76,6 +76,7 @@ class ParameterEstimator:
     """One axle. Pure: feed samples (time, measured speed, brake force), read ``force``."""
 
     method = "paper"
+    lag_s = 0.0  # causal: each estimate is of its own sample time
 
     def __init__(self, config: PaperConfig, wheel_radius: float, inertia: float) -> None:
         self.config = config
@@ -89,6 +90,7 @@ class ParameterEstimator:
         self._error_var = self._noise_var
         self._t: float | None = None
         self._started = 0.0
+        self.observable = False
 
     @property
     def started(self) -> bool:
@@ -109,9 +111,10 @@ class ParameterEstimator:
         self._w = 0.0  # normalised regressor 1 - e^(-lambda t)
         self.gain = self.config.gain_bound
 
-    def update(self, t: float, omega: float, brake_force: float) -> float:
+    def update(self, t: float, omega: float, brake_force: float, observable: bool = True) -> float:
         """One sample; returns F_hat (N)."""
         c = self.config
+        self.observable = observable  # causal: the estimate rests on this sample
         if self._t is None:
             self.reset(t, omega, brake_force)
             return self.force

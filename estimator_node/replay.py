@@ -1,7 +1,9 @@
 """Offline estimation: from a recorded CAN log, or from a plain CSV of measurements.
 
 Both run the very estimator bank the node runs, as fast as the CPU allows, on the samples'
-own time stamps, and return one row per speed sample: (time, axle, mu_hat, F_hat, valid).
+own time stamps, and return one row per speed sample: (time, axle, mu_hat, F_hat, valid,
+refers_to, observable). ``time`` is the speed sample's, ``refers_to`` the time the estimate
+is of (``time`` minus the method's fixed lag; equal for the causal methods).
 
 * **Log** (any format python-can reads: candump ``.log``, ``.asc``, ``.blf``, ``.csv``, ...)
   encoded with ``dbc/bench.dbc``: every frame is supervised like on the bus (CRC, counter,
@@ -24,11 +26,11 @@ import can
 
 from bench.codec import Catalogue, Receiver
 from bench.errors import BenchError, OutputError
-from estimator_node.bank import EstimatorBank
-from estimator_node.node import apply_frame, sensor_fault_code
+from estimator_node.bank import Estimate, EstimatorBank
+from estimator_node.node import apply_frame, sensor_codes
 
 CSV_COLUMNS = ("time", "axle", "omega", "pressure", "load")
-OUT_COLUMNS = ("time", "axle", "mu_hat", "F_hat", "valid")
+OUT_COLUMNS = ("time", "axle", "mu_hat", "F_hat", "valid", "refers_to", "observable")
 
 
 class InputError(BenchError, ValueError):
@@ -42,6 +44,20 @@ class Row:
     mu_hat: float
     force: float
     valid: bool
+    refers_to: float
+    observable: bool
+
+    @classmethod
+    def of(cls, estimate: Estimate) -> Row:
+        return cls(
+            estimate.time,
+            estimate.axle + 1,
+            estimate.mu,
+            estimate.force,
+            estimate.valid,
+            estimate.refers_to,
+            estimate.observable,
+        )
 
 
 def replay_log(
@@ -82,17 +98,15 @@ def replay_frames(
         + ["BrakeCommand"]
     )
     receiver = Receiver(catalogue, subscribe)
-    sensor_fault = sensor_fault_code(catalogue)
+    sensor = sensor_codes(catalogue)
     rows: list[Row] = []
     for ts, frame_id, data in frames:
         frame = receiver.decode(frame_id, data, ts)
         if frame is None:
             continue
-        estimate = apply_frame(bank, frame, sensor_fault)
+        estimate = apply_frame(bank, frame, sensor)
         if estimate is not None:
-            rows.append(
-                Row(estimate.time, estimate.axle + 1, estimate.mu, estimate.force, estimate.valid)
-            )
+            rows.append(Row.of(estimate))
     return rows, receiver
 
 
@@ -141,7 +155,7 @@ def offline_csv(path: str | Path, bank: EstimatorBank) -> list[Row]:
         bank.pressure(axle - 1, t, pressure)
         estimate = bank.speed(axle - 1, t, omega)
         if estimate is not None:
-            rows.append(Row(t, axle, estimate.mu, estimate.force, estimate.valid))
+            rows.append(Row.of(estimate))
     return rows
 
 
@@ -162,6 +176,8 @@ def write_rows(path: str | Path, rows: Iterable[Row]) -> int:
                         f"{row.mu_hat:.6f}",
                         f"{row.force:.2f}",
                         int(row.valid),
+                        f"{row.refers_to:.6f}",
+                        int(row.observable),
                     ]
                 )
                 count += 1

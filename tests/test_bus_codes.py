@@ -12,7 +12,7 @@ from bench.runtime import NodeState
 from bench.scenario import MODES
 from brake_unit_emulator.bcu import BcuState, Mode
 from brake_unit_emulator.pneumatics import Valve
-from estimator_node.node import METHODS
+from estimator_node.node import METHODS, method_code
 from plant.sensor import SensorStatus
 
 #: (core enum, message family, signal, members never published) for what the cores put on
@@ -55,7 +55,7 @@ def test_node_state_maps_onto_every_heartbeat(catalogue: Catalogue) -> None:
 
 def test_names_the_bench_uses_for_codes_are_in_the_tables(catalogue: Catalogue) -> None:
     for method in METHODS:
-        catalogue.code("AdhesionEstimate", "Method", method.upper())
+        method_code(catalogue, method)
     for mode in MODES:
         catalogue.code("BrakeCommand", "Mode", mode.upper())
     catalogue.code("AxleSpeed", "SensorStatus", "FAULT")

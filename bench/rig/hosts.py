@@ -47,14 +47,13 @@ def build_host(
         unit = BrakeUnitNode.from_vehicle(plan.vehicle, wsp=s.wsp, loop_delay_s=s.loop_delay_s)
         return NodeHost(unit, catalogue, secoc_key=key)
     if isinstance(s, EstimatorSettings):
-        bank = make_bank(plan.vehicle, s.method, s.pressure_delay_s, s.wheel_radius_m)
+        lag = {} if s.lag_s is None else {"lag_s": s.lag_s}
+        bank = make_bank(plan.vehicle, s.method, s.pressure_delay_s, s.wheel_radius_m, **lag)
         return NodeHost(EstimatorNode(bank, s.method), catalogue, secoc_key=key)
     if isinstance(s, DriverSettings):
         driver = DriverNode(plan.scenario, plan.vehicle.mass(plan.scenario.train.load))
         return NodeHost(driver, catalogue, secoc_key=key)
     raise TypeError(f"no simulated host for {node.name} ({type(s).__name__})")
-
-
 
 
 def check_plan(plan: RigPlan, catalogue: Catalogue, noise_flag: bool = False) -> None:

@@ -30,7 +30,6 @@ NO_BRAKE_AFTER_S = 5.0
 BRAKES_APPLIED_BIT = 1 << 4
 
 
-
 @dataclass
 class Progress:
     """What is known of the scenario, for the progress line and the manifest."""
@@ -62,9 +61,7 @@ class RunMonitor:
         self.receiver = Receiver(catalogue, watched)
         #: identifiers worth decoding: a caller may skip every other frame unread
         self.frame_ids = frozenset(catalogue[name].frame_id for name in watched)
-        self._heartbeat_of = {
-            catalogue[name].frame_id: catalogue[name].sender for name in statuses
-        }
+        self._heartbeat_of = {catalogue[name].frame_id: catalogue[name].sender for name in statuses}
         self._plant_status = catalogue["PlantStatus"].frame_id
         self.modes = catalogue.choices("BrakeCommand", "Mode")
         self.progress = Progress(

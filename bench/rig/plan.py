@@ -39,6 +39,7 @@ class EstimatorSettings:
     #: how much earlier the pressure that acted was received than the speed (None: auto)
     pressure_delay_s: float | None
     wheel_radius_m: float | None
+    lag_s: float | None = None  # fixed-lag only (None: its default)
 
 
 @dataclass(frozen=True)
@@ -156,7 +157,9 @@ def make_plan(
         ),
         NodePlan(
             "estimator",
-            EstimatorSettings(scenario.vehicle, est.method, pressure_delay, est.wheel_radius_m),
+            EstimatorSettings(
+                scenario.vehicle, est.method, pressure_delay, est.wheel_radius_m, est.lag_s
+            ),
             "Estimator",
             secured=True,
         ),

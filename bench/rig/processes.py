@@ -77,6 +77,8 @@ def node_args(node: NodePlan, run_dir: Path) -> list[str]:
         argv += ["--pressure-delay", delay]
         if s.wheel_radius_m is not None:
             argv += ["--wheel-radius", _seconds(s.wheel_radius_m)]
+        if s.lag_s is not None:
+            argv += ["--lag", _seconds(s.lag_s)]
         return argv
     if isinstance(s, DriverSettings):
         return ["bench.driver", "--scenario", s.scenario_ref]

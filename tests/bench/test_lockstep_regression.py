@@ -18,21 +18,24 @@ from bench.rig.lockstep import Lockstep
 from bench.rig.plan import make_plan
 from bench.scenario import load_scenario
 
+# AdhesionEstimate grew to 8 bytes (Observable, Lag, a 2-bit Method) for the fixed-lag
+# method: every other frame of these runs is unchanged (checked bit for bit when the pins
+# were updated; the EstimatorStatus frames change only through the estimator's frames)
 PINS = {
     # (scenario, latency ms or None for the scenario's own, noise scale, WSP): digest
     ("smoke", None, 1.0, "adaptive"): (
-        "1b9e8ff7cccc2e259b6d6d61fbcdf6822a08e010e5f50d7f9e76530e731ca55d"
+        "cc21347e45065e3b3ee900138dad64c4fe4f1301ad99790c2c2d739a814fac56"
     ),
     ("C1", None, 1.0, "adaptive"): (
-        "8845cf8cd1899fa351dfa371e32c88e07b760e7fa5b719aef9167a9659bd66f1"
+        "3e36046cd1700c5803eef9dec753b2456a38fdd040c724fb2b98ec77406037f3"
     ),
     ("C4", 50.0, 2.0, "adaptive"): (
-        "8147c33653671619a1f2724d69ab51723f3c78d5082aaad882d8a05d21edcb4a"
+        "8f3de51120ba0e3401921f680ec7cc7a2baf0a527ef11905dde2834ee68b0a8b"
     ),
     # the classic WSP: the frames it gave before the adaptive one came, bit for bit, plus the
     # plant's GroundTruthAvailable (checked against the earlier code when the pin was made)
     ("C1", None, 1.0, "classic"): (
-        "0a5b90b237156da31e855890edf34294c5dae53a1b0fdc34cf45de63794c9243"
+        "ff920a93700ceb31755927e39cf83dc8de580f859892c74dddef735c28fed7a6"
     ),
 }
 

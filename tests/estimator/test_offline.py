@@ -15,7 +15,7 @@ from estimator_node.node import (
     apply_frame,
     assumptions_from_vehicle,
     make_estimator_factory,
-    sensor_fault_code,
+    sensor_codes,
 )
 from estimator_node.replay import InputError, offline_csv, read_measurements, replay_log
 
@@ -47,7 +47,7 @@ def direct(catalogue, loop, trace):
     rows = []
     for t, frame_id, data in vehicle_frames(catalogue, loop, trace):
         frame = receiver.decode(frame_id, data, t)
-        est = apply_frame(bank, frame, sensor_fault_code(catalogue)) if frame else None
+        est = apply_frame(bank, frame, sensor_codes(catalogue)) if frame else None
         if est is not None:
             rows.append((est.axle + 1, est.mu))
     return rows
@@ -148,7 +148,7 @@ def test_cli_replay_and_offline(tmp_path, catalogue, run) -> None:
     result = _cli("replay", str(log), "--out", str(out), "--pressure-delay", "0.21")
     assert result.returncode == 0, result.stderr
     lines = out.read_text().splitlines()
-    assert lines[0] == "time,axle,mu_hat,F_hat,valid"
+    assert lines[0] == "time,axle,mu_hat,F_hat,valid,refers_to,observable"
     rows, _ = replay_log(log, catalogue, bank_for(loop))
     assert len(lines) - 1 == len(rows) > 3.9 * len(trace.t)
     data = tmp_path / "data.csv"
