@@ -2,7 +2,8 @@
 
 Each point is one lock-step run of a seed condition with the gateway's latency (both
 directions) and noise scale set, analysed in memory by the same code as ``bench report``
-(no log files): the paper's online estimate and, if asked, the Kalman baseline replayed on
+(no log files): the paper's online estimate and the other methods (the Kalman baseline, the
+fixed-lag method, and the latter at the lags of the accuracy-against-lag figure) replayed on
 the same frames. Points run in parallel processes here, or on a dask.distributed cluster
 (whose workers need this project installed).
 """
@@ -20,7 +21,7 @@ from dataclasses import asdict, dataclass, replace
 from datetime import datetime
 from pathlib import Path
 
-from bench.analysis.evaluate import evaluate
+from bench.analysis.evaluate import TRADEOFF_LAGS_S, evaluate
 from bench.analysis.logs import RunData, read_segment
 from bench.analysis.sweep_report import write_results
 from bench.codec import Catalogue
@@ -30,7 +31,7 @@ from bench.rig.lockstep import Lockstep
 from bench.rig.plan import RigPlan, make_plan
 from bench.scenario import load_scenario
 
-METHODS = ("paper", "kalman")
+METHODS = ("paper", "kalman", "fixed-lag")
 DEFAULT_LATENCIES_MS = (0, 20, 50, 100, 150, 200)
 DEFAULT_NOISE = (0, 0.5, 1, 2, 4)
 DEFAULT_CONDITIONS = ("C1", "C2", "C3", "C4", "C5")
@@ -79,8 +80,14 @@ def point_plan(point: Point, catalogue: Catalogue) -> RigPlan:
     return make_plan(scenario, point.condition, setup, catalogue, wsp=point.wsp)
 
 
-def run_point(point: Point, methods: tuple[str, ...] = METHODS, dbc: str | None = None) -> dict:
-    """One lock-step run, analysed: a flat row (JSON-ready)."""
+def run_point(
+    point: Point,
+    methods: tuple[str, ...] = METHODS,
+    dbc: str | None = None,
+    lags: tuple[float, ...] = TRADEOFF_LAGS_S,
+) -> dict:
+    """One lock-step run, analysed: a flat row (JSON-ready). ``lags``: the fixed-lag
+    method's lags for the accuracy against lag (columns ``fixed-lag@MS_...``)."""
     catalogue = _catalogue(dbc)
     plan = point_plan(point, catalogue)
     scenario, setup = plan.scenario, plan.gateway
@@ -91,7 +98,7 @@ def run_point(point: Point, methods: tuple[str, ...] = METHODS, dbc: str | None 
     manifest = {"scenario": asdict(scenario), "gateway": asdict(setup)}
     nodes = {"estimator": {"host": {"node_stats": {"pressure_delay_s": estimator.bank.delay_s}}}}
     metrics = evaluate(
-        RunData(None, manifest, segments, nodes), catalogue, baseline="kalman" in methods
+        RunData(None, manifest, segments, nodes), catalogue, methods, tradeoff_lags_s=lags
     )
     row: dict = {
         **asdict(point),
@@ -112,7 +119,22 @@ def run_point(point: Point, methods: tuple[str, ...] = METHODS, dbc: str | None 
         row[f"{method}_finite"] = bool(acc) and all(
             math.isfinite(stats.get(k, math.nan)) for k in ("median", "p95", "max", "rmse")
         )
+        valid = (acc or {}).get("valid_only") or {}
+        row[f"{method}_valid_median"] = valid.get("median", math.nan)
+        row[f"{method}_valid_p95"] = valid.get("p95", math.nan)
+        row[f"{method}_coverage"] = _number((acc or {}).get("coverage"))
+        row[f"{method}_published_lag_s"] = _number((acc or {}).get("published_lag_s"))
+    for point in metrics.get("lag_tradeoff") or []:
+        key = point["method"]
+        if key == "fixed-lag":
+            key = f"fixed-lag@{1e3 * point['published_lag_s']:.0f}"
+        for name in ("median", "p95", "lag_behind_truth_s"):
+            row[f"{key}_{name}"] = _number(point.get(name))
     return row
+
+
+def _number(value: object) -> float:
+    return float(value) if isinstance(value, int | float) else math.nan
 
 
 def _wsp_columns(wsp: dict | None, air: float | None) -> dict:
@@ -143,6 +165,7 @@ def iter_points(
     executor: str = "local",
     scheduler: str | None = None,
     connect_timeout_s: float = 10.0,
+    lags: tuple[float, ...] = TRADEOFF_LAGS_S,
 ) -> Iterator[tuple[int, dict]]:
     """``(index, row)`` of each point as it completes, in parallel.
 
@@ -150,7 +173,7 @@ def iter_points(
     the dask.distributed scheduler at ``scheduler``, which need this project installed).
     A point that raises gives a row with an ``error`` field; the others go on.
     """
-    task = functools.partial(run_point, methods=methods)
+    task = functools.partial(run_point, methods=methods, lags=lags)
     if executor == "dask":
         if not scheduler:
             raise SweepError("--executor dask needs --scheduler tcp://HOST:PORT")
@@ -213,6 +236,7 @@ def sweep(
     done: dict[int, dict] = {}
     settings = {
         "methods": list(methods),
+        "lags_s": list(options.get("lags", TRADEOFF_LAGS_S)),
         "executor": options.get("executor", "local"),
         "jobs": options.get("jobs"),
         "scheduler": options.get("scheduler"),

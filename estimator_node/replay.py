@@ -24,10 +24,10 @@ from pathlib import Path
 
 import can
 
-from bench.codec import Catalogue, Receiver
+from bench.codec import Catalogue, Frame, Receiver
 from bench.errors import BenchError, OutputError
 from estimator_node.bank import Estimate, EstimatorBank
-from estimator_node.node import apply_frame, sensor_codes
+from estimator_node.node import SensorCodes, apply_frame, sensor_codes
 
 CSV_COLUMNS = ("time", "axle", "omega", "pressure", "load")
 OUT_COLUMNS = ("time", "axle", "mu_hat", "F_hat", "valid", "refers_to", "observable")
@@ -46,6 +46,7 @@ class Row:
     valid: bool
     refers_to: float
     observable: bool
+    produced: bool = True  # converged on fresh inputs (observable or not): not written
 
     @classmethod
     def of(cls, estimate: Estimate) -> Row:
@@ -57,6 +58,7 @@ class Row:
             estimate.valid,
             estimate.refers_to,
             estimate.observable,
+            estimate.converged and not estimate.stale,
         )
 
 
@@ -91,23 +93,37 @@ def replay_frames(
     frames: Iterable[tuple[float, int, bytes]], catalogue: Catalogue, bank: EstimatorBank
 ) -> tuple[list[Row], Receiver]:
     """Run the bank over (time, identifier, payload) frames, supervised as on the bus."""
-    n = bank.assumptions.axles
+    accepted, receiver = supervise(frames, catalogue, bank.assumptions.axles)
+    return run_bank(accepted, bank, sensor_codes(catalogue)), receiver
+
+
+def supervise(
+    frames: Iterable[tuple[float, int, bytes]], catalogue: Catalogue, axles: int
+) -> tuple[list[Frame], Receiver]:
+    """The frames an estimator of ``axles`` axles accepts, decoded and supervised as on the
+    bus (once, for any number of banks to run on)."""
     subscribe = (
-        [f"AxleSpeed{i + 1}" for i in range(n)]
-        + [f"BrakeCylinderPressure{i + 1}" for i in range(n)]
+        [f"AxleSpeed{i + 1}" for i in range(axles)]
+        + [f"BrakeCylinderPressure{i + 1}" for i in range(axles)]
         + ["BrakeCommand"]
     )
     receiver = Receiver(catalogue, subscribe)
-    sensor = sensor_codes(catalogue)
-    rows: list[Row] = []
+    accepted = []
     for ts, frame_id, data in frames:
         frame = receiver.decode(frame_id, data, ts)
-        if frame is None:
-            continue
+        if frame is not None:
+            accepted.append(frame)
+    return accepted, receiver
+
+
+def run_bank(frames: Iterable[Frame], bank: EstimatorBank, sensor: SensorCodes) -> list[Row]:
+    """The bank over accepted frames: a row per speed sample."""
+    rows: list[Row] = []
+    for frame in frames:
         estimate = apply_frame(bank, frame, sensor)
         if estimate is not None:
             rows.append(Row.of(estimate))
-    return rows, receiver
+    return rows
 
 
 def read_measurements(path: str | Path) -> Iterator[tuple[float, int, float, float, float]]:

@@ -19,6 +19,8 @@
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
 from bench.analysis.faults import faults
@@ -30,11 +32,11 @@ from bench.analysis.utilisation import (
     longest_locks,
     utilisation,
 )
-from bench.codec import Catalogue
+from bench.codec import Catalogue, Frame
 from bench.codec.busload import segment_load
 from bench.vehicle import load_vehicle
-from estimator_node.node import make_bank
-from estimator_node.replay import replay_frames
+from estimator_node.node import METHODS, make_bank, sensor_codes
+from estimator_node.replay import run_bank, supervise
 
 AXLES = 4
 
@@ -57,35 +59,82 @@ def truth(run: RunData) -> tuple[np.ndarray, list[np.ndarray]] | None:
     return t, [np.interp(t, s.t, s["Mu"]) for s in series]
 
 
-def online_estimates(run: RunData) -> tuple[list[np.ndarray], list[np.ndarray]]:
-    times, values = [], []
-    for i in range(AXLES):
-        s = run.series("vehicle", f"AdhesionEstimate{i + 1}")
-        if s is None:
-            times.append(np.array([]))
-            values.append(np.array([]))
-            continue
-        mu = np.where(s["Valid"] > 0, s["Mu"], np.nan)
-        times.append(s.t)
-        values.append(mu)
-    return times, values
+@dataclass(frozen=True)
+class Estimates:
+    """One method's estimates per axle, each on the time it is of (its speed sample's time
+    minus the method's published lag: how a consumer on the bus aligns it)."""
+
+    method: str
+    times: list[np.ndarray]
+    #: every estimate the method produced (NaN only before it converged or while its input
+    #: was stale): the "all samples" of the headline
+    mu: list[np.ndarray]
+    valid: list[np.ndarray]  # as flagged: converged, inputs fresh, the force observable
+    lag_s: float  # published
 
 
-def baseline_estimates(
-    run: RunData, catalogue: Catalogue, pressure_delay: float | None
-) -> tuple[list[np.ndarray], list[np.ndarray]]:
-    """The Kalman baseline replayed on the recorded vehicle segment."""
+def method_name(catalogue: Catalogue, code: int) -> str:
+    """The estimator method of an AdhesionEstimate.Method code (``FIXED_LAG``: fixed-lag)."""
+    return catalogue.choices("AdhesionEstimate", "Method")(code).name.lower().replace("_", "-")
+
+
+def online_estimates(run: RunData) -> Estimates | None:
+    """What the estimator node sent on the vehicle segment (None: it sent nothing)."""
+    series = [run.series("vehicle", f"AdhesionEstimate{i + 1}") for i in range(AXLES)]
+    if any(s is None or len(s) == 0 for s in series):
+        return None
+    first = series[0].signals
+    method = method_name(run.catalogue, int(first["Method"][0])) if "Method" in first else "paper"
+    lag_s = float(first["Lag"][0]) / 1e3 if "Lag" in first else 0.0
+    times, values, valid = [], [], []
+    for s in series:
+        valid_flag = s["Valid"] > 0
+        produced = valid_flag
+        if "Converged" in s.signals:
+            produced = (s["Converged"] > 0) & (s["InputStale"] == 0)
+        times.append(s.t - lag_s)
+        values.append(np.where(produced, s["Mu"], np.nan))
+        valid.append(valid_flag)
+    return Estimates(method, times, values, valid, lag_s)
+
+
+def supervised_vehicle_frames(run: RunData, catalogue: Catalogue) -> list[Frame]:
+    """The recorded vehicle segment as the estimator accepts it (decoded once, replayed by
+    any number of methods)."""
+    return supervise(run.segments["vehicle"].items, catalogue, AXLES)[0]
+
+
+def replayed_estimates(
+    run: RunData,
+    catalogue: Catalogue,
+    method: str,
+    pressure_delay: float | None,
+    frames: list[Frame] | None = None,
+    **overrides: float,
+) -> Estimates:
+    """``method`` run offline on the recorded vehicle segment: the frames the estimator
+    received, so the same information as the online one (``frames``: already supervised)."""
     scenario = run.manifest.get("scenario", {})
     vehicle = load_vehicle(scenario.get("vehicle", "emu_car"))
     radius = (scenario.get("estimator") or {}).get("wheel_radius_m")
-    bank = make_bank(vehicle, "kalman", pressure_delay, radius)
-    rows, _ = replay_frames(run.segments["vehicle"].items, catalogue, bank)
+    bank = make_bank(vehicle, method, pressure_delay, radius, **overrides)
+    if frames is None:
+        frames = supervised_vehicle_frames(run, catalogue)
+    rows = run_bank(frames, bank, sensor_codes(catalogue))
     times: list[list[float]] = [[] for _ in range(AXLES)]
     values: list[list[float]] = [[] for _ in range(AXLES)]
+    valid: list[list[bool]] = [[] for _ in range(AXLES)]
     for row in rows:
-        times[row.axle - 1].append(row.time)
-        values[row.axle - 1].append(row.mu_hat if row.valid else np.nan)
-    return [np.asarray(t) for t in times], [np.asarray(v) for v in values]
+        times[row.axle - 1].append(row.refers_to)
+        values[row.axle - 1].append(row.mu_hat if row.produced else np.nan)
+        valid[row.axle - 1].append(row.valid)
+    return Estimates(
+        method,
+        [np.asarray(t) for t in times],
+        [np.asarray(v) for v in values],
+        [np.asarray(v, dtype=bool) for v in valid],
+        bank.estimators[0].lag_s,
+    )
 
 
 def stopping(run: RunData, t_apply: float | None) -> dict:
@@ -138,9 +187,7 @@ def wsp_test(run: RunData, t_apply: float | None) -> dict | None:
         "window_s": list(window),
         "ideal_stopping_distance_m": ideal,
         "stop_vs_ideal": stop / ideal if stop is not None and ideal > 0 else None,
-        "longest_lock_s": longest_locks(
-            t, [np.interp(t, a.t, a["Omega"]) for a in axles], speed
-        ),
+        "longest_lock_s": longest_locks(t, [np.interp(t, a.t, a["Omega"]) for a in axles], speed),
         "deepest_slip_m_s": deepest_slips(
             t, [np.interp(t, a.t, a["Creep"]) for a in axles], speed, window
         ),
@@ -238,8 +285,59 @@ def node_health(run: RunData) -> dict:
     return out
 
 
-def evaluate(run: RunData, catalogue: Catalogue, baseline: bool = True) -> dict:
-    """Everything metrics.json holds (``baseline``: also replay the Kalman baseline)."""
+#: The fixed-lag method's lags for the accuracy-against-lag figure, s
+TRADEOFF_LAGS_S = (0.02, 0.05, 0.1, 0.15, 0.2)
+
+
+@dataclass(frozen=True)
+class MethodEstimates:
+    """The estimates a run is judged on: per method (the node's own as it ran, the others
+    replayed), and the fixed-lag method at the lags of the accuracy-against-lag figure."""
+
+    online: str | None  # the method the estimator node ran
+    methods: dict[str, Estimates]
+    tradeoff: list[Estimates]
+
+
+def estimate_methods(
+    run: RunData,
+    catalogue: Catalogue,
+    methods: tuple[str, ...] = METHODS,
+    tradeoff_lags_s: tuple[float, ...] = TRADEOFF_LAGS_S,
+) -> MethodEstimates:
+    """The node's estimate from the vehicle segment; every other method of ``methods`` and
+    the fixed-lag method at each of ``tradeoff_lags_s`` replayed on the recorded frames."""
+    delay = _estimator_delay(run)
+    online = online_estimates(run)
+    frames: list[Frame] | None = None
+    out: dict[str, Estimates] = {}
+    for method in dict.fromkeys([*([online.method] if online else []), *methods]):
+        if online is not None and method == online.method:
+            out[method] = online
+            continue
+        frames = frames if frames is not None else supervised_vehicle_frames(run, catalogue)
+        out[method] = replayed_estimates(run, catalogue, method, delay, frames)
+    tradeoff = []
+    done = out.get("fixed-lag")
+    for lag in tradeoff_lags_s:
+        if done is not None and done.lag_s == lag:
+            continue
+        frames = frames if frames is not None else supervised_vehicle_frames(run, catalogue)
+        tradeoff.append(replayed_estimates(run, catalogue, "fixed-lag", delay, frames, lag_s=lag))
+    return MethodEstimates(online.method if online else None, out, tradeoff)
+
+
+def evaluate(
+    run: RunData,
+    catalogue: Catalogue,
+    methods: tuple[str, ...] = METHODS,
+    tradeoff_lags_s: tuple[float, ...] = TRADEOFF_LAGS_S,
+    estimates: MethodEstimates | None = None,
+) -> dict:
+    """Everything metrics.json holds. The accuracy of every method of ``methods``: the one
+    the estimator node ran as it ran, the others replayed on the recorded vehicle segment;
+    and of the fixed-lag method at each of ``tradeoff_lags_s`` (the accuracy against lag).
+    ``estimates``: those of estimate_methods, if already made (the figures use them too)."""
     manifest = run.manifest
     gateway = manifest.get("gateway", {})
     speed_latency = gateway.get("latency_s", 0.1)
@@ -276,25 +374,61 @@ def evaluate(run: RunData, catalogue: Catalogue, baseline: bool = True) -> dict:
         result["accuracy"] = None
         return result
     delay = _estimator_delay(run)
-    accuracies: dict[str, Accuracy] = {}
-    t_est, mu_est = online_estimates(run)
-    if all(len(t) > 10 for t in t_est):
-        accuracies["paper"] = accuracy(
-            t_truth, mu_truth, t_est, mu_est, window, configured_lag_s=speed_latency
-        )
-    if baseline:
-        t_base, mu_base = baseline_estimates(run, catalogue, delay)
-        if all(len(t) > 10 for t in t_base):
-            accuracies["kalman"] = accuracy(
-                t_truth, mu_truth, t_base, mu_base, window, configured_lag_s=speed_latency
-            )
 
-    result["accuracy"] = {method: acc.as_dict() for method, acc in accuracies.items()}
-    if "paper" in accuracies:  # judge re-convergence with the lag the accuracy removed
-        result["faults"] = faults(run, accuracies["paper"].lag_s)
+    def score(estimates: Estimates) -> Accuracy | None:
+        if not all(len(t) > 10 for t in estimates.times):
+            return None
+        return accuracy(
+            t_truth,
+            mu_truth,
+            estimates.times,
+            estimates.mu,
+            window,
+            configured_lag_s=speed_latency,
+            valid=estimates.valid,
+        )
+
+    if estimates is None:
+        estimates = estimate_methods(run, catalogue, methods, tradeoff_lags_s)
+    accuracies: dict[str, tuple[Accuracy, Estimates]] = {}
+    for method, series in estimates.methods.items():
+        acc = score(series)
+        if acc is not None:
+            accuracies[method] = (acc, series)
+    tradeoff = [_tradeoff_point(m, a, e) for m, (a, e) in accuracies.items()]
+    for series in estimates.tradeoff:
+        acc = score(series)
+        if acc is not None:
+            tradeoff.append(_tradeoff_point(series.method, acc, series))
+    result["accuracy"] = {
+        method: {
+            **acc.as_dict(),
+            "published_lag_s": est.lag_s,
+            "online": method == estimates.online,
+        }
+        for method, (acc, est) in accuracies.items()
+    }
+    result["lag_tradeoff"] = sorted(tradeoff, key=lambda p: (p["method"], p["published_lag_s"]))
+    if estimates.online in accuracies:  # the node's re-convergence, at its lag
+        acc, est = accuracies[estimates.online]
+        result["faults"] = faults(run, acc.lag_s + est.lag_s)
+    result["online_method"] = estimates.online
     result["accuracy_window_s"] = list(window)
     result["pressure_delay_s"] = delay
     return result
+
+
+def _tradeoff_point(method: str, acc: Accuracy, estimates: Estimates) -> dict:
+    """One point of the accuracy against lag: the lag behind the truth is the published one
+    plus the one the metric found after the estimate was aligned by it."""
+    return {
+        "method": method,
+        "published_lag_s": estimates.lag_s,
+        "lag_behind_truth_s": estimates.lag_s + acc.lag_s,
+        "median": acc.shifted.median,
+        "p95": acc.shifted.p95,
+        "coverage": acc.coverage,
+    }
 
 
 def _estimator_delay(run: RunData) -> float | None:

@@ -1,8 +1,11 @@
 """The run report's figures, in the style of the seed paper (PNG, in ``figures/``).
 
 * ``adhesion.png``: true and estimated adhesion coefficient per axle (paper Figs. 3, 6, 7),
-  with the Kalman baseline;
-* ``error.png``: percentage error after the lag is removed (paper Figs. 8, 9);
+  every method (the node's online, the others replayed), each aligned by its published lag;
+* ``error.png``: percentage error of the node's estimate after the lag is removed (paper
+  Figs. 8, 9);
+* ``lag.png``: the accuracy against lag: p95 and median of each method against its lag
+  behind the truth, the fixed-lag method at several lags;
 * ``speeds.png``: axle speeds (as measured, times the assumed radius) against train speed;
 * ``pressures.png``: brake cylinder pressures with the anti-slip valve states;
 * ``estimator-restart-N.png``: the estimate around each estimator restart.
@@ -16,16 +19,15 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
+from matplotlib.axes import Axes
 from matplotlib.figure import Figure
 
-from bench.analysis.evaluate import AXLES, baseline_estimates, online_estimates, truth
+from bench.analysis.evaluate import AXLES, Estimates, MethodEstimates, estimate_methods, truth
 from bench.analysis.formatting import fmt
 from bench.analysis.logs import RunData
 from bench.analysis.plotting import plt, save_figure
 from bench.codec import Catalogue
 
-#: Per axle: time stamps and values of an adhesion estimate (NaN while not valid).
-Estimates = tuple[list[np.ndarray], list[np.ndarray]]
 #: The plant's true adhesion: one time base, values per axle.
 Truth = tuple[np.ndarray, list[np.ndarray]]
 
@@ -33,20 +35,37 @@ TIME_LABEL = "time after the brake command (s)"
 DEFAULT_WHEEL_RADIUS_M = 0.42
 
 
+#: Line colours and styles of the methods, the same in every figure
+METHOD_STYLE = {
+    "paper": {"color": "tab:red", "lw": 0.9},
+    "kalman": {"color": "tab:blue", "lw": 0.7, "ls": "--"},
+    "fixed-lag": {"color": "tab:green", "lw": 0.8},
+}
+
+
 def run_figures(
-    run: RunData, result: dict, catalogue: Catalogue, out: Path, t0: float
+    run: RunData,
+    result: dict,
+    catalogue: Catalogue,
+    out: Path,
+    t0: float,
+    estimates: MethodEstimates | None = None,
 ) -> list[str]:
-    """Draw into ``out`` every figure the run has the data for; their paths for report.md."""
+    """Draw into ``out`` every figure the run has the data for; their paths for report.md
+    (``estimates``: those the metrics were computed from, else made here)."""
     made = []
     gt = truth(run)
-    estimates = online_estimates(run)
-    if gt is not None:
-        baseline = baseline_estimates(run, catalogue, result.get("pressure_delay_s"))
-        fig = adhesion_figure(gt, estimates, baseline, _title(run), t0)
+    if estimates is None:
+        estimates = estimate_methods(run, catalogue, tradeoff_lags_s=())
+    online = estimates.methods.get(estimates.online) if estimates.online else None
+    if gt is not None and estimates.methods:
+        fig = adhesion_figure(gt, estimates.methods, estimates.online, _title(run), t0)
         made.append(_save(fig, out / "adhesion.png"))
-        paper = (result.get("accuracy") or {}).get("paper")
-        if paper is not None:
-            made.append(_save(error_figure(gt, estimates, paper, t0), out / "error.png"))
+        accuracy = (result.get("accuracy") or {}).get(estimates.online)
+        if accuracy is not None and online is not None:
+            made.append(_save(error_figure(gt, online, accuracy, t0), out / "error.png"))
+    if result.get("lag_tradeoff"):
+        made.append(_save(lag_figure(result["lag_tradeoff"], _title(run)), out / "lag.png"))
     speeds = speeds_figure(run, t0)
     if speeds is not None:
         made.append(_save(speeds, out / "speeds.png"))
@@ -54,27 +73,31 @@ def run_figures(
     used = utilisation_figure(run, result, t0)
     if used is not None:
         made.append(_save(used, out / "utilisation.png"))
-    if gt is not None:
+    if gt is not None and online is not None:
         for k, event in enumerate(_estimator_restarts(result)):
-            fig = restart_figure(gt, estimates, event, t0)
+            fig = restart_figure(gt, online, event, t0)
             made.append(_save(fig, out / f"estimator-restart-{k + 1}.png"))
     return made
 
 
 def adhesion_figure(
-    gt: Truth, estimates: Estimates, baseline: Estimates, title: str, t0: float
+    gt: Truth, methods: dict[str, Estimates], online: str | None, title: str, t0: float
 ) -> Figure:
-    """Truth, online estimate and Kalman baseline per axle: does the estimate track?"""
+    """Truth and each method's estimate per axle (each on the time it is of): do they
+    track? ``online``: the method the node ran (the others were replayed)."""
     t_truth, mu_truth = gt
-    t_est, mu_est = estimates
-    t_base, mu_base = baseline
     fig, axes = plt.subplots(AXLES, 1, figsize=(10, 9), sharex=True)
     for i, ax in enumerate(axes):
         ax.plot(t_truth - t0, mu_truth[i], color="black", lw=1.0, label="theoretical (plant)")
-        ax.plot(t_est[i] - t0, mu_est[i], color="tab:red", lw=0.9, label="estimated (paper)")
-        ax.plot(
-            t_base[i] - t0, mu_base[i], color="tab:blue", lw=0.7, ls="--", label="Kalman baseline"
-        )
+        for method, est in methods.items():
+            how = "online" if method == online else "replayed"
+            lag = f", {est.lag_s * 1e3:.0f} ms lag" if est.lag_s else ""
+            ax.plot(
+                est.times[i] - t0,
+                est.mu[i],
+                **METHOD_STYLE.get(method, {}),
+                label=f"{method} ({how}{lag})",
+            )
         ax.set_ylabel(f"axle {i + 1}  μ")
         ax.grid(alpha=0.3)
     axes[0].legend(loc="upper right", fontsize=8)
@@ -87,7 +110,7 @@ def error_figure(gt: Truth, estimates: Estimates, accuracy: dict, t0: float) -> 
     """Percentage error per axle over the accuracy window, the lag the metric found removed,
     against the paper's ±5 %."""
     t_truth, mu_truth = gt
-    t_est, mu_est = estimates
+    t_est, mu_est = estimates.times, estimates.mu
     lag = accuracy["lag_s"]
     start, end = accuracy["window_s"]
     grid = np.arange(start, end, 0.01)
@@ -104,8 +127,54 @@ def error_figure(gt: Truth, estimates: Estimates, accuracy: dict, t0: float) -> 
         ax.set_ylabel(f"axle {i + 1}  %")
         ax.grid(alpha=0.3)
     axes[-1].set_xlabel(TIME_LABEL)
-    fig.suptitle(f"Percentage error after removing the {lag * 1e3:.0f} ms lag (±5 % dotted)")
+    fig.suptitle(
+        f"Percentage error of {estimates.method} after removing the {lag * 1e3:.0f} ms lag "
+        "(±5 % dotted)"
+    )
     return fig
+
+
+def lag_figure(points: list[dict], title: str) -> Figure:
+    """The accuracy against lag: p95 (solid) and median (dashed) of each method against its
+    lag behind the truth (the published lag plus the one the metric removed, which holds the
+    rig's own delay): what each millisecond of lag buys."""
+    fig, ax = plt.subplots(figsize=(8, 4.5))
+    draw_lag(ax, points)
+    ax.legend(fontsize=7, ncol=3)
+    ax.set_title(
+        f"Accuracy against lag (fixed-lag labelled by its published lag, ms): {title}",
+        fontsize=9,
+    )
+    return fig
+
+
+def draw_lag(ax: Axes, points: list[dict]) -> None:
+    """Each method's p95 (solid) and median (dashed) against its lag behind the truth."""
+    for method in dict.fromkeys(p["method"] for p in points):
+        mine = sorted((p for p in points if p["method"] == method), key=_lag_ms)
+        x = [_lag_ms(p) for p in mine]
+        style = {k: v for k, v in METHOD_STYLE.get(method, {}).items() if k == "color"}
+        ax.plot(x, [p["p95"] for p in mine], marker="o", **style, label=f"{method} p95")
+        ax.plot(x, [p["median"] for p in mine], marker="s", ls="--", **style, label="median")
+        if method == "fixed-lag":
+            for p, xi in zip(mine, x, strict=True):
+                ax.annotate(
+                    f"{p['published_lag_s'] * 1e3:.0f}",
+                    (xi, p["p95"]),
+                    textcoords="offset points",
+                    xytext=(0, 6),
+                    ha="center",
+                    fontsize=7,
+                )
+    ax.axhline(5.0, color="grey", ls=":", lw=0.8)
+    ax.set_xlabel("lag behind the truth (ms): published + found by the metric")
+    ax.set_ylabel("percentage error of μ (%)")
+    ax.set_ylim(bottom=0)
+    ax.grid(alpha=0.3)
+
+
+def _lag_ms(point: dict) -> float:
+    return 1e3 * point["lag_behind_truth_s"]
 
 
 def speeds_figure(run: RunData, t0: float) -> Figure | None:
@@ -199,7 +268,7 @@ def pressures_figure(run: RunData, t0: float) -> Figure:
 def restart_figure(gt: Truth, estimates: Estimates, event: dict, t0: float) -> Figure:
     """Truth and estimate around one estimator restart: how long until it is right again."""
     t_truth, mu_truth = gt
-    t_est, mu_est = estimates
+    t_est, mu_est = estimates.times, estimates.mu
     died, back = event["detected_epoch"], event["back_epoch"]
     per_axle = event.get("reconverged_per_axle_s") or []
     fig, axes = plt.subplots(AXLES, 1, figsize=(10, 8), sharex=True)

@@ -12,6 +12,11 @@
    with ``mu_true >= 0.01``.
 4. Median, p95 and max per axle and pooled, and the RMSE of mu, without and with the lag
    removed.
+
+Every sample a method produced counts (the headline): those it flagged as not valid (the
+force not observable, e.g. a wheel held at zero) too. Given the flags, the same statistics
+over the valid samples alone follow, with the coverage: the share of the scored samples
+(window, mu_true >= 0.01) that had a valid estimate.
 """
 
 from __future__ import annotations
@@ -55,6 +60,8 @@ class Accuracy:
     raw: ErrorStats  # lag not removed, all axles
     shifted: ErrorStats  # lag removed, all axles
     per_axle: tuple[ErrorStats, ...]  # lag removed
+    valid_only: ErrorStats | None = None  # lag removed, the valid samples only
+    coverage: float | None = None  # share of the scored samples with a valid estimate
 
     def as_dict(self) -> dict:
         return {
@@ -64,6 +71,8 @@ class Accuracy:
             "raw": asdict(self.raw),
             "lag_removed": asdict(self.shifted),
             "per_axle": [asdict(a) for a in self.per_axle],
+            "valid_only": asdict(self.valid_only) if self.valid_only is not None else None,
+            "coverage": self.coverage,
         }
 
 
@@ -123,9 +132,11 @@ def accuracy(
     min_mu: float = 0.01,
     max_lag_s: float = 0.5,
     configured_lag_s: float | None = None,
+    valid: Sequence[np.ndarray] | None = None,
 ) -> Accuracy:
     """The section 5 metric for one run. ``lag_s`` None: estimated by cross-correlation
-    (``configured_lag_s`` when that finds no peak)."""
+    (``configured_lag_s`` when that finds no peak). ``valid``: per axle, the estimate's
+    valid flag at each of its time stamps (adds the valid-only statistics and coverage)."""
     start, end = window
     grid = np.arange(start, end, GRID_S)
     truth = [_on_grid(t_truth, mu, grid) for mu in mu_truth]
@@ -141,7 +152,8 @@ def accuracy(
             lag_s, source = configured_lag_s, "configured"
     shift = round(lag_s / GRID_S)
     raw_t, raw_e, sh_t, sh_e, per_axle = [], [], [], [], []
-    for true, est in zip(truth, est_long, strict=True):
+    valid_t, valid_e, scored, covered = [], [], 0, 0
+    for i, (true, est) in enumerate(zip(truth, est_long, strict=True)):
         unshifted = est[: len(grid)]
         shifted = est[shift : shift + len(grid)]
         keep = np.isfinite(true) & (true >= min_mu)
@@ -152,6 +164,17 @@ def accuracy(
         sh_t.append(true[ok_sh])
         sh_e.append(shifted[ok_sh])
         per_axle.append(ErrorStats.of(true[ok_sh], shifted[ok_sh]))
+        if valid is not None:
+            flag = _on_grid(t_estimate[i], np.asarray(valid[i], dtype=float), long_grid)
+            ok_valid = ok_sh & (flag[shift : shift + len(grid)] >= 1.0)  # valid on both sides
+            valid_t.append(true[ok_valid])
+            valid_e.append(shifted[ok_valid])
+            scored += int(keep.sum())
+            covered += int(ok_valid.sum())
+    valid_only = coverage = None
+    if valid is not None:
+        valid_only = ErrorStats.of(_joined(valid_t), _joined(valid_e))
+        coverage = covered / scored if scored else float("nan")
     return Accuracy(
         lag_s=lag_s,
         lag_source=source,
@@ -159,4 +182,10 @@ def accuracy(
         raw=ErrorStats.of(np.concatenate(raw_t), np.concatenate(raw_e)),
         shifted=ErrorStats.of(np.concatenate(sh_t), np.concatenate(sh_e)),
         per_axle=tuple(per_axle),
+        valid_only=valid_only,
+        coverage=coverage,
     )
+
+
+def _joined(parts: list[np.ndarray]) -> np.ndarray:
+    return np.concatenate(parts) if parts else np.array([])

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from bench.analysis.evaluate import AXLES, brake_application, evaluate
+from bench.analysis.evaluate import AXLES, brake_application, estimate_methods, evaluate
 from bench.analysis.figures import run_figures
 from bench.analysis.formatting import fmt, markdown_table
 from bench.analysis.logs import RunData, load_run
@@ -16,11 +16,12 @@ def make_report(run_dir: str | Path, catalogue: Catalogue | None = None) -> dict
     """Analyse a run directory; write metrics.json, figures/*.png and report.md."""
     catalogue = catalogue or Catalogue.load()
     run = load_run(run_dir, catalogue)
-    result = evaluate(run, catalogue)
+    estimates = estimate_methods(run, catalogue)
+    result = evaluate(run, catalogue, estimates=estimates)
     figures = run.run_dir / "figures"
     figures.mkdir(exist_ok=True)
     t0 = brake_application(run) or 0.0
-    result["figures"] = run_figures(run, result, catalogue, figures, t0)
+    result["figures"] = run_figures(run, result, catalogue, figures, t0, estimates)
     write_json(run.run_dir / "metrics.json", result)
     (run.run_dir / "report.md").write_text(run_markdown(run, result))
     return result
@@ -71,23 +72,40 @@ def _accuracy_section(result: dict) -> list[str]:
         return lines
     rows = []
     for method, a in acc.items():
+        how = "online" if a.get("online") else "replayed"
+        published = a.get("published_lag_s") or 0.0
         for label, key in (
             ("no", "raw"),
             (f"yes ({a['lag_s'] * 1e3:.0f} ms, {a['lag_source']})", "lag_removed"),
         ):
             s = a[key]
+            valid = a.get("valid_only") if key == "lag_removed" else None
             rows.append(
                 [
-                    method,
+                    f"{method} ({how})",
+                    f"{published * 1e3:.0f} ms",
                     label,
                     fmt(s["median"]),
                     fmt(s["p95"]),
                     fmt(s["max"], 1),
                     fmt(s["rmse"], 4),
                     str(s["samples"]),
+                    f"{fmt(valid['median'])} / {fmt(valid['p95'])}" if valid else "",
+                    fmt(100 * a["coverage"], 1, " %") if valid and a.get("coverage") else "",
                 ]
             )
-    header = ["method", "lag removed", "median %", "p95 %", "max %", "RMSE of μ", "samples"]
+    header = [
+        "method",
+        "published lag",
+        "lag removed",
+        "median %",
+        "p95 %",
+        "max %",
+        "RMSE of μ",
+        "samples",
+        "valid only: median / p95 %",
+        "coverage",
+    ]
     lines += markdown_table(header, rows)
     lines += ["", "Per axle, lag removed (median / p95 %):", ""]
     lines += markdown_table(
@@ -101,9 +119,37 @@ def _accuracy_section(result: dict) -> list[str]:
     lines += [
         "",
         f"Window: {window[1] - window[0]:.1f} s, from 2 s after the brake command "
-        "until 5 km/h, samples with μ ≥ 0.01. The Kalman baseline ran offline on the "
-        "recorded vehicle segment: the frames the estimator received.",
+        "until 5 km/h, samples with μ ≥ 0.01. Online: the estimate the node sent; replayed: "
+        "the method run offline on the recorded vehicle segment (the frames the estimator "
+        "received). Each estimate is first aligned by its published lag (the fixed-lag "
+        "method's estimate is of that much earlier), then the metric removes the lag it "
+        "finds. The errors count every estimate a method produced; *valid only* leaves out "
+        "those it flagged (the force not observable: a wheel held at zero or slower than the "
+        "sensor resolves), and the coverage is the share of the scored samples with a valid "
+        "estimate.",
+        *_tradeoff_lines(result.get("lag_tradeoff") or []),
     ]
+    return lines
+
+
+def _tradeoff_lines(points: list[dict]) -> list[str]:
+    if not points:
+        return []
+    lines = ["", "Accuracy against lag (`figures/lag.png`):", ""]
+    lines += markdown_table(
+        ["method", "published lag", "lag behind the truth", "median %", "p95 %", "coverage"],
+        (
+            [
+                p["method"],
+                f"{p['published_lag_s'] * 1e3:.0f} ms",
+                f"{p['lag_behind_truth_s'] * 1e3:.0f} ms",
+                fmt(p["median"]),
+                fmt(p["p95"]),
+                fmt(100 * p["coverage"], 1, " %") if p.get("coverage") is not None else "",
+            ]
+            for p in points
+        ),
+    )
     return lines
 
 

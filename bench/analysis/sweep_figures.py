@@ -11,6 +11,7 @@ from matplotlib.figure import Figure
 from matplotlib.image import AxesImage
 from matplotlib.patches import Rectangle
 
+from bench.analysis.figures import draw_lag
 from bench.analysis.plotting import plt, save_figure
 
 #: The paper's bound on the p95 error for the sliding conditions, %: cells within it are framed.
@@ -38,7 +39,58 @@ def heatmaps(folder: Path, rows: Sequence[dict], methods: Iterable[str]) -> list
         if any(np.isfinite(r.get("utilisation", np.nan)) for r in subset):
             fig = utilisation_heatmap(subset, label)
             made.append(save_figure(fig, folder / f"utilisation{suffix}.png"))
+        if any(k.endswith("_lag_behind_truth_s") for r in subset for k in r):
+            fig = lag_tradeoff_figure(subset, label)
+            made.append(save_figure(fig, folder / f"lag{suffix}.png"))
     return made
+
+
+def tradeoff_points(rows: Sequence[dict]) -> list[dict]:
+    """The accuracy-against-lag points of a set of sweep rows: for each method (and the
+    fixed-lag method at each of its lags) the median over the rows of its lag behind the
+    truth, p95 and median error."""
+    suffix = "_lag_behind_truth_s"
+    keys = sorted({k.removesuffix(suffix) for r in rows for k in r if k.endswith(suffix)})
+    points = []
+    for key in keys:
+        method, _, lag_ms = key.partition("@")
+        values = {
+            name: np.nanmedian([r.get(f"{key}_{name}", np.nan) for r in rows] or [np.nan])
+            for name in ("lag_behind_truth_s", "p95", "median")
+        }
+        if np.isfinite(values["p95"]):
+            points.append(
+                {
+                    "method": method,
+                    "published_lag_s": float(lag_ms) / 1e3 if lag_ms else 0.0,
+                    **{k: float(v) for k, v in values.items()},
+                }
+            )
+    return points
+
+
+def lag_tradeoff_figure(rows: Sequence[dict], label: str = "") -> Figure:
+    """The accuracy against lag per condition (the median over its points of the grid)."""
+    conditions = sorted({r["condition"] for r in rows if "error" not in r})
+    fig, axes = plt.subplots(
+        1,
+        len(conditions),
+        figsize=(3.6 * len(conditions) + 1.0, 3.8),
+        squeeze=False,
+        sharey=True,
+        constrained_layout=True,
+    )
+    for ax, condition in zip(axes[0], conditions, strict=True):
+        draw_lag(ax, tradeoff_points([r for r in rows if r.get("condition") == condition]))
+        ax.set_title(condition)
+        ax.xaxis.label.set_size(7)
+    axes[0][0].legend(fontsize=6, ncol=2)
+    fig.suptitle(
+        "Accuracy against lag: the median over the grid's points of each condition "
+        f"(fixed-lag labelled by its published lag, ms){label}",
+        fontsize=9,
+    )
+    return fig
 
 
 def error_heatmap(rows: Sequence[dict], method: str, statistic: str, label: str = "") -> Figure:

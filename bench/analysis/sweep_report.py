@@ -48,10 +48,38 @@ def sweep_markdown(rows: Sequence[dict], settings: dict, figures: Sequence[str])
         header += [f"{m} median %", f"{m} p95 %"]
     header += ["stop m", "WSP cycles/axle", "utilisation %", "stop / ideal", "longest lock s"]
     table = markdown_table(header, (_point_cells(r, methods) for r in rows))
-    lines = ["# Sweep", "", summary, "", *table, ""]
+    lines = ["# Sweep", "", summary, "", *_beyond_the_paper(rows, methods), *table, ""]
     lines += _wsp_comparison(rows)
     lines += [f"![{Path(f).stem}]({f})" for f in figures]
     return "\n".join(lines) + "\n"
+
+
+def _beyond_the_paper(rows: Sequence[dict], methods: Sequence[str]) -> list[str]:
+    """How often the fixed-lag method's p95 is below the paper's, and where it is not."""
+    if "paper" not in methods or "fixed-lag" not in methods:
+        return []
+    both = [
+        r
+        for r in rows
+        if _measured(r.get("paper_p95")) is not None
+        and _measured(r.get("fixed-lag_p95")) is not None
+    ]
+    if not both:
+        return []
+    better = [r for r in both if r["fixed-lag_p95"] < r["paper_p95"]]
+    worse = [r for r in both if r not in better]
+    line = (
+        f"The fixed-lag method's p95 is below the paper's method's at {len(better)} of "
+        f"{len(both)} points ({100 * len(better) / len(both):.0f} %)"
+    )
+    if worse:
+        line += "; not at " + ", ".join(
+            f"{r['condition']} {r['latency_ms']:g} ms × {r['noise_scale']:g} "
+            f"({fmt(r['fixed-lag_p95'])} against {fmt(r['paper_p95'])} %)"
+            for r in worse[:12]
+        )
+        line += " …" if len(worse) > 12 else ""
+    return [line + ".", ""]
 
 
 def _wsp_comparison(rows: Sequence[dict]) -> list[str]:

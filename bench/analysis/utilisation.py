@@ -104,6 +104,4 @@ def deepest_slips(
 ) -> list[float]:
     """Per axle, the largest slip velocity (m/s) in ``window``."""
     inside = (t >= window[0]) & (t <= window[1])
-    return [
-        float(np.max(np.asarray(c)[inside] * train_speed[inside], initial=0.0)) for c in creep
-    ]
+    return [float(np.max(np.asarray(c)[inside] * train_speed[inside], initial=0.0)) for c in creep]

@@ -10,6 +10,7 @@ from pathlib import Path
 
 from tqdm import tqdm
 
+from bench.analysis.evaluate import TRADEOFF_LAGS_S
 from bench.codec import Catalogue
 from bench.rig.hosts import WSP_KINDS, check_plan
 from bench.runtime.process import fail
@@ -48,6 +49,20 @@ def latency_list(text: str) -> list[float]:
             raise argparse.ArgumentTypeError(f"latency must be >= 0 (and finite): {part!r}")
         out.append(ms)
     return out
+
+
+def lag_list(text: str) -> list[float]:
+    """The fixed-lag method's lags, as latencies (``20,50,100ms``), in seconds; ``none``: no
+    lags. Each must fit the DBC's Lag signal (at most 255 ms)."""
+    if text.strip().lower() == "none":
+        return []
+    lags = [ms / 1e3 for ms in latency_list(text)]
+    wrong = [lag for lag in lags if not 0.0 < lag <= 0.255]
+    if wrong:
+        raise argparse.ArgumentTypeError(
+            f"a lag must be above 0 and at most 255 ms: {1e3 * wrong[0]:g} ms"
+        )
+    return lags
 
 
 def number_list(text: str) -> list[float]:
@@ -100,7 +115,16 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
         type=name_list,
         default=list(METHODS),
         metavar="LIST",
-        help="paper (online) and/or kalman (replayed on the same frames)",
+        help="paper (online), kalman and fixed-lag (replayed on the same frames); "
+        "default all three",
+    )
+    parser.add_argument(
+        "--lags",
+        type=lag_list,
+        default=list(TRADEOFF_LAGS_S),
+        metavar="LIST",
+        help="the fixed-lag method's lags for the accuracy against lag, each replayed on "
+        "every point (default 20,50,100,150,200ms; none: no such figure)",
     )
     parser.add_argument(
         "--wsp",
@@ -128,7 +152,8 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     unknown = [m for m in args.methods if m not in METHODS]
     if unknown or not args.methods:
-        return fail(f"--methods: unknown {', '.join(unknown) or '(none)'} (paper, kalman)", 2)
+        known = ", ".join(METHODS)
+        return fail(f"--methods: unknown {', '.join(unknown) or '(none)'} ({known})", 2)
     if args.seeds < 1:
         return fail("--seeds must be >= 1", 2)
     wrong = [w for w in args.wsp if w not in WSP_KINDS]
@@ -170,6 +195,7 @@ def run(args: argparse.Namespace) -> int:
             scheduler=args.scheduler,
             connect_timeout_s=args.connect_timeout,
             progress=progress,
+            lags=tuple(args.lags),
         )
     except KeyboardInterrupt:
         if bar is not None:

@@ -41,4 +41,3 @@ def profile2_crc(payload: bytes | bytearray, data_id: int) -> int:
         crc = table[crc ^ payload[i]]
     crc = table[crc ^ (data_id & 0xFF)]
     return crc ^ 0xFF
-

@@ -66,5 +66,3 @@ class DriverNode(Node):
 
     def stats(self) -> dict[str, object]:
         return {"mode": self.mode, "mass_kg": self.mass_kg}
-
-

@@ -56,9 +56,7 @@ class NodeHost:
         self.segments: tuple[str, ...] = SEGMENTS if segment == BOTH else (segment,)
         self.status_name = getattr(catalogue.status_message(node.name), "name", None)
         self._state_code = (
-            catalogue.encode_map(self.status_name, "State", NodeState)
-            if self.status_name
-            else {}
+            catalogue.encode_map(self.status_name, "State", NodeState) if self.status_name else {}
         )
         node.bind(catalogue)
         overrides = dict(period_overrides or {})

@@ -8,9 +8,11 @@ import numpy as np
 import pytest
 
 from bench.analysis import figures
+from bench.analysis.evaluate import Estimates, MethodEstimates, online_estimates
 from bench.analysis.figures import (
     adhesion_figure,
     error_figure,
+    lag_figure,
     pressures_figure,
     restart_figure,
     run_figures,
@@ -78,18 +80,32 @@ def _close_figures():
     plt.close("all")
 
 
-def _estimates(run: RunData):
-    return figures.online_estimates(run)
+def _estimates(run: RunData) -> Estimates:
+    return online_estimates(run)
 
 
-def test_adhesion_has_an_axis_per_axle_with_truth_estimate_and_baseline() -> None:
+def _methods(run: RunData) -> MethodEstimates:
+    """The online estimate, and the same as if replayed by the two other methods (the
+    figures draw what they are given; the replays themselves are tested elsewhere)."""
+    online = _estimates(run)
+    lagged = Estimates("fixed-lag", online.times, online.mu, online.valid, 0.1)
+    kalman = Estimates("kalman", online.times, online.mu, online.valid, 0.0)
+    return MethodEstimates("paper", {"paper": online, "kalman": kalman, "fixed-lag": lagged}, [])
+
+
+def test_adhesion_has_an_axis_per_axle_with_truth_and_every_method() -> None:
     run = _run()
     gt = figures.truth(run)
-    fig = adhesion_figure(gt, _estimates(run), _estimates(run), "tiny (a made-up run)", T0)
+    fig = adhesion_figure(gt, _methods(run).methods, "paper", "tiny (a made-up run)", T0)
     axes = fig.get_axes()
     assert [ax.get_ylabel() for ax in axes] == [f"axle {i}  μ" for i in range(1, 5)]
     legend = [t.get_text() for t in axes[0].get_legend().get_texts()]
-    assert legend == ["theoretical (plant)", "estimated (paper)", "Kalman baseline"]
+    assert legend == [
+        "theoretical (plant)",
+        "paper (online)",
+        "kalman (replayed)",
+        "fixed-lag (replayed, 100 ms lag)",
+    ]
     assert axes[0].get_lines()[0].get_xdata()[0] == pytest.approx(-T0)
     assert "tiny (a made-up run)" in fig.get_suptitle()
 
@@ -145,12 +161,34 @@ def test_restart_marks_the_kill_the_first_frame_and_each_axle_right_again() -> N
     assert "right again 0.50 s" in fig.get_suptitle()
 
 
-def test_run_figures_writes_what_the_data_allow(tmp_path: Path, monkeypatch) -> None:
-    monkeypatch.setattr(
-        figures, "baseline_estimates", lambda run, catalogue, delay: _estimates(run)
-    )
+def test_lag_figure_draws_each_method_against_its_lag_behind_the_truth() -> None:
+    points = [
+        {"method": "paper", "published_lag_s": 0.0, "lag_behind_truth_s": 0.15},
+        {"method": "fixed-lag", "published_lag_s": 0.05, "lag_behind_truth_s": 0.15},
+        {"method": "fixed-lag", "published_lag_s": 0.1, "lag_behind_truth_s": 0.2},
+    ]
+    for k, p in enumerate(points):
+        p.update(p95=3.0 - k, median=1.0 - 0.3 * k)
+    ax = lag_figure(points, "tiny").get_axes()[0]
+    lines = {line.get_label(): line for line in ax.get_lines()}
+    assert list(lines["fixed-lag p95"].get_xdata()) == [150.0, 200.0]
+    assert list(lines["fixed-lag p95"].get_ydata()) == [2.0, 1.0]
+    assert list(lines["paper p95"].get_xdata()) == [150.0]
+    assert sorted(t.get_text() for t in ax.texts) == ["100", "50"]  # published lags, ms
+
+
+def test_run_figures_writes_what_the_data_allow(tmp_path: Path) -> None:
     result = {
         "accuracy": {"paper": {"lag_s": LAG_S, "window_s": [2.0, 8.0]}},
+        "lag_tradeoff": [
+            {
+                "method": "paper",
+                "published_lag_s": 0.0,
+                "lag_behind_truth_s": LAG_S,
+                "p95": 10.0,
+                "median": 10.0,
+            }
+        ],
         "faults": {
             "events": [
                 {"node": "estimator", "detected_epoch": 5.0, "back_epoch": 5.5},
@@ -159,14 +197,14 @@ def test_run_figures_writes_what_the_data_allow(tmp_path: Path, monkeypatch) -> 
             ]
         },
     }
-    made = run_figures(_run(), result, None, tmp_path, T0)
-    names = ["adhesion", "error", "speeds", "pressures", "estimator-restart-1"]
+    made = run_figures(_run(), result, None, tmp_path, T0, _methods(_run()))
+    names = ["adhesion", "error", "lag", "speeds", "pressures", "estimator-restart-1"]
     assert made == [f"figures/{n}.png" for n in names]
     for name in names:
         assert (tmp_path / f"{name}.png").stat().st_size > 10_000
 
 
 def test_without_ground_truth_only_speeds_and_pressures(tmp_path: Path) -> None:
-    made = run_figures(_run(truth=False), {}, None, tmp_path, T0)
+    made = run_figures(_run(truth=False), {}, None, tmp_path, T0, _methods(_run()))
     assert made == ["figures/speeds.png", "figures/pressures.png"]
     assert sorted(p.name for p in tmp_path.iterdir()) == ["pressures.png", "speeds.png"]

@@ -38,8 +38,22 @@ RESULT = {
             "raw": _stats(3.0),
             "lag_removed": _stats(0.5),
             "per_axle": [_stats(0.1 * i) for i in range(1, 5)],
+            "valid_only": _stats(0.4),
+            "coverage": 0.987,
+            "published_lag_s": 0.0,
+            "online": True,
         }
     },
+    "lag_tradeoff": [
+        {
+            "method": "fixed-lag",
+            "published_lag_s": 0.05,
+            "lag_behind_truth_s": 0.155,
+            "median": 0.9,
+            "p95": 2.5,
+            "coverage": 0.98,
+        }
+    ],
     "accuracy_window_s": [3.0, 14.5],
     "stopping": {"speed_at_command_kmh": 80.0, "stopping_distance_m": 120.25},
     "wsp_cycles": [0, 13, 0, 0],
@@ -81,8 +95,12 @@ def test_run_markdown_sections_and_tables() -> None:
         "## Figures",
     ]
     assert "* gateway: 100 ms each way, noise {'AxleSpeed': 0.5}, scale 1.0" in lines
-    assert "| paper | no | 3.00 | 6.00 | 9.0 | 0.0010 | 9 |" in lines
-    assert "| paper | yes (140 ms, cross-correlation) | 0.50 | 1.00 | 1.5 | 0.0010 | 9 |" in lines
+    assert "| paper (online) | 0 ms | no | 3.00 | 6.00 | 9.0 | 0.0010 | 9 |  |  |" in lines
+    assert (
+        "| paper (online) | 0 ms | yes (140 ms, cross-correlation) | 0.50 | 1.00 | 1.5 | 0.0010 "
+        "| 9 | 0.40 / 0.80 | 98.7 % |" in lines
+    )
+    assert "| fixed-lag | 50 ms | 155 ms | 0.90 | 2.50 | 98.0 % |" in lines
     assert "| paper | 0.10 / 0.20 | 0.20 / 0.40 | 0.30 / 0.60 | 0.40 / 0.80 |" in lines
     assert "Window: 11.5 s, from 2 s after the brake command" in text
     assert "* stopping distance: 120.2 m in -" in lines
