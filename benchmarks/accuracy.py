@@ -2,8 +2,8 @@
 
 For each seed condition, with the bench's nominal impairment (100 ms each way, axle speed
 noise 0.05 rad/s, pressure noise 3 kPa) and the WSP's delay compensation as the bench sets
-it: median / p95 / max percentage error and RMSE of mu, lag removed, for the paper's method
-and the Kalman baseline; and for C1 the effect of the input alignment. Prints JSON.
+it: median / p95 / max percentage error and RMSE of mu, lag removed, for the paper's method,
+the Kalman baseline and the fixed-lag method (aligned by its published lag first); and for C1 the effect of the input alignment. Prints JSON.
 
     python benchmarks/accuracy.py [--conditions C1,C2,C3,C4,C5] [--seed 1]
 """
@@ -29,7 +29,7 @@ def evaluate(args: tuple[str, int]) -> dict:
     start = time.perf_counter()
     loop, trace = run_condition(name, seed=seed, compensate=True)
     out = {"condition": name, "seed": seed, "stop_m": trace.x[-1] - trace.x_apply}
-    for method in ("paper", "kalman"):
+    for method in ("paper", "kalman", "fixed-lag"):
         acc = score(loop, trace, estimate(loop, trace, method, pressure_delay=DELAY))
         out[method] = {
             "lag_s": acc.lag_s,

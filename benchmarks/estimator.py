@@ -1,6 +1,7 @@
 """Estimator benchmark: prints JSON.
 
-* update cost per axle per sample of the paper's method and of the Kalman baseline;
+* update cost per axle per sample of the paper's method, the Kalman baseline and the
+  fixed-lag method (the issue's goal: at most 10 us each);
 * the same through the bank (alignment lookup, brake-force law, mu);
 * replay throughput: frames per second through ``estimator-node replay``'s code path
   (log reading with python-can, supervised decoding, the bank) on a candump log.
@@ -23,7 +24,11 @@ sys.path.insert(0, str(ROOT))
 from bench.codec import Catalogue  # noqa: E402
 from bench.vehicle import load_vehicle  # noqa: E402
 from estimator_node.bank import EstimatorBank  # noqa: E402
-from estimator_node.node import assumptions_from_vehicle, make_estimator_factory  # noqa: E402
+from estimator_node.node import (  # noqa: E402
+    METHODS,
+    assumptions_from_vehicle,
+    make_estimator_factory,
+)
 from estimator_node.replay import replay_log  # noqa: E402
 from tests.support.closed_loop import ClosedLoop  # noqa: E402
 from tests.support.frames import vehicle_frames, write_log  # noqa: E402
@@ -76,10 +81,10 @@ def replay_throughput() -> dict[str, float]:
 
 def main() -> int:
     result = {
-        "update_us_per_sample": {m: update_cost(m) for m in ("paper", "kalman")},
-        "bank_us_per_sample": {m: bank_cost(m) for m in ("paper", "kalman")},
+        "update_us_per_sample": {m: update_cost(m) for m in METHODS},
+        "bank_us_per_sample": {m: bank_cost(m) for m in METHODS},
         "replay": replay_throughput(),
-        "targets": {"paper_update_us": 10},
+        "targets": {"update_us": 10},
     }
     print(json.dumps(result, indent=2))
     return 0

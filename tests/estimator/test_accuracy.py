@@ -30,7 +30,7 @@ MOONSHOT = (
 def _evaluate(name: str) -> dict:
     loop, trace = run_condition(name)
     out = {}
-    for method in ("paper", "kalman"):
+    for method in ("paper", "kalman", "fixed-lag"):
         out[method] = score(loop, trace, estimate(loop, trace, method, pressure_delay=0.21))
     if name == "C1":
         for label, delay in (("none", 0.0), ("auto", None)):
@@ -75,6 +75,18 @@ def test_c1_unimpaired_meets_the_paper_bound() -> None:
     loop, trace = run_condition("C1", latency=0.0, noise_scale=0.0)
     acc = score(loop, trace, estimate(loop, trace, "paper", pressure_delay=0.01, speed_sigma=0.01))
     assert acc.shifted.p95 <= 5.0
+
+
+@pytest.mark.parametrize("name", ["C1", "C2", "C3", "C4", "C5"])
+def test_fixed_lag_within_3_percent_at_its_published_lag(results, name: str) -> None:
+    """Beyond the paper: the fixed-lag method (100 ms published lag, each estimate aligned
+    by it) meets the 3 % moonshot on every condition, and beats the paper's p95."""
+    fixed, paper = results[name]["fixed-lag"], results[name]["paper"]
+    assert fixed.shifted.samples == paper.shifted.samples
+    assert fixed.shifted.p95 <= 3.0
+    assert fixed.shifted.p95 < paper.shifted.p95
+    # aligned by its lag, what is left to remove is the rig's: the gateway plus the sensor
+    assert 0.08 <= fixed.lag_s <= 0.13 or name in ("C2", "C3")
 
 
 def test_kalman_baseline_on_the_same_runs(results) -> None:

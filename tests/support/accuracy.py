@@ -56,7 +56,8 @@ def estimate(
     pressure_delay: float | None = 0.2,
     **overrides,
 ) -> list[np.ndarray]:
-    """mu_hat per axle on the trace's sample times, from what the estimator receives."""
+    """mu_hat per axle on the trace's sample times, from what the estimator receives; each
+    estimate at the time it is of (a fixed-lag method's, its published lag earlier)."""
     assumptions = assumptions_from_vehicle(loop.vehicle)
     bank = EstimatorBank(
         make_estimator_factory(method, assumptions, **overrides),
@@ -74,8 +75,9 @@ def estimate(
             if omega is None:
                 continue
             est = bank.speed(i, t, omega)
-            if est is not None:
-                out[i][k] = est.mu
+            j = k - round(est.lag_s / 0.010) if est is not None else -1
+            if j >= 0:
+                out[i][j] = est.mu
     return out
 
 
