@@ -27,6 +27,21 @@ def make_report(run_dir: str | Path, catalogue: Catalogue | None = None) -> dict
     return result
 
 
+def accuracy_summary(result: dict) -> list[str]:
+    """A line per method for the terminal: its errors with the lag removed."""
+    lines = []
+    for method, a in (result.get("accuracy") or {}).items():
+        s = a["lag_removed"]
+        published = a.get("published_lag_s") or 0.0
+        lines.append(
+            f"accuracy of {method} ({'online' if a.get('online') else 'replayed'}"
+            + (f", {published * 1e3:.0f} ms published lag" if published else "")
+            + f", {a['lag_s'] * 1e3:.0f} ms lag removed): median {s['median']:.2f} %, "
+            f"p95 {s['p95']:.2f} %, max {s['max']:.1f} %"
+        )
+    return lines
+
+
 def run_markdown(run: RunData, result: dict) -> str:
     """report.md: the set-up, then each part of metrics.json as a table, then the figures."""
     lines = [

@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from bench.analysis.report import make_report
+from bench.analysis.report import accuracy_summary, make_report
 
 
 def add_subparser(subparsers: argparse._SubParsersAction) -> None:
@@ -23,9 +23,7 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     result = make_report(args.run_dir)
-    paper = (result.get("accuracy") or {}).get("paper")
-    if paper:
-        s = paper["lag_removed"]
-        print(f"paper: median {s['median']:.2f} %, p95 {s['p95']:.2f} %")
+    for line in accuracy_summary(result):
+        print(line)
     print(f"wrote {args.run_dir / 'metrics.json'}, {args.run_dir / 'report.md'}")
     return 0

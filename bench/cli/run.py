@@ -8,7 +8,7 @@ import sys
 from datetime import datetime
 from pathlib import Path
 
-from bench.analysis.report import make_report
+from bench.analysis.report import accuracy_summary, make_report
 from bench.codec import Catalogue
 from bench.errors import UsageError
 from bench.gateway.flags import add_impairment_arguments, apply_impairment_arguments
@@ -143,13 +143,8 @@ def _run_lockstep(args: argparse.Namespace, plan: RigPlan, catalogue: Catalogue,
 
 
 def _summarise(metrics: dict, out: Path) -> None:
-    paper = (metrics.get("accuracy") or {}).get("paper")
-    if paper:
-        s = paper["lag_removed"]
-        print(
-            f"accuracy (paper, lag {paper['lag_s'] * 1e3:.0f} ms removed): "
-            f"median {s['median']:.2f} %, p95 {s['p95']:.2f} %, max {s['max']:.1f} %"
-        )
+    for line in accuracy_summary(metrics):
+        print(line)
     stop = metrics.get("stopping") or {}
     if "stopping_distance_m" in stop:
         print(
