@@ -38,8 +38,15 @@ def test_the_impairment_reaches_the_estimate(local_rows) -> None:
     assert quiet["stopped"] and impaired["stopped"]
     assert quiet["paper_p95"] < impaired["paper_p95"]  # the noise shows in the error
     assert quiet["kalman_p95"] < impaired["kalman_p95"]
+    assert quiet["fixed-lag_p95"] < impaired["fixed-lag_p95"]
     for row in local_rows:
-        assert row["paper_finite"] and row["kalman_finite"]
+        assert row["paper_finite"] and row["kalman_finite"] and row["fixed-lag_finite"]
+        assert row["fixed-lag_published_lag_s"] == pytest.approx(0.1)
+        assert 0.0 < row["fixed-lag_coverage"] <= 1.0
+        # the accuracy against lag: the fixed-lag method at each lag, further behind the
+        # truth the longer its lag
+        behind = [row[f"fixed-lag@{ms}_lag_behind_truth_s"] for ms in (20, 50, 100, 150, 200)]
+        assert behind == sorted(behind) and behind[-1] - behind[0] > 0.15
 
 
 @pytest.mark.timeout(300)
@@ -93,7 +100,9 @@ def test_bench_sweep_writes_csv_json_heat_maps_and_report(tmp_path: Path) -> Non
     for row, saved in zip(data["points"], table, strict=True):
         assert float(saved["paper_p95"]) == pytest.approx(row["paper_p95"])
     report = (out / "report.md").read_text()
-    for method in ("paper", "kalman"):
+    assert (out / "figures" / "lag.png").stat().st_size > 10_000
+    assert "The fixed-lag method's p95 is below the paper's method's at" in report
+    for method in ("paper", "kalman", "fixed-lag"):
         for stat in ("p95", "median"):
             figure = out / "figures" / f"{method}-{stat}.png"
             assert figure.stat().st_size > 10_000
@@ -115,6 +124,8 @@ def _free_port() -> int:
         (["--noise", "one"], "expected numbers"),
         (["--conditions", "C9"], "C9"),
         (["--methods", "magic"], "unknown magic"),
+        (["--lags", "300ms"], "at most 255 ms"),
+        (["--lags", "0,100ms"], "above 0"),
         (["--seeds", "0"], "--seeds must be >= 1"),
         (["--executor", "dask"], "needs --scheduler"),
     ],
