@@ -1,0 +1,93 @@
+"""The fixed-lag method as the estimator node of a rig: chosen in the scenario, its lag on
+the bus, and judged at that lag like the same method replayed on the recorded frames."""
+
+from __future__ import annotations
+
+from dataclasses import asdict
+
+import pytest
+
+from bench.analysis.evaluate import evaluate, online_estimates, replayed_estimates, truth
+from bench.analysis.logs import RunData, read_segment
+from bench.analysis.metrics import accuracy
+from bench.codec import Catalogue
+from bench.codec.catalogue import SEGMENTS
+from bench.rig.lockstep import Lockstep
+from bench.rig.plan import make_plan
+from bench.rig.processes import node_args
+from bench.scenario import load_scenario
+
+SCENARIO = """
+name = "smoke-fixed-lag"
+description = "the smoke stop with the fixed-lag estimator at 50 ms"
+[train]
+initial_speed_kmh = 60
+load = "full"
+[adhesion]
+condition = "high"
+[driver]
+lead_in_s = 1.0
+max_duration_s = 30
+[[brake]]
+at_s = 0
+mode = "emergency"
+[estimator]
+method = "fixed-lag"
+lag_s = 0.05
+[gateway]
+latency_ms = 100
+[gateway.noise]
+"AxleSpeed.Omega" = 0.05
+"BrakeCylinderPressure.Pressure" = 3.0
+"""
+
+
+@pytest.fixture(scope="module")
+def rig(tmp_path_factory, catalogue: Catalogue):
+    path = tmp_path_factory.mktemp("fixed-lag") / "smoke-fixed-lag.toml"
+    path.write_text(SCENARIO)
+    scenario = load_scenario(path)
+    plan = make_plan(scenario, str(path), scenario.gateway, catalogue)
+    sim = Lockstep(plan, catalogue)
+    result = sim.run()
+    segments = {s: read_segment(s, result.frames[s], catalogue) for s in SEGMENTS}
+    delay = sim.by_name["estimator"].host.node.bank.delay_s
+    nodes = {"estimator": {"host": {"node_stats": {"pressure_delay_s": delay}}}}
+    manifest = {"scenario": asdict(scenario), "gateway": asdict(plan.gateway)}
+    return plan, RunData(None, manifest, segments, nodes)
+
+
+def test_the_process_is_told_the_method_and_its_lag(rig, tmp_path) -> None:
+    plan, _ = rig
+    node = next(n for n in plan.nodes if n.name == "estimator")
+    argv = node_args(node, tmp_path)
+    assert argv[argv.index("--method") + 1] == "fixed-lag"
+    assert float(argv[argv.index("--lag") + 1]) == 0.05
+
+
+def test_the_online_estimate_is_aligned_by_its_published_lag(rig, catalogue) -> None:
+    _, run = rig
+    online = online_estimates(run)
+    assert online is not None and online.method == "fixed-lag" and online.lag_s == 0.05
+    sent = run.series("vehicle", "AdhesionEstimate1")
+    assert online.times[0] == pytest.approx(sent.t - 0.05)
+    metrics = evaluate(run, catalogue, methods=("paper",), tradeoff_lags_s=())
+    acc = metrics["accuracy"]["fixed-lag"]
+    assert metrics["online_method"] == "fixed-lag" and acc["online"]
+    assert acc["published_lag_s"] == 0.05
+    # the same method replayed on the frames the node received, at the same lag, scored
+    # on the same window: the node's 10 ms transmission is all that differs
+    delay = run.nodes["estimator"]["host"]["node_stats"]["pressure_delay_s"]
+    again = replayed_estimates(run, catalogue, "fixed-lag", delay, lag_s=0.05)
+    t_truth, mu_truth = truth(run)
+    replayed = accuracy(
+        t_truth,
+        mu_truth,
+        again.times,
+        again.mu,
+        tuple(metrics["accuracy_window_s"]),
+        configured_lag_s=0.1,
+    )
+    assert acc["lag_removed"]["median"] == pytest.approx(replayed.shifted.median, abs=0.1)
+    assert acc["lag_removed"]["p95"] == pytest.approx(replayed.shifted.p95, abs=0.3)
+    assert acc["lag_removed"]["p95"] < 5.0
