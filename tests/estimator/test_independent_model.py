@@ -40,7 +40,9 @@ def test_deterministic_by_seed() -> None:
 
 def test_the_sliding_cases_slide_and_the_others_do_not(runs) -> None:
     for name, run in runs.items():
-        vents = ((np.diff(run.valve, axis=0) != 0) & (run.valve[1:] == 2)).sum(axis=0)
+        vents = (
+            (np.diff(run.valve, axis=0) != 0) & (run.valve[1:] == model.ThresholdWsp.DUMP)
+        ).sum(axis=0)
         if run.case.sliding:
             assert (vents >= 5).all(), (name, vents)
         else:

@@ -33,8 +33,13 @@ def test_it_imports_neither_our_codec_nor_cantools() -> None:
 
 
 def test_it_reads_every_message_of_the_dbc(catalogue: Catalogue) -> None:
-    messages = TextEncoder().messages
+    encoder = TextEncoder()
+    messages = encoder.messages
     assert {m.name for m in messages.values()} == set(catalogue.messages)
+    for entry in ("Fill", "Hold", "Vent"):
+        assert encoder.code("BrakeCylinderPressure3", "ValveState", entry) == catalogue.code(
+            "BrakeCylinderPressure3", "ValveState", entry.upper()
+        )
     for spec in catalogue:
         text = messages[spec.name]
         assert (text.frame_id, text.length, text.data_id) == (

@@ -26,6 +26,8 @@ _SG = re.compile(
 _DATA_ID = re.compile(r'^BA_\s+"E2EDataID"\s+BO_\s+(\d+)\s+(\d+)\s*;')
 _DATA_ID_DEFAULT = re.compile(r'^BA_DEF_DEF_\s+"E2EDataID"\s+(\d+)\s*;')
 _VALTYPE = re.compile(r"^SIG_VALTYPE_\s+(\d+)\s+(\w+)\s*:\s*([12])\s*;")
+_VAL = re.compile(r"^VAL_\s+(\d+)\s+(\w+)\s+(.*);")
+_VAL_ENTRY = re.compile(r'(\d+)\s+"([^"]*)"')
 
 
 @dataclass(frozen=True)
@@ -48,6 +50,7 @@ class TextMessage:
     length: int
     data_id: int
     signals: tuple[TextSignal, ...]
+    values: dict[str, dict[str, int]]  # signal -> VAL_ entry name -> code
 
 
 def crc8_h2f_bitwise(data: bytes) -> int:
@@ -65,6 +68,7 @@ def parse_dbc_text(text: str) -> dict[str, TextMessage]:
     raw: dict[int, tuple[str, int, list[TextSignal]]] = {}
     data_ids: dict[int, int] = {}
     floats: dict[tuple[int, str], int] = {}
+    tables: dict[int, dict[str, dict[str, int]]] = {}
     default_id = 0
     current: int | None = None
     for line in text.splitlines():
@@ -94,13 +98,17 @@ def parse_dbc_text(text: str) -> dict[str, TextMessage]:
             default_id = int(m.group(1))
         elif m := _VALTYPE.match(line):
             floats[int(m.group(1)), m.group(2)] = 32 if m.group(3) == "1" else 64
+        elif m := _VAL.match(line):
+            entries = {name: int(code) for code, name in _VAL_ENTRY.findall(m.group(3))}
+            tables.setdefault(int(m.group(1)), {})[m.group(2)] = entries
     out: dict[str, TextMessage] = {}
     for frame_id, (name, length, signals) in raw.items():
         sigs = tuple(
             TextSignal(**{**s.__dict__, "float_bits": floats.get((frame_id, s.name), 0)})
             for s in signals
         )
-        out[name] = TextMessage(name, frame_id, length, data_ids.get(frame_id, default_id), sigs)
+        data_id = data_ids.get(frame_id, default_id)
+        out[name] = TextMessage(name, frame_id, length, data_id, sigs, tables.get(frame_id, {}))
     return out
 
 
@@ -114,6 +122,10 @@ class TextEncoder:
     def __init__(self, dbc_path: str | Path = DBC_PATH) -> None:
         self.messages = parse_dbc_text(Path(dbc_path).read_text())
         self._counters: dict[str, int] = {}
+
+    def code(self, message: str, signal: str, entry: str) -> int:
+        """The code of a signal's VAL_ entry, by its name in the DBC (``"Vent"``)."""
+        return self.messages[message].values[signal][entry]
 
     def encode(
         self, name: str, values: Mapping[str, float], *, strict: bool = True

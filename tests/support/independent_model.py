@@ -98,7 +98,7 @@ class Run:
     omega: np.ndarray
     pressure_true: np.ndarray
     pressure: np.ndarray
-    valve: np.ndarray  # 0 fill, 1 hold, 2 vent (the DBC's ValveState codes)
+    valve: np.ndarray  # the WSP's valve: ThresholdWsp.APPLY, LAP or DUMP
     wsp_active: np.ndarray
 
     @property
@@ -111,7 +111,7 @@ class ThresholdWsp:
     least ``floor_on`` m/s: the noise of a slow wheel is a large slip), hold once it has
     recovered to within ``slip_off`` (at least ``floor_off``), fill again ``hold_s`` later."""
 
-    FILL, HOLD, VENT = 0, 1, 2
+    APPLY, LAP, DUMP = range(3)  # the model's own valve states (not bus codes)
 
     def __init__(
         self,
@@ -124,7 +124,7 @@ class ThresholdWsp:
     ) -> None:
         self.slip_on, self.slip_off, self.hold_s = slip_on, slip_off, hold_s
         self.floor_on, self.floor_off = floor_on, floor_off
-        self.state = [self.FILL] * axles
+        self.state = [self.APPLY] * axles
         self.since = [0.0] * axles
         self.v_ref: float | None = None
 
@@ -139,11 +139,11 @@ class ThresholdWsp:
             behind = ref - speed
             state = self.state[i]
             if behind > on:
-                new = self.VENT
-            elif state == self.VENT and behind < off:
-                new = self.HOLD
-            elif state == self.HOLD and t - self.since[i] >= self.hold_s:
-                new = self.FILL
+                new = self.DUMP
+            elif state == self.DUMP and behind < off:
+                new = self.LAP
+            elif state == self.LAP and t - self.since[i] >= self.hold_s:
+                new = self.APPLY
             else:
                 new = state
             if new != state:
@@ -185,7 +185,7 @@ def simulate(
     x = 0.0
     v0: float | None = None
     wsp = ThresholdWsp(n)
-    valves = [ThresholdWsp.FILL] * n
+    valves = [ThresholdWsp.APPLY] * n
     force_mu = [0.0] * n
     tau_fill, tau_vent = 0.35, 0.12
     steps = round(SAMPLE / DT)
@@ -199,9 +199,9 @@ def simulate(
             v0 = v
         # cylinders: first order towards the valve's target (hold keeps the pressure)
         for i in range(n):
-            if valves[i] == ThresholdWsp.VENT or not applied:
+            if valves[i] == ThresholdWsp.DUMP or not applied:
                 pressure[i] *= math.exp(-DT / tau_vent)
-            elif valves[i] == ThresholdWsp.FILL:
+            elif valves[i] == ThresholdWsp.APPLY:
                 pressure[i] = demand + (pressure[i] - demand) * math.exp(-DT / tau_fill)
         # wheels: implicit Euler with Newton's method on the creep force
         v_ref = max(v, 0.3)
@@ -258,7 +258,7 @@ def simulate(
         pressure_true=np.asarray(rows["p"]),
         pressure=np.asarray(rows["p_m"]),
         valve=valve,
-        wsp_active=valve != ThresholdWsp.FILL,
+        wsp_active=valve != ThresholdWsp.APPLY,
     )
 
 
@@ -278,7 +278,17 @@ def frames(run: Run, encoder: TextEncoder | None = None) -> list[tuple[float, in
     pressure frame 0.1 ms later, and every 20 ms a BrakeCommand with the car's mass."""
     encoder = encoder or TextEncoder()
     case = run.case
-    mode = 2 if case.emergency else 1
+    # the bus codes, by the names of the DBC's VAL_ tables
+    mode = encoder.code("BrakeCommand", "Mode", "Emergency" if case.emergency else "Service")
+    release = encoder.code("BrakeCommand", "Mode", "Release")
+    valve_code = {
+        state: encoder.code("BrakeCylinderPressure1", "ValveState", name)
+        for state, name in (
+            (ThresholdWsp.APPLY, "Fill"),
+            (ThresholdWsp.LAP, "Hold"),
+            (ThresholdWsp.DUMP, "Vent"),
+        )
+    }
     demand = 100.0 if case.emergency else round(100.0 * case.pressure_kpa / 380.0, 1)
     out: list[tuple[float, int, bytes]] = []
     for k, t in enumerate(run.t):
@@ -289,7 +299,7 @@ def frames(run: Run, encoder: TextEncoder | None = None) -> list[tuple[float, in
             out.append((ts, *encoder.encode(f"AxleSpeed{i + 1}", {"Omega": omega})))
             values = {
                 "Pressure": min(1000.0, float(run.pressure[k, i])),
-                "ValveState": int(run.valve[k, i]),
+                "ValveState": valve_code[int(run.valve[k, i])],
                 "WspActive": int(run.wsp_active[k, i]),
             }
             out.append(
@@ -301,7 +311,7 @@ def frames(run: Run, encoder: TextEncoder | None = None) -> list[tuple[float, in
         if k % 2 == 0:
             applied = t >= run.brake_at
             command = {
-                "Mode": mode if applied else 0,
+                "Mode": mode if applied else release,
                 "Demand": demand if applied else 0.0,
                 "CarMass": run.mass,
             }
