@@ -12,6 +12,7 @@ Q = m g / n from the load of the brake command (or the configured mass).
 
 from __future__ import annotations
 
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -59,30 +60,100 @@ class EstimatorBank:
         pressure_delay_s: float | None = 0.2,
         max_pressure_age_s: float = 0.1,
     ) -> None:
-        """``pressure_delay_s`` None: estimate the delay from the data."""
+        """``pressure_delay_s`` None: estimate the delay from the data. A speed sample whose
+        pressure has not arrived yet waits for it up to ``max_pressure_age_s``."""
         self.assumptions = assumptions
         n = assumptions.axles
         self.estimators = [make_estimator() for _ in range(n)]
-        self.history = [PressureHistory() for _ in range(n)]
+        horizon = max(2.0, (pressure_delay_s or 0.0) + 4.0 * max_pressure_age_s + 0.5)
+        self.history = [PressureHistory(horizon) for _ in range(n)]
         self.fixed_delay = pressure_delay_s
-        self.delay_estimator = DelayEstimator() if pressure_delay_s is None else None
+        self.delay_estimator = (
+            DelayEstimator(assumptions.wheel_radius_m, assumptions.inertia_kgm2)
+            if pressure_delay_s is None
+            else None
+        )
         self._auto_delay = assumptions.sensor_window_s  # until the data says otherwise
         self.max_pressure_age = max_pressure_age_s
         self.mass_kg = assumptions.mass_kg
         self.v0: float | None = None
         self._wheel_speed = [0.0] * n
         self.latest: list[Estimate | None] = [None] * n
-        self._samples = 0
+        #: every estimate made, in order, is also given to this (replay collects them here)
+        self.on_estimate: Callable[[Estimate], None] | None = None
+        # pairing: speed samples waiting for their pressure, and what became of them
+        self._waiting: list[deque[tuple[float, float]]] = [deque() for _ in range(n)]
+        self.speeds = [0] * n
+        self.pressures = [0] * n
+        self.paired = [0] * n
+        self.gave_up = [0] * n  # waited max_pressure_age_s, no pressure: held
+        self.too_early = [0] * n  # t - delay before the oldest stored pressure: held
+        self._short = [0.0] * n  # by how much the newest pressure missed t - delay, last give-up
 
     @property
     def delay_s(self) -> float:
-        return self.fixed_delay if self.fixed_delay is not None else self._auto_delay
+        if self.fixed_delay is not None:
+            return self.fixed_delay
+        found = self.delay_estimator.delay_s if self.delay_estimator is not None else None
+        return found if found is not None else self._auto_delay
+
+    def alignment(self) -> str:
+        """How the pressure delay was chosen: given, or found (or not) from the data."""
+        if self.fixed_delay is not None:
+            return f"given, {self.fixed_delay:.3f} s"
+        est = self.delay_estimator
+        if est is not None and est.delay_s is not None:
+            return f"auto: {est.status}"
+        status = est.status if est is not None else "not found"
+        return f"auto: {status}; using {self._auto_delay:.3f} s (the sensor window)"
+
+    def stats(self) -> dict[str, object]:
+        """The pairing's counters, for the node's and the replay's reports."""
+        return {
+            "pressure_delay_s": self.delay_s,
+            "alignment": self.alignment(),
+            "paired": list(self.paired),
+            "unpaired": [g + e for g, e in zip(self.gave_up, self.too_early, strict=True)],
+        }
+
+    def unpaired_reason(self) -> str | None:
+        """None if some speed sample was paired with a pressure; else why none was (one
+        line, for an error message)."""
+        if sum(self.paired) or not sum(self.speeds):
+            return None
+        d = self.delay_s
+        head = f"no speed sample could be paired with a pressure received {d:.3f} s earlier"
+        for i in range(self.assumptions.axles):
+            if not self.speeds[i]:
+                continue
+            if not self.pressures[i]:
+                return f"{head}: no pressure of axle {i + 1} arrived"
+            if self.gave_up[i]:
+                return (
+                    f"{head}: the pressures of axle {i + 1} come more than "
+                    f"{self.max_pressure_age:.3f} s (the longest a speed waits) after the "
+                    f"speeds they pair with; when a speed stopped waiting, the newest was "
+                    f"{self._short[i]:.3f} s older than needed (are the data in time order?)"
+                )
+            if self.too_early[i]:
+                return (
+                    f"{head}: axle {i + 1} has no pressure that much older than its speeds "
+                    "(the data are shorter than the delay); try a shorter --pressure-delay "
+                    "or auto"
+                )
+        return head
 
     def set_mass(self, mass_kg: float) -> None:
         self.mass_kg = mass_kg
 
-    def pressure(self, axle: int, t: float, pressure_kpa: float) -> None:
+    def pressure(self, axle: int, t: float, pressure_kpa: float) -> Estimate | None:
+        """A pressure sample; returns the newest estimate of a speed sample that was waiting
+        for it, if any."""
+        self.pressures[axle] += 1
         self.history[axle].add(t, pressure_kpa)
+        if self.delay_estimator is not None:
+            self.delay_estimator.add_pressure(axle, t, pressure_kpa)
+        return self._release(axle, t)
 
     def hold(self, axle: int, t: float) -> Estimate | None:
         """The axle's input went stale: keep the last estimate, flagged."""
@@ -94,28 +165,61 @@ class EstimatorBank:
         return held
 
     def speed(self, axle: int, t: float, omega: float) -> Estimate | None:
-        """A speed sample; returns the axle's new (or held) estimate."""
-        a = self.assumptions
+        """A speed sample, paired with the pressure received ``delay_s`` before it: at once
+        if that pressure is in, else when it arrives (see :meth:`pressure`); a sample that
+        waited ``max_pressure_age`` in vain is held. Returns the newest estimate this call
+        made (all of them go to ``on_estimate``)."""
+        self.speeds[axle] += 1
+        if self.delay_estimator is not None:
+            v = omega * self.assumptions.wheel_radius_m
+            gain = self.assumptions.brake_force(1.0, v, self.v0 if self.v0 is not None else v)
+            self.delay_estimator.add_speed(axle, t, omega, gain)
+        self._waiting[axle].append((t, omega))
+        return self._release(axle, t)
+
+    def finish(self) -> None:
+        """End of the data: the speed samples still waiting for a pressure are held."""
+        for axle in range(self.assumptions.axles):
+            self._release(axle, float("inf"))
+
+    def _release(self, axle: int, now: float) -> Estimate | None:
+        """Pair the axle's waiting speed samples whose pressure is in (oldest first); hold
+        those that waited too long."""
+        waiting = self._waiting[axle]
         history = self.history[axle]
-        delay = self.delay_s
-        if self.delay_estimator is not None and axle == 0:
-            now_p = history.at(history.latest_time)
-            if now_p is not None:
-                self.delay_estimator.add(omega, now_p)
-                self._samples += 1
-                if self._samples % 200 == 0:
-                    found = self.delay_estimator.estimate()
-                    if found is not None:
-                        self._auto_delay = found
-        pressure = history.at(t - delay)
-        if pressure is None or t - delay - history.latest_time > self.max_pressure_age:
+        newest = None
+        while waiting:
+            t, omega = waiting[0]
+            when = t - self.delay_s
+            if when <= history.latest_time:
+                waiting.popleft()
+                estimate = self._pair(axle, t, omega, when)
+            elif now - t > self.max_pressure_age:
+                waiting.popleft()
+                self.gave_up[axle] += 1
+                self._short[axle] = when - history.latest_time
+                estimate = self.hold(axle, t)
+            else:
+                break
+            if estimate is not None:
+                newest = estimate
+                if self.on_estimate is not None:
+                    self.on_estimate(estimate)
+        return newest
+
+    def _pair(self, axle: int, t: float, omega: float, when: float) -> Estimate | None:
+        a = self.assumptions
+        pressure = self.history[axle].at(when)
+        if pressure is None:
+            self.too_early[axle] += 1
             return self.hold(axle, t)
+        self.paired[axle] += 1
         v_wheel = omega * a.wheel_radius_m
         self._wheel_speed[axle] = v_wheel
         if self.v0 is None and pressure > a.application_threshold_kpa:
             self.v0 = max(self._wheel_speed)
         elif self.v0 is not None and all(
-            (h.at(t - delay) or 0.0) < 0.5 * a.application_threshold_kpa for h in self.history
+            (h.held(when) or 0.0) < 0.5 * a.application_threshold_kpa for h in self.history
         ):
             self.v0 = None  # released: the next application sets a new v0
         v0 = self.v0 if self.v0 is not None else v_wheel

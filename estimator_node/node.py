@@ -72,12 +72,13 @@ def sensor_fault_code(catalogue: Catalogue) -> int:
 
 
 def apply_frame(bank: EstimatorBank, frame: Frame, sensor_fault: int) -> Estimate | None:
-    """Feed one accepted frame to the bank; returns an estimate for speed frames (but for
-    those of a sensor whose SensorStatus is ``sensor_fault``, see sensor_fault_code)."""
+    """Feed one accepted frame to the bank; returns the estimate it made, if any: for speed
+    frames (but for those of a sensor whose SensorStatus is ``sensor_fault``, see
+    sensor_fault_code), and for a pressure a speed sample was waiting for."""
     name = frame.name
     axle = _AXLE_OF.get(name)
     if name.startswith("BrakeCylinderPressure") and axle is not None:
-        bank.pressure(axle, frame.timestamp, frame.signals["Pressure"])
+        return bank.pressure(axle, frame.timestamp, frame.signals["Pressure"])
     elif name == "BrakeCommand":
         bank.set_mass(frame.signals["CarMass"])
     elif axle is not None and int(frame.signals["SensorStatus"]) != sensor_fault:
