@@ -30,7 +30,7 @@ from bench.transport import BusSpec, Transport
 from bench.vehicle import load_vehicle
 from estimator_node.bank import EstimatorBank
 from estimator_node.node import METHODS, EstimatorNode, make_bank
-from estimator_node.replay import offline_csv, replay_log, write_rows
+from estimator_node.replay import Report, offline_csv, replay_log, write_rows
 
 DEFAULT_CONTEXT = "estimator"
 
@@ -209,15 +209,23 @@ def replay(argv: Sequence[str]) -> int:
     args = build_replay_parser().parse_args(argv)
     catalogue = Catalogue.load(args.dbc)
     bank = bank_from_args(args)
-    rows, receiver = replay_log(args.log, catalogue, bank, args.channel)
+    report = Report()
+    rows, receiver = replay_log(args.log, catalogue, bank, args.channel, report)
     count = write_rows(args.out, rows)
-    rejected = receiver.rejected_total
+    for warning in report.warnings:
+        print(f"warning: {warning}", file=sys.stderr)
     print(
-        f"{count} estimates from {receiver.received} frames "
-        f"({receiver.accepted} accepted, {rejected} rejected) -> {args.out}; "
-        f"pressure delay {bank.delay_s:.3f} s"
+        f"{count} estimates from {report.read} frames ({receiver.accepted} accepted, "
+        f"{receiver.ignored} ignored, {report.describe(receiver)}) -> {args.out}; "
+        f"pressure delay {bank.delay_s:.3f} s ({bank.alignment()}){_unpaired(bank)}"
     )
     return EXIT_OK
+
+
+def _unpaired(bank: EstimatorBank) -> str:
+    """The summary's note of speed samples no pressure could be paired with (held)."""
+    unpaired = sum(bank.gave_up) + sum(bank.too_early)
+    return f"; {unpaired} speed samples unpaired (held)" if unpaired else ""
 
 
 def build_offline_parser() -> argparse.ArgumentParser:
@@ -229,14 +237,24 @@ def build_offline_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("--csv", required=True, help="measurement CSV")
     parser.add_argument("--out", required=True, help="CSV of estimates to write")
+    parser.add_argument(
+        "--dbc", help="message catalogue for the value ranges (default dbc/bench.dbc)"
+    )
     add_estimator_arguments(parser, default_delay="0")
     return parser
 
 
 def offline(argv: Sequence[str]) -> int:
     args = build_offline_parser().parse_args(argv)
-    count = write_rows(args.out, offline_csv(args.csv, bank_from_args(args)))
-    print(f"{count} estimates -> {args.out}")
+    bank = bank_from_args(args)
+    report = Report()
+    count = write_rows(args.out, offline_csv(args.csv, bank, Catalogue.load(args.dbc), report))
+    accepted = report.read - sum(report.rejected.values())
+    print(
+        f"{count} estimates from {report.read} rows ({accepted} accepted, "
+        f"{report.describe()}) -> {args.out}; "
+        f"pressure delay {bank.delay_s:.3f} s ({bank.alignment()}){_unpaired(bank)}"
+    )
     return EXIT_OK
 
 

@@ -7,6 +7,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import can
 import pytest
 
 from bench.codec import Catalogue
@@ -17,7 +18,14 @@ from estimator_node.node import (
     make_estimator_factory,
     sensor_fault_code,
 )
-from estimator_node.replay import InputError, offline_csv, read_measurements, replay_log
+from estimator_node.replay import (
+    CSV_COLUMNS,
+    InputError,
+    Report,
+    offline_csv,
+    read_measurements,
+    replay_log,
+)
 
 from ..conftest import REPO
 from ..support.closed_loop import ClosedLoop
@@ -120,7 +128,7 @@ def test_offline_csv_estimates_the_adhesion(tmp_path, run) -> None:
         ("time,axle,omega\n0,1,2\n", "missing column(s) pressure, load"),
         ("time,axle,omega,pressure,load\n0,1,x,0,64000\n", ":2: not a number"),
         ("time,axle,omega,pressure,load\n0,0,1,0,64000\n", "axle must be 1, 2"),
-        ("time,axle,omega,pressure,load\n0,1,nan,0,64000\n", "non-finite"),
+        ("time,axle,omega,pressure,load\n0,nan,1,0,64000\n", "axle must be 1, 2"),
     ],
 )
 def test_bad_measurement_csv_is_a_clear_error(tmp_path, content, message) -> None:
@@ -173,3 +181,217 @@ def test_cli_offline_errors_are_one_line(args) -> None:
     assert "Traceback" not in result.stderr
     last = result.stderr.strip().splitlines()[-1]  # argparse prints its usage above
     assert "error" in last
+
+
+# -- bad input is taken as the bus takes it: counted rejections, or a clear error ----------
+
+
+def _rows(path: Path) -> list[list[str]]:
+    with path.open(newline="") as handle:
+        return list(csv.reader(handle))
+
+
+def _write(path: Path, rows: list[list]) -> None:
+    with path.open("w", newline="") as handle:
+        csv.writer(handle).writerows(rows)
+
+
+def test_offline_rejects_bad_rows_by_reason_and_they_change_nothing(tmp_path, run) -> None:
+    """Rows with a value outside the DBC's range, NaN, or a time that goes backwards for
+    their axle are rejected whole and counted by reason, with the first line of each; the
+    estimates are those of the file without them."""
+    loop, trace = run
+    clean = tmp_path / "clean.csv"
+    write_measurements(clean, loop, trace)
+    rows = _rows(clean)
+    t = float(rows[801][0])  # a row of axle 1, well into the run
+    bad_rows = [
+        [t + 0.001, 1, -1.0, 300.0, loop.mass],  # omega below 0
+        [t + 0.002, 2, 1e9, 300.0, loop.mass],  # omega far above 300 rad/s
+        [t + 0.003, 3, 100.0, -2.0, loop.mass],  # negative pressure
+        [t + 0.004, 4, 100.0, 1200.0, loop.mass],  # above 1000 kPa
+        [t + 0.005, 1, 100.0, "nan", loop.mass],
+        [t + 0.006, 2, 100.0, 300.0, 500.0],  # a car of 500 kg
+        [t - 1.0, 3, 100.0, 300.0, loop.mass],  # axle 3 goes back in time
+        [t, 1, 100.0, 300.0, loop.mass],  # axle 1 at a time it already had
+    ]
+    bad = tmp_path / "bad.csv"
+    _write(bad, [*rows[:802], *bad_rows, *rows[802:]])
+    report = Report()
+    estimates = offline_csv(bad, bank_for_csv(loop), report=report)
+    assert report.read == len(rows) - 1 + len(bad_rows)
+    assert report.rejected == {
+        "omega_out_of_range [0, 300]": 2,
+        "pressure_out_of_range [0, 1000]": 2,
+        "non_finite": 1,
+        "load_out_of_range [10000, 120000]": 1,
+        "time_backwards": 1,
+        "repeated_time": 1,
+    }
+    assert report.first_line["omega_out_of_range [0, 300]"] == 803
+    assert report.first_line["repeated_time"] == 810
+    assert estimates == offline_csv(clean, bank_for_csv(loop))
+
+
+def bank_for_csv(loop) -> EstimatorBank:
+    bank = bank_for(loop)
+    bank.fixed_delay = 0.0
+    return bank
+
+
+def test_cli_offline_reports_the_rejections(tmp_path, run) -> None:
+    loop, trace = run
+    data = tmp_path / "data.csv"
+    write_measurements(data, loop, trace)
+    rows = _rows(data)
+    _write(data, [*rows[:3], [rows[2][0], 2, 10.0, -5.0, loop.mass], *rows[3:]])
+    result = _cli("offline", "--csv", str(data), "--out", str(tmp_path / "e.csv"))
+    assert result.returncode == 0, result.stderr
+    line = result.stdout.strip().splitlines()[-1]
+    assert line.startswith(f"{4 * len(trace.t)} estimates from {len(rows)} rows")
+    assert (
+        f"({len(rows) - 1} accepted, 1 rejected: 1 pressure_out_of_range [0, 1000] "
+        "(first at line 4))"
+    ) in line
+    assert "pressure delay 0.000 s (given, 0.000 s)" in line
+
+
+def test_the_ranges_are_the_dbcs(tmp_path, run) -> None:
+    """A catalogue whose pressure range ends at 200 kPa rejects what the bench's takes."""
+    loop, trace = run
+    dbc = tmp_path / "narrow.dbc"
+    text = (REPO / "dbc" / "bench.dbc").read_text()
+    dbc.write_text(
+        text.replace(
+            '(0.1,0) [0|1000] "kPa" Plant,Estimator', '(0.1,0) [0|200] "kPa" Plant,Estimator'
+        )
+    )
+    data = tmp_path / "data.csv"
+    write_measurements(data, loop, trace)
+    high = sum(p > 200.0 for row in trace.pressure_rx for p in row)
+    assert high > 100
+    result = _cli(
+        "offline", "--csv", str(data), "--out", str(tmp_path / "e.csv"), "--dbc", str(dbc)
+    )
+    assert result.returncode == 0, result.stderr
+    assert f"{high} pressure_out_of_range [0, 200]" in result.stdout
+
+
+def test_nothing_usable_is_an_error(tmp_path) -> None:
+    data = tmp_path / "data.csv"
+    _write(data, [list(CSV_COLUMNS), [0.0, 1, 100.0, -1.0, 60000], [0.01, 1, 100.0, -1.0, 60000]])
+    result = _cli("offline", "--csv", str(data), "--out", str(tmp_path / "e.csv"))
+    assert result.returncode == 2
+    assert result.stderr.strip().splitlines()[-1] == (
+        f"error: {data}: no usable row (2 read, 2 rejected: 2 pressure_out_of_range "
+        "[0, 1000] (first at line 2))"
+    )
+
+
+def test_replay_rejects_frames_whose_time_goes_backwards(tmp_path, catalogue, run) -> None:
+    """A frame stamped before the previous one of its message is rejected and counted;
+    the bus would never deliver it."""
+    loop, trace = run
+    frames = list(vehicle_frames(catalogue, loop, trace))
+    moved = 0
+    for i in range(1000, len(frames), 500):
+        t, frame_id, data = frames[i]
+        frames[i] = (t - 0.5, frame_id, data)
+        moved += 1
+    log = tmp_path / "back.log"
+    write_log(log, frames)
+    report = Report()
+    replay_log(log, catalogue, bank_for(loop), report=report)
+    assert report.rejected == {"time_backwards": moved}
+    result = _cli("replay", str(log), "--out", str(tmp_path / "e.csv"), "--pressure-delay", "0.21")
+    assert result.returncode == 0, result.stderr
+    assert f"{moved} time_backwards" in result.stdout.splitlines()[-1]
+
+
+@pytest.fixture(scope="module")
+def blf(tmp_path_factory, catalogue, run) -> tuple[Path, int, bytes]:
+    """A BLF of the run (about four containers) and the bytes a killed logger leaves."""
+    loop, trace = run
+    path = tmp_path_factory.mktemp("blf") / "vehicle.blf"
+    frames = list(vehicle_frames(catalogue, loop, trace))
+    writer = can.BLFWriter(str(path))
+    for t, frame_id, data in frames:
+        writer.on_message_received(
+            can.Message(timestamp=t, arbitration_id=frame_id, data=data, is_extended_id=False)
+        )
+    writer.file.flush()
+    killed = path.read_bytes()  # what is on disk before stop() writes the final header
+    writer.stop()
+    return path, len(frames), killed
+
+
+@pytest.mark.parametrize("cut", [0.01, 0.1, 0.3])
+def test_replay_of_a_truncated_blf_says_so(tmp_path, blf, cut: float) -> None:
+    path, written, _ = blf
+    data = path.read_bytes()
+    short = tmp_path / "vehicle.blf"
+    short.write_bytes(data[: round(len(data) * (1 - cut))])
+    result = _cli(
+        "replay", str(short), "--out", str(tmp_path / "e.csv"), "--pressure-delay", "0.21"
+    )
+    assert result.returncode == 0, result.stderr
+    warning = result.stderr.strip().splitlines()[-1]
+    prefix = f"warning: vehicle.blf is truncated: {short.stat().st_size} of the {len(data)} bytes"
+    assert warning.startswith(prefix), warning
+    read = int(warning.split("; read ")[1].split(" frames")[0])
+    assert warning.endswith(f"the header announces {written}")
+    assert 0.5 * written < read < written
+    assert f"estimates from {read} frames" in result.stdout
+
+
+def test_replay_of_a_blf_whose_logger_was_killed_says_so(tmp_path, blf) -> None:
+    _, written, killed = blf
+    path = tmp_path / "vehicle.blf"
+    path.write_bytes(killed)
+    result = _cli("replay", str(path), "--out", str(tmp_path / "e.csv"), "--pressure-delay", "0.21")
+    assert result.returncode == 0, result.stderr
+    warning = result.stderr.strip().splitlines()[-1]
+    assert warning.startswith("warning: vehicle.blf was not closed by its logger"), warning
+    read = int(warning.split("read ")[1].split(" frames")[0])
+    assert 0 < read < written
+
+
+@pytest.mark.parametrize("where", ["container header", "compressed data"])
+def test_replay_of_a_blf_corrupt_mid_file_is_a_clear_error(tmp_path, blf, where: str) -> None:
+    path, _, _ = blf
+    data = bytearray(path.read_bytes())
+    second = data.index(b"LOBJ", data.index(b"LOBJ") + 4)  # the second container
+    if where == "container header":
+        data[second : second + 4] = b"XXXX"
+    else:
+        data[second + 40 : second + 140] = bytes(100)
+    bad = tmp_path / "vehicle.blf"
+    bad.write_bytes(bytes(data))
+    result = _cli("replay", str(bad), "--out", str(tmp_path / "e.csv"), "--pressure-delay", "0.21")
+    assert result.returncode == 2
+    assert "Traceback" not in result.stderr
+    last = result.stderr.strip().splitlines()[-1]
+    assert last.startswith(f"error: cannot read log {bad}: corrupt data after "), last
+
+
+def test_replay_of_a_candump_log_cut_mid_line_says_so(tmp_path, catalogue, run) -> None:
+    loop, trace = run
+    log = tmp_path / "vehicle.log"
+    written = write_log(log, vehicle_frames(catalogue, loop, trace))
+    text = log.read_text()
+    log.write_text(text[: text.rindex("(") + 6])  # the last line stops in its time stamp
+    result = _cli("replay", str(log), "--out", str(tmp_path / "e.csv"), "--pressure-delay", "0.21")
+    assert result.returncode == 0, result.stderr
+    assert result.stderr.strip().splitlines()[-1] == (
+        f"warning: vehicle.log is truncated: its last line is incomplete; read {written - 1} frames"
+    )
+
+
+def test_replay_of_something_that_is_not_a_log_is_a_clear_error(tmp_path) -> None:
+    for name, content in (("short.blf", b"LOGG" + bytes(40)), ("junk.log", b"hello world\n" * 3)):
+        path = tmp_path / name
+        path.write_bytes(content)
+        result = _cli("replay", str(path), "--out", str(tmp_path / "e.csv"))
+        assert result.returncode == 2, result.stdout
+        assert "Traceback" not in result.stderr
+        assert result.stderr.strip().splitlines()[-1].startswith(f"error: cannot read log {path}")
