@@ -129,7 +129,10 @@ class DelayEstimator:
         self.max_gap = max_gap_s
         self.min_activity = min_activity_kpa
         self._axles: dict[int, _Axle] = {}
-        self._blocks: deque[tuple[float, np.ndarray, np.ndarray, float]] = deque()
+        #: per block: sum of squares of the wheel term, its products with the brake term
+        #: at each lag, the brake term's squares, the roughness at each lag, the activity
+        self._blocks: deque[tuple[float, np.ndarray, np.ndarray, np.ndarray, float]] = deque()
+        self._sums: list = [0.0, 0.0, 0.0]  # the first three, over the stored blocks
         self.delay_s: float | None = None
         self.correlation = 0.0
         self.confidence = 0.0  # standard errors by which the best delay stood out
@@ -224,10 +227,14 @@ class DelayEstimator:
         hw, hb = _high_pass(wheel, n), _high_pass(brake, n)
         low, high = np.percentile(p[0], [5.0, 95.0])
         activity = float(high - low)  # how much the pressure moved (beyond its noise)
-        self._blocks.append((float(hw @ hw), hb @ hw, np.einsum("ij,ij->i", hb, hb), activity))
+        s_ww, s_bw, s_bb = float(hw @ hw), hb @ hw, np.einsum("ij,ij->i", hb, hb)
+        block = (s_ww, s_bw, s_bb, s_ww + 2.0 * s_bw + s_bb, activity)
+        self._blocks.append(block)
+        self._sums = [a + b for a, b in zip(self._sums, block[:3], strict=True)]
         limit = max(3, round(self.window_s / self.block_s)) * max(1, len(self._axles))
         while len(self._blocks) > limit:
-            self._blocks.popleft()
+            old = self._blocks.popleft()
+            self._sums = [a - b for a, b in zip(self._sums, old[:3], strict=True)]
         self._decide()
 
     def _decide(self) -> None:
@@ -235,9 +242,7 @@ class DelayEstimator:
         if len(blocks) < 3:
             self.status = "not enough data yet"
             return
-        s_ww = sum(b[0] for b in blocks)
-        s_bw = np.sum([b[1] for b in blocks], axis=0)
-        s_bb = np.sum([b[2] for b in blocks], axis=0)
+        s_ww, s_bw, s_bb = self._sums
         rough = s_ww + 2.0 * s_bw + s_bb
         k = int(np.argmin(rough))
         best = float(self.lags[k])
@@ -248,16 +253,16 @@ class DelayEstimator:
                 best += float(np.clip(shift, -0.5, 0.5)) * float(self.lags[1] - self.lags[0])
         best = round(best, 3)
         self.best_s = best
-        per_block = np.asarray([b[0] + 2.0 * b[1] + b[2] for b in blocks])
+        per_block = np.stack([b[3] for b in blocks])
         excess = per_block - per_block[:, [k]]
         spread = excess.std(axis=0, ddof=1) / math.sqrt(len(blocks))
         with np.errstate(divide="ignore", invalid="ignore"):
             t_stat = np.where(spread > 0, excess.mean(axis=0) / spread, np.inf)
         far = np.abs(self.lags - self.lags[k]) >= self.sample - 1e-9
         confidence = float(t_stat[far].min()) if far.any() else 0.0
-        denominator = math.sqrt(s_ww * float(s_bb[k]))
+        denominator = math.sqrt(max(0.0, s_ww * float(s_bb[k])))
         correlation = float(s_bw[k]) / denominator if denominator > 0 else 0.0
-        activity = max(b[3] for b in blocks)
+        activity = max(b[4] for b in blocks)
         if activity < self.min_activity:
             reason = f"the pressures hardly changed (by {activity:.0f} kPa at most)"
         elif not correlation < 0.0:

@@ -17,10 +17,13 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
+from scipy.signal import lfilter
 
 from bench.codec import Catalogue
 from bench.vehicle import load_vehicle
+from estimator_node.alignment import DelayEstimator
 from estimator_node.node import make_bank
 from estimator_node.replay import (
     InputError,
@@ -295,3 +298,64 @@ def test_auto_says_what_it_found(tmp_path: Path, cases) -> None:
     assert result.returncode == 0, result.stderr
     line = result.stdout.strip().splitlines()[-1]
     assert "0 rejected" in line and "(auto: found 0.00" in line
+
+
+# -- the delay estimator itself -------------------------------------------------------------
+
+
+def _wheels_with_delay(delay: float, seed: int, respond: bool = True, seconds: float = 120.0):
+    """Four wheels braked by cylinders that dump and refill every 0.7-1.3 s (first order,
+    0.15 s); the brake force acts ``delay`` after the pressure is received; the adhesion
+    force is smooth; speed noise 0.05 rad/s, pressure noise 3 kPa. Returns (t, axle, omega,
+    pressure) every 10 ms, time-ordered."""
+    rng = np.random.default_rng(seed)
+    n, r, inertia, gain, dt = 4, 0.42, 140.0, 50.0, 0.001  # axles, m, kg m^2, N/kPa, s
+    t = np.arange(round(seconds / dt)) * dt
+    lag = round(delay / dt)
+    out = []
+    for i in range(n):
+        edges = np.cumsum(rng.uniform(0.7, 1.3, int(seconds) + 2)) - rng.uniform(0.0, 0.7)
+        target = np.where(np.searchsorted(edges, t) % 2 == 0, 300.0, 0.0)
+        a = dt / 0.15
+        pressure = lfilter([a], [1.0, a - 1.0], target)
+        acting = np.concatenate([np.zeros(lag), pressure[: len(t) - lag]])
+        force_mu = 9000.0 + 1000.0 * np.sin(0.3 * t + i)
+        brake = gain * acting if respond else force_mu
+        omega = 70.0 + np.cumsum(dt * r / inertia * (force_mu - brake))
+        k = np.arange(0, len(t), 10)
+        omega_m = omega[k] + rng.normal(0.0, 0.05, len(k))
+        pressure_m = np.maximum(0.0, pressure[k] + rng.normal(0.0, 3.0, len(k)))
+        out += [(t[j], i, w, p) for j, w, p in zip(k, omega_m, pressure_m, strict=True)]
+    return sorted(out)
+
+
+def _feed(samples, **options) -> DelayEstimator:
+    estimator = DelayEstimator(0.42, 140.0, **options)
+    for t, axle, omega, pressure in samples:
+        estimator.add_pressure(axle, t, pressure)
+        estimator.add_speed(axle, t, omega, 50.0)
+    return estimator
+
+
+@pytest.mark.parametrize("delay", [0.03, 0.15, 0.32])
+def test_the_estimator_finds_a_delay_anywhere_in_its_range(delay: float) -> None:
+    """Two minutes of four wheels, all of it in the window."""
+    estimator = _feed(_wheels_with_delay(delay, seed=1), window_s=200.0)
+    assert estimator.delay_s == pytest.approx(delay, abs=SAMPLE), estimator.status
+    assert estimator.correlation < 0.0
+
+
+def test_pressures_the_wheels_do_not_feel_give_no_delay() -> None:
+    estimator = _feed(_wheels_with_delay(0.1, seed=2, respond=False), window_s=200.0)
+    assert estimator.delay_s is None
+    assert estimator.status.startswith("not found: "), estimator.status
+
+
+def test_the_estimator_stays_small_when_a_stream_stops() -> None:
+    """Speeds with no pressures (axle 1), pressures with no speeds (axle 2): bounded."""
+    estimator = DelayEstimator()
+    for k in range(30000):
+        estimator.add_speed(0, 0.01 * k, 100.0, 50.0)
+        estimator.add_pressure(1, 0.01 * k, 100.0)
+    sizes = [len(a.speed_t) + len(a.pressure_t) for a in estimator._axles.values()]
+    assert max(sizes) < 3000
