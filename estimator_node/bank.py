@@ -153,7 +153,7 @@ class EstimatorBank:
         self.history[axle].add(t, pressure_kpa)
         if self.delay_estimator is not None:
             self.delay_estimator.add_pressure(axle, t, pressure_kpa)
-        return self._release(axle, t)
+        return self._release(axle, t) if self._waiting[axle] else None
 
     def hold(self, axle: int, t: float) -> Estimate | None:
         """The axle's input went stale: keep the last estimate, flagged."""
@@ -174,7 +174,15 @@ class EstimatorBank:
             v = omega * self.assumptions.wheel_radius_m
             gain = self.assumptions.brake_force(1.0, v, self.v0 if self.v0 is not None else v)
             self.delay_estimator.add_speed(axle, t, omega, gain)
-        self._waiting[axle].append((t, omega))
+        waiting = self._waiting[axle]
+        if not waiting:  # the common case: nothing waits, the pressure is in
+            when = t - self.delay_s
+            if when <= self.history[axle].latest_time:
+                estimate = self._pair(axle, t, omega, when)
+                if estimate is not None and self.on_estimate is not None:
+                    self.on_estimate(estimate)
+                return estimate
+        waiting.append((t, omega))
         return self._release(axle, t)
 
     def finish(self) -> None:

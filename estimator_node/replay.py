@@ -19,7 +19,9 @@ own time stamps, and return one row per speed sample: (time, axle, mu_hat, F_hat
   previous row; text that is not a number, a bad axle or a missing column is an error.
 
 Either way, nothing usable at all, or no speed sample that could be paired with a pressure,
-is an error that says why (:class:`InputError`), not an empty result.
+is an error that says why (:class:`InputError`), not an empty result. With the delay left to
+the data (``auto``), the whole file is looked at before the first estimate
+(:func:`find_delay_first`); :func:`replay_frames` alone is causal, as the node is.
 """
 
 from __future__ import annotations
