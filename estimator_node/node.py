@@ -93,12 +93,13 @@ def sensor_codes(catalogue: Catalogue) -> SensorCodes:
 
 
 def apply_frame(bank: EstimatorBank, frame: Frame, sensor: SensorCodes) -> Estimate | None:
-    """Feed one accepted frame to the bank; returns an estimate for speed frames (but for
-    those of a faulty sensor)."""
+    """Feed one accepted frame to the bank; returns the estimate it made, if any: for speed
+    frames (but for those of a faulty sensor), and for a pressure a speed sample was waiting
+    for."""
     name = frame.name
     axle = _AXLE_OF.get(name)
     if name.startswith("BrakeCylinderPressure") and axle is not None:
-        bank.pressure(axle, frame.timestamp, frame.signals["Pressure"])
+        return bank.pressure(axle, frame.timestamp, frame.signals["Pressure"])
     elif name == "BrakeCommand":
         bank.set_mass(frame.signals["CarMass"])
     elif axle is not None:
