@@ -215,7 +215,7 @@ class EstimatorNode(Node):
     def stats(self) -> dict[str, object]:
         return {
             "method": self.method,
-            "pressure_delay_s": self.bank.delay_s,
+            **self.bank.stats(),  # the pressure delay, how it was chosen, paired samples
             "lag_s": self.bank.estimators[0].lag_s,
             "automatic_alignment": self.bank.delay_estimator is not None,
             "updates": self.updates,
