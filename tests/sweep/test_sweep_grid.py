@@ -91,8 +91,10 @@ def rows(request: pytest.FixtureRequest) -> dict[Point, dict]:
             wanted.update(params.params["series"])
         if "pair" in params.params:
             wanted.update(params.params["pair"])
+        if "points" in params.params:
+            wanted.update(params.params["points"])
     points = sorted(wanted, key=lambda p: (p.wsp, p.condition, p.latency_ms, p.noise_scale))
-    results = run_points(points, ("paper",), jobs=os.cpu_count())
+    results = run_points(points, ("paper", "fixed-lag"), jobs=os.cpu_count(), lags=())
     return dict(zip(points, results, strict=True))
 
 
@@ -114,6 +116,33 @@ def test_paper_bound_holds_up_to_100ms_and_nominal_noise(rows, point: Point) -> 
     assert row["stopped"], row
     statistic, bound = PAPER_BOUND.get(point.condition, ("p95", 5.0))
     assert row[f"paper_{statistic}"] <= bound, row
+
+
+# -- beyond the paper: the fixed-lag method ------------------------------------------------
+
+
+@pytest.mark.timeout(1800)
+@pytest.mark.parametrize("point", _bound_params())
+def test_fixed_lag_within_5_percent_up_to_100ms_and_nominal_noise(rows, point: Point) -> None:
+    """At its published lag (100 ms), within the paper's 5 % wherever the paper's method
+    has to be (and on C2 too)."""
+    assert rows[point]["fixed-lag_p95"] <= 5.0, rows[point]
+
+
+@pytest.mark.timeout(1800)
+@pytest.mark.parametrize(
+    "points",
+    [
+        pytest.param(tuple(sorted(QUICK, key=_id)), id="quick", marks=pytest.mark.quick),
+        pytest.param(tuple(GRID), id="grid", marks=pytest.mark.sweep),
+    ],
+)
+def test_fixed_lag_beats_the_paper_at_90_percent_of_the_points(rows, points) -> None:
+    below = [p for p in points if rows[p]["fixed-lag_p95"] < rows[p]["paper_p95"]]
+    not_below = {
+        _id(p): (rows[p]["fixed-lag_p95"], rows[p]["paper_p95"]) for p in points if p not in below
+    }
+    assert len(below) >= 0.9 * len(points), not_below
 
 
 # -- the wheel-slide protection -----------------------------------------------------------
