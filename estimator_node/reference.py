@@ -14,18 +14,22 @@ ratio (below).
 Per sample (``update``), with the interval h since the last one:
 
 * each axle's speed is its calibrated omega R (a speed ``None`` is invalid and left out);
-* the prediction is ``v_ref - (d + margin) h``, at most ``max_decel``: d is the train's
-  deceleration, given by the caller (the estimator knows it: g times the mean of its
-  mu_hat, plus the running resistance), or else learnt from the fastest axle's own slope
-  (over ``slope_samples``, low-pass filtered) while that axle runs within ``band`` of the
-  reference, frozen while every axle is further below (four wheels sliding together). Never
-  from the reference itself: while it extrapolates it would measure its own rate, and the
-  margin would ratchet it down onto four sliding wheels (the classic WSP's docstring);
-* if the fastest axle is above the prediction the reference moves towards it by
-  ``gain`` of the difference (not all the way: with 0.05 rad/s of noise on each of four
-  speeds, following the maximum sample by sample would ride the noise peaks, about 2 sigma
-  high); otherwise it is the prediction. The fastest axle is taken after a median of its
-  last three samples, which removes the single-sample spikes the max would pick up.
+* d is the train's deceleration, given by the caller (the estimator knows it: g times the
+  mean of its mu_hat, plus the running resistance), or else learnt from the fastest axle's
+  own slope (over ``slope_samples``, low-pass filtered) while that axle runs within
+  ``band`` of the reference, frozen while every axle is further below (four wheels sliding
+  together). Never from the reference itself: while it extrapolates it would measure its
+  own rate, and the margin would ratchet it down onto four sliding wheels (the classic
+  WSP's docstring);
+* the reference moves from the prediction ``v_ref - d h`` towards the fastest axle by
+  ``gain`` of the difference, but falls no faster than ``d + margin`` (at most
+  ``max_decel``): an axle falling away faster slides, and so do the others, or one of them
+  would be the fastest. So a reference that is too high (d underestimated) comes down at
+  the margin's rate, 0.1 m/s^2, as a WSP's does. Not all the way to the fastest axle and
+  not a plain maximum: with 0.05 rad/s of noise on each of four speeds, a reference that
+  jumps to the fastest sample and only falls at a bounded rate rides the noise peaks,
+  about 2 sigma high. The fastest axle is taken after a median of its last three samples,
+  which removes the single-sample spikes the maximum would pick up.
 
 Radius: the estimator knows only the assumed radius. A common radius error (condition C5:
 0.40 m real, 0.42 m assumed, on all four axles) cannot be seen in the axle speeds at all: it
@@ -134,26 +138,23 @@ class SpeedReference:
             return self.speed
         if decel is not None:
             self.decel = min(self.max_decel, max(0.0, decel))
-        rate = min(self.max_decel, self.decel + self.margin)
-        predicted = max(0.0, self.speed - rate * h)
-        if fastest >= predicted:
-            self.speed = predicted + self.gain * (fastest - predicted)
-            self.anchored = True
-        else:
-            self.speed = predicted
-            self.anchored = False
+        predicted = self.speed - self.decel * h
+        follow = predicted + self.gain * (fastest - predicted)
+        floor = self.speed - min(self.max_decel, self.decel + self.margin) * h
+        self.anchored = follow >= floor
+        self.speed = max(0.0, follow if self.anchored else floor)
         if decel is None:
-            self._learn_decel(t, fastest, h)
+            band = self.band_offset + self.band_ratio * self.speed
+            self._learn_decel(t, fastest, h, fastest >= self.speed - band)
         return self.speed
 
-    def _learn_decel(self, t: float, fastest: float, h: float) -> None:
+    def _learn_decel(self, t: float, fastest: float, h: float, near: bool) -> None:
         """The fastest axle's slope as the train's deceleration, while it runs near the
         reference (over ``slope_samples``: one sample's difference would be all noise)."""
         history = self._fastest
         history.append((t, fastest))
         if len(history) > self.slope_samples:
             del history[0]
-        near = fastest >= self.speed - self.band_offset - self.band_ratio * self.speed
         t0, v0 = history[0]
         if not near or t - t0 <= 0.0 or len(history) < self.slope_samples:
             return
