@@ -79,6 +79,7 @@ class AvailableScore:
     lag_s: float
     slides: list[int]
     reference_error_ms: dict  # v_ref - v (m/s, lag removed): mean, p5, p95
+    cost_us: float  # mean wall time of one axle's update
 
     def as_dict(self) -> dict:
         return asdict(self)
@@ -220,6 +221,7 @@ def score_available(
             "p5": float(np.percentile(v_err, 5)),
             "p95": float(np.percentile(v_err, 95)),
         },
+        cost_us=tracked.cost_us,
     )
 
 
