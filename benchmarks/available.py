@@ -53,7 +53,7 @@ def main() -> int:
     parser.add_argument("--seeds", default="1")
     parser.add_argument("--wsp", default="adaptive,classic")
     parser.add_argument("--source", default="paper", choices=("paper", "truth"))
-    parser.add_argument("--law", default="polach")
+    parser.add_argument("--law", default="flat")
     parser.add_argument("--workers", type=int, default=2)
     args = parser.parse_args()
     jobs = [

@@ -8,7 +8,7 @@ says little about where it will turn (on a low-adhesion rail the pairs of a high
 stop would look the same until they stop rising). So the estimate is valid only once a slide
 has shown the peak, and it is kept up to date by the next slides.
 
-Method: **peak of the last slide, held at the present speed by Polach's speed law.**
+Method: **peak of the last slides, held between them.**
 
 * **Slide evidence**, per sample: the smoothed adhesion (mean of the last ``smoothing``
   mu_hat) has fallen ``drop`` below the highest smoothed adhesion of the last ``window_s``
@@ -31,15 +31,15 @@ Method: **peak of the last slide, held at the present speed by Polach's speed la
   it, which averages the noise of single peaks over a few slides, and all the way when the
   peak differs from the estimate by more than ``jump`` (10 %): the rail has changed, and the
   last slide is then the only information about it.
-* **Between slides** the rail does not change but the speed does, and the peak with it
-  (Polach's friction falls with the slip velocity, the slip velocity at the peak grows with
-  speed: at 250 km/h the peak is about 0.7 of its value at walking pace). The estimate is
-  stored as the peak at a reference speed, N = mu_peak / g(v_peak), and read out as
-  N g(v) at the present speed, where g is the peak-versus-speed law of Polach's model with
-  the vehicle file's contact stiffness and the axle load (:class:`SpeedLaw`; the geometric
-  mean of the law of the four published parameter sets, whose laws agree within a few per
-  cent over a 10 m/s change of speed, so the choice of sets matters little: the harness
-  measures it).
+* **Between slides** the rail does not change but the speed does, and the peak may with it
+  (on a Polach rail the peak at 250 km/h is about 0.7 of its value at walking pace). The
+  estimate is stored as the peak at a reference speed, N = mu_peak / g(v_peak), and read
+  out as N g(v) at the present speed, with a speed law g (:class:`SpeedLaw`). The
+  estimator's default is flat: it assumes no law of the rail it does not know (an estimator
+  that carried the plant's Polach law would be told the answer). Measured on the training
+  runs (seeds 31), p95 2.5-2.8 % on C1 / C4 / C5 with the flat law, 1.5-2.3 % with the
+  Polach law of the vehicle's contact (``tests/support/available.py``, ``--law``): the
+  slides come often enough that the law matters little.
 * **A lower bound**: the rail gives at least what the wheel uses, so when the smoothed
   adhesion in use exceeds the estimate, the estimate is raised to it.
 * **Forgetting**: each slide replaces the last one; the estimate expires (``valid`` False)
@@ -70,14 +70,6 @@ from collections import deque
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 
-from plant.polach import CONDITIONS, PolachParams, peak_adhesion
-
-#: Speeds (m/s) of the speed law's table: dense where the law bends (walking pace).
-LAW_SPEEDS = (
-    0.0, 0.5, 1.0, 1.5, 2.0, 3.0, 4.0, 5.0, 6.0, 8.0, 10.0, 12.5, 15.0, 20.0, 25.0, 30.0,
-    35.0, 40.0, 50.0, 60.0, 70.0, 80.0, 90.0, 100.0,
-)  # fmt: skip
-
 
 class SpeedLaw:
     """g(v): the available adhesion at speed v relative to its value at standstill, tabulated
@@ -103,27 +95,6 @@ class SpeedLaw:
         k = bisect.bisect_right(speeds, speed) - 1
         s0, s1 = speeds[k], speeds[k + 1]
         return values[k] + (values[k + 1] - values[k]) * (speed - s0) / (s1 - s0)
-
-
-def polach_speed_law(
-    stiffness: float,
-    normal_force: float,
-    contacts: int = 2,
-    conditions: Iterable[PolachParams] | None = None,
-    speeds: Iterable[float] = LAW_SPEEDS,
-) -> SpeedLaw:
-    """The peak-versus-speed law of Polach's model for this contact (``stiffness``: (1/4) G
-    pi a b c11 of the vehicle file) and axle load, the geometric mean over ``conditions``
-    (default: the four published sets of :data:`plant.polach.CONDITIONS`) of each set's
-    peak relative to its value at standstill. Some 0.1 s of work: build it once per load."""
-    sets = list(CONDITIONS.values() if conditions is None else conditions)
-    speeds = list(speeds)
-    log_sum = [0.0] * len(speeds)
-    for p in sets:
-        peaks = [peak_adhesion(p, v, normal_force, stiffness, contacts)[0] for v in speeds]
-        for k, mu in enumerate(peaks):
-            log_sum[k] += math.log(mu / peaks[0])
-    return SpeedLaw(speeds, [math.exp(s / len(sets)) for s in log_sum])
 
 
 @dataclass(frozen=True)
@@ -156,8 +127,9 @@ class AvailableAdhesion:
         config: AvailableConfig | None = None,
         speed_law: Callable[[float], float] | None = None,
     ) -> None:
-        """``speed_law``: g(v), the peak's relative dependence on speed (a
-        :func:`polach_speed_law` for the vehicle; default flat)."""
+        """``speed_law``: g(v), the peak's relative dependence on speed (default flat: the
+        estimator assumes no law of the rail; tests/support/available.py measures a Polach
+        one for comparison)."""
         self.config = config or AvailableConfig()
         self.law = speed_law or SpeedLaw.flat()
         c = self.config

@@ -21,21 +21,16 @@ Tuning was done on seeds 31-34 only (TRAINING_SEEDS); tests use other seeds.
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from dataclasses import asdict, dataclass
 
 import numpy as np
 
 from bench.analysis.metrics import braking_window
 from brake_unit_emulator.bcu import Mode
-from estimator_node.available import (
-    AvailableAdhesion,
-    AvailableConfig,
-    SpeedLaw,
-    polach_speed_law,
-)
+from estimator_node.available import AvailableAdhesion, AvailableConfig, SpeedLaw
 from estimator_node.reference import SpeedReference
-from plant.polach import CONDITIONS
+from plant.polach import CONDITIONS, PolachParams, peak_adhesion
 
 from .accuracy import CONDITIONS as CONDITIONS_RUN
 from .accuracy import estimate, run_condition, score
@@ -85,9 +80,39 @@ class AvailableScore:
         return asdict(self)
 
 
-def speed_law_for(loop: ClosedLoop, law: str = "polach") -> Callable[[float], float]:
-    """``polach``: the nominal law (four published sets); ``flat``: none; a set's name: that
-    set's law alone (to measure how much the choice of sets matters)."""
+#: Speeds (m/s) of the speed law's table: dense where the law bends (walking pace).
+LAW_SPEEDS = (
+    0.0, 0.5, 1.0, 1.5, 2.0, 3.0, 4.0, 5.0, 6.0, 8.0, 10.0, 12.5, 15.0, 20.0, 25.0, 30.0,
+    35.0, 40.0, 50.0, 60.0, 70.0, 80.0, 90.0, 100.0,
+)  # fmt: skip
+
+
+def polach_speed_law(
+    stiffness: float,
+    normal_force: float,
+    contacts: int = 2,
+    conditions: Iterable[PolachParams] | None = None,
+    speeds: Iterable[float] = LAW_SPEEDS,
+) -> SpeedLaw:
+    """The peak-versus-speed law of Polach's model for this contact (``stiffness``: (1/4) G
+    pi a b c11 of the vehicle file) and axle load, the geometric mean over ``conditions``
+    (default: the four published sets of :data:`plant.polach.CONDITIONS`) of each set's
+    peak relative to its value at standstill. Some 0.1 s of work: build it once per load."""
+    sets = list(CONDITIONS.values() if conditions is None else conditions)
+    speeds = list(speeds)
+    log_sum = [0.0] * len(speeds)
+    for p in sets:
+        peaks = [peak_adhesion(p, v, normal_force, stiffness, contacts)[0] for v in speeds]
+        for k, mu in enumerate(peaks):
+            log_sum[k] += math.log(mu / peaks[0])
+    return SpeedLaw(speeds, [math.exp(s / len(sets)) for s in log_sum])
+
+
+
+
+def speed_law_for(loop: ClosedLoop, law: str = "flat") -> Callable[[float], float]:
+    """``flat``: none (the estimator's default); ``polach``: the law of the four published
+    sets for the vehicle's contact; a set's name: that set's law alone."""
     vehicle = loop.vehicle
     if law == "flat":
         return SpeedLaw.flat()
@@ -119,7 +144,7 @@ def track(
     trace: Trace,
     mu_hat: list[np.ndarray],
     config: AvailableConfig | None = None,
-    law: str = "polach",
+    law: str = "flat",
     pair_delay: int = PAIR_DELAY,
     decel_from_mu: bool = True,
 ) -> Tracked:
@@ -249,7 +274,7 @@ def evaluate(
     wsp: str = "adaptive",
     source: str = "paper",
     config: AvailableConfig | None = None,
-    law: str = "polach",
+    law: str = "flat",
 ) -> AvailableScore:
     """One condition and seed, end to end."""
     loop, trace = play(name, seed, wsp)
@@ -261,7 +286,7 @@ def evaluate_trace(
     trace: Trace,
     source: str = "paper",
     config: AvailableConfig | None = None,
-    law: str = "polach",
+    law: str = "flat",
 ) -> AvailableScore:
     """The available-adhesion score of a run already played."""
     mu_hat = mu_inputs(loop, trace, source)
