@@ -70,6 +70,8 @@ from collections import deque
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 
+from estimator_node.reference import SpeedReference
+
 
 class SpeedLaw:
     """g(v): the available adhesion at speed v relative to its value at standstill, tabulated
@@ -250,3 +252,73 @@ class AvailableAdhesion:
             self.normalised = before + c.episode_gain * (peak - before)
         self.last_slide = t
         self.valid = True
+
+
+class AvailableTracker:
+    """The available adhesion of every axle as the bank's samples come: the train-speed
+    reference from each sample period's axle speeds, each axle's creep against it, and the
+    estimate of each axle's mu paired with the creep of the instant it is of.
+
+    Speeds arrive one axle at a time; a period's reference is made once every axle has sent
+    (or when an axle sends again first: its frame of the period was lost). ``pairing_lag_s``:
+    how much older than its stated time a method's estimate is (a causal filter's lag; 0 for
+    the fixed-lag method, whose estimate is of exactly its stated time)."""
+
+    def __init__(
+        self,
+        reference: SpeedReference,
+        axles: int,
+        *,
+        config: AvailableConfig | None = None,
+        speed_law: Callable[[float], float] | None = None,
+        history_s: float = 0.5,
+    ) -> None:
+        self.reference = reference
+        self.axles = axles
+        self.estimators = [AvailableAdhesion(config, speed_law) for _ in range(axles)]
+        self.history_s = history_s
+        self._pending: list[float | None] = [None] * axles
+        self._fresh = [False] * axles
+        self._group_t = 0.0
+        # (time, reference speed, creep per axle) of each period, oldest first
+        self._times: deque[float] = deque()
+        self._rows: deque[tuple[float | None, list[float | None]]] = deque()
+        self.latest: list[tuple[float, bool]] = [(math.nan, False)] * axles
+
+    def speed(
+        self, axle: int, t: float, omega: float, *, free_rolling: bool, decel: float | None
+    ) -> None:
+        """An axle's speed sample (rad/s); ``free_rolling``: no brake acts (the axles' radii
+        may be compared); ``decel``: the train's deceleration, m/s^2, if known."""
+        if self._fresh[axle]:
+            self._flush(free_rolling, decel)
+        self._pending[axle] = omega
+        self._fresh[axle] = True
+        self._group_t = max(self._group_t, t)
+        if all(self._fresh):
+            self._flush(free_rolling, decel)
+
+    def _flush(self, free_rolling: bool, decel: float | None) -> None:
+        t = self._group_t
+        omegas = [w if fresh else None for w, fresh in zip(self._pending, self._fresh, strict=True)]
+        ref = self.reference
+        speed = ref.update(t, omegas, free_rolling=free_rolling, decel=decel)
+        self._times.append(t)
+        self._rows.append((speed, [ref.creep(i) for i in range(self.axles)]))
+        while self._times and self._times[0] < t - self.history_s:
+            self._times.popleft()
+            self._rows.popleft()
+        self._fresh = [False] * self.axles
+        self._group_t = 0.0
+
+    def estimate(self, axle: int, t: float, mu: float, mu_valid: bool) -> tuple[float, bool]:
+        """The axle's mu estimate of time ``t``; returns its available adhesion and whether
+        it is valid."""
+        k = bisect.bisect_right(self._times, t) - 1
+        speed, creep = (None, None)
+        if k >= 0 and t - self._times[k] <= 0.02:
+            speed, creeps = self._rows[k]
+            creep = creeps[axle]
+        out = self.estimators[axle].update(t, speed, creep, mu, mu_valid)
+        self.latest[axle] = out
+        return out

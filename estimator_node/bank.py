@@ -17,13 +17,18 @@ are passed on flagged; each method says whether its estimate rests on one (``obs
 
 from __future__ import annotations
 
+import math
 from collections import deque
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 from estimator_node.alignment import DelayEstimator, PressureHistory
+from estimator_node.available import AvailableTracker
+from estimator_node.reference import SpeedReference
 
 GRAVITY = 9.81
+#: no pressure above the application threshold for this long: the wheels roll free
+FREE_ROLLING_S = 0.4
 
 
 @dataclass(frozen=True)
@@ -41,6 +46,9 @@ class Assumptions:
     sensor_window_s: float
     #: slower than this (rad/s) a wheel is taken as held: half a tooth per sensor window
     min_observable_omega: float = 0.0
+    #: running resistance (mass kg, speed m/s) -> N: with mu_hat, the train's deceleration
+    #: for the speed reference of the available adhesion
+    running_resistance: Callable[[float, float], float] | None = None
 
 
 @dataclass(frozen=True)
@@ -53,6 +61,8 @@ class Estimate:
     stale: bool
     observable: bool = True
     lag_s: float = 0.0  # the estimate is of the wheel at ``time - lag_s``
+    available: float = math.nan  # the available adhesion (peak of the curve), this axle
+    available_valid: bool = False  # a slide has shown the peak, not too long ago
 
     @property
     def refers_to(self) -> float:
@@ -102,6 +112,10 @@ class EstimatorBank:
         self.gave_up = [0] * n  # waited max_pressure_age_s, no pressure: held
         self.too_early = [0] * n  # t - delay before the oldest stored pressure: held
         self._short = [0.0] * n  # by how much the newest pressure missed t - delay, last give-up
+        # the available adhesion: a train-speed reference from the axle speeds, per axle the
+        # peak of the curve from the (creep, mu_hat) pairs of slides
+        self.available = AvailableTracker(SpeedReference(assumptions.wheel_radius_m, n), n)
+        self._last_applied = -math.inf  # the last time a pressure above the threshold came
 
     @property
     def delay_s(self) -> float:
@@ -164,6 +178,8 @@ class EstimatorBank:
         for it, if any."""
         self.pressures[axle] += 1
         self.history[axle].add(t, pressure_kpa)
+        if pressure_kpa > self.assumptions.application_threshold_kpa:
+            self._last_applied = t
         if self.delay_estimator is not None:
             self.delay_estimator.add_pressure(axle, t, pressure_kpa)
         return self._release(axle, t) if self._waiting[axle] else None
@@ -174,7 +190,16 @@ class EstimatorBank:
         if last is None:
             return None
         held = Estimate(
-            axle, t, last.mu, last.force, last.converged, True, last.observable, last.lag_s
+            axle,
+            t,
+            last.mu,
+            last.force,
+            last.converged,
+            True,
+            last.observable,
+            last.lag_s,
+            last.available,
+            last.available_valid,
         )
         self.latest[axle] = held
         return held
@@ -186,6 +211,7 @@ class EstimatorBank:
         waited ``max_pressure_age`` in vain is held. Returns the newest estimate this call
         made (all of them go to ``on_estimate``)."""
         self.speeds[axle] += 1
+        self._reference(axle, t, omega)
         if self.delay_estimator is not None:
             v = omega * self.assumptions.wheel_radius_m
             gain = self.assumptions.brake_force(1.0, v, self.v0 if self.v0 is not None else v)
@@ -264,5 +290,23 @@ class EstimatorBank:
             estimator.observable,
             estimator.lag_s,
         )
+        available, available_valid = self.available.estimate(
+            axle, estimate.refers_to - estimator.pairing_lag_s, estimate.mu, estimate.valid
+        )
+        estimate = replace(estimate, available=available, available_valid=available_valid)
         self.latest[axle] = estimate
         return estimate
+
+    def _reference(self, axle: int, t: float, omega: float) -> None:
+        """The speed sample to the available adhesion's train-speed reference, with what the
+        bank knows: whether a brake acts (no pressure above the threshold for 0.4 s before the
+        one that acts now: the wheels roll free) and the deceleration the estimates give."""
+        a = self.assumptions
+        free = t - self.delay_s - self._last_applied > FREE_ROLLING_S
+        decel = None
+        mus = [e.mu for e in self.latest if e is not None and e.valid]
+        speed = self.available.reference.speed
+        if mus and speed is not None:
+            resistance = a.running_resistance(self.mass_kg, speed) if a.running_resistance else 0.0
+            decel = GRAVITY * sum(mus) / len(mus) + resistance / self.mass_kg
+        self.available.speed(axle, t, omega, free_rolling=free, decel=decel)

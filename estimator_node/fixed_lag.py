@@ -70,6 +70,7 @@ class FixedLagEstimator:
     estimate at ``refers_to`` = the latest sample's time minus ``lag_s``."""
 
     method = "fixed-lag"
+    pairing_lag_s = 0.0  # the estimate is of exactly its stated time
 
     def __init__(self, config: FixedLagConfig, wheel_radius: float, inertia: float) -> None:
         if not 0.0 < config.lag_s <= 0.255:  # also refuses NaN

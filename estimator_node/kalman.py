@@ -35,6 +35,9 @@ class KalmanEstimator:
 
     method = "kalman"
     lag_s = 0.0  # causal: each estimate is of its own sample time
+    #: how much older than its time the estimate is (its filter; measured on the bench:
+    #: the metric finds 40 ms beyond the rig's): pairs it with the creep of that instant
+    pairing_lag_s = 0.04
 
     def __init__(self, config: KalmanConfig, wheel_radius: float, inertia: float) -> None:
         self.config = config

@@ -17,6 +17,8 @@ if TYPE_CHECKING:
     from bench.codec import Catalogue, Frame
 
 METHODS = ("paper", "kalman", "fixed-lag")
+#: the top of AdhesionAvailableEstimate.MuAvailable's range (12 bits of 0.0002)
+AVAILABLE_MAX = 0.819
 
 
 def assumptions_from_vehicle(
@@ -35,6 +37,7 @@ def assumptions_from_vehicle(
         brake_force=vehicle.brake.brake_force,
         sensor_window_s=vehicle.sensor.window_s,
         min_observable_omega=0.5 * (2.0 * math.pi / vehicle.sensor.teeth) / vehicle.sensor.window_s,
+        running_resistance=vehicle.resistance.force,
     )
 
 
@@ -118,12 +121,13 @@ class EstimatorNode(Node):
     """The adhesion estimator as a bench node (DBC node ``Estimator``).
 
     Consumes ``AxleSpeed1..4``, ``BrakeCylinderPressure1..4`` and ``BrakeCommand`` (load);
-    publishes ``AdhesionEstimate1..4`` and ``EstimatorStatus``. Each speed frame, with its own
-    time stamp, updates that axle's estimator. An axle whose speed or pressure is missing or
-    invalid keeps its last estimate, flagged ``InputStale`` and not ``Valid``; an estimate
-    that rests on a sample where the force is not observable is flagged by ``Observable`` = 0
-    and not ``Valid``. ``Lag`` (ms) says which time the estimate is of (the method's fixed
-    lag; 0 for the causal ones).
+    publishes ``AdhesionEstimate1..4``, ``AdhesionAvailableEstimate`` (each axle's available
+    adhesion, valid once a slide has shown the peak of its curve) and ``EstimatorStatus``.
+    Each speed frame, with its own time stamp, updates that axle's estimator. An axle whose
+    speed or pressure is missing or invalid keeps its last estimate, flagged ``InputStale``
+    and not ``Valid``; an estimate that rests on a sample where the force is not observable
+    is flagged by ``Observable`` = 0 and not ``Valid``. ``Lag`` (ms) says which time the
+    estimate is of (the method's fixed lag; 0 for the causal ones).
 
     ``EstimatorStatus.Flags``: bits 0-3 inputs of axle 1-4 stale, bit 4 automatic alignment.
     """
@@ -200,7 +204,18 @@ class EstimatorNode(Node):
                 "Lag": round(1e3 * est.lag_s),
                 "Method": code,
             }
+        out["AdhesionAvailableEstimate"] = self._available()
         return out
+
+    def _available(self) -> dict[str, float]:
+        """Each axle's available adhesion (0 while not valid: before the first slide)."""
+        values: dict[str, float] = {}
+        for i, est in enumerate(self.bank.latest):
+            valid = est is not None and est.available_valid and math.isfinite(est.available)
+            mu = min(max(est.available, 0.0), AVAILABLE_MAX) if valid else 0.0
+            values[f"MuAvailable{i + 1}"] = mu
+            values[f"Valid{i + 1}"] = int(valid)
+        return values
 
     def health(self) -> Health:
         flags = 0

@@ -45,7 +45,17 @@ from estimator_node.bank import Estimate, EstimatorBank
 from estimator_node.node import SensorCodes, apply_frame, sensor_codes
 
 CSV_COLUMNS = ("time", "axle", "omega", "pressure", "load")
-OUT_COLUMNS = ("time", "axle", "mu_hat", "F_hat", "valid", "refers_to", "observable")
+OUT_COLUMNS = (
+    "time",
+    "axle",
+    "mu_hat",
+    "F_hat",
+    "valid",
+    "refers_to",
+    "observable",
+    "mu_available",
+    "available_valid",
+)
 
 
 class InputError(BenchError, ValueError):
@@ -62,6 +72,8 @@ class Row:
     refers_to: float
     observable: bool
     produced: bool = True  # converged on fresh inputs (observable or not): not written
+    mu_available: float = math.nan
+    available_valid: bool = False
 
     @classmethod
     def of(cls, estimate: Estimate) -> Row:
@@ -74,6 +86,8 @@ class Row:
             estimate.refers_to,
             estimate.observable,
             estimate.converged and not estimate.stale,
+            estimate.available,
+            estimate.available_valid,
         )
 
 
@@ -462,6 +476,8 @@ def write_rows(path: str | Path, rows: Iterable[Row]) -> int:
                         int(row.valid),
                         f"{row.refers_to:.6f}",
                         int(row.observable),
+                        f"{row.mu_available:.6f}" if row.available_valid else "",
+                        int(row.available_valid),
                     ]
                 )
                 count += 1

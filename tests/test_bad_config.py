@@ -126,9 +126,7 @@ CASES = [
     ),
     case("inf-jitter", "lockstep", "--scenario {tmp}/inf_jitter.toml", "jitter_ms: must be fin"),
     case("unknown-condition", "lockstep", "--scenario {tmp}/icy.toml", "icy.toml", "'icy'"),
-    case(
-        "unknown-wsp", "lockstep", "--scenario {tmp}/fuzzy_wsp.toml", "brake_unit.wsp", "'fuzzy'"
-    ),
+    case("unknown-wsp", "lockstep", "--scenario {tmp}/fuzzy_wsp.toml", "brake_unit.wsp", "'fuzzy'"),
     case("unknown-wsp-flag", "run", "--wsp fuzzy {bus}", "--wsp", "fuzzy"),
     case("unreadable-dbc", "lockstep", "--dbc {tmp}/binary.dbc", "cannot load DBC", "binary"),
     # bench sweep: every condition checked like bench run before any point runs

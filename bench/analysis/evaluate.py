@@ -412,10 +412,52 @@ def evaluate(
     if estimates.online in accuracies:  # the node's re-convergence, at its lag
         acc, est = accuracies[estimates.online]
         result["faults"] = faults(run, acc.lag_s + est.lag_s)
+        result["available"] = available_accuracy(run, window, acc.lag_s + est.lag_s)
     result["online_method"] = estimates.online
     result["accuracy_window_s"] = list(window)
     result["pressure_delay_s"] = delay
     return result
+
+
+def available_accuracy(run: RunData, window: tuple[float, float], lag_s: float) -> dict | None:
+    """The estimator's available adhesion (``AdhesionAvailableEstimate``, the node's own)
+    against the plant's (``GroundTruthAvailable``): percentage error over the braking
+    window from each axle's first valid estimate on, the estimate shifted back by ``lag_s``
+    (the lag of the node's adhesion estimate behind the truth); coverage from the first
+    valid on. None without the frames."""
+    estimate = run.series("vehicle", "AdhesionAvailableEstimate")
+    truth_series = run.series("plant", "GroundTruthAvailable")
+    if estimate is None or truth_series is None or len(estimate) < 2:
+        return None
+    grid = np.arange(window[0], window[1], 0.01)
+    errors, covered, scored, first = [], 0, 0, []
+    for i in range(AXLES):
+        valid = np.interp(grid + lag_s, estimate.t, estimate[f"Valid{i + 1}"].astype(float))
+        mu = np.interp(grid + lag_s, estimate.t, estimate[f"MuAvailable{i + 1}"])
+        true = np.interp(grid, truth_series.t, truth_series[f"MuAvailable{i + 1}"])
+        ok = valid >= 1.0
+        if not ok.any():
+            continue
+        start = int(np.argmax(ok))
+        first.append(float(grid[start]))
+        ok, mu, true = ok[start:], mu[start:], true[start:]
+        scored += ok.size
+        covered += int(ok.sum())
+        errors.append(np.abs(mu[ok] - true[ok]) / true[ok] * 100.0)
+    if not errors:
+        return {"valid": False, "why": "no slide showed the peak of the curve"}
+    pct = np.concatenate(errors)
+    return {
+        "valid": True,
+        "median": float(np.median(pct)),
+        "p95": float(np.percentile(pct, 95)),
+        "max": float(np.max(pct)),
+        "samples": int(pct.size),
+        "coverage_after_first": covered / scored,
+        "axles_with_an_estimate": len(errors),
+        "first_valid_after_window_start_s": min(first) - window[0],
+        "lag_s": lag_s,
+    }
 
 
 def _tradeoff_point(method: str, acc: Accuracy, estimates: Estimates) -> dict:

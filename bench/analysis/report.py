@@ -143,8 +143,27 @@ def _accuracy_section(result: dict) -> list[str]:
         "sensor resolves), and the coverage is the share of the scored samples with a valid "
         "estimate.",
         *_tradeoff_lines(result.get("lag_tradeoff") or []),
+        *_available_lines(result.get("available")),
     ]
     return lines
+
+
+def _available_lines(available: dict | None) -> list[str]:
+    """The node's available-adhesion estimate against the plant's (issue 14, part 4)."""
+    if available is None:
+        return []
+    if not available.get("valid"):
+        return ["", f"Available adhesion, estimated: never valid ({available.get('why')})."]
+    return [
+        "",
+        "Available adhesion, estimated (`AdhesionAvailableEstimate`, the peak of each axle's "
+        "curve from its slides) against the plant's: from the first valid estimate on, "
+        f"median {fmt(available['median'])} %, p95 **{fmt(available['p95'])} %**, max "
+        f"{fmt(available['max'], 1)} %; valid {fmt(100 * available['coverage_after_first'], 1)}"
+        f" % of the time after the first; first valid "
+        f"{fmt(available['first_valid_after_window_start_s'], 1, ' s')} into the window; "
+        f"{available['axles_with_an_estimate']} of 4 axles.",
+    ]
 
 
 def _tradeoff_lines(points: list[dict]) -> list[str]:

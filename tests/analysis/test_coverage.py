@@ -122,5 +122,3 @@ def test_metrics_name_the_online_method_and_its_published_lag(run) -> None:
         p["published_lag_s"] for p in metrics["lag_tradeoff"] if p["method"] == "fixed-lag"
     )
     assert lags == pytest.approx([0.02, 0.05, 0.1, 0.15, 0.2])
-
-

@@ -79,9 +79,7 @@ def test_both_renderings_build_the_same_nodes(
         built = _process_node(argv)
         if node.name != "gateway":  # its process puts it behind a host, which binds its codes
             built = NodeHost(built, catalogue).node
-        assert _fingerprint(node.name, built) == _fingerprint(
-            node.name, simulated
-        ), node.name
+        assert _fingerprint(node.name, built) == _fingerprint(node.name, simulated), node.name
 
 
 def test_the_sensor_window_comes_from_the_vehicle_file(catalogue: Catalogue) -> None:

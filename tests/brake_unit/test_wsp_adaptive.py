@@ -89,9 +89,7 @@ def test_learnt_level_is_below_the_peak_force() -> None:
 
 def test_level_creeps_faster_the_longer_the_wheel_holds() -> None:
     assert wa.level_creep_rate(CONFIG, 0.0) == CONFIG.level_creep
-    assert wa.level_creep_rate(CONFIG, CONFIG.creep_ramp_s) == pytest.approx(
-        2 * CONFIG.level_creep
-    )
+    assert wa.level_creep_rate(CONFIG, CONFIG.creep_ramp_s) == pytest.approx(2 * CONFIG.level_creep)
 
 
 def test_pressure_command_regulates_the_predicted_slip_under_the_level() -> None:

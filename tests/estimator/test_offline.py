@@ -156,7 +156,9 @@ def test_cli_replay_and_offline(tmp_path, catalogue, run) -> None:
     result = _cli("replay", str(log), "--out", str(out), "--pressure-delay", "0.21")
     assert result.returncode == 0, result.stderr
     lines = out.read_text().splitlines()
-    assert lines[0] == "time,axle,mu_hat,F_hat,valid,refers_to,observable"
+    assert lines[0] == (
+        "time,axle,mu_hat,F_hat,valid,refers_to,observable,mu_available,available_valid"
+    )
     rows, _ = replay_log(log, catalogue, bank_for(loop))
     assert len(lines) - 1 == len(rows) > 3.9 * len(trace.t)
     data = tmp_path / "data.csv"

@@ -108,8 +108,6 @@ def polach_speed_law(
     return SpeedLaw(speeds, [math.exp(s / len(sets)) for s in log_sum])
 
 
-
-
 def speed_law_for(loop: ClosedLoop, law: str = "flat") -> Callable[[float], float]:
     """``flat``: none (the estimator's default); ``polach``: the law of the four published
     sets for the vehicle's contact; a set's name: that set's law alone."""
