@@ -19,23 +19,23 @@ from bench.rig.plan import make_plan
 from bench.scenario import load_scenario
 
 # AdhesionEstimate grew to 8 bytes (Observable, Lag, a 2-bit Method) for the fixed-lag
-# method: every other frame of these runs is unchanged (checked bit for bit when the pins
-# were updated; the EstimatorStatus frames change only through the estimator's frames)
+# method, and the estimator sends AdhesionAvailableEstimate: every other frame of these runs
+# is unchanged (checked bit for bit against the earlier code when the pins were updated)
 PINS = {
     # (scenario, latency ms or None for the scenario's own, noise scale, WSP): digest
     ("smoke", None, 1.0, "adaptive"): (
-        "cc21347e45065e3b3ee900138dad64c4fe4f1301ad99790c2c2d739a814fac56"
+        "9cfdcc2338f1c73cc2c4100623db87242716bc75a20a9c4416120e7625ac421c"
     ),
     ("C1", None, 1.0, "adaptive"): (
-        "3e36046cd1700c5803eef9dec753b2456a38fdd040c724fb2b98ec77406037f3"
+        "f1cbec6ccac9d7655e1a6f28e59c6bea89e4c0aff3f1380368882e45798e5b08"
     ),
     ("C4", 50.0, 2.0, "adaptive"): (
-        "8f3de51120ba0e3401921f680ec7cc7a2baf0a527ef11905dde2834ee68b0a8b"
+        "ad9782547c48f1436dc3f5c57634545d45bfc05a717299584de1144f0d4f29dc"
     ),
     # the classic WSP: the frames it gave before the adaptive one came, bit for bit, plus the
     # plant's GroundTruthAvailable (checked against the earlier code when the pin was made)
     ("C1", None, 1.0, "classic"): (
-        "ff920a93700ceb31755927e39cf83dc8de580f859892c74dddef735c28fed7a6"
+        "017ac5f0951f409c6e18158f0191697ec84e1abddbcbeae413853a5c888dab3f"
     ),
 }
 
