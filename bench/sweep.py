@@ -124,6 +124,9 @@ def run_point(
         row[f"{method}_valid_p95"] = valid.get("p95", math.nan)
         row[f"{method}_coverage"] = _number((acc or {}).get("coverage"))
         row[f"{method}_published_lag_s"] = _number((acc or {}).get("published_lag_s"))
+    available = metrics.get("available") or {}
+    for name in ("median", "p95", "coverage_after_first"):
+        row[f"available_{name}"] = _number(available.get(name))
     for point in metrics.get("lag_tradeoff") or []:
         key = point["method"]
         if key == "fixed-lag":
