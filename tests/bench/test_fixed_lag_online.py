@@ -91,3 +91,5 @@ def test_the_online_estimate_is_aligned_by_its_published_lag(rig, catalogue) -> 
     assert acc["lag_removed"]["median"] == pytest.approx(replayed.shifted.median, abs=0.1)
     assert acc["lag_removed"]["p95"] == pytest.approx(replayed.shifted.p95, abs=0.3)
     assert acc["lag_removed"]["p95"] < 5.0
+    # high adhesion, no slide: the available adhesion was never shown, and is never valid
+    assert metrics["available"] == {"valid": False, "why": "no slide showed the peak of the curve"}

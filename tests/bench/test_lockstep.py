@@ -176,3 +176,19 @@ def test_lockstep_refuses_real_time_only_options(tmp_path: Path) -> None:
         assert args[0] in result.stderr and "does not apply" in result.stderr
         assert "Traceback" not in result.stderr
     assert not (tmp_path / "never").exists()
+
+
+@pytest.mark.timeout(900)
+def test_c1_on_the_bench_estimates_the_available_adhesion(c1_lockstep) -> None:
+    """Issue 14 on the bench's C1 (seed 0, nominal impairment): the estimator's available
+    adhesion on the bus within 10 % (p95) of the plant's once a slide has shown the peak
+    (measured 2.57 %), and the fixed-lag method within the 3 % moonshot (measured 1.90 %)."""
+    _, out = c1_lockstep
+    metrics = json.loads((out / "metrics.json").read_text())
+    available = metrics["available"]
+    assert available["valid"] and available["axles_with_an_estimate"] == 4, available
+    assert available["p95"] <= 10.0, available
+    assert available["coverage_after_first"] >= 0.95, available
+    fixed = metrics["accuracy"]["fixed-lag"]
+    assert fixed["published_lag_s"] == pytest.approx(0.1)
+    assert fixed["lag_removed"]["p95"] <= 3.0, fixed
