@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import csv
 import json
+import math
 import socket
 import subprocess
 import sys
@@ -20,7 +21,13 @@ SMOKE = (Point("smoke", 0, 0), Point("smoke", 100, 1))
 
 
 def _without_timing(row: dict) -> dict:
-    return {k: v for k, v in row.items() if k != "wall_s"}
+    """The row without its wall time, NaN (a measure the point has none of) as None so that
+    two rows compare equal when their NaNs came from different processes."""
+    return {
+        k: None if isinstance(v, float) and math.isnan(v) else v
+        for k, v in row.items()
+        if k != "wall_s"
+    }
 
 
 @pytest.fixture(scope="module")
