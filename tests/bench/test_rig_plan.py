@@ -52,8 +52,13 @@ def _fingerprint(name: str, built: object) -> object:
     (whose per-axle factory is a closure) what the factory made, compared by value."""
     if name == "estimator":
         bank = built.bank
-        # the brake-force law is a bound method: compare the rigging it is bound to
-        assumptions = replace(bank.assumptions, brake_force=bank.assumptions.brake_force.__self__)
+        # the brake-force and resistance laws are bound methods: compare what they are bound to
+        a = bank.assumptions
+        assumptions = replace(
+            a,
+            brake_force=a.brake_force.__self__,
+            running_resistance=a.running_resistance.__self__,
+        )
         return (built.method, assumptions, bank.fixed_delay, [vars(e) for e in bank.estimators])
     return pickle.dumps(built)
 

@@ -46,7 +46,9 @@ def run(catalogue: Catalogue, rules: tuple[ImpairmentRule, ...]) -> tuple[dict, 
     estimator = hosts["estimator"].node
     nodes = {"estimator": {"host": {"node_stats": {"pressure_delay_s": estimator.bank.delay_s}}}}
     manifest = {"scenario": {"vehicle": scenario.vehicle}, "gateway": {"latency_s": 0.1}}
-    metrics = evaluate(RunData(None, manifest, segments, nodes), catalogue, baseline=False)
+    metrics = evaluate(
+        RunData(None, manifest, segments, nodes), catalogue, methods=(), tradeoff_lags_s=()
+    )
     return metrics, hosts["gateway"].model.stats()
 
 
