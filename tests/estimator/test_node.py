@@ -151,7 +151,10 @@ def test_estimator_process_on_a_real_bus(
         bus.shutdown()
     os.kill(proc.pid, signal.SIGTERM)
     assert proc.wait(timeout=20) == 0, procs.log(proc)
-    late = [s["Mu"] for t, s in estimates if t > 5.0 and s["Valid"]]
+    # converged estimates: Valid also needs fresh inputs, which a sender stalled beyond 3
+    # cycles (the vcan lane's emulated VM) cannot promise; a held estimate is still the
+    # node's own, and must be right
+    late = [s["Mu"] for t, s in estimates if t > 5.0 and s["Converged"]]
     true_mu = [m[0] for t, m in zip(trace.t, trace.mu, strict=True) if t > 5.0]
     assert late and sum(late) / len(late) == pytest.approx(sum(true_mu) / len(true_mu), rel=0.05)
     stats = json.loads(report.read_text())["host"]["node_stats"]

@@ -168,10 +168,18 @@ def test_plant_process_on_a_real_bus(procs: Processes, bus_args, tmp_path, catal
     assert 0.9 < decel < 1.3  # 300 kPa on the default vehicle: ~1.05 m/s^2
     omega = [s["Omega"] for t, s in samples["AxleSpeed3"] if t > 2.5]
     assert omega[0] > omega[-1]
-    running = catalogue.code("PlantStatus", "State", "RUNNING")
-    assert [s["State"] for _, s in samples["PlantStatus"]][-1] == running
     data = json.loads(report.read_text())
     assert data["host"]["rx"]["accepted"] > 1000
+    # RUNNING, unless the pressures timed out on the way (this test's sender, or the plant,
+    # stalled beyond 3 cycles: on the software-emulated VM of the vcan lane it happens);
+    # then DEGRADED is the right answer, with the event counted and its axles flagged
+    state = catalogue.choices("PlantStatus", "State")
+    last = samples["PlantStatus"][-1][1]
+    if data["host"]["rx"]["rejected_timeout"] == 0:
+        assert last["State"] == state.RUNNING, last
+    else:
+        assert last["State"] in (state.RUNNING, state.DEGRADED), last
+        assert data["host"]["node_stats"]["pressure_hold_events"] > 0, data["host"]
 
 
 def test_a_sensor_status_missing_from_the_dbc_fails_when_the_host_is_built(tmp_path) -> None:
