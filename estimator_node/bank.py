@@ -20,7 +20,7 @@ from __future__ import annotations
 import math
 from collections import deque
 from collections.abc import Callable
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 from estimator_node.alignment import DelayEstimator, PressureHistory
 from estimator_node.available import AvailableTracker
@@ -280,20 +280,23 @@ class EstimatorBank:
         observable = sensor_ok and omega >= a.min_observable_omega
         force = estimator.update(t, omega, brake_force, observable)
         q = self.mass_kg * GRAVITY / a.axles
+        mu, converged = force / q, estimator.converged(t)
+        valid = converged and estimator.observable
+        # the available adhesion pairs mu with the creep of the instant it is of
+        of = t - estimator.lag_s - estimator.pairing_lag_s
+        available, available_valid = self.available.estimate(axle, of, mu, valid)
         estimate = Estimate(
             axle,
             t,
-            force / q,
+            mu,
             force,
-            estimator.converged(t),
+            converged,
             False,
             estimator.observable,
             estimator.lag_s,
+            available,
+            available_valid,
         )
-        available, available_valid = self.available.estimate(
-            axle, estimate.refers_to - estimator.pairing_lag_s, estimate.mu, estimate.valid
-        )
-        estimate = replace(estimate, available=available, available_valid=available_valid)
         self.latest[axle] = estimate
         return estimate
 

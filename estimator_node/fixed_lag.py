@@ -97,8 +97,6 @@ class FixedLagEstimator:
         self._last_t: float | None = None
         self._last_u = 0.0
         self._integral = 0.0
-        self._z_now = 0.0
-        self._z_before = (0.0, 0.0)
         self._abs_second: float | None = None  # smoothed |second difference| of z
         self._interval: float | None = None  # nominal sample interval, learnt
         self._intervals: list[float] = []
@@ -170,8 +168,6 @@ class FixedLagEstimator:
         self._regular_flags.append(regular)
         self._blind += not observable
         self._irregular += not regular
-        self._z_before = (self._z_before[1], self._z_now)
-        self._z_now = z
 
     def _pop(self) -> None:
         self._t.popleft()
@@ -190,10 +186,11 @@ class FixedLagEstimator:
 
     def _track_noise(self, h: float) -> None:
         """The noise of z from its second differences, smoothed over noise_smoothing_s."""
-        if len(self._t) < 3:
+        n = len(self._t)
+        if n < 3:
             return
-        before, previous = self._z_before
-        second = abs(self._z_now - 2.0 * previous + before)
+        z = self._z[self._head + n - 3 : self._head + n].tolist()  # the newest three
+        second = abs(z[2] - 2.0 * z[1] + z[0])
         if self._abs_second is None:
             self._abs_second = second
         self._abs_second += min(1.0, h / self.config.noise_smoothing_s) * (

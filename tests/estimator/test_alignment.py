@@ -13,8 +13,6 @@ which it never saw. Its bounds are the issue's: within one sample (10 ms) of the
 
 from __future__ import annotations
 
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -32,8 +30,8 @@ from estimator_node.replay import (
     replay_log,
 )
 
-from ..conftest import REPO
 from ..support import independent_model as model
+from ..support.cli import estimator_cli as _cli
 from ..support.closed_loop import ClosedLoop
 
 SAMPLE = 0.010
@@ -56,16 +54,6 @@ def cases(tmp_path_factory) -> dict[str, tuple[model.Run, Path, Path]]:
 
 def bank(delay: float | None):
     return make_bank(load_vehicle(model.VEHICLE_FILE), "paper", delay)
-
-
-def _cli(*args: str) -> subprocess.CompletedProcess:
-    return subprocess.run(
-        [sys.executable, "-m", "estimator_node", *args],
-        cwd=REPO,
-        capture_output=True,
-        text=True,
-        timeout=120,
-    )
 
 
 # -- a delay of 0 (or any small one) pairs every speed sample ------------------------------

@@ -22,6 +22,7 @@ from estimator_node.bank import EstimatorBank
 from estimator_node.node import EstimatorNode, assumptions_from_vehicle, make_estimator_factory
 
 from ..conftest import REPO, Processes, wait_for_file
+from ..support.cli import estimator_cli as _cli
 from ..support.closed_loop import ClosedLoop
 from ..support.frames import vehicle_frames
 
@@ -159,17 +160,6 @@ def test_estimator_process_on_a_real_bus(
     assert late and sum(late) / len(late) == pytest.approx(sum(true_mu) / len(true_mu), rel=0.05)
     stats = json.loads(report.read_text())["host"]["node_stats"]
     assert min(stats["updates"]) > 200
-
-
-def _cli(*args: str, env=None) -> subprocess.CompletedProcess:
-    return subprocess.run(
-        [sys.executable, "-m", "estimator_node", *args],
-        cwd=REPO,
-        capture_output=True,
-        text=True,
-        timeout=60,
-        env={**os.environ, **(env or {})},
-    )
 
 
 @pytest.mark.parametrize(

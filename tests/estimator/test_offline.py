@@ -3,8 +3,6 @@
 from __future__ import annotations
 
 import csv
-import subprocess
-import sys
 from pathlib import Path
 
 import can
@@ -28,6 +26,7 @@ from estimator_node.replay import (
 )
 
 from ..conftest import REPO
+from ..support.cli import estimator_cli as _cli
 from ..support.closed_loop import ClosedLoop
 from ..support.frames import vehicle_frames, write_log
 
@@ -136,16 +135,6 @@ def test_bad_measurement_csv_is_a_clear_error(tmp_path, content, message) -> Non
     path.write_text(content)
     with pytest.raises(InputError, match=message.replace("(", r"\(").replace(")", r"\)")):
         list(read_measurements(path))
-
-
-def _cli(*args: str) -> subprocess.CompletedProcess:
-    return subprocess.run(
-        [sys.executable, "-m", "estimator_node", *args],
-        cwd=REPO,
-        capture_output=True,
-        text=True,
-        timeout=120,
-    )
 
 
 def test_cli_replay_and_offline(tmp_path, catalogue, run) -> None:

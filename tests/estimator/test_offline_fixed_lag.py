@@ -4,13 +4,11 @@ as the bus carries it in ``AdhesionEstimate.Lag``; flags that do not apply are r
 from __future__ import annotations
 
 import csv
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
 
-from ..conftest import REPO
+from ..support.cli import estimator_cli as _cli
 from ..support.closed_loop import ClosedLoop
 from ..support.frames import vehicle_frames, write_log
 
@@ -19,16 +17,6 @@ from ..support.frames import vehicle_frames, write_log
 def run():
     loop = ClosedLoop("C2", latency=0.1, speed_noise=0.05, pressure_noise=3.0)
     return loop, loop.run(limit=8.0)
-
-
-def _cli(*args: str) -> subprocess.CompletedProcess:
-    return subprocess.run(
-        [sys.executable, "-m", "estimator_node", *args],
-        cwd=REPO,
-        capture_output=True,
-        text=True,
-        timeout=120,
-    )
 
 
 def _rows(path: Path) -> list[dict]:
