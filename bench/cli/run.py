@@ -16,6 +16,7 @@ from bench.rig.hosts import WSP_KINDS, check_plan
 from bench.rig.lockstep import run_to_directory
 from bench.rig.plan import RigPlan, make_plan
 from bench.rig.supervisor import Supervisor
+from bench.runtime.clock import parse_rt_priority
 from bench.runtime.process import add_bus_arguments, fail, transport_from_args
 from bench.scenario import load_scenario
 
@@ -78,6 +79,13 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
         "(default restart)",
     )
     parser.add_argument(
+        "--rt-priority",
+        default="auto",
+        help="the nodes' scheduling: auto (default: SCHED_FIFO where this machine permits "
+        "it, root or CAP_SYS_NICE, else the normal scheduler), off, or a SCHED_FIFO priority "
+        "1-99 that must be granted; the manifest's realtime section says what each node got",
+    )
+    parser.add_argument(
         "--secoc",
         action="store_true",
         help="authenticate BrakeCommand (SecOC style, a key made for this run in the run "
@@ -101,6 +109,10 @@ def check_run_flags(args: argparse.Namespace) -> None:
         raise UsageError("--max-overruns", f"must be a fraction in [0, 1], got {args.max_overruns}")
     if not 0.0 < args.time_scale <= 1.0:
         raise UsageError("--time-scale", f"must be in (0, 1], got {args.time_scale}")
+    try:
+        parse_rt_priority(args.rt_priority)
+    except ValueError as exc:
+        raise UsageError("--rt-priority", str(exc)) from None
 
 
 def prepare(args: argparse.Namespace) -> tuple[RigPlan, Catalogue]:
@@ -175,6 +187,7 @@ def run(args: argparse.Namespace) -> int:
                 ("--time-scale", args.time_scale != 1.0),
                 ("--transport", args.transport not in (None, "auto")),
                 ("--on-node-failure", args.on_node_failure != "restart"),
+                ("--rt-priority", args.rt_priority != "auto"),
             )
             if given
         ]
@@ -197,6 +210,7 @@ def run(args: argparse.Namespace) -> int:
         attach=attach,
         time_scale=args.time_scale,
         on_failure=args.on_node_failure,
+        rt_priority=args.rt_priority,
     )
     result = supervisor.run()
     degraded = (

@@ -92,6 +92,7 @@ def child_specs(
     *,
     time_scale: float = 1.0,
     secoc_key: Path | None = None,
+    rt_priority: str = "auto",
 ) -> list[ChildSpec]:
     """Every node of ``plan`` as a process, in the plan's start order."""
     renderable = load_scenario(plan.scenario_ref)
@@ -103,7 +104,7 @@ def child_specs(
     specs = []
     for node in plan.nodes:
         argv = [sys.executable, "-m", *node_args(node, run_dir), *bus_args]
-        argv += ["--time-scale", f"{time_scale:g}"]
+        argv += ["--time-scale", f"{time_scale:g}", "--rt-priority", str(rt_priority)]
         restart: list[str] = []
         if node.secured and secoc_key is not None:
             argv += ["--secoc-key", str(secoc_key)]

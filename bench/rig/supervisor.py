@@ -33,6 +33,8 @@ from bench.rig.policy import FailurePolicy
 from bench.rig.processes import ProcessGroup, child_specs
 from bench.runtime.report import write_json
 from bench.transport import Transport
+from bench.transport.reader import frame_reader
+from bench.transport.udp_loopback import UNDECODABLE
 
 #: nodes the compose rig (or anyone) may start elsewhere; waited for by their heartbeat
 ATTACHABLE = ("gateway", "plant", "brake_unit", "estimator")
@@ -52,6 +54,37 @@ class RunResult:
         return bool(self.events)
 
 
+def deadline_verdict(nodes: dict[str, dict], max_fraction: float, reason: str) -> tuple[bool, str]:
+    """Every node left a report and none missed more than ``max_fraction`` of its
+    deadlines; a failure names every node over the limit with its figures."""
+    missing = [name for name, info in nodes.items() if not info.get("report")]
+    if missing:
+        return False, f"{', '.join(missing)} left no report"
+    over = []
+    for name, info in nodes.items():
+        if name == "recorder":
+            continue  # it ticks only to flush; its lateness is not a deadline
+        report = info["report"]
+        ticks = max(1, int(report.get("ticks", 1)))
+        overruns = int(report.get("overruns", 0))
+        if overruns / ticks > max_fraction:
+            lateness = (report.get("lateness") or {}).get("p99_ms")
+            late = "" if lateness is None else f", lateness p99 {lateness:.2f} ms"
+            over.append(
+                f"{name} missed {overruns} of {ticks} ({100 * overruns / ticks:.1f} %{late})"
+            )
+    if over:
+        return False, (
+            f"deadlines missed (more than {100 * max_fraction:g} %) by {len(over)} "
+            f"node{'s' if len(over) > 1 else ''}: " + "; ".join(over)
+        )
+    return True, reason
+
+
+#: frames read from one bus before the pump looks at the other and at the clock
+PUMP_BATCH = 256
+
+
 class Supervisor:
     def __init__(
         self,
@@ -68,6 +101,7 @@ class Supervisor:
         time_scale: float = 1.0,
         on_failure: str = "restart",
         max_restarts: int = 3,
+        rt_priority: str = "auto",
     ) -> None:
         """``attach``: nodes started by someone else (docker compose): waited for by their
         heartbeat, never started or stopped here. With the plan's ``secoc`` BrakeCommand is
@@ -94,6 +128,7 @@ class Supervisor:
             transport.cli_args(),
             time_scale=time_scale,
             secoc_key=self.secoc_key,
+            rt_priority=rt_priority,
         )
         self.group = ProcessGroup(run_dir)
         self.monitor = RunMonitor(catalogue, plan.scenario, plan.vehicle.axles)
@@ -136,7 +171,7 @@ class Supervisor:
             signal.signal(signal.SIGTERM, previous_term)
         nodes = self.group.reports()
         if ok:
-            ok, reason = self._check_deadlines(nodes, reason)
+            ok, reason = deadline_verdict(nodes, self.max_overrun_fraction, reason)
         exit_code = 0 if ok else (130 if self._interrupted else 1)
         manifest.update(
             {
@@ -148,6 +183,11 @@ class Supervisor:
                 "restarts": self.policy.restarts,
                 "nodes": {
                     name: {"exit_code": info.get("exit_code")} for name, info in nodes.items()
+                },
+                # what each node's scheduling request was granted (bench run --rt-priority)
+                "realtime": {
+                    name: (info.get("report") or {}).get("rt_policy")
+                    for name, info in nodes.items()
                 },
                 "progress": asdict(self.monitor.progress),
             }
@@ -209,43 +249,25 @@ class Supervisor:
                 last_line = now
 
     def _pump(self, buses: dict[str, can.BusABC]) -> None:
-        """Read what is on both segments for ~50 ms into the run monitor."""
+        """Read what is on both segments for ~50 ms into the run monitor. Only the frames
+        it watches are decoded (a tenth of the traffic), and an empty bus is not polled
+        faster than every 2 ms: the supervisor shares the cores with the nodes."""
         end = time.monotonic() + 0.05
         monitor = self.monitor
+        watched = monitor.frame_ids
+        readers = [frame_reader(bus) for bus in buses.values()]
         while time.monotonic() < end:
             got = False
-            for bus in buses.values():
-                try:
-                    msg = bus.recv(0.005)
-                except can.CanError:  # a datagram that is no CAN frame: not ours to read
-                    continue
-                if msg is None:
-                    continue
-                got = True
-                monitor.receive(msg.arbitration_id, bytes(msg.data), self._now())
+            for read in readers:
+                for _ in range(PUMP_BATCH):  # a flood on one bus must not starve the loop
+                    item = read()
+                    if item is None:
+                        break
+                    got = True
+                    if item is not UNDECODABLE and item[1] in watched:
+                        monitor.receive(item[1], item[2], self._now())
             if not got:
                 time.sleep(0.002)
-
-    def _check_deadlines(self, nodes: dict[str, dict], reason: str) -> tuple[bool, str]:
-        """Every node left a report and none missed more than its share of deadlines."""
-        missing = [name for name, info in nodes.items() if not info.get("report")]
-        if missing:
-            return False, f"{', '.join(missing)} left no report"
-        over = []
-        for name, info in nodes.items():
-            if name == "recorder":
-                continue  # it ticks only to flush; its lateness is not a deadline
-            report = info["report"]
-            ticks = max(1, int(report.get("ticks", 1)))
-            overruns = int(report.get("overruns", 0))
-            if overruns / ticks > self.max_overrun_fraction:
-                over.append(f"{name} missed {overruns} of {ticks} ({100 * overruns / ticks:.1f} %)")
-        if over:
-            return False, (
-                f"deadlines missed (more than {100 * self.max_overrun_fraction:g} %): "
-                + "; ".join(over)
-            )
-        return True, reason
 
     def _manifest(self, started: datetime) -> dict:
         manifest = base_manifest(

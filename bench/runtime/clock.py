@@ -1,8 +1,11 @@
-"""Absolute-deadline waiting on the monotonic clock: sleep most of the way, spin the rest.
+"""Absolute-deadline waiting on the monotonic clock, and the scheduling policy of a node.
 
-``time.sleep`` wakes up late by the timer slack plus scheduling noise (50-100 us by default);
-spinning the last ``spin`` seconds turns that into a few microseconds at a bounded CPU cost.
-Under SCHED_FIFO we never spin: a spinning real-time task can starve the whole machine.
+``time.sleep`` with a 1 us timer slack wakes up some 50-100 us late. Spinning the last
+``spin`` seconds would turn that into a few microseconds, but six processes of a rig share
+two cores: a 0.2 ms spin per 1 ms tick was half of the rig's CPU and made the nodes late
+for each other (benchmarks/realtime.py). So the default is not to spin; SCHED_FIFO, where
+the machine allows it, is what keeps a node on time beside other work. Under SCHED_FIFO we
+never spin: a spinning real-time task can starve the whole machine.
 """
 
 from __future__ import annotations
@@ -27,9 +30,60 @@ def set_timer_slack(nanoseconds: int = 1000) -> bool:
         return False
 
 
+#: SCHED_FIFO priorities of ``--rt-priority auto``: low (above every normal task, below the
+#: kernel's own real-time threads), ranked rate-monotonic by :func:`auto_priority`
+AUTO_PRIORITY = 10
+
+
+def auto_priority(tick_period: float, timed_events: bool = False) -> int:
+    """Rate-monotonic: the shorter a node's period, the higher its priority. A host with
+    timed events of its own (the gateway, which releases each frame at its deadline) is
+    above them all: its period is the frames'. Nodes of one rig at one priority would wait
+    for each other (SCHED_FIFO does not preempt within a priority)."""
+    if timed_events:
+        return AUTO_PRIORITY + 3
+    if tick_period <= 0.001:
+        return AUTO_PRIORITY + 2
+    if tick_period <= 0.002:
+        return AUTO_PRIORITY + 1
+    return AUTO_PRIORITY
+
+
 def enable_fifo(priority: int) -> None:
     """Switch this process to SCHED_FIFO at ``priority``; raises OSError if not permitted."""
     os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+
+
+def parse_rt_priority(text: str) -> int | str:
+    """``--rt-priority``: ``auto``, ``off`` or a SCHED_FIFO priority 1-99 (ValueError)."""
+    word = str(text).strip().lower()
+    if word in ("auto", "off"):
+        return word
+    try:
+        priority = int(word)
+    except ValueError:
+        raise ValueError(f"expected auto, off or a priority 1-99, got {text!r}") from None
+    if not 1 <= priority <= 99:
+        raise ValueError(f"a SCHED_FIFO priority is 1-99, got {priority}")
+    return priority
+
+
+def apply_rt_priority(request: int | str, auto: int = AUTO_PRIORITY) -> tuple[bool, str]:
+    """Apply a parsed ``--rt-priority``: (SCHED_FIFO on, what the report says).
+
+    ``auto`` takes SCHED_FIFO at priority ``auto`` where permitted (root, CAP_SYS_NICE or
+    an RLIMIT_RTPRIO) and otherwise stays on the normal scheduler, saying why; a number
+    must succeed (OSError otherwise); ``off`` keeps the normal scheduler."""
+    if request == "off":
+        return False, "SCHED_OTHER (--rt-priority off)"
+    priority = auto if request == "auto" else int(request)
+    try:
+        enable_fifo(priority)
+    except (OSError, AttributeError) as exc:  # AttributeError: no sched_setscheduler here
+        if request != "auto":
+            raise OSError(f"cannot enable SCHED_FIFO: {exc}") from None
+        return False, f"SCHED_OTHER (SCHED_FIFO not permitted: {exc})"
+    return True, f"SCHED_FIFO {priority}"
 
 
 class DeadlineClock:
@@ -39,7 +93,7 @@ class DeadlineClock:
     the same in every process): a slow machine then keeps up, at the price of real time.
     """
 
-    def __init__(self, spin: float = 0.0002, fifo: bool = False, scale: float = 1.0) -> None:
+    def __init__(self, spin: float = 0.0, fifo: bool = False, scale: float = 1.0) -> None:
         if spin < 0:
             raise ValueError("spin must be >= 0")
         if not 0.0 < scale <= 1.0:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import gc
 import logging
 import math
 import os
@@ -16,8 +17,14 @@ from bench.codec.secoc import load_key
 from bench.errors import EXIT_USAGE as EXIT_USAGE  # re-exported with fail for the CLIs
 from bench.errors import UsageError
 from bench.errors import fail as fail
-from bench.runtime.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
-from bench.runtime.clock import DeadlineClock, enable_fifo
+from bench.runtime.checkpoint import CheckpointError, CheckpointWriter, load_checkpoint
+from bench.runtime.clock import (
+    AUTO_PRIORITY,
+    DeadlineClock,
+    apply_rt_priority,
+    auto_priority,
+    parse_rt_priority,
+)
 from bench.runtime.host import NodeHost
 from bench.runtime.node import Node
 from bench.runtime.realtime import Host, StopFlag, install_stop_handlers, run_realtime
@@ -66,13 +73,16 @@ def add_runner_arguments(parser: argparse.ArgumentParser) -> None:
     group.add_argument(
         "--spin",
         type=float,
-        default=0.0002,
-        help="spin this long before each deadline instead of sleeping (s, default 0.0002)",
+        default=0.0,
+        help="spin this long before each deadline instead of sleeping (s, default 0: on a "
+        "shared machine a spin takes the CPU the other nodes need)",
     )
     group.add_argument(
         "--rt-priority",
-        type=int,
-        help="run under SCHED_FIFO at this priority (never spins); needs CAP_SYS_NICE",
+        default="auto",
+        help="SCHED_FIFO priority 1-99 (never spins; needs root or CAP_SYS_NICE), auto "
+        f"(default: {AUTO_PRIORITY}-{AUTO_PRIORITY + 3} by rate where permitted, else the "
+        "normal scheduler; the report's rt_policy says which) or off",
     )
     group.add_argument(
         "--time-scale",
@@ -157,20 +167,23 @@ def run_host_process(
     host, segments = make_host(catalogue)
     transport = transport or transport_from_args(args)
     resumed = _resume(host, args) if checkpoint_path is not None else None
-    fifo = args.rt_priority is not None
+    try:
+        rt_request = parse_rt_priority(args.rt_priority)
+    except ValueError as exc:
+        raise UsageError("--rt-priority", str(exc)) from None
     if not 0.0 < args.time_scale <= 1.0:
         raise UsageError("--time-scale", f"must be in (0, 1], got {args.time_scale}")
     if args.duration is not None and not 0.0 < args.duration < math.inf:
         raise UsageError("--duration", f"must be a number of seconds > 0, got {args.duration}")
     if not 0.0 <= args.spin < math.inf:
         raise UsageError("--spin", f"must be a number of seconds >= 0, got {args.spin}")
-    if fifo:
-        try:
-            enable_fifo(args.rt_priority)
-        except (OSError, ValueError) as exc:
-            raise UsageError(
-                "--rt-priority", f"{args.rt_priority}: cannot enable SCHED_FIFO: {exc}"
-            ) from None
+    try:
+        fifo, rt_policy = apply_rt_priority(
+            rt_request,
+            auto_priority(host.tick_period, callable(getattr(host, "next_wakeup", None))),
+        )
+    except OSError as exc:
+        raise UsageError("--rt-priority", f"{args.rt_priority}: {exc}") from None
     buses = {}
     try:
         for segment in segments:
@@ -180,29 +193,43 @@ def run_host_process(
             bus.shutdown()
         raise
     log.info(
-        "%s on %s (%s): %s",
+        "%s on %s (%s): %s; %s",
         name,
         transport.name,
         transport.reason,
         ", ".join(f"{s}={transport.segments[s].describe()}" for s in segments),
+        rt_policy,
     )
     stop = StopFlag()
     install_stop_handlers(stop)
-    result = run_realtime(
-        host,
-        buses,
-        clock=DeadlineClock(spin=args.spin, fifo=fifo, scale=args.time_scale),
-        duration=args.duration,
-        stop=stop,
-        on_started=(lambda: _touch(args.ready_file)) if args.ready_file else None,
-        checkpoint=(
-            (lambda now: save_checkpoint(checkpoint_path, host.checkpoint(now)))
-            if checkpoint_path is not None
-            else None
-        ),
-    )
+    # everything built so far lives as long as the process: out of the collector's sight,
+    # a full collection no longer walks it (it took milliseconds, a tick's budget)
+    gc.collect()
+    gc.freeze()
+    writer = CheckpointWriter(checkpoint_path) if checkpoint_path is not None else None
+    try:
+        result = run_realtime(
+            host,
+            buses,
+            clock=DeadlineClock(spin=args.spin, fifo=fifo, scale=args.time_scale),
+            duration=args.duration,
+            stop=stop,
+            on_started=(lambda: _touch(args.ready_file)) if args.ready_file else None,
+            checkpoint=(
+                (lambda now: writer.submit(host.checkpoint(now))) if writer is not None else None
+            ),
+        )
+    finally:
+        if writer is not None:
+            writer.close()
     report = result.as_dict()
+    if writer is not None:  # what reached the disk, not what was handed over
+        report["checkpoints"] = writer.written
+        report["checkpoint_failures"] = writer.failed
+        if writer.failed:
+            log.warning("%d checkpoint(s) failed, the first: %s", writer.failed, writer.first_error)
     report["transport"] = transport.name
+    report["rt_policy"] = rt_policy
     if resumed is not None:
         report["resumed"] = resumed
     if args.report:

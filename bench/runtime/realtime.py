@@ -1,6 +1,6 @@
 """The real-time runner: the imperative shell around a host, one OS process per node.
 
-Each tick: wake at the absolute deadline (sleep, then spin), drain the buses, step the host
+Each tick: wake at the absolute deadline (see bench.runtime.clock), drain the buses, step the host
 at the deadline's time, send what is due, move the deadline one tick on. A step that ends
 after the next deadline is an overrun; if the process fell more than a tick behind, the
 missed ticks are skipped and the next step gets the later deadline, so the plant still
@@ -24,6 +24,7 @@ from bench.runtime.checkpoint import CHECKPOINT_EVERY_S
 from bench.runtime.clock import DeadlineClock
 from bench.runtime.host import RawFrame
 from bench.runtime.report import RunnerReport
+from bench.transport.reader import frame_reader
 from bench.transport.udp_loopback import UNDECODABLE
 
 log = logging.getLogger(__name__)
@@ -130,6 +131,7 @@ def run_realtime(
     tick = host.tick_period
     lateness = array("d")
     skipped_ticks = 0
+    cpu_start = time.process_time()
     start = clock.now()
     deadline = start
     end = math.inf if duration is None else start + duration
@@ -204,6 +206,7 @@ def run_realtime(
         checkpoints=checkpoints,
         checkpoint_failures=checkpoint_failures,
         buses_closed=closed,
+        cpu_s=time.process_time() - cpu_start,
     )
 
 
@@ -231,10 +234,7 @@ class _BusIO:
         self.tx_failed = 0
         #: one non-blocking reader per segment, chosen once (the fast path where the bus
         #: has one)
-        self._readers = [
-            (segment, getattr(bus, "read_nowait", None) or self._reader(bus))
-            for segment, bus in buses.items()
-        ]
+        self._readers = [(segment, frame_reader(bus)) for segment, bus in buses.items()]
 
     def _take(self, segment: str, read: Callable[[], object]) -> bool:
         """Read one frame and hand it to the host; False when the socket is empty."""
@@ -273,25 +273,6 @@ class _BusIO:
         waiting = list(self._readers)
         while waiting and time.monotonic() < end:
             waiting = [entry for entry in waiting if self._take(*entry)]
-
-    def _reader(self, bus: can.BusABC) -> Callable[[], tuple[float, int, bytes] | object | None]:
-        """``read_nowait`` for any python-can bus: error and remote frames, and anything the
-        interface cannot deliver (it raises), count as not-a-frame."""
-
-        def read() -> tuple[float, int, bytes] | object | None:
-            try:
-                msg = bus.recv(0.0)
-            except can.CanError as exc:
-                if self.error_frames == 0:
-                    log.warning("receive failed: %s", exc)
-                return UNDECODABLE
-            if msg is None:
-                return None
-            if msg.is_error_frame or msg.is_remote_frame:
-                return UNDECODABLE
-            return msg.timestamp, msg.arbitration_id, bytes(msg.data)
-
-        return read
 
     def kernel_drops(self) -> dict[str, int | None]:
         """Frames each bus's socket lost to a full buffer, where the transport can tell."""

@@ -32,6 +32,8 @@ class RunnerReport:
     checkpoints: int = 0
     checkpoint_failures: int = 0
     buses_closed: bool = True
+    #: CPU seconds the process used while the host ran (None in the lock-step)
+    cpu_s: float | None = None
 
     def as_dict(self) -> dict[str, object]:
         return asdict(self)

@@ -11,7 +11,12 @@ import pytest
 from bench.codec import Catalogue, Encoder, Receiver
 from bench.codec.secoc import Verifier
 from bench.driver.node import DriverNode
-from bench.runtime.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
+from bench.runtime.checkpoint import (
+    CheckpointError,
+    CheckpointWriter,
+    load_checkpoint,
+    save_checkpoint,
+)
 from bench.runtime.host import NodeHost
 from bench.scenario import load_scenario
 from bench.vehicle import load_vehicle
@@ -142,3 +147,21 @@ def test_a_checkpoint_of_another_node_is_refused(catalogue: Catalogue, tmp_path)
     save_checkpoint(tmp_path / "d.ckpt", driver.checkpoint(0.0))
     with pytest.raises(ValueError, match="not of a PlantNode"):
         plant_host(catalogue).resume(load_checkpoint(tmp_path / "d.ckpt"))
+
+
+def test_the_writer_thread_keeps_the_newest_snapshot_and_counts_failures(tmp_path: Path) -> None:
+    """Snapshots taken on the tick are written by a thread: every one reaches the disk or is
+    replaced by a newer one, the last is on disk after close, and a directory that does
+    not exist is a counted failure, not an exception in the node's loop."""
+    path = tmp_path / "n.ckpt"
+    writer = CheckpointWriter(path)
+    for i in range(200):
+        writer.submit({"node": None, "time": float(i)})
+    writer.close()
+    assert writer.written + writer.replaced == 200 and writer.written >= 1
+    assert writer.failed == 0
+    assert load_checkpoint(path)["time"] == 199.0
+    broken = CheckpointWriter(tmp_path / "missing" / "n.ckpt")
+    broken.submit({"node": None, "time": 1.0})
+    broken.close()
+    assert broken.failed == 1 and broken.written == 0 and "No such file" in broken.first_error

@@ -1,0 +1,222 @@
+"""Real-time headroom: a scenario run by ``bench run`` (processes on the bus, real time),
+alone and beside CPU-bound competitors at normal priority. Prints JSON.
+
+For each case: the run's exit status, CPU seconds of every process (sampled from /proc,
+so it works whatever the nodes report) and per simulated second, each node's overruns and
+lateness p99 from its report, and the gateway's one-way latency p99 measured on the
+recorded logs; the issue's targets beside them.
+
+    python benchmarks/realtime.py [--scenario C1] [--cases alone,hog] [--hogs 1]
+                                  [-- extra bench run options, e.g. --spin 0.0002]
+
+To reproduce the Quick start on a busy machine by hand: start ``python -c "while True:
+pass"`` in another terminal, then ``bench run``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+#: process module -> node name (the argv of the supervisor's children)
+MODULES = {
+    "plant": "plant",
+    "brake_unit_emulator": "brake_unit",
+    "estimator_node": "estimator",
+    "bench.gateway": "gateway",
+    "bench.recorder": "recorder",
+    "bench.driver": "driver",
+    "bench.rig.companion": "companion",
+}
+TARGETS = {
+    "alone": {"overruns_pct_max": 0.1, "lateness_p99_ms_max": 0.3, "latency_excess_ms_max": 0.5},
+    "hog": {"overruns_pct_max": 0.5, "exit_status": 0},
+}
+CLOCK_TICK = os.sysconf("SC_CLK_TCK")
+BENCH = (sys.executable, "-m", "bench")
+
+
+def _stat(pid: int) -> tuple[int, float] | None:
+    """(parent pid, CPU seconds) of ``pid`` from /proc, None if it is gone."""
+    try:
+        text = Path(f"/proc/{pid}/stat").read_text()
+    except OSError:
+        return None
+    fields = text[text.rindex(")") + 2 :].split()
+    return int(fields[1]), (int(fields[11]) + int(fields[12])) / CLOCK_TICK
+
+
+def _name(pid: int) -> str | None:
+    try:
+        argv = Path(f"/proc/{pid}/cmdline").read_bytes().split(b"\0")
+    except OSError:
+        return None
+    words = [w.decode(errors="replace") for w in argv]
+    if "-m" in words[:-1]:
+        module = words[words.index("-m") + 1]
+        return MODULES.get(module, module)
+    return None
+
+
+def _descendants(root: int) -> list[int]:
+    parents: dict[int, int] = {}
+    for entry in Path("/proc").iterdir():
+        if entry.name.isdigit():
+            stat = _stat(int(entry.name))
+            if stat is not None:
+                parents[int(entry.name)] = stat[0]
+    out, frontier = [], [root]
+    while frontier:
+        pid = frontier.pop()
+        children = [p for p, parent in parents.items() if parent == pid]
+        out += children
+        frontier += children
+    return out
+
+
+def run_case(scenario: str, hogs: int, extra: list[str], scratch: Path) -> dict:
+    """One ``bench run`` with ``hogs`` busy loops beside it; CPU sampled every 0.5 s."""
+    out = scratch / f"{scenario}-{hogs}hog"
+    busy = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(hogs)]
+    cpu: dict[int, tuple[str, float]] = {}
+    start = time.monotonic()
+    bench = subprocess.Popen(
+        # the report is made afterwards: the supervisor's CPU is then its supervision alone
+        [*BENCH, "run", "--scenario", scenario, "--out", str(out), "--no-report", *extra],
+        cwd=ROOT,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+    )
+    try:
+        while bench.poll() is None:
+            for pid in [bench.pid, *_descendants(bench.pid)]:
+                stat = _stat(pid)
+                name = "supervisor" if pid == bench.pid else (cpu.get(pid, ("",))[0] or _name(pid))
+                if stat is not None and name:
+                    cpu[pid] = (name, stat[1])
+            time.sleep(0.5)
+        output = bench.communicate()[0]
+        report = subprocess.run(
+            [*BENCH, "report", str(out)],
+            cwd=ROOT,
+            capture_output=True,
+            text=True,
+        )
+        output += report.stdout + report.stderr
+    finally:
+        for hog in busy:
+            hog.kill()
+            hog.wait()
+    wall = time.monotonic() - start
+    per_node: dict[str, float] = {}
+    for name, seconds in cpu.values():
+        per_node[name] = per_node.get(name, 0.0) + seconds
+    return summarise(out, bench.returncode, output, per_node, wall, hogs)
+
+
+def summarise(
+    out: Path, status: int, output: str, cpu: dict[str, float], wall: float, hogs: int
+) -> dict:
+    nodes = {}
+    simulated = 0.0
+    for path in sorted((out / "nodes").glob("*.json")):
+        report = json.loads(path.read_text())
+        ticks = max(1, int(report.get("ticks", 0)))
+        simulated = max(simulated, ticks * float(report.get("tick_period_s", 0.0)))
+        lateness = report.get("lateness") or {}
+        nodes[path.stem] = {
+            "overruns_pct": round(100.0 * report.get("overruns", 0) / ticks, 3),
+            "lateness_p99_ms": round(float(lateness.get("p99_ms", 0.0)), 3),
+            "ticks": ticks,
+            "rt_policy": report.get("rt_policy"),
+        }
+    for name, seconds in cpu.items():
+        nodes.setdefault(name, {})["cpu_s"] = round(seconds, 2)
+        if simulated:
+            nodes[name]["cpu_per_simulated_s"] = round(seconds / simulated, 4)
+    latency = {}
+    metrics_path = out / "metrics.json"
+    if metrics_path.exists():
+        for direction, figures in json.loads(metrics_path.read_text())["gateway_latency"].items():
+            latency[direction] = {
+                "configured_ms": figures["configured_ms"],
+                "p99_ms": round(figures["p99_ms"], 3),
+                "excess_p99_ms": round(figures["p99_ms"] - figures["configured_ms"], 3),
+            }
+    last = [line for line in output.splitlines() if line.strip()][-3:]
+    return {
+        "hogs": hogs,
+        "exit_status": status,
+        "wall_s": round(wall, 1),
+        "simulated_s": round(simulated, 1),
+        "cpu_s_total": round(sum(cpu.values()), 1),
+        "nodes": nodes,
+        "gateway_latency": latency,
+        "worst_overruns_pct": max((n.get("overruns_pct", 0.0) for n in nodes.values()), default=0),
+        "worst_lateness_p99_ms": max(
+            (n.get("lateness_p99_ms", 0.0) for n in nodes.values()), default=0
+        ),
+        "last_lines": last,
+    }
+
+
+def verdict(case: str, result: dict) -> dict[str, bool]:
+    target = TARGETS[case]
+    met = {"overruns": result["worst_overruns_pct"] <= target["overruns_pct_max"]}
+    if "lateness_p99_ms_max" in target:
+        met["lateness"] = result["worst_lateness_p99_ms"] <= target["lateness_p99_ms_max"]
+        met["latency"] = bool(result["gateway_latency"]) and all(
+            d["excess_p99_ms"] <= target["latency_excess_ms_max"]
+            for d in result["gateway_latency"].values()
+        )
+    if "exit_status" in target:
+        met["exit_status"] = result["exit_status"] == target["exit_status"]
+    return met
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--scenario", default="C1")
+    parser.add_argument("--cases", default="alone,hog", help="alone, hog, or both")
+    parser.add_argument("--hogs", type=int, default=1, help="busy loops in the hog case")
+    parser.add_argument("--keep", type=Path, help="keep the run directories here")
+    parser.add_argument("extra", nargs="*", help="more bench run options (after --)")
+    args = parser.parse_args()
+    cases = [c.strip() for c in args.cases.split(",") if c.strip()]
+    unknown = set(cases) - set(TARGETS)
+    if unknown:
+        parser.error(f"unknown case(s): {', '.join(sorted(unknown))} (alone, hog)")
+    results = {}
+    with tempfile.TemporaryDirectory(prefix="bench-realtime-") as tmp:
+        scratch = args.keep or Path(tmp)
+        for case in cases:
+            hogs = 0 if case == "alone" else args.hogs
+            result = run_case(args.scenario, hogs, args.extra, scratch)
+            result["targets"] = TARGETS[case]
+            result["meets_targets"] = verdict(case, result)
+            results[case] = result
+    print(
+        json.dumps(
+            {
+                "scenario": args.scenario,
+                "cpus": os.cpu_count(),
+                "extra_options": args.extra,
+                "cases": results,
+            },
+            indent=2,
+        )
+    )
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
