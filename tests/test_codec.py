@@ -12,6 +12,7 @@ from hypothesis import strategies as st
 
 from bench.codec import Catalogue, EncodeError, Encoder, Receiver, Rejection
 from bench.codec.e2e import crc8_h2f, profile2_crc
+from bench.codec.encoder import packer_for
 
 
 def axle(catalogue: Catalogue, omega: float = 123.45) -> dict[str, float]:
@@ -240,14 +241,17 @@ def test_decode_encode_round_trip_within_one_step(catalogue: Catalogue, data) ->
 
 @settings(max_examples=600, deadline=None)
 @given(data=st.data())
-def test_layout_packs_the_bytes_cantools_packs(catalogue: Catalogue, data) -> None:
-    """The hot-path layout against cantools' own encoder, for every message."""
+def test_compiled_packer_packs_the_bytes_cantools_packs(catalogue: Catalogue, data) -> None:
+    """The generated encode of every message against cantools' own encoder (the CRC byte
+    left at 0, as the packer leaves it for the CRC to go in)."""
     spec, values = data.draw(_message_values(catalogue))
-    values |= {"CRC": data.draw(st.integers(0, 255)), "Counter": data.draw(st.integers(0, 15))}
+    counter = data.draw(st.integers(0, 15))
+    auth = data.draw(st.integers(0, (1 << 24) - 1)) if spec.auth_byte is not None else 0
+    ours = packer_for(spec)(values, counter, None, auth)
+    extra = {"CRC": 0, "Counter": counter}
     if spec.auth_byte is not None:
-        values["Authenticator"] = data.draw(st.integers(0, (1 << 24) - 1))
-    ours = spec.layout.pack(values)
-    theirs = spec.dbc.encode(values, scaling=True, padding=False, strict=False)
+        extra["Authenticator"] = auth
+    theirs = spec.dbc.encode(values | extra, scaling=True, padding=False, strict=False)
     assert ours == theirs, (spec.name, values)
 
 
@@ -266,9 +270,21 @@ def test_layout_unpacks_what_cantools_unpacks(catalogue: Catalogue, data) -> Non
         assert both_nan or ours[name] == value, (spec.name, name, payload.hex())
 
 
-def test_layout_refuses_a_raw_value_beyond_its_field(catalogue: Catalogue) -> None:
-    from bench.codec.layout import LayoutError
+def test_packer_refuses_a_raw_value_beyond_its_field() -> None:
+    """A DBC whose physical range is wider than its bit field (ours never is: the catalogue
+    checks the ranges) gets a LayoutError, not a wrapped-around value."""
+    from cantools.database.can import Message, Signal
+    from cantools.database.conversion import BaseConversion
 
-    spec = catalogue["AxleSpeed1"]
-    with pytest.raises(LayoutError, match="does not fit"):
-        spec.layout.pack({"CRC": 0, "Counter": 16, **axle(catalogue, 1.0)})
+    from bench.codec.layout import Layout, LayoutError, compile_packer
+
+    wide = Signal("Wide", 8, 4, conversion=BaseConversion.factory(1, 0), minimum=0, maximum=100)
+    crc = Signal("CRC", 0, 8)
+    message = Message(0x10, "Test", 2, [crc, wide], strict=False)
+    signal = type("Spec", (), {"name": "Wide", "minimum": 0.0, "maximum": 100.0})
+    pack = compile_packer(
+        Layout(message), (signal,), crc="CRC", counter="Counter", auth="Auth", error=ValueError
+    )
+    assert pack({"Wide": 15.0}, 0, None, 0) == bytes([0, 15])
+    with pytest.raises(LayoutError, match=r"Test\.Wide: raw value 16 does not fit"):
+        pack({"Wide": 16.0}, 0, None, 0)

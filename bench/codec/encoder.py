@@ -2,11 +2,11 @@
 
 from __future__ import annotations
 
-import math
 from collections.abc import Mapping
 
 from bench.codec.catalogue import AUTH_SIGNAL, COUNTER_SIGNAL, CRC_SIGNAL, Catalogue, MessageSpec
 from bench.codec.e2e import COUNTER_MODULO, profile2_crc
+from bench.codec.layout import Packer, compile_packer
 from bench.codec.secoc import Signer
 from bench.errors import BenchError
 
@@ -46,6 +46,27 @@ class Encoder:
         return spec.frame_id, encode_payload(spec, values, counter, self.saturated)
 
 
+#: message name -> (its spec, its compiled packer): built on first use, per catalogue spec
+_PACKERS: dict[str, tuple[MessageSpec, Packer]] = {}
+
+
+def packer_for(spec: MessageSpec) -> Packer:
+    """The compiled encode of ``spec`` (bench.codec.layout.compile_packer), built once."""
+    known = _PACKERS.get(spec.name)
+    if known is not None and known[0] is spec:
+        return known[1]
+    packer = compile_packer(
+        spec.layout,
+        spec.signals,
+        crc=CRC_SIGNAL,
+        counter=COUNTER_SIGNAL,
+        auth=AUTH_SIGNAL,
+        error=EncodeError,
+    )
+    _PACKERS[spec.name] = (spec, packer)
+    return packer
+
+
 def encode_payload(
     spec: MessageSpec,
     values: Mapping[str, float],
@@ -55,28 +76,8 @@ def encode_payload(
 ) -> bytes:
     """Pack ``values`` into ``spec``'s payload with ``counter`` and a valid CRC (and, with a
     ``signer``, the MAC of freshness value ``counter``)."""
-    data: dict[str, float] = {CRC_SIGNAL: 0, COUNTER_SIGNAL: counter & 0x0F}
-    if spec.auth_byte is not None:
-        data[AUTH_SIGNAL] = values.get(AUTH_SIGNAL, 0)  # kept when re-encoding a frame
-    for sig in spec.signals:
-        try:
-            value = values[sig.name]
-        except KeyError:
-            raise EncodeError(f"{spec.name}: signal {sig.name} missing") from None
-        value = float(value)
-        if not math.isfinite(value):
-            raise EncodeError(f"{spec.name}.{sig.name}: non-finite value {value}")
-        clamped = sig.clamp(value)
-        if clamped != value and saturated is not None:
-            key = f"{spec.name}.{sig.name}"
-            saturated[key] = saturated.get(key, 0) + 1
-        data[sig.name] = clamped
-    if len(values) > len(spec.signals):
-        protocol = {CRC_SIGNAL, COUNTER_SIGNAL, AUTH_SIGNAL}
-        unknown = set(values) - {s.name for s in spec.signals} - protocol
-        if unknown:
-            raise EncodeError(f"{spec.name}: unknown signals {sorted(unknown)}")
-    payload = bytearray(spec.layout.pack(data))
+    auth = values.get(AUTH_SIGNAL, 0) if spec.auth_byte is not None else 0  # kept on re-encode
+    payload = bytearray(packer_for(spec)(values, counter, saturated, auth))
     if signer is not None and spec.auth_byte is not None:
         signer.sign(payload, spec.data_id, spec.auth_byte, counter)
     payload[0] = profile2_crc(payload, spec.data_id)
