@@ -5,12 +5,15 @@
 #
 # The node commands carry what `bench run` would pass them for C1 at the nominal 100 ms:
 # a 0.21 s loop delay (2 x 100 ms + the 10 ms sensor window) for the WSP's compensation
-# and the estimator's pressure alignment.
+# and the estimator's pressure alignment. SYS_NICE lets each node take SCHED_FIFO
+# (--rt-priority auto, the default); where the host refuses it, a node says so in its report
+# and runs on the normal scheduler.
 
 x-node: &node
   image: braking-hil-bench
   build: .
   network_mode: "service:bus"
+  cap_add: [SYS_NICE]
   depends_on:
     bus:
       condition: service_healthy

@@ -215,6 +215,9 @@ class RecorderHost:
     tick, once the buses are open (a recorder that cannot open its buses writes nothing)."""
 
     tick_period = 0.010
+    #: it ticks only to flush: SCHED_FIFO would let its file writes and BLF compression
+    #: (milliseconds at a time) hold up nodes that keep deadlines (``--rt-priority auto``)
+    keeps_deadlines = False
 
     def __init__(
         self,

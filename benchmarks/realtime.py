@@ -41,6 +41,7 @@ TARGETS = {
     "hog": {"overruns_pct_max": 0.5, "exit_status": 0},
 }
 CLOCK_TICK = os.sysconf("SC_CLK_TCK")
+UNJUDGED = ("recorder", "supervisor")
 BENCH = (sys.executable, "-m", "bench")
 
 
@@ -161,9 +162,14 @@ def summarise(
         "cpu_s_total": round(sum(cpu.values()), 1),
         "nodes": nodes,
         "gateway_latency": latency,
-        "worst_overruns_pct": max((n.get("overruns_pct", 0.0) for n in nodes.values()), default=0),
+        # the recorder keeps no deadlines (it ticks to flush; bench run does not judge it)
+        "worst_overruns_pct": max(
+            (n.get("overruns_pct", 0.0) for k, n in nodes.items() if k not in UNJUDGED),
+            default=0,
+        ),
         "worst_lateness_p99_ms": max(
-            (n.get("lateness_p99_ms", 0.0) for n in nodes.values()), default=0
+            (n.get("lateness_p99_ms", 0.0) for k, n in nodes.items() if k not in UNJUDGED),
+            default=0,
         ),
         "last_lines": last,
     }

@@ -69,6 +69,7 @@ not be acted on for ``inhibit_s``.
 
 from __future__ import annotations
 
+import bisect
 import enum
 import itertools
 from collections import deque
@@ -300,26 +301,32 @@ class PressureHistory:
             self.samples.popleft()
 
     def at(self, t: float) -> float:
-        """The pressure at time ``t`` (linear between samples, the oldest before them)."""
+        """The pressure at time ``t`` (linear between samples, the oldest before them).
+        Found by bisection, interpolated between the first pair with t0 <= t <= t1."""
         samples = self.samples
         if t <= samples[0][0]:
             return samples[0][1]
-        for (t0, p0), (t1, p1) in itertools.pairwise(samples):
-            if t0 <= t <= t1:
-                return p0 if t1 <= t0 else p0 + (p1 - p0) * (t - t0) / (t1 - t0)
-        return samples[-1][1]
+        i = bisect.bisect_left(samples, t, lo=1, key=_time)
+        if i == len(samples):
+            return samples[-1][1]
+        (t0, p0), (t1, p1) = samples[i - 1], samples[i]
+        return p0 if t1 <= t0 else p0 + (p1 - p0) * (t - t0) / (t1 - t0)
 
     def excess_integral(self, since: float) -> float:
-        """integral_{since}^{now} (P - P(since)) dtau, kPa s (trapezoids)."""
+        """integral_{since}^{now} (P - P(since)) dtau, kPa s (trapezoids, from the first
+        sample after ``since``, found by bisection)."""
         p0 = self.at(since)
+        samples = self.samples
         total = 0.0
         prev_t, prev_p = since, p0
-        for t, p in self.samples:
-            if t <= since:
-                continue
+        for t, p in itertools.islice(samples, bisect.bisect_right(samples, since, key=_time), None):
             total += 0.5 * ((prev_p - p0) + (p - p0)) * (t - prev_t)
             prev_t, prev_p = t, p
         return total
+
+
+def _time(sample: tuple[float, float]) -> float:
+    return sample[0]
 
 
 # -- the controller -------------------------------------------------------------------------
@@ -514,9 +521,10 @@ class AdaptiveSlideProtection:
         c = self.config
         if axle.slip < slip_setpoint(c, v_ref) and v_ref > c.creep_min_speed:
             axle.level *= 1.0 + level_creep_rate(c, now - axle.onset_at) * dt
-        if axle.level > axle.pressure + c.fill_band_kpa and axle.pressure <= axle.history.at(
-            now - 0.1
-        ) + 1.0:
+        if (
+            axle.level > axle.pressure + c.fill_band_kpa
+            and axle.pressure <= axle.history.at(now - 0.1) + 1.0
+        ):
             if now - axle.since > c.release_s:
                 self._enter(axle, Mode.ROLLING, now)
         else:

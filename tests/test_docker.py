@@ -29,6 +29,7 @@ def test_services_and_shared_namespace() -> None:
         assert service["network_mode"] == "service:bus", name
         assert service["depends_on"]["bus"]["condition"] == "service_healthy", name
         assert not service.get("privileged", False), name
+        assert service["cap_add"] == ["SYS_NICE"], name  # SCHED_FIFO, nothing more
 
 
 def test_bench_runs_c1_attached_to_the_node_services() -> None:

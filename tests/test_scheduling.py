@@ -40,6 +40,7 @@ def test_auto_priorities_are_rate_monotonic() -> None:
     )
     assert gateway > plant > brake_unit > estimator == AUTO_PRIORITY == auto_priority(0.01)
     assert AUTO_PRIORITY >= 1 and gateway <= 99
+    assert auto_priority(0.01, keeps_deadlines=False) is None  # the recorder
 
 
 def _driver(tmp_path: Path, port: int, *extra: str, prefix: tuple[str, ...] = ()):

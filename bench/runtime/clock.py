@@ -14,6 +14,7 @@ import ctypes
 import ctypes.util
 import logging
 import os
+import struct
 import time
 
 log = logging.getLogger(__name__)
@@ -35,11 +36,16 @@ def set_timer_slack(nanoseconds: int = 1000) -> bool:
 AUTO_PRIORITY = 10
 
 
-def auto_priority(tick_period: float, timed_events: bool = False) -> int:
+def auto_priority(
+    tick_period: float, timed_events: bool = False, keeps_deadlines: bool = True
+) -> int | None:
     """Rate-monotonic: the shorter a node's period, the higher its priority. A host with
     timed events of its own (the gateway, which releases each frame at its deadline) is
     above them all: its period is the frames'. Nodes of one rig at one priority would wait
-    for each other (SCHED_FIFO does not preempt within a priority)."""
+    for each other (SCHED_FIFO does not preempt within a priority). None for a process
+    that keeps no deadlines (the recorder): the normal scheduler."""
+    if not keeps_deadlines:
+        return None
     if timed_events:
         return AUTO_PRIORITY + 3
     if tick_period <= 0.001:
@@ -68,14 +74,17 @@ def parse_rt_priority(text: str) -> int | str:
     return priority
 
 
-def apply_rt_priority(request: int | str, auto: int = AUTO_PRIORITY) -> tuple[bool, str]:
+def apply_rt_priority(request: int | str, auto: int | None = AUTO_PRIORITY) -> tuple[bool, str]:
     """Apply a parsed ``--rt-priority``: (SCHED_FIFO on, what the report says).
 
     ``auto`` takes SCHED_FIFO at priority ``auto`` where permitted (root, CAP_SYS_NICE or
-    an RLIMIT_RTPRIO) and otherwise stays on the normal scheduler, saying why; a number
-    must succeed (OSError otherwise); ``off`` keeps the normal scheduler."""
+    an RLIMIT_RTPRIO) and otherwise stays on the normal scheduler, saying why (``auto``
+    None: a process that keeps no deadlines, which stays on the normal scheduler); a
+    number must succeed (OSError otherwise); ``off`` keeps the normal scheduler."""
     if request == "off":
         return False, "SCHED_OTHER (--rt-priority off)"
+    if request == "auto" and auto is None:
+        return False, "SCHED_OTHER (auto: keeps no deadlines)"
     priority = auto if request == "auto" else int(request)
     try:
         enable_fifo(priority)
@@ -84,6 +93,28 @@ def apply_rt_priority(request: int | str, auto: int = AUTO_PRIORITY) -> tuple[bo
             raise OSError(f"cannot enable SCHED_FIFO: {exc}") from None
         return False, f"SCHED_OTHER (SCHED_FIFO not permitted: {exc})"
     return True, f"SCHED_FIFO {priority}"
+
+
+#: the kernel's PM QoS request for the CPUs' wake-up latency (held while the file is open)
+CPU_LATENCY_DEVICE = "/dev/cpu_dma_latency"
+
+
+def hold_cpu_wakeup_latency(max_us: int = 0) -> tuple[int | None, str]:
+    """Keep every CPU out of idle states slower than ``max_us`` to leave, for as long as
+    the returned descriptor stays open (PM QoS; root only): (descriptor or None, what the
+    report says). An idle core in a deep state (a halted virtual CPU, above all) woke a
+    node 0.25-0.45 ms late at p99 where it otherwise wakes in 0.07 ms; the price is idle
+    cores that poll instead of sleeping while the rig runs."""
+    try:
+        fd = os.open(CPU_LATENCY_DEVICE, os.O_WRONLY)
+    except OSError as exc:
+        return None, f"not held ({CPU_LATENCY_DEVICE}: {exc.strerror})"
+    try:
+        os.write(fd, struct.pack("i", max_us))
+    except OSError as exc:
+        os.close(fd)
+        return None, f"not held ({CPU_LATENCY_DEVICE}: {exc.strerror})"
+    return fd, f"held at {max_us} us ({CPU_LATENCY_DEVICE})"
 
 
 class DeadlineClock:

@@ -23,6 +23,7 @@ from bench.runtime.clock import (
     DeadlineClock,
     apply_rt_priority,
     auto_priority,
+    hold_cpu_wakeup_latency,
     parse_rt_priority,
 )
 from bench.runtime.host import NodeHost
@@ -177,10 +178,15 @@ def run_host_process(
         raise UsageError("--duration", f"must be a number of seconds > 0, got {args.duration}")
     if not 0.0 <= args.spin < math.inf:
         raise UsageError("--spin", f"must be a number of seconds >= 0, got {args.spin}")
+    keeps_deadlines = getattr(host, "keeps_deadlines", True)
     try:
         fifo, rt_policy = apply_rt_priority(
             rt_request,
-            auto_priority(host.tick_period, callable(getattr(host, "next_wakeup", None))),
+            auto_priority(
+                host.tick_period,
+                timed_events=callable(getattr(host, "next_wakeup", None)),
+                keeps_deadlines=keeps_deadlines,
+            ),
         )
     except OSError as exc:
         raise UsageError("--rt-priority", f"{args.rt_priority}: {exc}") from None
@@ -206,6 +212,12 @@ def run_host_process(
     # a full collection no longer walks it (it took milliseconds, a tick's budget)
     gc.collect()
     gc.freeze()
+    # a node on deadlines also wants the CPUs awake enough to wake it on time
+    latency_fd, cpu_latency = (
+        hold_cpu_wakeup_latency()
+        if rt_request != "off" and keeps_deadlines
+        else (None, "not asked for")
+    )
     writer = CheckpointWriter(checkpoint_path) if checkpoint_path is not None else None
     try:
         result = run_realtime(
@@ -222,6 +234,8 @@ def run_host_process(
     finally:
         if writer is not None:
             writer.close()
+        if latency_fd is not None:
+            os.close(latency_fd)
     report = result.as_dict()
     if writer is not None:  # what reached the disk, not what was handed over
         report["checkpoints"] = writer.written
@@ -230,6 +244,7 @@ def run_host_process(
             log.warning("%d checkpoint(s) failed, the first: %s", writer.failed, writer.first_error)
     report["transport"] = transport.name
     report["rt_policy"] = rt_policy
+    report["cpu_latency"] = cpu_latency
     if resumed is not None:
         report["resumed"] = resumed
     if args.report:

@@ -14,6 +14,7 @@ import can
 import pytest
 
 from ..conftest import REPO, group_alive
+from ..support.flood import fifo_allowed
 from .conftest import bench
 
 
@@ -24,10 +25,19 @@ def test_c1_completes_with_every_node_healthy(c1_run) -> None:
     manifest = json.loads((out / "manifest.json").read_text())
     assert manifest["outcome"]["ok"] and manifest["outcome"]["reason"] == "train stopped"
     assert manifest["transport"]["name"] == "udp_multicast"
+    fifo = fifo_allowed()
     for node in ("recorder", "gateway", "plant", "brake_unit", "estimator", "driver"):
         assert manifest["nodes"][node]["exit_code"] == 0, node
         report = json.loads((out / "nodes" / f"{node}.json").read_text())
         assert report["buses_closed"] and report["ticks"] > 100
+        assert 0.0 < report["cpu_s"] < report["wall_s"] * 2, (node, report["cpu_s"])
+        # --rt-priority auto: SCHED_FIFO where permitted, for every node that keeps deadlines
+        policy = manifest["realtime"][node]
+        assert policy == report["rt_policy"], node
+        if node == "recorder":
+            assert policy == "SCHED_OTHER (auto: keeps no deadlines)"
+        else:
+            assert policy.startswith("SCHED_FIFO" if fifo else "SCHED_OTHER"), (node, policy)
     # every heartbeat reached the recorder
     statuses = {0x701: 0, 0x702: 0, 0x703: 0, 0x704: 0, 0x705: 0}
     for segment in ("plant", "vehicle"):
