@@ -67,6 +67,16 @@ def _name(pid: int) -> str | None:
     return None
 
 
+def steal_s() -> float | None:
+    """CPU time the hypervisor took from this virtual machine so far (all CPUs, /proc/stat;
+    None where there is none): stalls no process here can prevent."""
+    try:
+        fields = Path("/proc/stat").read_text().splitlines()[0].split()
+        return int(fields[8]) / CLOCK_TICK
+    except (OSError, IndexError, ValueError):
+        return None
+
+
 def _descendants(root: int) -> list[int]:
     parents: dict[int, int] = {}
     for entry in Path("/proc").iterdir():
@@ -88,6 +98,7 @@ def run_case(scenario: str, hogs: int, extra: list[str], scratch: Path) -> dict:
     out = scratch / f"{scenario}-{hogs}hog"
     busy = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(hogs)]
     cpu: dict[int, tuple[str, float]] = {}
+    stolen = steal_s()
     start = time.monotonic()
     bench = subprocess.Popen(
         # the report is made afterwards: the supervisor's CPU is then its supervision alone
@@ -118,10 +129,13 @@ def run_case(scenario: str, hogs: int, extra: list[str], scratch: Path) -> dict:
             hog.kill()
             hog.wait()
     wall = time.monotonic() - start
+    stolen = None if stolen is None else (steal_s() or 0.0) - stolen
     per_node: dict[str, float] = {}
     for name, seconds in cpu.values():
         per_node[name] = per_node.get(name, 0.0) + seconds
-    return summarise(out, bench.returncode, output, per_node, wall, hogs)
+    result = summarise(out, bench.returncode, output, per_node, wall, hogs)
+    result["vm_steal_s"] = None if stolen is None else round(stolen, 2)
+    return result
 
 
 def summarise(

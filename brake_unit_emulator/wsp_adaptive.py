@@ -205,14 +205,28 @@ def slope_sigma(config: AdaptiveConfig, speed_sigma: float) -> float:
 def fit_residual(samples: Sequence[tuple[float, float]]) -> float | None:
     """RMS residual (m/s) of the least-squares line through (t, v) samples (None with fewer
     than 4): the speed noise, as long as the wheel's acceleration is steady over them."""
+    return line_fit(samples)[1]
+
+
+def line_fit(samples: Sequence[tuple[float, float]]) -> tuple[float, float | None]:
+    """(:func:`slope`, :func:`fit_residual`) of ``samples`` from one pass over them: the
+    WSP asks for both on every speed sample of every axle."""
     n = len(samples)
+    if n < 3:
+        return 0.0, None
+    times = [t for t, _ in samples]
+    speeds = [v for _, v in samples]
+    mean_t = sum(times) / n
+    mean_v = sum(speeds) / n
+    dt = [t - mean_t for t in times]
+    dv = [v - mean_v for v in speeds]
+    num = sum([a * b for a, b in zip(dt, dv, strict=True)])
+    den = sum([a**2 for a in dt])
+    a = num / den if den > 0.0 else 0.0
     if n < 4:
-        return None
-    a = slope(samples)
-    mean_t = sum(t for t, _ in samples) / n
-    mean_v = sum(v for _, v in samples) / n
-    sq = sum((v - mean_v - a * (t - mean_t)) ** 2 for t, v in samples)
-    return (sq / (n - 2)) ** 0.5
+        return a, None
+    sq = sum([(y - a * x) ** 2 for x, y in zip(dt, dv, strict=True)])
+    return a, (sq / (n - 2)) ** 0.5
 
 
 def recovered(config: AdaptiveConfig, slip: float, slip_pred: float, v_ref: float) -> bool:
@@ -278,14 +292,7 @@ def valve_step(previous: float, change: float, gain: float = 0.3) -> float:
 
 def slope(samples: Sequence[tuple[float, float]]) -> float:
     """Least-squares slope of (t, v) samples, m/s^2 (0 with fewer than 3)."""
-    n = len(samples)
-    if n < 3:
-        return 0.0
-    mean_t = sum(t for t, _ in samples) / n
-    mean_v = sum(v for _, v in samples) / n
-    num = sum((t - mean_t) * (v - mean_v) for t, v in samples)
-    den = sum((t - mean_t) ** 2 for t, _ in samples)
-    return num / den if den > 0.0 else 0.0
+    return line_fit(samples)[0]
 
 
 class PressureHistory:
@@ -488,8 +495,7 @@ class AdaptiveSlideProtection:
         c = self.config
         axle.valid = True
         axle.speeds.append((now, v))
-        axle.accel = slope(axle.speeds)
-        residual = fit_residual(axle.speeds)
+        axle.accel, residual = line_fit(axle.speeds)
         if residual is not None:
             gain = min(1.0, 0.010 / c.noise_filter_s)
             axle.noise += gain * (residual - axle.noise)
