@@ -1,7 +1,10 @@
 """Wall time of a lock-step sweep on this machine (default: the 150-point grid of
-``bench sweep``, 6 latencies x 5 noise scales x C1-C5, paper and Kalman). Prints JSON.
+``bench sweep``, 6 latencies x 5 noise scales x C1-C5, every method and the fixed-lag
+method's lags, as ``bench sweep`` runs it; ``--quick``: the pytest quick subset as the tests
+run it, 24 points with the paper's and the fixed-lag method and no lags). Prints JSON.
 
-    python benchmarks/sweep.py [--jobs N] [--conditions C1,C2] [--latency 0,100] [--noise 0,1]
+    python benchmarks/sweep.py [--quick] [--jobs N] [--conditions C1,C2] [--latency 0,100]
+                               [--noise 0,1]
 """
 
 from __future__ import annotations
@@ -18,6 +21,7 @@ from pathlib import Path
 # the repository first: benchmarks/plant.py would shadow the plant package
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from bench.analysis.evaluate import TRADEOFF_LAGS_S
 from bench.sweep import (
     DEFAULT_CONDITIONS,
     DEFAULT_LATENCIES_MS,
@@ -27,7 +31,9 @@ from bench.sweep import (
     sweep,
 )
 
-TARGET_S = 300.0
+#: issue 15: the default grid within 3 minutes on 2 cores (moonshot 2), the quick subset 30 s
+TARGET_S = {"grid": 180.0, "quick": 30.0}
+MOONSHOT_S = {"grid": 120.0, "quick": None}
 
 
 def numbers(text: str) -> list[float]:
@@ -41,24 +47,38 @@ def main() -> None:
     parser.add_argument("--latency", default=",".join(f"{v:g}" for v in DEFAULT_LATENCIES_MS))
     parser.add_argument("--noise", default=",".join(f"{v:g}" for v in DEFAULT_NOISE))
     parser.add_argument("--out", type=Path, help="keep the sweep directory here")
+    parser.add_argument("--quick", action="store_true", help="the pytest quick subset")
     args = parser.parse_args()
-    points = grid(args.conditions.split(","), numbers(args.latency), numbers(args.noise))
+    if args.quick:
+        from tests.sweep.test_sweep_grid import QUICK  # the subset is the tests' to define
+
+        kind, points, methods, lags = "quick", sorted(QUICK, key=str), ("paper", "fixed-lag"), ()
+    else:
+        kind, methods, lags = "grid", METHODS, TRADEOFF_LAGS_S
+        points = grid(args.conditions.split(","), numbers(args.latency), numbers(args.noise))
     with tempfile.TemporaryDirectory() as scratch:
         out = args.out or Path(scratch) / "sweep"
         start = time.perf_counter()
-        rows = sweep(points, out, METHODS, jobs=args.jobs)
+        rows = sweep(points, out, methods, jobs=args.jobs, lags=lags)
         wall = time.perf_counter() - start
     per_condition: dict[str, list[float]] = defaultdict(list)
+    failed = [row for row in rows if "error" in row]
+    rows = [row for row in rows if "error" not in row]
     for row in rows:
         per_condition[row["condition"]].append(row["wall_s"])
     print(
         json.dumps(
             {
-                "points": len(rows),
+                "kind": kind,
+                "points": len(rows) + len(failed),
+                "failed_points": [row["error"] for row in failed],
+                "methods": list(methods),
+                "lags_s": list(lags),
                 "jobs": args.jobs or os.cpu_count(),
                 "wall_s": round(wall, 1),
-                "target_s": TARGET_S,
-                "meets_target": wall <= TARGET_S,
+                "target_s": TARGET_S[kind],
+                "meets_target": wall <= TARGET_S[kind],
+                "moonshot_s": MOONSHOT_S[kind],
                 "point_wall_s_mean": round(
                     wall * (args.jobs or os.cpu_count() or 1) / len(rows), 2
                 ),
