@@ -138,13 +138,36 @@ def run_case(scenario: str, hogs: int, extra: list[str], scratch: Path) -> dict:
     return result
 
 
+#: stalls of two nodes this close (s) are taken as one stall of the machine
+COINCIDENT_S = 0.002
+
+
+def shared_stalls(stalls: dict[str, list[list[float]]]) -> dict[str, dict]:
+    """Per node: its stalls, and how many of them overlap (within ``COINCIDENT_S``) stalls
+    of at least two other nodes: the machine stopped them all (the hypervisor, an
+    interrupt storm), which no scheduling of ours can prevent."""
+    out = {}
+    for name, own in stalls.items():
+        others = [v for k, v in stalls.items() if k != name]
+        shared = 0
+        for t, lost in own:
+            lo, hi = t - COINCIDENT_S, t + lost + COINCIDENT_S
+            hits = sum(any(u <= hi and u + m >= lo for u, m in other) for other in others)
+            shared += hits >= 2
+        out[name] = {"stalls": len(own), "shared_with_2_or_more_nodes": shared}
+    return out
+
+
 def summarise(
     out: Path, status: int, output: str, cpu: dict[str, float], wall: float, hogs: int
 ) -> dict:
     nodes = {}
+    stalls = {}
     simulated = 0.0
     for path in sorted((out / "nodes").glob("*.json")):
         report = json.loads(path.read_text())
+        if "stalls" in report and path.stem not in UNJUDGED:
+            stalls[path.stem] = report["stalls"]
         ticks = max(1, int(report.get("ticks", 0)))
         simulated = max(simulated, ticks * float(report.get("tick_period_s", 0.0)))
         lateness = report.get("lateness") or {}
@@ -176,6 +199,7 @@ def summarise(
         "cpu_s_total": round(sum(cpu.values()), 1),
         "nodes": nodes,
         "gateway_latency": latency,
+        "stalls": shared_stalls(stalls),
         # the recorder keeps no deadlines (it ticks to flush; bench run does not judge it)
         "worst_overruns_pct": max(
             (n.get("overruns_pct", 0.0) for k, n in nodes.items() if k not in UNJUDGED),

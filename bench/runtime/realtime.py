@@ -29,6 +29,12 @@ from bench.transport.udp_loopback import UNDECODABLE
 
 log = logging.getLogger(__name__)
 
+#: A wake-up this late, or a step that overran, is kept in the report's ``stalls`` (its
+#: time on the node clock, which every process of a machine shares): stalls of several
+#: nodes at once are the machine's, not a node's.
+STALL_S = 0.001
+MAX_STALLS = 1000
+
 #: Reading a backlog between ticks stops this long before the next deadline (the last read
 #: may also process what the kernel queued behind the socket lock meanwhile).
 IDLE_DRAIN_MARGIN_S = 0.0005
@@ -130,6 +136,7 @@ def run_realtime(
     )
     tick = host.tick_period
     lateness = array("d")
+    stalls: list[list[float]] = []  # [node time, seconds lost]
     skipped_ticks = 0
     cpu_start = time.process_time()
     start = clock.now()
@@ -154,7 +161,10 @@ def run_realtime(
             # a backlog (a flood) is read while waiting, up to shortly before the deadline
             io.drain_until(deadline / clock.scale - IDLE_DRAIN_MARGIN_S)
             now = clock.sleep_until(deadline)
-            lateness.append(now - deadline)
+            late = now - deadline
+            lateness.append(late)
+            if late > STALL_S and len(stalls) < MAX_STALLS:
+                stalls.append([deadline, late])
             if now >= end:
                 break
             io.drain()
@@ -177,6 +187,8 @@ def run_realtime(
             after = clock.now()
             if after > deadline:
                 host.overruns += 1
+                if len(stalls) < MAX_STALLS:
+                    stalls.append([deadline - tick, after - deadline + tick])
                 behind = math.floor((after - deadline) / tick)
                 if behind >= 1:
                     skipped_ticks += behind
@@ -207,6 +219,7 @@ def run_realtime(
         checkpoint_failures=checkpoint_failures,
         buses_closed=closed,
         cpu_s=time.process_time() - cpu_start,
+        stalls=stalls,
     )
 
 

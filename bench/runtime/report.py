@@ -34,6 +34,9 @@ class RunnerReport:
     buses_closed: bool = True
     #: CPU seconds the process used while the host ran (None in the lock-step)
     cpu_s: float | None = None
+    #: [node time, seconds lost] of wake-ups over 1 ms late and of overrunning steps (the
+    #: step's whole time), the first 1000 (bench.runtime.realtime)
+    stalls: list[list[float]] = field(default_factory=list)
 
     def as_dict(self) -> dict[str, object]:
         return asdict(self)

@@ -31,6 +31,11 @@ def test_c1_completes_with_every_node_healthy(c1_run) -> None:
         report = json.loads((out / "nodes" / f"{node}.json").read_text())
         assert report["buses_closed"] and report["ticks"] > 100
         assert 0.0 < report["cpu_s"] < report["wall_s"] * 2, (node, report["cpu_s"])
+        # each stall: when (the node clock) and how much was lost, over the 1 ms threshold
+        assert len(report["stalls"]) <= 1000
+        assert all(lost > 0.001 and t > 0 for t, lost in report["stalls"]), node
+        if report["overruns"] <= 1000:
+            assert len(report["stalls"]) >= report["overruns"], node
         # --rt-priority auto: SCHED_FIFO where permitted, for every node that keeps deadlines
         policy = manifest["realtime"][node]
         assert policy == report["rt_policy"], node

@@ -178,7 +178,12 @@ def test_wsp_cycle_counts_within_one(c1_run, c1_lockstep) -> None:
 
 
 def test_lockstep_refuses_real_time_only_options(tmp_path: Path) -> None:
-    for args in (["--time-scale", "0.5"], ["--attach", "plant"], ["--transport", "socketcan"]):
+    for args in (
+        ["--time-scale", "0.5"],
+        ["--attach", "plant"],
+        ["--transport", "socketcan"],
+        ["--rt-priority", "off"],
+    ):
         result = bench("run", "--lockstep", *args, "--out", str(tmp_path / "never"), timeout=60)
         assert result.returncode == 2, (args, result.stderr)
         assert args[0] in result.stderr and "does not apply" in result.stderr
