@@ -16,6 +16,7 @@ from bench.rig.supervisor import deadline_verdict
 from bench.runtime.clock import AUTO_PRIORITY, auto_priority, parse_rt_priority
 
 from .conftest import REPO
+from .support.cli import bench
 from .support.flood import fifo_allowed
 
 #: as root, a child without CAP_SYS_NICE (util-linux's setpriv, part of every Debian)
@@ -109,8 +110,6 @@ def test_without_the_privilege_auto_falls_back_and_a_number_is_a_clear_error(
 
 
 def test_bad_rt_priority_is_refused_before_anything_starts(tmp_path: Path) -> None:
-    from .bench.conftest import bench
-
     result = bench("run", "--rt-priority", "urgent", "--out", str(tmp_path / "never"))
     assert result.returncode == 2 and "--rt-priority" in result.stderr, result.stderr
     assert "Traceback" not in result.stderr

@@ -33,7 +33,7 @@ from bench.rig.policy import FailurePolicy
 from bench.rig.processes import ProcessGroup, child_specs
 from bench.runtime.report import write_json
 from bench.transport import Transport
-from bench.transport.reader import frame_reader
+from bench.transport.reader import Reader, frame_reader
 from bench.transport.udp_loopback import UNDECODABLE
 
 #: nodes the compose rig (or anyone) may start elsewhere; waited for by their heartbeat
@@ -204,6 +204,7 @@ class Supervisor:
         self._stop_reason = f"interrupted ({signal.Signals(signum).name})"
 
     def _run(self, buses: dict[str, can.BusABC]) -> tuple[bool, str]:
+        readers = [frame_reader(bus) for bus in buses.values()]
         first = [s for s in self.specs if s.name != self._scenario_node]
         for spec in first:
             if spec.name not in self.attach:
@@ -221,7 +222,7 @@ class Supervisor:
             if time.monotonic() > deadline:
                 missing = ", ".join(sorted(waiting) or files)
                 return False, f"no heartbeat from {missing} within {self.startup_timeout:.0f} s"
-            self._pump(buses)
+            self._pump(readers)
             waiting -= set(self.monitor.last_seen)
         self.show(
             f"all nodes up on {self.transport.name}; starting scenario {self.plan.scenario.name}"
@@ -237,7 +238,7 @@ class Supervisor:
             failed = self.policy.check(finished_ok)
             if failed:
                 return False, failed
-            self._pump(buses)
+            self._pump(readers)
             now = self._now()
             verdict = self.monitor.verdict(now)
             if verdict is not None:
@@ -248,14 +249,13 @@ class Supervisor:
                 self.show(self.monitor.progress_line())
                 last_line = now
 
-    def _pump(self, buses: dict[str, can.BusABC]) -> None:
+    def _pump(self, readers: list[Reader]) -> None:
         """Read what is on both segments for ~50 ms into the run monitor. Only the frames
         it watches are decoded (a tenth of the traffic), and an empty bus is not polled
         faster than every 2 ms: the supervisor shares the cores with the nodes."""
         end = time.monotonic() + 0.05
         monitor = self.monitor
         watched = monitor.frame_ids
-        readers = [frame_reader(bus) for bus in buses.values()]
         while time.monotonic() < end:
             got = False
             for read in readers:

@@ -7,15 +7,13 @@ import csv
 import json
 import math
 import socket
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
 
 from bench.sweep import Point, run_point, run_points
 
-from ..conftest import REPO
+from ..support.cli import bench
 
 SMOKE = (Point("smoke", 0, 0), Point("smoke", 100, 1))
 
@@ -64,16 +62,6 @@ def test_dask_local_cluster_gives_the_local_results(local_rows) -> None:
     ) as cluster:
         rows = run_points(SMOKE, executor="dask", scheduler=cluster.scheduler_address)
     assert [_without_timing(r) for r in rows] == [_without_timing(r) for r in local_rows]
-
-
-def bench(*args: str, timeout: float = 600) -> subprocess.CompletedProcess:
-    return subprocess.run(
-        [sys.executable, "-m", "bench", *args],
-        cwd=REPO,
-        capture_output=True,
-        text=True,
-        timeout=timeout,
-    )
 
 
 @pytest.mark.timeout(600)
