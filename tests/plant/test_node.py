@@ -155,9 +155,17 @@ def test_plant_process_on_a_real_bus(procs: Processes, bus_args, tmp_path, catal
                 frame = reader.decode(msg.arbitration_id, bytes(msg.data), now)
                 if frame is not None:
                     samples.setdefault(frame.name, []).append((now - start, frame.signals))
+        # stopped while its pressures still come: a timeout in its report is one that
+        # happened during the test, not the silence between this loop and the signal
+        os.kill(plant.pid, signal.SIGTERM)
+        give_up = time.monotonic() + 20.0
+        while plant.poll() is None and time.monotonic() < give_up:
+            for name in PRESSURES:
+                frame_id, data = encoder.encode(name, bcp(catalogue, 300.0))
+                bus.send(can.Message(arbitration_id=frame_id, data=data, is_extended_id=False))
+            time.sleep(0.010)  # the sender's own period, not a wait for a condition
     finally:
         bus.shutdown()
-    os.kill(plant.pid, signal.SIGTERM)
     assert plant.wait(timeout=20) == 0, procs.log(plant)
     assert reader.rejected_total == 0
     speeds = samples["GroundTruthTrain"]
