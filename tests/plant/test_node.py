@@ -17,7 +17,7 @@ from bench.runtime.host import NodeHost
 from bench.scenario import load_scenario
 from bench.transport import select_transport
 from bench.vehicle import load_vehicle
-from plant.node import PlantNode
+from plant.node import PlantNode, build_train
 
 from ..conftest import Processes, wait_for_file
 
@@ -119,6 +119,12 @@ def test_bad_pressure_frames_are_rejected_not_applied(catalogue: Catalogue) -> N
 
 
 def test_plant_process_on_a_real_bus(procs: Processes, bus_args, tmp_path, catalogue) -> None:
+    """The plant over a real bus, this test its brake unit: 1 s rolling, then 300 kPa.
+
+    On SocketCAN everything runs at a quarter of real time (``--time-scale``, the sender
+    too): the vcan lane's VM emulates its CPU ~15x slower than this machine, where a 1 kHz
+    plant at full speed is always behind and its 30 ms pressure timeouts fire at random."""
+    scale = 0.25 if "socketcan" in bus_args else 1.0
     ready, report = tmp_path / "ready", tmp_path / "plant.json"
     plant = procs.spawn(
         [
@@ -131,6 +137,8 @@ def test_plant_process_on_a_real_bus(procs: Processes, bus_args, tmp_path, catal
             str(ready),
             "--report",
             str(report),
+            "--time-scale",
+            f"{scale:g}",
         ],
         "plant",
     )
@@ -138,23 +146,31 @@ def test_plant_process_on_a_real_bus(procs: Processes, bus_args, tmp_path, catal
     port = int(bus_args[bus_args.index("--udp-port") + 1]) if "--udp-port" in bus_args else None
     transport = select_transport(bus_args[1], udp_port=port)
     bus = transport.open("plant")
+    # only what this test judges: on the emulated VM of the vcan lane a harness that decodes
+    # every frame of a 1 kHz plant falls behind and its socket drops frames
+    watched = ("GroundTruthTrain", "AxleSpeed3", "PlantStatus")
+    bus.set_filters(
+        [{"can_id": catalogue[n].frame_id, "can_mask": 0x7FF, "extended": False} for n in watched]
+    )
     encoder, reader = Encoder(catalogue), Receiver(catalogue)
-    samples: dict[str, list[tuple[float, dict]]] = {}
+    samples: dict[str, list[dict]] = {}
+    sent = 0
     try:
         start = time.monotonic()
         next_send = start
-        while (now := time.monotonic()) - start < 4.0:
+        while (now := time.monotonic()) - start < 4.0 / scale:
             if now >= next_send:
-                pressure = 0.0 if now - start < 1.0 else 300.0
+                pressure = 0.0 if (now - start) * scale < 1.0 else 300.0
                 for name in PRESSURES:
                     frame_id, data = encoder.encode(name, bcp(catalogue, pressure))
                     bus.send(can.Message(arbitration_id=frame_id, data=data, is_extended_id=False))
-                next_send += 0.010
+                    sent += 1
+                next_send += 0.010 / scale
             msg = bus.recv(0.002)
             if msg is not None:
                 frame = reader.decode(msg.arbitration_id, bytes(msg.data), now)
                 if frame is not None:
-                    samples.setdefault(frame.name, []).append((now - start, frame.signals))
+                    samples.setdefault(frame.name, []).append(frame.signals)
         # stopped while its pressures still come: a timeout in its report is one that
         # happened during the test, not the silence between this loop and the signal
         os.kill(plant.pid, signal.SIGTERM)
@@ -163,31 +179,48 @@ def test_plant_process_on_a_real_bus(procs: Processes, bus_args, tmp_path, catal
             for name in PRESSURES:
                 frame_id, data = encoder.encode(name, bcp(catalogue, 300.0))
                 bus.send(can.Message(arbitration_id=frame_id, data=data, is_extended_id=False))
-            time.sleep(0.010)  # the sender's own period, not a wait for a condition
+            time.sleep(0.010 / scale)  # the sender's own period, not a wait for a condition
     finally:
         bus.shutdown()
     assert plant.wait(timeout=20) == 0, procs.log(plant)
     assert reader.rejected_total == 0
-    speeds = samples["GroundTruthTrain"]
-    rolling = [s["Speed"] for t, s in speeds if 0.3 < t < 0.9]
-    assert max(rolling) - min(rolling) < 0.01  # no brake: constant speed
-    braking = [(t, s["Speed"]) for t, s in speeds if t > 2.5]
-    decel = (braking[0][1] - braking[-1][1]) / (braking[-1][0] - braking[0][0])
-    assert 0.9 < decel < 1.3  # 300 kPa on the default vehicle: ~1.05 m/s^2
-    omega = [s["Omega"] for t, s in samples["AxleSpeed3"] if t > 2.5]
-    assert omega[0] > omega[-1]
     data = json.loads(report.read_text())
-    assert data["host"]["rx"]["accepted"] > 1000
+    stats = data["host"]["node_stats"]
+    # windows by the plant's own distance, before and after it saw the brake applied: the
+    # harness's clock says little on a machine where the plant or the harness runs behind
+    applied_at = stats["distance_at_application_m"]
+    assert applied_at is not None, stats
+    speeds = samples["GroundTruthTrain"]
+    rolling = [s["Speed"] for s in speeds if s["Distance"] < applied_at]
+    assert len(rolling) > 10 and max(rolling) - min(rolling) < 0.01  # no brake: constant speed
+    # the deceleration from v0^2 - v1^2 = 2 a s, speed against distance
+    braking = [s for s in speeds if s["Distance"] > applied_at + 10.0]
+    first, last_ = braking[0], braking[-1]
+    travelled = last_["Distance"] - first["Distance"]
+    assert travelled > 40, (first, last_)
+    decel = (first["Speed"] ** 2 - last_["Speed"] ** 2) / (2 * travelled)
+    # against the force balance at the mean speed: four pads at 300 kPa (pad friction from
+    # the application speed) plus running resistance, over the body and the wheels' inertia
+    train = build_train(load_scenario("C2"), load_vehicle())
+    v0, v = rolling[-1], (first["Speed"] + last_["Speed"]) / 2
+    brakes = sum(train.brake_force(300.0, v, v0) for _ in train.radii)
+    rotating = sum(train.inertia / r**2 for r in train.radii)
+    expected = (brakes + train.resistance(v)) / (train.mass + rotating)
+    assert decel == pytest.approx(expected, rel=0.02), (decel, expected)
+    assert samples["AxleSpeed3"][0]["Omega"] > samples["AxleSpeed3"][-1]["Omega"]
+    # every pressure sent while it ran was taken (the ones after SIGTERM may come too late)
+    assert sent > 400 and data["host"]["rx"]["accepted"] >= sent, (sent, data["host"]["rx"])
     # RUNNING, unless the pressures timed out on the way (this test's sender, or the plant,
     # stalled beyond 3 cycles: on the software-emulated VM of the vcan lane it happens);
     # then DEGRADED is the right answer, with the event counted and its axles flagged
     state = catalogue.choices("PlantStatus", "State")
-    last = samples["PlantStatus"][-1][1]
-    if data["host"]["rx"]["rejected_timeout"] == 0:
-        assert last["State"] == state.RUNNING, last
+    last = samples["PlantStatus"][-1]
+    if stats["pressure_hold_events"] == 0:
+        assert last["State"] == state.RUNNING, (last, data["host"])
     else:
         assert last["State"] in (state.RUNNING, state.DEGRADED), last
-        assert data["host"]["node_stats"]["pressure_hold_events"] > 0, data["host"]
+    if last["State"] == state.DEGRADED:
+        assert int(last["Flags"]) & 0xF and stats["pressure_hold_events"] > 0, (last, stats)
 
 
 def test_a_sensor_status_missing_from_the_dbc_fails_when_the_host_is_built(tmp_path) -> None:
