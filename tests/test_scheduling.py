@@ -13,7 +13,12 @@ from pathlib import Path
 import pytest
 
 from bench.rig.supervisor import deadline_verdict
-from bench.runtime.clock import AUTO_PRIORITY, auto_priority, parse_rt_priority
+from bench.runtime.clock import (
+    AUTO_PRIORITY,
+    RT_PRIORITY_ENV,
+    auto_priority,
+    parse_rt_priority,
+)
 
 from .conftest import REPO
 from .support.cli import bench
@@ -44,10 +49,30 @@ def test_auto_priorities_are_rate_monotonic() -> None:
     assert auto_priority(0.01, keeps_deadlines=False) is None  # the recorder
 
 
-def _driver(tmp_path: Path, port: int, *extra: str, prefix: tuple[str, ...] = ()):
+def test_the_default_comes_from_the_environment(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.delenv(RT_PRIORITY_ENV, raising=False)
+    assert parse_rt_priority(None) == "auto"
+    monkeypatch.setenv(RT_PRIORITY_ENV, "off")
+    assert parse_rt_priority(None) == "off"
+    assert parse_rt_priority("30") == 30  # the option given wins
+    monkeypatch.setenv(RT_PRIORITY_ENV, "soon")
+    with pytest.raises(ValueError, match=r"\$BENCH_RT_PRIORITY='soon'"):
+        parse_rt_priority(None)
+
+
+def _driver(
+    tmp_path: Path,
+    port: int,
+    *extra: str,
+    prefix: tuple[str, ...] = (),
+    env_priority: str | None = None,
+):
     """A real driver process for half a second (it needs no other node), its command
-    line after ``prefix``."""
-    report = tmp_path / f"driver-{len(extra)}-{len(prefix)}.json"
+    line after ``prefix``, with ``$BENCH_RT_PRIORITY`` set to ``env_priority`` (or unset)."""
+    report = tmp_path / f"driver-{len(extra)}-{len(prefix)}-{env_priority}.json"
+    env = {k: v for k, v in os.environ.items() if k != RT_PRIORITY_ENV}
+    if env_priority is not None:
+        env[RT_PRIORITY_ENV] = env_priority
     result = subprocess.run(
         [
             *prefix,
@@ -67,6 +92,7 @@ def _driver(tmp_path: Path, port: int, *extra: str, prefix: tuple[str, ...] = ()
             *extra,
         ],
         cwd=REPO,
+        env=env,
         capture_output=True,
         text=True,
         timeout=60,
@@ -85,6 +111,15 @@ def test_auto_takes_sched_fifo_where_permitted(tmp_path: Path, udp_port: int) ->
     result, report = _driver(tmp_path, udp_port, "--rt-priority", "off")
     assert result.returncode == 0, result.stderr
     assert report["rt_policy"] == "SCHED_OTHER (--rt-priority off)"
+    result, report = _driver(tmp_path, udp_port, env_priority="off")
+    assert result.returncode == 0, result.stderr
+    assert report["rt_policy"] == "SCHED_OTHER (--rt-priority off)"
+
+
+def test_a_bad_default_in_the_environment_is_a_clear_error(tmp_path: Path, udp_port: int) -> None:
+    result, report = _driver(tmp_path, udp_port, env_priority="urgent")
+    assert result.returncode == 2 and report is None
+    assert "BENCH_RT_PRIORITY" in result.stderr and "Traceback" not in result.stderr
 
 
 def test_without_the_privilege_auto_falls_back_and_a_number_is_a_clear_error(

@@ -80,10 +80,10 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     )
     parser.add_argument(
         "--rt-priority",
-        default="auto",
-        help="the nodes' scheduling: auto (default: SCHED_FIFO where this machine permits "
-        "it, root or CAP_SYS_NICE, else the normal scheduler), off, or a SCHED_FIFO priority "
-        "1-99 that must be granted; the manifest's realtime section says what each node got",
+        help="the nodes' scheduling: auto (SCHED_FIFO where this machine permits it, root "
+        "or CAP_SYS_NICE, else the normal scheduler), off, or a SCHED_FIFO priority 1-99 "
+        "that must be granted; default $BENCH_RT_PRIORITY, else auto; the manifest's "
+        "realtime section says what each node got",
     )
     parser.add_argument(
         "--secoc",
@@ -187,7 +187,7 @@ def run(args: argparse.Namespace) -> int:
                 ("--time-scale", args.time_scale != 1.0),
                 ("--transport", args.transport not in (None, "auto")),
                 ("--on-node-failure", args.on_node_failure != "restart"),
-                ("--rt-priority", args.rt_priority != "auto"),
+                ("--rt-priority", args.rt_priority is not None),
             )
             if given
         ]
@@ -210,7 +210,7 @@ def run(args: argparse.Namespace) -> int:
         attach=attach,
         time_scale=args.time_scale,
         on_failure=args.on_node_failure,
-        rt_priority=args.rt_priority,
+        rt_priority=str(parse_rt_priority(args.rt_priority)),
     )
     result = supervisor.run()
     degraded = (

@@ -60,8 +60,23 @@ def enable_fifo(priority: int) -> None:
     os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
 
 
-def parse_rt_priority(text: str) -> int | str:
-    """``--rt-priority``: ``auto``, ``off`` or a SCHED_FIFO priority 1-99 (ValueError)."""
+#: the default of every ``--rt-priority`` when it is not given (like python-can's
+#: CAN_INTERFACE): e.g. ``off`` for a test lane whose harness must not be preempted
+RT_PRIORITY_ENV = "BENCH_RT_PRIORITY"
+
+
+def parse_rt_priority(text: str | None) -> int | str:
+    """``--rt-priority``: ``auto``, ``off`` or a SCHED_FIFO priority 1-99 (ValueError).
+
+    None (the option not given) reads ``$BENCH_RT_PRIORITY``, else ``auto``."""
+    if text is None:
+        env = os.environ.get(RT_PRIORITY_ENV)
+        if env is None:
+            return "auto"
+        try:
+            return parse_rt_priority(env)
+        except ValueError as exc:
+            raise ValueError(f"${RT_PRIORITY_ENV}={env!r}: {exc}") from None
     word = str(text).strip().lower()
     if word in ("auto", "off"):
         return word

@@ -80,10 +80,10 @@ def add_runner_arguments(parser: argparse.ArgumentParser) -> None:
     )
     group.add_argument(
         "--rt-priority",
-        default="auto",
         help="SCHED_FIFO priority 1-99 (never spins; needs root or CAP_SYS_NICE), auto "
-        f"(default: {AUTO_PRIORITY}-{AUTO_PRIORITY + 3} by rate where permitted, else the "
-        "normal scheduler; the report's rt_policy says which) or off",
+        f"({AUTO_PRIORITY}-{AUTO_PRIORITY + 3} by rate where permitted, else the normal "
+        "scheduler; the report's rt_policy says which) or off; default $BENCH_RT_PRIORITY, "
+        "else auto",
     )
     group.add_argument(
         "--time-scale",
@@ -189,7 +189,7 @@ def run_host_process(
             ),
         )
     except OSError as exc:
-        raise UsageError("--rt-priority", f"{args.rt_priority}: {exc}") from None
+        raise UsageError("--rt-priority", f"{rt_request}: {exc}") from None
     buses = {}
     try:
         for segment in segments:
