@@ -64,6 +64,18 @@ def bus_args(request: pytest.FixtureRequest, udp_port: int) -> list[str]:
     return ["--transport", "socketcan"]
 
 
+#: the speed of a node process driven by a test's own sender on SocketCAN: in CI that is
+#: the vcan lane's VM, whose emulated CPU is ~15x slower than this machine, where a node
+#: at full speed is behind its deadlines and its 3-cycle input timeouts fire at random
+SOCKETCAN_TIME_SCALE = 0.25
+
+
+def time_scale_for(bus_args: list[str]) -> float:
+    """``--time-scale`` for a node under a test's own sender on these bus options (the
+    test's periods are divided by it, its times multiplied)."""
+    return SOCKETCAN_TIME_SCALE if "socketcan" in bus_args else 1.0
+
+
 class Processes:
     """Child processes of one test, each in its own session, all killed at teardown."""
 

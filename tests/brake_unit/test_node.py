@@ -23,7 +23,7 @@ from brake_unit_emulator.pneumatics import FILL, VENT, Valve
 from brake_unit_emulator.wsp import WheelSlideProtection
 from brake_unit_emulator.wsp_adaptive import AdaptiveSlideProtection
 
-from ..conftest import Processes, wait_for_file
+from ..conftest import Processes, time_scale_for, wait_for_file
 
 SPEEDS = [f"AxleSpeed{i}" for i in range(1, 5)]
 PRESSURES = [f"BrakeCylinderPressure{i}" for i in range(1, 5)]
@@ -124,6 +124,9 @@ def test_axle_without_valid_speed_is_never_vented(catalogue: Catalogue) -> None:
 def test_fail_safe_as_a_process_on_a_real_bus(
     procs: Processes, bus_args, tmp_path, catalogue: Catalogue
 ) -> None:
+    """Released while commands come, the fail-safe brake once they stop (on SocketCAN
+    slower than real time, this sender too: :func:`time_scale_for`)."""
+    scale = time_scale_for(bus_args)
     ready, report = tmp_path / "ready", tmp_path / "bu.json"
     unit = procs.spawn(
         [
@@ -134,33 +137,37 @@ def test_fail_safe_as_a_process_on_a_real_bus(
             str(ready),
             "--report",
             str(report),
+            "--time-scale",
+            f"{scale:g}",
         ],
         "brake_unit",
     )
     wait_for_file(ready, 60, unit)
     port = int(bus_args[bus_args.index("--udp-port") + 1]) if "--udp-port" in bus_args else None
     bus = select_transport(bus_args[1], udp_port=port).open("vehicle")
+    watched = catalogue["BrakeCylinderPressure1"].frame_id
+    bus.set_filters([{"can_id": watched, "can_mask": 0x7FF, "extended": False}])
     encoder, reader = Encoder(catalogue), Receiver(catalogue)
     pressure: list[tuple[float, float]] = []
     try:
         start = time.monotonic()
         next_cmd = next_speed = start
-        stop_commands_at = start + 1.5
-        while (now := time.monotonic()) - start < 4.0:
+        stop_commands_at = start + 1.5 / scale
+        while (now := time.monotonic()) - start < 4.0 / scale:
             if now >= next_cmd and now < stop_commands_at:
                 frame_id, data = encoder.encode("BrakeCommand", command(catalogue, Mode.RELEASE))
                 bus.send(can.Message(arbitration_id=frame_id, data=data, is_extended_id=False))
-                next_cmd += 0.020
+                next_cmd += 0.020 / scale
             if now >= next_speed:
                 for name in SPEEDS:
                     frame_id, data = encoder.encode(name, speed(catalogue, 60.0))
                     bus.send(can.Message(arbitration_id=frame_id, data=data, is_extended_id=False))
-                next_speed += 0.010
+                next_speed += 0.010 / scale
             msg = bus.recv(0.002)
             if msg is not None:
                 frame = reader.decode(msg.arbitration_id, bytes(msg.data), now)
-                if frame is not None and frame.name == "BrakeCylinderPressure1":
-                    pressure.append((now - start, frame.signals["Pressure"]))
+                if frame is not None:
+                    pressure.append(((now - start) * scale, frame.signals["Pressure"]))
     finally:
         bus.shutdown()
     os.kill(unit.pid, signal.SIGTERM)

@@ -19,7 +19,7 @@ from bench.transport import select_transport
 from bench.vehicle import load_vehicle
 from plant.node import PlantNode, build_train
 
-from ..conftest import Processes, wait_for_file
+from ..conftest import Processes, time_scale_for, wait_for_file
 
 PRESSURES = [f"BrakeCylinderPressure{i}" for i in range(1, 5)]
 
@@ -119,12 +119,9 @@ def test_bad_pressure_frames_are_rejected_not_applied(catalogue: Catalogue) -> N
 
 
 def test_plant_process_on_a_real_bus(procs: Processes, bus_args, tmp_path, catalogue) -> None:
-    """The plant over a real bus, this test its brake unit: 1 s rolling, then 300 kPa.
-
-    On SocketCAN everything runs at a quarter of real time (``--time-scale``, the sender
-    too): the vcan lane's VM emulates its CPU ~15x slower than this machine, where a 1 kHz
-    plant at full speed is always behind and its 30 ms pressure timeouts fire at random."""
-    scale = 0.25 if "socketcan" in bus_args else 1.0
+    """The plant over a real bus, this test its brake unit: 1 s rolling, then 300 kPa
+    (on SocketCAN slower than real time, the sender too: :func:`time_scale_for`)."""
+    scale = time_scale_for(bus_args)
     ready, report = tmp_path / "ready", tmp_path / "plant.json"
     plant = procs.spawn(
         [
