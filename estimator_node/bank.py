@@ -82,9 +82,12 @@ class EstimatorBank:
         assumptions: Assumptions,
         pressure_delay_s: float | None = 0.2,
         max_pressure_age_s: float = 0.1,
+        available: bool = True,
     ) -> None:
         """``pressure_delay_s`` None: estimate the delay from the data. A speed sample whose
-        pressure has not arrived yet waits for it up to ``max_pressure_age_s``."""
+        pressure has not arrived yet waits for it up to ``max_pressure_age_s``.
+        ``available`` False: no available-adhesion estimate (NaN, never valid), for a replay
+        that scores only the adhesion in use (the tracker is a third of a replay's cost)."""
         self.assumptions = assumptions
         n = assumptions.axles
         self.estimators = [make_estimator() for _ in range(n)]
@@ -114,7 +117,11 @@ class EstimatorBank:
         self._short = [0.0] * n  # by how much the newest pressure missed t - delay, last give-up
         # the available adhesion: a train-speed reference from the axle speeds, per axle the
         # peak of the curve from the (creep, mu_hat) pairs of slides
-        self.available = AvailableTracker(SpeedReference(assumptions.wheel_radius_m, n), n)
+        self.available = (
+            AvailableTracker(SpeedReference(assumptions.wheel_radius_m, n), n)
+            if available
+            else None
+        )
         self._last_applied = -math.inf  # the last time a pressure above the threshold came
 
     @property
@@ -211,7 +218,8 @@ class EstimatorBank:
         waited ``max_pressure_age`` in vain is held. Returns the newest estimate this call
         made (all of them go to ``on_estimate``)."""
         self.speeds[axle] += 1
-        self._reference(axle, t, omega)
+        if self.available is not None:
+            self._reference(axle, t, omega)
         if self.delay_estimator is not None:
             v = omega * self.assumptions.wheel_radius_m
             gain = self.assumptions.brake_force(1.0, v, self.v0 if self.v0 is not None else v)
@@ -283,8 +291,11 @@ class EstimatorBank:
         mu, converged = force / q, estimator.converged(t)
         valid = converged and estimator.observable
         # the available adhesion pairs mu with the creep of the instant it is of
-        of = t - estimator.lag_s - estimator.pairing_lag_s
-        available, available_valid = self.available.estimate(axle, of, mu, valid)
+        if self.available is not None:
+            of = t - estimator.lag_s - estimator.pairing_lag_s
+            available, available_valid = self.available.estimate(axle, of, mu, valid)
+        else:
+            available, available_valid = math.nan, False
         estimate = Estimate(
             axle,
             t,

@@ -66,13 +66,17 @@ def make_bank(
     *,
     inertia_kgm2: float | None = None,
     mass_kg: float | None = None,
+    available: bool = True,
     **overrides: float,
 ) -> EstimatorBank:
     """The estimators of every axle as ``vehicle`` and the overrides describe them
-    (``pressure_delay_s`` None: found from the data)."""
+    (``pressure_delay_s`` None: found from the data; ``available`` False: no
+    available-adhesion estimate)."""
     assumptions = assumptions_from_vehicle(vehicle, wheel_radius_m, inertia_kgm2, mass_kg)
     factory = make_estimator_factory(method, assumptions, **overrides)
-    return EstimatorBank(factory, assumptions, pressure_delay_s=pressure_delay_s)
+    return EstimatorBank(
+        factory, assumptions, pressure_delay_s=pressure_delay_s, available=available
+    )
 
 
 def method_code(catalogue: Catalogue, method: str) -> int:

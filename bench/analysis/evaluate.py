@@ -113,11 +113,12 @@ def replayed_estimates(
     **overrides: float,
 ) -> Estimates:
     """``method`` run offline on the recorded vehicle segment: the frames the estimator
-    received, so the same information as the online one (``frames``: already supervised)."""
+    received, so the same information as the online one (``frames``: already supervised).
+    Only the adhesion in use: the available adhesion scored is the node's own."""
     scenario = run.manifest.get("scenario", {})
     vehicle = load_vehicle(scenario.get("vehicle", "emu_car"))
     radius = (scenario.get("estimator") or {}).get("wheel_radius_m")
-    bank = make_bank(vehicle, method, pressure_delay, radius, **overrides)
+    bank = make_bank(vehicle, method, pressure_delay, radius, available=False, **overrides)
     if frames is None:
         frames = supervised_vehicle_frames(run, catalogue)
     rows = run_bank(frames, bank, sensor_codes(catalogue))

@@ -3,11 +3,18 @@ the bus, and judged at that lag like the same method replayed on the recorded fr
 
 from __future__ import annotations
 
+import math
 from dataclasses import asdict
 
 import pytest
 
-from bench.analysis.evaluate import evaluate, online_estimates, replayed_estimates, truth
+from bench.analysis.evaluate import (
+    evaluate,
+    online_estimates,
+    replayed_estimates,
+    supervised_vehicle_frames,
+    truth,
+)
 from bench.analysis.logs import RunData, read_segment
 from bench.analysis.metrics import accuracy
 from bench.codec import Catalogue
@@ -16,6 +23,9 @@ from bench.rig.lockstep import Lockstep
 from bench.rig.plan import make_plan
 from bench.rig.processes import node_args
 from bench.scenario import load_scenario
+from bench.vehicle import load_vehicle
+from estimator_node.node import make_bank, sensor_codes
+from estimator_node.replay import run_bank
 
 SCENARIO = """
 name = "smoke-fixed-lag"
@@ -93,3 +103,27 @@ def test_the_online_estimate_is_aligned_by_its_published_lag(rig, catalogue) -> 
     assert acc["lag_removed"]["p95"] < 5.0
     # high adhesion, no slide: the available adhesion was never shown, and is never valid
     assert metrics["available"] == {"valid": False, "why": "no slide showed the peak of the curve"}
+
+
+def test_a_replay_without_the_available_adhesion_gives_the_same_estimates(rig, catalogue) -> None:
+    """The report's replays skip the available-adhesion tracker: it only reads the
+    estimates, so the adhesion in use must be the same, value for value."""
+    _, run = rig
+    frames = supervised_vehicle_frames(run, catalogue)
+    vehicle = load_vehicle(run.manifest["scenario"]["vehicle"])
+    delay = run.nodes["estimator"]["host"]["node_stats"]["pressure_delay_s"]
+    rows = {
+        available: run_bank(
+            frames,
+            make_bank(vehicle, "kalman", delay, available=available),
+            sensor_codes(catalogue),
+        )
+        for available in (True, False)
+    }
+    with_it, without = rows[True], rows[False]
+    assert len(with_it) == len(without) > 1000
+    assert [(r.axle, r.time, r.mu_hat, r.valid) for r in with_it] == [
+        (r.axle, r.time, r.mu_hat, r.valid) for r in without
+    ]
+    assert not any(r.available_valid for r in without)
+    assert all(math.isnan(r.mu_available) for r in without)
