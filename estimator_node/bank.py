@@ -73,6 +73,62 @@ class Estimate:
         return self.converged and not self.stale and self.observable
 
 
+class Follower:
+    """Another method's estimators on a bank's pairing: the same inputs at the same
+    moments as the bank's own (the pairing does not depend on the method), so a replay of
+    several methods aligns its inputs once. Every estimate goes to ``on_estimate``."""
+
+    def __init__(self, make_estimator: Callable[[], object], axles: int) -> None:
+        self.estimators = [make_estimator() for _ in range(axles)]
+        self.latest: list[Estimate | None] = [None] * axles
+        self.on_estimate: Callable[[Estimate], None] | None = None
+
+    def update(
+        self, axle: int, t: float, omega: float, brake_force: float, observable: bool, q: float
+    ) -> None:
+        estimator = self.estimators[axle]
+        force = estimator.update(t, omega, brake_force, observable)
+        estimate = Estimate(
+            axle,
+            t,
+            force / q,
+            force,
+            estimator.converged(t),
+            False,
+            estimator.observable,
+            estimator.lag_s,
+        )
+        self._made(axle, estimate)
+
+    def hold(self, axle: int, t: float) -> None:
+        held = _held(self.latest[axle], t)
+        if held is not None:
+            self._made(axle, held)
+
+    def _made(self, axle: int, estimate: Estimate) -> None:
+        self.latest[axle] = estimate
+        if self.on_estimate is not None:
+            self.on_estimate(estimate)
+
+
+def _held(last: Estimate | None, t: float) -> Estimate | None:
+    """``last`` kept at ``t``, flagged stale (None if there is none yet)."""
+    if last is None:
+        return None
+    return Estimate(
+        last.axle,
+        t,
+        last.mu,
+        last.force,
+        last.converged,
+        True,
+        last.observable,
+        last.lag_s,
+        last.available,
+        last.available_valid,
+    )
+
+
 class EstimatorBank:
     """One estimator per axle plus the alignment of their inputs."""
 
@@ -123,6 +179,13 @@ class EstimatorBank:
             else None
         )
         self._last_applied = -math.inf  # the last time a pressure above the threshold came
+        self.followers: list[Follower] = []
+
+    def follow(self, make_estimator: Callable[[], object]) -> Follower:
+        """Another method on this bank's pairing (see :class:`Follower`)."""
+        follower = Follower(make_estimator, self.assumptions.axles)
+        self.followers.append(follower)
+        return follower
 
     @property
     def delay_s(self) -> float:
@@ -193,22 +256,11 @@ class EstimatorBank:
 
     def hold(self, axle: int, t: float) -> Estimate | None:
         """The axle's input went stale: keep the last estimate, flagged."""
-        last = self.latest[axle]
-        if last is None:
-            return None
-        held = Estimate(
-            axle,
-            t,
-            last.mu,
-            last.force,
-            last.converged,
-            True,
-            last.observable,
-            last.lag_s,
-            last.available,
-            last.available_valid,
-        )
-        self.latest[axle] = held
+        for follower in self.followers:
+            follower.hold(axle, t)
+        held = _held(self.latest[axle], t)
+        if held is not None:
+            self.latest[axle] = held
         return held
 
     def speed(self, axle: int, t: float, omega: float, sensor_ok: bool = True) -> Estimate | None:
@@ -288,6 +340,8 @@ class EstimatorBank:
         observable = sensor_ok and omega >= a.min_observable_omega
         force = estimator.update(t, omega, brake_force, observable)
         q = self.mass_kg * GRAVITY / a.axles
+        for follower in self.followers:
+            follower.update(axle, t, omega, brake_force, observable, q)
         mu, converged = force / q, estimator.converged(t)
         valid = converged and estimator.observable
         # the available adhesion pairs mu with the creep of the instant it is of

@@ -19,6 +19,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -35,8 +36,9 @@ from bench.analysis.utilisation import (
 from bench.codec import Catalogue, Frame
 from bench.codec.busload import segment_load
 from bench.vehicle import load_vehicle
-from estimator_node.node import METHODS, make_bank, sensor_codes
-from estimator_node.replay import run_bank, supervise
+from estimator_node.fixed_lag import FixedLagConfig
+from estimator_node.node import METHODS, make_bank, make_estimator_factory, sensor_codes
+from estimator_node.replay import Row, run_bank_methods, supervise
 
 AXLES = 4
 
@@ -113,15 +115,39 @@ def replayed_estimates(
     **overrides: float,
 ) -> Estimates:
     """``method`` run offline on the recorded vehicle segment: the frames the estimator
-    received, so the same information as the online one (``frames``: already supervised).
-    Only the adhesion in use: the available adhesion scored is the node's own."""
+    received, so the same information as the online one (``frames``: already supervised)."""
+    return replay_methods(run, catalogue, [(method, overrides)], pressure_delay, frames)[0]
+
+
+def replay_methods(
+    run: RunData,
+    catalogue: Catalogue,
+    methods: Sequence[tuple[str, dict[str, float]]],
+    pressure_delay: float | None,
+    frames: list[Frame] | None = None,
+) -> list[Estimates]:
+    """Each (method, overrides) of ``methods`` replayed on the recorded vehicle segment, all
+    on one pairing of the inputs (a bank and its followers: the same inputs as separate
+    replays, value for value). Only the adhesion in use: the available adhesion scored is
+    the node's own."""
     scenario = run.manifest.get("scenario", {})
     vehicle = load_vehicle(scenario.get("vehicle", "emu_car"))
     radius = (scenario.get("estimator") or {}).get("wheel_radius_m")
-    bank = make_bank(vehicle, method, pressure_delay, radius, available=False, **overrides)
+    (first, first_overrides), *others = methods
+    bank = make_bank(vehicle, first, pressure_delay, radius, available=False, **first_overrides)
+    for method, overrides in others:
+        bank.follow(make_estimator_factory(method, bank.assumptions, **overrides))
     if frames is None:
         frames = supervised_vehicle_frames(run, catalogue)
-    rows = run_bank(frames, bank, sensor_codes(catalogue))
+    per_method = run_bank_methods(frames, bank, sensor_codes(catalogue))
+    sets = [bank.estimators, *(f.estimators for f in bank.followers)]
+    return [
+        _estimates(method, rows, estimators[0].lag_s)
+        for (method, _), rows, estimators in zip(methods, per_method, sets, strict=True)
+    ]
+
+
+def _estimates(method: str, rows: list[Row], lag_s: float) -> Estimates:
     times: list[list[float]] = [[] for _ in range(AXLES)]
     values: list[list[float]] = [[] for _ in range(AXLES)]
     valid: list[list[bool]] = [[] for _ in range(AXLES)]
@@ -134,7 +160,7 @@ def replayed_estimates(
         [np.asarray(t) for t in times],
         [np.asarray(v) for v in values],
         [np.asarray(v, dtype=bool) for v in valid],
-        bank.estimators[0].lag_s,
+        lag_s,
     )
 
 
@@ -310,21 +336,29 @@ def estimate_methods(
     the fixed-lag method at each of ``tradeoff_lags_s`` replayed on the recorded frames."""
     delay = _estimator_delay(run)
     online = online_estimates(run)
-    frames: list[Frame] | None = None
     out: dict[str, Estimates] = {}
+    replays: list[tuple[str, dict[str, float]]] = []
     for method in dict.fromkeys([*([online.method] if online else []), *methods]):
         if online is not None and method == online.method:
             out[method] = online
-            continue
-        frames = frames if frames is not None else supervised_vehicle_frames(run, catalogue)
-        out[method] = replayed_estimates(run, catalogue, method, delay, frames)
-    tradeoff = []
-    done = out.get("fixed-lag")
+        else:
+            replays.append((method, {}))
+    named = len(replays)
+    # the fixed-lag method already judged at its own lag (the node's, or the replay's
+    # default) is not replayed again for the accuracy against lag
+    if "fixed-lag" in out:
+        judged_lag = out["fixed-lag"].lag_s
+    elif ("fixed-lag", {}) in replays:
+        judged_lag = FixedLagConfig().lag_s
+    else:
+        judged_lag = None
     for lag in tradeoff_lags_s:
-        if done is not None and done.lag_s == lag:
-            continue
-        frames = frames if frames is not None else supervised_vehicle_frames(run, catalogue)
-        tradeoff.append(replayed_estimates(run, catalogue, "fixed-lag", delay, frames, lag_s=lag))
+        if lag != judged_lag:
+            replays.append(("fixed-lag", {"lag_s": lag}))
+    replayed = replay_methods(run, catalogue, replays, delay) if replays else []
+    for estimates in replayed[:named]:
+        out[estimates.method] = estimates
+    tradeoff = replayed[named:]
     return MethodEstimates(online.method if online else None, out, tradeoff)
 
 

@@ -6,11 +6,13 @@ from __future__ import annotations
 import math
 from dataclasses import asdict
 
+import numpy as np
 import pytest
 
 from bench.analysis.evaluate import (
     evaluate,
     online_estimates,
+    replay_methods,
     replayed_estimates,
     supervised_vehicle_frames,
     truth,
@@ -127,3 +129,21 @@ def test_a_replay_without_the_available_adhesion_gives_the_same_estimates(rig, c
     ]
     assert not any(r.available_valid for r in without)
     assert all(math.isnan(r.mu_available) for r in without)
+
+
+def test_methods_replayed_on_one_pairing_match_their_own_replays(rig, catalogue) -> None:
+    """The report replays every method on one bank (the others follow its pairing): each
+    must be its separate replay, value for value."""
+    _, run = rig
+    delay = run.nodes["estimator"]["host"]["node_stats"]["pressure_delay_s"]
+    methods = [("kalman", {}), ("fixed-lag", {"lag_s": 0.05}), ("paper", {}), ("fixed-lag", {})]
+    together = replay_methods(run, catalogue, methods, delay)
+    assert [e.method for e in together] == [m for m, _ in methods]
+    for (method, overrides), shared in zip(methods, together, strict=True):
+        alone = replayed_estimates(run, catalogue, method, delay, **overrides)
+        assert shared.lag_s == alone.lag_s
+        for axle in range(4):
+            assert len(alone.times[axle]) > 500
+            assert np.array_equal(shared.times[axle], alone.times[axle])
+            assert np.array_equal(shared.mu[axle], alone.mu[axle], equal_nan=True)
+            assert np.array_equal(shared.valid[axle], alone.valid[axle])
