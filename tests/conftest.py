@@ -21,6 +21,7 @@ import can
 import pytest
 
 from bench.codec import Catalogue
+from bench.transport import select_transport
 from bench.transport.vcan import kernel_has_can, link_exists
 
 REPO = Path(__file__).resolve().parents[1]
@@ -74,6 +75,20 @@ def time_scale_for(bus_args: list[str]) -> float:
     """``--time-scale`` for a node under a test's own sender on these bus options (the
     test's periods are divided by it, its times multiplied)."""
     return SOCKETCAN_TIME_SCALE if "socketcan" in bus_args else 1.0
+
+
+def open_test_bus(
+    bus_args: list[str], segment: str, catalogue: Catalogue | None = None, watch: tuple = ()
+) -> can.BusABC:
+    """This test's own bus on ``segment`` of the transport ``bus_args`` name; with
+    ``watch`` (message names of ``catalogue``) it receives only those (kernel filters on
+    SocketCAN), so a slow harness does not fall behind frames it does not judge."""
+    port = int(bus_args[bus_args.index("--udp-port") + 1]) if "--udp-port" in bus_args else None
+    bus = select_transport(bus_args[1], udp_port=port).open(segment)
+    if watch:
+        ids = [catalogue[name].frame_id for name in watch]
+        bus.set_filters([{"can_id": i, "can_mask": 0x7FF, "extended": False} for i in ids])
+    return bus
 
 
 class Processes:

@@ -15,7 +15,6 @@ from bench.codec.catalogue import decode_map
 from bench.paths import default_dbc_path
 from bench.runtime import NodeState
 from bench.runtime.host import NodeHost
-from bench.transport import select_transport
 from bench.vehicle import load_vehicle
 from brake_unit_emulator.bcu import Mode
 from brake_unit_emulator.node import BrakeUnitNode
@@ -23,7 +22,7 @@ from brake_unit_emulator.pneumatics import FILL, VENT, Valve
 from brake_unit_emulator.wsp import WheelSlideProtection
 from brake_unit_emulator.wsp_adaptive import AdaptiveSlideProtection
 
-from ..conftest import Processes, time_scale_for, wait_for_file
+from ..conftest import Processes, open_test_bus, time_scale_for, wait_for_file
 
 SPEEDS = [f"AxleSpeed{i}" for i in range(1, 5)]
 PRESSURES = [f"BrakeCylinderPressure{i}" for i in range(1, 5)]
@@ -143,10 +142,7 @@ def test_fail_safe_as_a_process_on_a_real_bus(
         "brake_unit",
     )
     wait_for_file(ready, 60, unit)
-    port = int(bus_args[bus_args.index("--udp-port") + 1]) if "--udp-port" in bus_args else None
-    bus = select_transport(bus_args[1], udp_port=port).open("vehicle")
-    watched = catalogue["BrakeCylinderPressure1"].frame_id
-    bus.set_filters([{"can_id": watched, "can_mask": 0x7FF, "extended": False}])
+    bus = open_test_bus(bus_args, "vehicle", catalogue, ("BrakeCylinderPressure1",))
     encoder, reader = Encoder(catalogue), Receiver(catalogue)
     pressure: list[tuple[float, float]] = []
     try:

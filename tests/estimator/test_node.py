@@ -16,12 +16,11 @@ import pytest
 from bench.codec import Catalogue, Receiver
 from bench.runtime import NodeState
 from bench.runtime.host import NodeHost
-from bench.transport import select_transport
 from bench.vehicle import load_vehicle
 from estimator_node.bank import EstimatorBank
 from estimator_node.node import EstimatorNode, assumptions_from_vehicle, make_estimator_factory
 
-from ..conftest import REPO, Processes, wait_for_file
+from ..conftest import REPO, Processes, open_test_bus, wait_for_file
 from ..support.cli import estimator_cli as _cli
 from ..support.closed_loop import ClosedLoop
 from ..support.frames import vehicle_frames
@@ -130,8 +129,7 @@ def test_estimator_process_on_a_real_bus(
         "estimator",
     )
     wait_for_file(ready, 60, proc)
-    port = int(bus_args[bus_args.index("--udp-port") + 1]) if "--udp-port" in bus_args else None
-    bus = select_transport(bus_args[1], udp_port=port).open("vehicle")
+    bus = open_test_bus(bus_args, "vehicle")
     reader = Receiver(catalogue)
     frames = list(vehicle_frames(catalogue, loop, trace))
     estimates = []

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import os
 import signal
+import subprocess
 import time
 
 import can
@@ -15,11 +16,10 @@ from bench.paths import default_dbc_path
 from bench.runtime import NodeState
 from bench.runtime.host import NodeHost
 from bench.scenario import load_scenario
-from bench.transport import select_transport
 from bench.vehicle import load_vehicle
 from plant.node import PlantNode, build_train
 
-from ..conftest import Processes, time_scale_for, wait_for_file
+from ..conftest import Processes, open_test_bus, time_scale_for, wait_for_file
 
 PRESSURES = [f"BrakeCylinderPressure{i}" for i in range(1, 5)]
 
@@ -140,15 +140,8 @@ def test_plant_process_on_a_real_bus(procs: Processes, bus_args, tmp_path, catal
         "plant",
     )
     wait_for_file(ready, 30, plant)
-    port = int(bus_args[bus_args.index("--udp-port") + 1]) if "--udp-port" in bus_args else None
-    transport = select_transport(bus_args[1], udp_port=port)
-    bus = transport.open("plant")
-    # only what this test judges: on the emulated VM of the vcan lane a harness that decodes
-    # every frame of a 1 kHz plant falls behind and its socket drops frames
     watched = ("GroundTruthTrain", "AxleSpeed3", "PlantStatus")
-    bus.set_filters(
-        [{"can_id": catalogue[n].frame_id, "can_mask": 0x7FF, "extended": False} for n in watched]
-    )
+    bus = open_test_bus(bus_args, "plant", catalogue, watched)
     encoder, reader = Encoder(catalogue), Receiver(catalogue)
     samples: dict[str, list[dict]] = {}
     sent = 0
@@ -172,11 +165,15 @@ def test_plant_process_on_a_real_bus(procs: Processes, bus_args, tmp_path, catal
         # happened during the test, not the silence between this loop and the signal
         os.kill(plant.pid, signal.SIGTERM)
         give_up = time.monotonic() + 20.0
-        while plant.poll() is None and time.monotonic() < give_up:
+        while time.monotonic() < give_up:
             for name in PRESSURES:
                 frame_id, data = encoder.encode(name, bcp(catalogue, 300.0))
                 bus.send(can.Message(arbitration_id=frame_id, data=data, is_extended_id=False))
-            time.sleep(0.010 / scale)  # the sender's own period, not a wait for a condition
+            try:
+                plant.wait(timeout=0.010 / scale)  # its exit, polled at the sender's period
+            except subprocess.TimeoutExpired:
+                continue
+            break
     finally:
         bus.shutdown()
     assert plant.wait(timeout=20) == 0, procs.log(plant)
