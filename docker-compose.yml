@@ -1,13 +1,16 @@
-# docker compose up bench: the HIL rig as one container per node, running seed condition C1;
-# the report lands in ./runs/C1. All services share the network namespace of "bus", which
-# creates vcan0 / vcan1 when the host kernel has vcan (CAP_NET_ADMIN, not privileged) and
-# otherwise tells the others to use udp_multicast on the shared loopback.
+# docker compose up --exit-code-from bench bench: the HIL rig as one container per node,
+# running seed condition C1 (SCENARIO=C4 for another, BENCH_ARGS="--latency 50ms" for more
+# of bench run's flags); the report lands in ./runs/SCENARIO-YYYYmmdd-HHMMSS. See the README,
+# "Docker".
 #
-# The node commands carry what `bench run` would pass them for C1 at the nominal 100 ms:
-# a 0.21 s loop delay (2 x 100 ms + the 10 ms sensor window) for the WSP's compensation
-# and the estimator's pressure alignment. SYS_NICE lets each node take SCHED_FIFO
-# (--rt-priority auto, the default); where the host refuses it, a node says so in its report
-# and runs on the normal scheduler.
+# All services share the network namespace of "bus", which creates vcan0 / vcan1 when the
+# host kernel has vcan (CAP_NET_ADMIN, not privileged) and otherwise tells the others to use
+# udp_multicast on the shared loopback. The node services run `bench agent NODE`: each waits
+# for the bench service's run to publish its invitation in ./runs, runs its node with the
+# command `bench run` gives it (the same as for a node it starts itself), writes its report
+# into the run directory and exits with the run. SYS_NICE lets each node take SCHED_FIFO
+# (--rt-priority auto); where the host refuses it, a node says so in its report and runs on
+# the normal scheduler.
 
 x-node: &node
   image: braking-hil-bench
@@ -17,6 +20,8 @@ x-node: &node
   depends_on:
     bus:
       condition: service_healthy
+  volumes:
+    - ./runs:/bench/runs
   restart: "no"
 
 services:
@@ -24,7 +29,10 @@ services:
     image: braking-hil-bench
     build: .
     cap_add: [NET_ADMIN]
-    command: ["bench", "bus", "setup", "--hold", "--status-file", "/tmp/bus-ready"]
+    command: ["bench", "bus", "setup", "--hold", "--until-run-ends", "runs",
+              "--status-file", "/tmp/bus-ready"]
+    volumes:
+      - ./runs:/bench/runs
     healthcheck:
       test: ["CMD", "test", "-f", "/tmp/bus-ready"]
       interval: 1s
@@ -32,19 +40,19 @@ services:
 
   gateway:
     <<: *node
-    command: ["python", "-m", "bench.gateway", "--scenario", "C1"]
+    command: ["bench", "agent", "gateway"]
 
   plant:
     <<: *node
-    command: ["plant-node", "--scenario", "C1"]
+    command: ["bench", "agent", "plant"]
 
   brake_unit:
     <<: *node
-    command: ["brake-unit-node", "--wsp-loop-delay", "0.21", "--startup-timeout", "600"]
+    command: ["bench", "agent", "brake_unit"]
 
   estimator:
     <<: *node
-    command: ["estimator-node", "--transport", "auto", "--pressure-delay", "0.21"]
+    command: ["bench", "agent", "estimator"]
 
   bench:
     <<: *node
@@ -59,7 +67,6 @@ services:
         condition: service_started
       estimator:
         condition: service_started
-    command: ["bench", "run", "--scenario", "C1", "--out", "/runs/C1",
-              "--attach", "gateway,plant,brake_unit,estimator"]
-    volumes:
-      - ./runs:/runs
+    command: >-
+      bench run --scenario ${SCENARIO:-C1} ${BENCH_ARGS:-}
+      --attach gateway,plant,brake_unit,estimator

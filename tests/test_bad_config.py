@@ -53,6 +53,7 @@ ENTRY = {
     "lockstep": ["bench", "run", "--lockstep"],
     "sweep": ["bench", "sweep", "--latency", "0ms", "--noise", "0", "--jobs", "1"],
     "report": ["bench", "report"],
+    "agent": ["bench", "agent"],
     "plant": ["plant"],
     "brake_unit": ["brake_unit_emulator"],
     "estimator": ["estimator_node"],
@@ -67,6 +68,7 @@ EXTRA = {
     "lockstep": "--out {tmp}/out",
     "sweep": "--out {tmp}/out --no-progress",
     "report": "",
+    "agent": "--runs {tmp}/out",
     "recorder": "--out {tmp}/out " + NODE,
 }
 
@@ -112,6 +114,8 @@ CASES = [
     case("missing-scenario", "run", "--scenario {tmp}/nothing.toml {bus}", "not found", "nothi"),
     case("broken-dbc", "run", "--dbc {tmp}/broken.dbc {bus}", "cannot load DBC", "broken.dbc"),
     case("zero-heartbeat-timeout", "run", "--heartbeat-timeout 0 {bus}", "--heartbeat-timeout"),
+    case("nan-startup-timeout-run", "run", "--startup-timeout nan {bus}", "--startup-timeout"),
+    case("unknown-agent", "agent", "no_such_node", "no_such_node"),
     case("interface-without-channels", "run", "--transport pcan", "pcan", "--plant-channel"),
     case("missing-socketcan-channel", "run", SOCKETCAN, "nosuchcan9"),
     # bench run --lockstep

@@ -1,9 +1,11 @@
-"""docker-compose.yml and the Dockerfile, checked without a Docker engine (none runs here):
-the structure compose needs, and every service's command is a real entry point of this
-project that answers --help."""
+"""docker-compose.yml, docker-compose.rt.yml and the Dockerfile as files: the structure
+compose needs, and every service's command a real entry point of this project with options
+it has. The real thing runs in tests/docker (the Docker lane of .ci/run)."""
 
 from __future__ import annotations
 
+import re
+import shlex
 import shutil
 import subprocess
 import sys
@@ -15,15 +17,28 @@ import yaml
 from .conftest import REPO
 
 COMPOSE = yaml.safe_load((REPO / "docker-compose.yml").read_text())
+RT = yaml.safe_load((REPO / "docker-compose.rt.yml").read_text())
 SERVICES = COMPOSE["services"]
 NODES = ("gateway", "plant", "brake_unit", "estimator")
 
 
-def test_services_and_shared_namespace() -> None:
+def _argv(service: str) -> list[str]:
+    """The service's command as compose runs it with nothing set in the environment."""
+    command = SERVICES[service]["command"]
+    if isinstance(command, list):
+        return command
+    defaults = re.sub(r"\$\{(\w+):-([^}]*)\}", lambda m: m.group(2), command)
+    assert "$" not in defaults, f"{service}: a variable without a default"
+    return shlex.split(defaults)
+
+
+def test_services_share_the_bus_namespace_and_the_runs_directory() -> None:
     assert set(SERVICES) == {"bus", "bench", *NODES}
     bus = SERVICES["bus"]
     assert bus["cap_add"] == ["NET_ADMIN"] and not bus.get("privileged", False)
     assert "healthcheck" in bus
+    for name in ("bus", "bench", *NODES):
+        assert "./runs:/bench/runs" in SERVICES[name]["volumes"], name
     for name in ("bench", *NODES):
         service = SERVICES[name]
         assert service["network_mode"] == "service:bus", name
@@ -32,15 +47,25 @@ def test_services_and_shared_namespace() -> None:
         assert service["cap_add"] == ["SYS_NICE"], name  # SCHED_FIFO, nothing more
 
 
-def test_bench_runs_c1_attached_to_the_node_services() -> None:
-    bench = SERVICES["bench"]
-    command = bench["command"]
-    assert command[:2] == ["bench", "run"] and "C1" in command
-    attached = command[command.index("--attach") + 1].split(",")
-    assert sorted(attached) == sorted(NODES)
-    assert set(bench["depends_on"]) == {"bus", *NODES}
-    assert "./runs:/runs" in bench["volumes"]
-    assert command[command.index("--out") + 1].startswith("/runs/")
+def test_nodes_are_agents_of_the_bench_run() -> None:
+    for name in NODES:
+        assert _argv(name) == ["bench", "agent", name], name
+    argv = _argv("bench")
+    assert argv[:2] == ["bench", "run"] and argv[argv.index("--scenario") + 1] == "C1"
+    assert sorted(argv[argv.index("--attach") + 1].split(",")) == sorted(NODES)
+    assert "--out" not in argv  # a fresh run directory each time, named like bench run's
+    assert set(SERVICES["bench"]["depends_on"]) == {"bus", *NODES}
+    assert "--until-run-ends" in _argv("bus")  # the namespace holder ends with the run
+
+
+def test_rt_override_fits_in_dockerds_real_time_budget() -> None:
+    services = RT["services"]
+    assert set(services) == {"bench", *NODES}
+    total = sum(int(s["cpu_rt_runtime"]) for s in services.values())
+    # the lane starts dockerd with --cpu-rt-runtime=950000 (per second)
+    assert total <= 950_000, total
+    lane = (REPO / ".ci" / "docker-lane").read_text()
+    assert "--cpu-rt-runtime=950000" in lane
 
 
 def _executable(name: str) -> list[str]:
@@ -57,7 +82,7 @@ def _executable(name: str) -> list[str]:
 
 @pytest.mark.parametrize("service", sorted(SERVICES))
 def test_every_command_is_a_real_entry_point(service: str) -> None:
-    command = SERVICES[service]["command"]
+    command = _argv(service)
     argv = [*_executable(command[0]), *command[1:]]
     # its own --help: up to the subcommand, then --help
     cut = next((i for i, a in enumerate(argv) if a.startswith("--")), len(argv))
@@ -75,4 +100,6 @@ def test_dockerfile_installs_every_package_and_the_dbc() -> None:
     text = (REPO / "Dockerfile").read_text()
     for folder in ("bench", "plant", "brake_unit_emulator", "estimator_node", "dbc"):
         assert f"COPY {folder} ./{folder}" in text
+    assert "ARG BASE_IMAGE=python:3.11-slim" in text and "FROM ${BASE_IMAGE}" in text
+    assert "--no-index --find-links /wheelhouse -e ." in text
     assert "pip install --no-cache-dir -e ." in text

@@ -13,6 +13,7 @@ import can
 
 from bench.codec import Catalogue, Encoder, Receiver
 from bench.codec.catalogue import SEGMENTS
+from bench.rig.attach import wait_for_run_end
 from bench.runtime.process import add_bus_arguments, fail, transport_from_args
 from bench.transport import TransportError, select_transport
 from bench.transport.vcan import create_vcan, kernel_has_can
@@ -62,6 +63,13 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     setup.add_argument("--plant-channel", default="vcan0")
     setup.add_argument("--vehicle-channel", default="vcan1")
     setup.add_argument("--hold", action="store_true", help="keep running until SIGTERM")
+    setup.add_argument(
+        "--until-run-ends",
+        type=Path,
+        metavar="RUNS",
+        help="with --hold: also end once a bench run attached through RUNS has ended (the "
+        "compose rig's bus service, so that every service ends with the run)",
+    )
     setup.add_argument("--status-file", type=Path, help="write the chosen transport here")
     setup.set_defaults(func=run_setup)
     parser.set_defaults(func=lambda _args: parser.print_help() or 2)
@@ -91,8 +99,17 @@ def run_setup(args: argparse.Namespace) -> int:
         stop = threading.Event()
         for sig in (signal.SIGTERM, signal.SIGINT):
             signal.signal(sig, lambda *_: stop.set())
+        if args.until_run_ends is not None:
+            runs = args.until_run_ends
+            threading.Thread(
+                target=lambda: (wait_for_run_end(runs, show=_say), stop.set()), daemon=True
+            ).start()
         stop.wait()
     return 0
+
+
+def _say(line: str) -> None:
+    print(line, flush=True)
 
 
 def run_flood(args: argparse.Namespace) -> int:

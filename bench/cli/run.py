@@ -12,6 +12,8 @@ from bench.analysis.report import accuracy_summary, make_report
 from bench.codec import Catalogue
 from bench.errors import UsageError
 from bench.gateway.flags import add_impairment_arguments, apply_impairment_arguments
+from bench.paths import give_to_owner_of_parent
+from bench.rig import attach as attaching
 from bench.rig.hosts import WSP_KINDS, check_plan
 from bench.rig.lockstep import run_to_directory
 from bench.rig.plan import RigPlan, make_plan
@@ -52,6 +54,13 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
         help="a node silent this long ends the run (s, default 1)",
     )
     parser.add_argument(
+        "--startup-timeout",
+        type=float,
+        default=60.0,
+        help="every node must be up (its heartbeat on the bus) this soon after the start, "
+        "attached nodes included (s, default 60)",
+    )
+    parser.add_argument(
         "--max-overruns",
         type=float,
         default=0.02,
@@ -69,6 +78,12 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
         default="",
         help="comma-separated nodes already running elsewhere (gateway, plant, brake_unit, "
         "estimator; docker compose starts them): waited for by heartbeat, not started here",
+    )
+    parser.add_argument(
+        "--attach-dir",
+        type=Path,
+        help="where the invitation for the attached nodes' agents goes (`bench agent NODE "
+        "--runs DIR`; default: the run directory's parent)",
     )
     parser.add_argument(
         "--on-node-failure",
@@ -105,6 +120,8 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
 def check_run_flags(args: argparse.Namespace) -> None:
     if not (math.isfinite(args.heartbeat_timeout) and args.heartbeat_timeout > 0):
         raise UsageError("--heartbeat-timeout", f"must be > 0 s, got {args.heartbeat_timeout}")
+    if not (math.isfinite(args.startup_timeout) and args.startup_timeout > 0):
+        raise UsageError("--startup-timeout", f"must be > 0 s, got {args.startup_timeout}")
     if not 0.0 <= args.max_overruns <= 1.0:
         raise UsageError("--max-overruns", f"must be a fraction in [0, 1], got {args.max_overruns}")
     if not 0.0 < args.time_scale <= 1.0:
@@ -174,6 +191,17 @@ def _summarise(metrics: dict, out: Path) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    args.supervised = False
+    try:
+        return _run(args)
+    finally:
+        if not args.supervised:
+            # attached nodes' agents wait for this run: tell them it will not start
+            runs = args.attach_dir or (args.out.parent if args.out else Path("runs"))
+            attaching.cancel(runs, [n for n in args.attach.split(",") if n])
+
+
+def _run(args: argparse.Namespace) -> int:
     plan, catalogue = prepare(args)
     transport = transport_from_args(args)
     out = args.out or Path("runs") / f"{plan.scenario.name}-{datetime.now():%Y%m%d-%H%M%S}"
@@ -184,6 +212,8 @@ def run(args: argparse.Namespace) -> int:
             flag
             for flag, given in (
                 ("--attach", bool(args.attach)),
+                ("--attach-dir", args.attach_dir is not None),
+                ("--startup-timeout", args.startup_timeout != 60.0),
                 ("--time-scale", args.time_scale != 1.0),
                 ("--transport", args.transport not in (None, "auto")),
                 ("--on-node-failure", args.on_node_failure != "restart"),
@@ -197,7 +227,10 @@ def run(args: argparse.Namespace) -> int:
                 "does not apply",
                 2,
             )
-        return _run_lockstep(args, plan, catalogue, out)
+        try:
+            return _run_lockstep(args, plan, catalogue, out)
+        finally:
+            give_to_owner_of_parent(out)
     print(f"run {plan.scenario.name} on {transport.name} ({transport.reason}) -> {out}")
     attach = frozenset(n for n in args.attach.split(",") if n)
     supervisor = Supervisor(
@@ -206,12 +239,23 @@ def run(args: argparse.Namespace) -> int:
         out,
         catalogue,
         heartbeat_timeout=args.heartbeat_timeout,
+        startup_timeout=args.startup_timeout,
         max_overrun_fraction=args.max_overruns,
         attach=attach,
         time_scale=args.time_scale,
         on_failure=args.on_node_failure,
         rt_priority=str(parse_rt_priority(args.rt_priority)),
+        attach_dir=args.attach_dir,
     )
+    args.supervised = True  # from here on the supervisor releases (or cancels) the agents
+    try:
+        return _supervise(supervisor, args, catalogue, out)
+    finally:
+        give_to_owner_of_parent(out)
+        supervisor.release()
+
+
+def _supervise(supervisor: Supervisor, args: argparse.Namespace, catalogue, out: Path) -> int:
     result = supervisor.run()
     degraded = (
         f" (degraded: {len(result.events)} node failure(s), see manifest.json events)"

@@ -205,11 +205,19 @@ class ProcessGroup:
         nodes: dict[str, dict] = {}
         for name, child in self.children.items():
             info: dict = {"exit_code": child.proc.returncode}
-            if child.report.exists():
-                with contextlib.suppress(ValueError):
-                    info["report"] = json.loads(child.report.read_text())
+            report = read_report(child.report)
+            if report is not None:
+                info["report"] = report
             nodes[name] = info
         return nodes
+
+
+def read_report(path: Path) -> dict | None:
+    """A node's report file, or None when it left none (or an unreadable one)."""
+    try:
+        return json.loads(path.read_text())
+    except (OSError, ValueError):
+        return None
 
 
 def _die_with_parent() -> None:

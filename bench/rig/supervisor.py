@@ -15,6 +15,7 @@ from __future__ import annotations
 import contextlib
 import signal
 import time
+import uuid
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from datetime import UTC, datetime
@@ -27,16 +28,17 @@ from bench.codec.catalogue import SEGMENTS
 from bench.codec.secoc import write_key
 from bench.errors import UsageError
 from bench.manifest import base_manifest
+from bench.rig import attach as attaching
 from bench.rig.monitor import RunMonitor
 from bench.rig.plan import RigPlan
 from bench.rig.policy import FailurePolicy
-from bench.rig.processes import ProcessGroup, child_specs
+from bench.rig.processes import ProcessGroup, child_specs, read_report
 from bench.runtime.report import write_json
 from bench.transport import Transport
 from bench.transport.reader import Reader, frame_reader
 from bench.transport.udp_loopback import UNDECODABLE
 
-#: nodes the compose rig (or anyone) may start elsewhere; waited for by their heartbeat
+#: nodes the compose rig (or anyone) may start elsewhere, through their agents
 ATTACHABLE = ("gateway", "plant", "brake_unit", "estimator")
 
 
@@ -83,6 +85,8 @@ def deadline_verdict(nodes: dict[str, dict], max_fraction: float, reason: str) -
 
 #: frames read from one bus before the pump looks at the other and at the clock
 PUMP_BATCH = 256
+#: how long the bus is listened to for a rig that is already running (heartbeats are 100 ms)
+QUIET_CHECK_S = 0.35
 
 
 class Supervisor:
@@ -102,10 +106,13 @@ class Supervisor:
         on_failure: str = "restart",
         max_restarts: int = 3,
         rt_priority: str = "auto",
+        attach_dir: Path | None = None,
     ) -> None:
-        """``attach``: nodes started by someone else (docker compose): waited for by their
-        heartbeat, never started or stopped here. With the plan's ``secoc`` BrakeCommand is
-        authenticated with a key made for this run (``secoc.key`` in the run directory)."""
+        """``attach``: nodes started by someone else (docker compose), each through its
+        agent (``bench agent NODE``), which takes this run's command for it from the
+        invitation published in ``attach_dir`` (default: the run directory's parent); they are
+        never restarted here. With the plan's ``secoc`` BrakeCommand is authenticated with a
+        key made for this run (``secoc.key`` in the run directory)."""
         unknown = attach - set(ATTACHABLE)
         if unknown:
             raise UsageError(
@@ -131,6 +138,17 @@ class Supervisor:
             rt_priority=rt_priority,
         )
         self.group = ProcessGroup(run_dir)
+        self.run_id = uuid.uuid4().hex
+        self.invitation = (
+            attaching.Host(
+                attach_dir or run_dir.parent,
+                run_dir,
+                [s for s in self.specs if s.name in attach],
+                run_id=self.run_id,
+            )
+            if attach
+            else None
+        )
         self.monitor = RunMonitor(catalogue, plan.scenario, plan.vehicle.axles)
         self.policy = FailurePolicy(
             on_failure,
@@ -166,10 +184,18 @@ class Supervisor:
             for bus in buses.values():
                 with contextlib.suppress(Exception):
                     bus.shutdown()
+            if self.invitation is not None:
+                self.invitation.stop()
             self.group.stop_all()
             signal.signal(signal.SIGINT, previous)
             signal.signal(signal.SIGTERM, previous_term)
         nodes = self.group.reports()
+        if self.invitation is not None:
+            for name in self.invitation.names:
+                nodes[name] = {"exit_code": self.invitation.exit_code(name)}
+                report = read_report(attaching.node_file(self.run_dir, name, "json"))
+                if report is not None:
+                    nodes[name]["report"] = report
         if ok:
             ok, reason = deadline_verdict(nodes, self.max_overrun_fraction, reason)
         exit_code = 0 if ok else (130 if self._interrupted else 1)
@@ -195,6 +221,11 @@ class Supervisor:
         write_json(self.run_dir / "manifest.json", manifest)
         return RunResult(ok, reason, self.run_dir, exit_code, nodes, self.policy.events)
 
+    def release(self) -> None:
+        """Everything of the run is written: attached nodes' agents may exit now."""
+        if self.invitation is not None:
+            self.invitation.release()
+
     def _now(self) -> float:
         """The nodes' clock (monotonic x time scale): what scenario times are measured on."""
         return time.monotonic() * self.time_scale
@@ -205,23 +236,45 @@ class Supervisor:
 
     def _run(self, buses: dict[str, can.BusABC]) -> tuple[bool, str]:
         readers = [frame_reader(bus) for bus in buses.values()]
+        # a rig already on the bus (an earlier run's nodes still up) must not pass for this one
+        end = time.monotonic() + QUIET_CHECK_S
+        while time.monotonic() < end:
+            self._pump(readers)
+        if self.monitor.last_seen:
+            seen = ", ".join(sorted(self.monitor.last_seen))
+            return False, (
+                f"the bus already carries a rig: heartbeats of {seen} "
+                "before this run started any node (an earlier run's nodes still up? stop them, "
+                "e.g. docker compose down)"
+            )
         first = [s for s in self.specs if s.name != self._scenario_node]
         for spec in first:
             if spec.name not in self.attach:
                 self.group.start(spec)
-        # wait for every heartbeat and the ready file of nodes without one
+        if self.invitation is not None:
+            self.invitation.publish()
+            self.show(
+                f"run {self.run_id}: waiting for the agents of {', '.join(sorted(self.attach))} "
+                f"({self.invitation.path})"
+            )
+        # wait for every heartbeat and the ready file of nodes without one; an attached node
+        # also for its ready file in this run's directory (no node of another run has one)
         deadline = time.monotonic() + self.startup_timeout
         waiting = {s.heartbeat for s in first if s.heartbeat}
         files = [s.name for s in first if not s.heartbeat and s.name not in self.attach]
-        while waiting or not all(self.group.ready(name) for name in files):
+        attached = sorted(self.attach)
+        while (
+            waiting
+            or not all(self.group.ready(name) for name in files)
+            or not all(self.invitation.ready(name) for name in attached)
+        ):
             if self._stop_reason:
                 return False, self._stop_reason
             dead = self.group.dead()
             if dead:
                 return False, dead[0][2]
             if time.monotonic() > deadline:
-                missing = ", ".join(sorted(waiting) or files)
-                return False, f"no heartbeat from {missing} within {self.startup_timeout:.0f} s"
+                return False, self._startup_failure(waiting, files)
             self._pump(readers)
             waiting -= set(self.monitor.last_seen)
         self.show(
@@ -248,6 +301,23 @@ class Supervisor:
             if now - last_line > self.time_scale:
                 self.show(self.monitor.progress_line())
                 last_line = now
+
+    def _startup_failure(self, waiting: set[str], files: list[str]) -> str:
+        within = f"within {self.startup_timeout:.0f} s"
+        if self.invitation is not None:
+            unclaimed = [n for n in sorted(self.attach) if not self.invitation.claimed(n)]
+            if unclaimed:
+                return (
+                    f"no agent took {', '.join(unclaimed)} {within} (is `bench agent NAME` "
+                    f"running with --runs {self.invitation.path.parent}?)"
+                )
+            exited = {n: self.invitation.exit_code(n) for n in sorted(self.attach)}
+            for name, code in exited.items():
+                if code is not None:
+                    log = attaching.node_file(self.run_dir, name, "out")
+                    return f"{name} exited with code {code} during start-up (log: {log})"
+        missing = ", ".join(sorted(waiting) or files)
+        return f"no heartbeat from {missing} {within}"
 
     def _pump(self, readers: list[Reader]) -> None:
         """Read what is on both segments for ~50 ms into the run monitor. Only the frames
@@ -282,4 +352,5 @@ class Supervisor:
         )
         manifest["children"] = [c.argv for c in self.specs]
         manifest["attached"] = sorted(self.attach)
+        manifest["run_id"] = self.run_id
         return manifest

@@ -14,6 +14,7 @@ import can
 import pytest
 
 from ..conftest import REPO, group_alive
+from ..support.c1_checks import assert_c1_run
 from ..support.flood import fifo_allowed
 from .conftest import bench
 
@@ -106,6 +107,13 @@ def test_c1_estimate_tracks(c1_run) -> None:
     _, out = c1_run
     metrics = json.loads((out / "metrics.json").read_text())
     assert metrics["accuracy"]["paper"]["lag_removed"]["median"] <= 4.0
+
+
+@pytest.mark.timeout(900)
+def test_c1_run_directory_passes_the_checks_the_compose_rig_gets(c1_run) -> None:
+    """The docker lane judges its C1 run with ``assert_c1_run``: it holds here first."""
+    _, out = c1_run
+    assert_c1_run(out)
 
 
 @pytest.mark.timeout(300)

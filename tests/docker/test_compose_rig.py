@@ -1,0 +1,185 @@
+"""The README's ``docker compose`` command for real: the image, a C1 run to completion in
+containers, a second run in a row and a run made to fail, each judged from the outside
+(exit status, the run directory, the containers left). Marked ``docker``: ``.ci/run``'s
+Docker lane runs these after it has started dockerd and built the image (see
+``.ci/docker-lane``); elsewhere they skip, saying why."""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import subprocess
+import time
+import uuid
+from pathlib import Path
+
+import pytest
+
+from ..conftest import REPO
+from ..support.c1_checks import assert_c1_run
+
+pytestmark = pytest.mark.docker
+
+IMAGE = "braking-hil-bench"
+#: a user who is not root owns the clone's ./runs (the lane runs as root, like a container)
+OWNER = 1234
+NODE_SERVICES = ("bus", "gateway", "plant", "brake_unit", "estimator", "bench")
+
+
+def _compose_command() -> list[str] | None:
+    """``docker compose`` (v2) where the plugin is there, else Debian's ``docker-compose``."""
+    probe = subprocess.run(["docker", "compose", "version"], capture_output=True, text=True)
+    if probe.returncode == 0:
+        return ["docker", "compose"]
+    return ["docker-compose"] if shutil.which("docker-compose") else None
+
+
+def _rt_override() -> bool:
+    """cgroup v1 with real-time group scheduling: containers get SCHED_FIFO only through
+    docker-compose.rt.yml (the lane starts dockerd with --cpu-rt-runtime for it)."""
+    return Path("/sys/fs/cgroup/cpu/cpu.rt_runtime_us").exists()
+
+
+class Rig:
+    """A copy of the compose files in a directory of the test's own, with its own project."""
+
+    def __init__(self, root: Path, compose: list[str]) -> None:
+        self.root = root
+        self.project = f"hil{uuid.uuid4().hex[:8]}"
+        for name in ("docker-compose.yml", "docker-compose.rt.yml"):
+            shutil.copy(REPO / name, root / name)
+        self.runs = root / "runs"
+        self.runs.mkdir()
+        if os.geteuid() == 0:
+            os.chown(self.runs, OWNER, OWNER)
+        files = ["-f", "docker-compose.yml"]
+        if _rt_override():
+            files += ["-f", "docker-compose.rt.yml"]
+        self.compose = [*compose, "-p", self.project, *files]
+
+    def up(self, **env: str) -> subprocess.CompletedProcess:
+        """The README's command: ``up --exit-code-from bench bench`` (images prebuilt)."""
+        return subprocess.run(
+            [*self.compose, "up", "--no-build", "--exit-code-from", "bench", "bench"],
+            cwd=self.root,
+            env={**os.environ, **env},
+            capture_output=True,
+            text=True,
+            timeout=900,
+        )
+
+    def running(self) -> list[str]:
+        out = subprocess.run(
+            [
+                "docker",
+                "ps",
+                "--filter",
+                f"label=com.docker.compose.project={self.project}",
+                "--format",
+                "{{.Names}}",
+            ],
+            capture_output=True,
+            text=True,
+            check=True,
+        )
+        return out.stdout.split()
+
+    def wait_all_ended(self, timeout: float = 30.0) -> None:
+        deadline = time.monotonic() + timeout
+        while self.running():
+            assert time.monotonic() < deadline, f"still running: {self.running()}"
+            time.sleep(0.5)
+
+    def run_dirs(self) -> list[Path]:
+        return sorted(p for p in self.runs.iterdir() if p.is_dir())
+
+    def down(self) -> None:
+        subprocess.run([*self.compose, "down", "--remove-orphans"], cwd=self.root, check=False)
+
+
+@pytest.fixture(scope="module")
+def rig(tmp_path_factory: pytest.TempPathFactory):
+    compose = _compose_command()
+    why = None
+    if shutil.which("docker") is None:
+        why = "no docker client"
+    elif subprocess.run(["docker", "info"], capture_output=True).returncode != 0:
+        why = "no Docker engine answers (the Docker lane of .ci/run starts one)"
+    elif compose is None:
+        why = "neither `docker compose` nor `docker-compose`"
+    elif subprocess.run(["docker", "image", "inspect", IMAGE], capture_output=True).returncode:
+        why = f"no {IMAGE} image (the lane builds it: .ci/docker-lane)"
+    if why:
+        if os.environ.get("BENCH_REQUIRE_DOCKER"):
+            pytest.fail(f"the Docker lane cannot run: {why}")
+        pytest.skip(why)
+    rig = Rig(tmp_path_factory.mktemp("compose"), compose)
+    yield rig
+    rig.down()
+
+
+@pytest.fixture(scope="module")
+def c1(rig: Rig) -> tuple[subprocess.CompletedProcess, Path]:
+    result = rig.up()
+    dirs = rig.run_dirs()
+    assert len(dirs) == 1, (dirs, result.stdout[-3000:])
+    return result, dirs[0]
+
+
+@pytest.mark.timeout(900)
+def test_c1_in_containers_passes_the_host_checks(rig: Rig, c1) -> None:
+    result, out = c1
+    assert result.returncode == 0, result.stdout[-4000:] + result.stderr[-2000:]
+    assert out.name.startswith("C1-")
+    metrics = assert_c1_run(out)
+    manifest = json.loads((out / "manifest.json").read_text())
+    assert manifest["attached"] == ["brake_unit", "estimator", "gateway", "plant"]
+    # every attached node was started by its agent for this run, not by an earlier one
+    for name in manifest["attached"]:
+        claim = (out / "nodes" / f"{name}.claim").read_text().split()
+        assert claim[0] == manifest["run_id"], name
+    if _rt_override():
+        for name in ("gateway", "plant", "brake_unit", "estimator", "driver"):
+            assert manifest["realtime"][name].startswith("SCHED_FIFO"), manifest["realtime"]
+    print("compose C1:", json.dumps(metrics["accuracy"]["paper"]["lag_removed"]))
+
+
+@pytest.mark.timeout(900)
+def test_every_service_ends_with_the_run_and_files_belong_to_the_user(rig: Rig, c1) -> None:
+    _, out = c1
+    rig.wait_all_ended()
+    assert not (rig.runs / ".attach.json").exists()
+    owner = OWNER if os.geteuid() == 0 else os.geteuid()
+    wrong = [p for p in [out, *out.rglob("*")] if p.stat().st_uid != owner]
+    assert wrong == [], wrong[:5]
+
+
+@pytest.mark.timeout(900)
+def test_a_second_run_in_a_row_is_a_fresh_rig_in_a_fresh_directory(rig: Rig, c1) -> None:
+    _, first = c1
+    rig.wait_all_ended()
+    result = rig.up(SCENARIO="smoke")
+    assert result.returncode == 0, result.stdout[-4000:] + result.stderr[-2000:]
+    dirs = rig.run_dirs()
+    assert len(dirs) == 2 and first in dirs
+    (second,) = [d for d in dirs if d != first]
+    manifest = json.loads((second / "manifest.json").read_text())
+    assert manifest["outcome"]["ok"] and manifest["run_id"] != "", manifest["outcome"]
+    for name in manifest["attached"]:
+        assert (second / "nodes" / f"{name}.claim").read_text().split()[0] == manifest["run_id"]
+    metrics = json.loads((second / "metrics.json").read_text())
+    # a reused train would already stand still: a stop from 60 km/h is tens of metres
+    assert metrics["stopping"]["stopping_distance_m"] > 50, metrics["stopping"]
+    rig.wait_all_ended()
+
+
+@pytest.mark.timeout(300)
+def test_a_run_made_to_fail_returns_non_zero_and_leaves_nothing_running(rig: Rig, c1) -> None:
+    rig.wait_all_ended()
+    before = rig.run_dirs()
+    result = rig.up(SCENARIO="no-such-scenario")
+    assert result.returncode != 0, result.stdout[-3000:]
+    assert "no-such-scenario" in result.stdout + result.stderr
+    rig.wait_all_ended()
+    assert rig.run_dirs() == before
