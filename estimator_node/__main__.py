@@ -12,8 +12,6 @@ import math
 import sys
 from collections.abc import Sequence
 
-import can
-
 from bench.argparsing import ArgumentParser
 from bench.codec import Catalogue
 from bench.errors import UsageError, entry_point
@@ -21,12 +19,13 @@ from bench.runtime.host import NodeHost
 from bench.runtime.process import (
     EXIT_OK,
     add_bus_arguments,
+    add_interface_arguments,
     add_runner_arguments,
     add_secoc_arguments,
     run_host_process,
     secoc_key_from_args,
+    single_interface,
 )
-from bench.transport import BusSpec, Transport
 from bench.vehicle import load_vehicle
 from estimator_node.bank import EstimatorBank
 from estimator_node.node import METHODS, EstimatorNode, make_bank
@@ -151,13 +150,7 @@ def build_run_parser() -> argparse.ArgumentParser:
         "python-can's config file, e.g. ~/.canrc). Subcommands 'replay' and 'offline' run "
         "it on recorded data.",
     )
-    parser.add_argument("--interface", help="python-can interface: socketcan, pcan, kvaser, ...")
-    parser.add_argument("--channel", help="channel of that interface, e.g. can0")
-    parser.add_argument(
-        "--context",
-        default=DEFAULT_CONTEXT,
-        help=f"python-can config context (default {DEFAULT_CONTEXT})",
-    )
+    add_interface_arguments(parser, DEFAULT_CONTEXT)
     add_bus_arguments(parser)
     add_runner_arguments(parser)
     add_secoc_arguments(parser)
@@ -165,35 +158,10 @@ def build_run_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def _has_python_can_config(context: str) -> bool:
-    try:
-        return bool(can.util.load_config(context=context).get("interface"))
-    except can.CanInterfaceNotImplementedError:
-        return False
-
-
-def _single_bus(args: argparse.Namespace) -> Transport | None:
-    """The one bus the estimator listens to, when it runs outside the bench."""
-    options = {} if args.bitrate is None else {"bitrate": args.bitrate}
-    if args.interface:
-        if args.interface in ("udp_multicast", "auto", "config"):
-            return None  # bench transports: handled by the usual selection
-        spec = BusSpec(args.interface, args.channel, options)
-        return Transport(args.interface, {"vehicle": spec}, "requested")
-    if args.transport is None and _has_python_can_config(args.context):
-        spec = BusSpec("config", args.channel, {**options, "context": args.context})
-        return Transport("config", {"vehicle": spec}, f"python-can config [{args.context}]")
-    return None
-
-
 def run(argv: Sequence[str]) -> int:
     args = build_run_parser().parse_args(argv)
-    if args.interface in ("udp_multicast", "auto", "config"):
-        args.transport = args.interface
-    if args.channel and not args.interface and args.vehicle_channel is None:
-        args.vehicle_channel = args.channel
+    single = single_interface(args, "vehicle")
     node = node_from_args(args)
-    single = _single_bus(args)
 
     def make(catalogue: Catalogue):
         return NodeHost(node, catalogue, secoc_key=secoc_key_from_args(args)), ("vehicle",)

@@ -12,6 +12,7 @@ from bench.analysis.report import accuracy_summary, make_report
 from bench.codec import Catalogue
 from bench.errors import UsageError
 from bench.gateway.flags import add_impairment_arguments, apply_impairment_arguments
+from bench.live.launch import LiveMonitor
 from bench.paths import give_to_owner_of_parent
 from bench.rig import attach as attaching
 from bench.rig.hosts import WSP_KINDS, check_plan
@@ -112,6 +113,13 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
         help="the brake unit's wheel-slide protection: adaptive (default), classic (the "
         "one before it) or off; overrides the scenario's [brake_unit] wsp",
     )
+    parser.add_argument(
+        "--live",
+        action="store_true",
+        help="watch the run in the browser: start `bench monitor` with the rig and print "
+        "its URL (on 127.0.0.1, --live-port)",
+    )
+    parser.add_argument("--live-port", type=int, default=8050, help="the page's port (8050)")
     add_impairment_arguments(parser)
     add_bus_arguments(parser)
     parser.set_defaults(func=run)
@@ -214,6 +222,7 @@ def _run(args: argparse.Namespace) -> int:
                 ("--attach", bool(args.attach)),
                 ("--attach-dir", args.attach_dir is not None),
                 ("--startup-timeout", args.startup_timeout != 60.0),
+                ("--live", args.live),
                 ("--time-scale", args.time_scale != 1.0),
                 ("--transport", args.transport not in (None, "auto")),
                 ("--on-node-failure", args.on_node_failure != "restart"),
@@ -248,9 +257,15 @@ def _run(args: argparse.Namespace) -> int:
         attach_dir=args.attach_dir,
     )
     args.supervised = True  # from here on the supervisor releases (or cancels) the agents
+    live = None
     try:
+        if args.live:
+            live = LiveMonitor(out, transport.cli_args(), "127.0.0.1", args.live_port)
+            print(f"live: {live.url}", flush=True)
         return _supervise(supervisor, args, catalogue, out)
     finally:
+        if live is not None:
+            live.stop()
         give_to_owner_of_parent(out)
         supervisor.release()
 

@@ -146,7 +146,7 @@ class ProcessGroup:
         extra = spec.restart_args if restart else []
         proc = subprocess.Popen(
             [*spec.argv, *extra, "--report", str(report), "--ready-file", str(ready)],
-            preexec_fn=_die_with_parent,
+            preexec_fn=die_with_parent,
             stdout=handle,
             stderr=subprocess.STDOUT,
             start_new_session=True,
@@ -220,7 +220,7 @@ def read_report(path: Path) -> dict | None:
         return None
 
 
-def _die_with_parent() -> None:
+def die_with_parent() -> None:
     """In the child, before exec: SIGTERM when the supervisor dies, however it dies (a
     SIGKILLed supervisor must not leave a rig running forever). Linux only; elsewhere the
     children rely on the supervisor's clean shutdown."""

@@ -30,7 +30,7 @@ from bench.runtime.host import NodeHost
 from bench.runtime.node import Node
 from bench.runtime.realtime import Host, StopFlag, install_stop_handlers, run_realtime
 from bench.runtime.report import write_json
-from bench.transport import Transport, TransportError, select_transport
+from bench.transport import BusSpec, Transport, TransportError, select_transport
 
 log = logging.getLogger(__name__)
 
@@ -61,6 +61,44 @@ def add_bus_arguments(parser: argparse.ArgumentParser) -> None:
         help="udp_multicast: local address to send and join on (default 127.0.0.1)",
     )
     group.add_argument("--dbc", type=Path, help="message catalogue (default dbc/bench.dbc)")
+
+
+def add_interface_arguments(parser: argparse.ArgumentParser, context: str) -> None:
+    """One real CAN interface instead of the bench's two segments (a node or tool run
+    outside the bench): ``--interface`` / ``--channel``, or python-can's own configuration
+    in ``context`` (resolved by :func:`single_interface`)."""
+    parser.add_argument("--interface", help="python-can interface: socketcan, pcan, kvaser, ...")
+    parser.add_argument("--channel", help="channel of that interface, e.g. can0")
+    parser.add_argument(
+        "--context", default=context, help=f"python-can config context (default {context})"
+    )
+
+
+def _has_python_can_config(context: str) -> bool:
+    import can
+
+    try:
+        return bool(can.util.load_config(context=context).get("interface"))
+    except can.CanInterfaceNotImplementedError:
+        return False
+
+
+def single_interface(args: argparse.Namespace, segment: str = "vehicle") -> Transport | None:
+    """The one bus given by :func:`add_interface_arguments`, carrying ``segment``; None when
+    the bench's usual transport selection applies (``--interface udp_multicast``, ``auto``
+    or ``config`` name a bench transport and are moved to ``--transport``)."""
+    if args.interface in ("udp_multicast", "auto", "config"):
+        args.transport = args.interface
+    if args.channel and not args.interface and getattr(args, f"{segment}_channel") is None:
+        setattr(args, f"{segment}_channel", args.channel)
+    options = {} if args.bitrate is None else {"bitrate": args.bitrate}
+    if args.interface and args.interface not in ("udp_multicast", "auto", "config"):
+        spec = BusSpec(args.interface, args.channel, options)
+        return Transport(args.interface, {segment: spec}, "requested")
+    if args.transport is None and _has_python_can_config(args.context):
+        spec = BusSpec("config", args.channel, {**options, "context": args.context})
+        return Transport("config", {segment: spec}, f"python-can config [{args.context}]")
+    return None
 
 
 def add_runner_arguments(parser: argparse.ArgumentParser) -> None:

@@ -1,0 +1,93 @@
+"""``bench monitor``: watch a run live in the browser, or a recorded run played back."""
+
+from __future__ import annotations
+
+import argparse
+import threading
+from pathlib import Path
+
+from bench.codec import Catalogue
+from bench.codec.catalogue import SEGMENTS
+from bench.errors import UsageError
+from bench.live.server import LiveServer
+from bench.live.source import LiveHost, Playback
+from bench.live.state import LiveState
+from bench.runtime.process import (
+    add_bus_arguments,
+    add_interface_arguments,
+    add_runner_arguments,
+    run_host_process,
+    single_interface,
+)
+from bench.transport import Transport
+from bench.vehicle import load_vehicle
+
+DEFAULT_PORT = 8050
+
+
+def add_subparser(subparsers: argparse._SubParsersAction) -> None:
+    parser = subparsers.add_parser(
+        "monitor",
+        help="a live page of a run: speeds, pressures, adhesion, WSP, node health, bus",
+        description="Serve a page on http://HOST:PORT/ that shows the rig as it runs, from "
+        "the frames on both segments (decoded through the DBC): train and axle speeds, "
+        "cylinder pressures and valve states, true against estimated and available "
+        "adhesion per axle, the running error, node health from the heartbeats, bus load "
+        "and the gateway's one-way latency. With RUN_DIR, a recorded run is played back "
+        "through the same page instead (pause and speed on the page, --speed to start).",
+    )
+    parser.add_argument("run_dir", nargs="?", type=Path, metavar="RUN_DIR")
+    parser.add_argument("--port", type=int, default=DEFAULT_PORT, help=f"(default {DEFAULT_PORT})")
+    parser.add_argument(
+        "--host",
+        default="127.0.0.1",
+        help="address to serve on (default 127.0.0.1: this machine only; 0.0.0.0 exposes the "
+        "page to the network, on purpose)",
+    )
+    parser.add_argument("--speed", type=float, default=1.0, help="playback speed (default 1)")
+    parser.add_argument("--vehicle", help="vehicle of the run, for the wheel radius (default)")
+    add_interface_arguments(parser, "monitor")
+    add_bus_arguments(parser)
+    add_runner_arguments(parser)
+    parser.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    if not 0 <= args.port <= 65535:
+        raise UsageError("--port", f"must be 0-65535, got {args.port}")
+    catalogue = Catalogue.load(args.dbc)
+    state = LiveState(catalogue, load_vehicle(args.vehicle).wheel_radius_m)
+    if args.run_dir is not None:
+        return _playback(args, state)
+    host = LiveHost(state)
+    single = single_interface(args, "vehicle")
+    server = LiveServer(host.snapshot, args.host, args.port)
+    server.start()
+    print(f"monitor: {server.url} (live)", flush=True)
+    try:
+        return run_host_process(args, lambda _c: (host, _segments(single)), "Monitor", single)
+    finally:
+        server.close()
+
+
+def _segments(single: Transport | None) -> tuple[str, ...]:
+    return tuple(single.segments) if single is not None else SEGMENTS
+
+
+def _playback(args: argparse.Namespace, state: LiveState) -> int:
+    playback = Playback(args.run_dir, state, args.speed)
+    server = LiveServer(playback.snapshot, args.host, args.port, control=playback.control)
+    server.start()
+    print(f"monitor: {server.url} (playback of {args.run_dir} at {args.speed:g}x)", flush=True)
+    stop = threading.Event()
+    try:
+        player = threading.Thread(target=playback.run, args=(stop,), daemon=True)
+        player.start()
+        # the page stays up after the end of the logs, until Ctrl-C (or --duration)
+        stop.wait(args.duration) if args.duration else stop.wait()
+    except KeyboardInterrupt:
+        pass
+    finally:
+        stop.set()
+        server.close()
+    return 0

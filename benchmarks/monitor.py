@@ -1,0 +1,113 @@
+"""What the live page costs the rig: C1 in real time without and with ``bench run --live``
+and a headless Chromium showing the page. Prints JSON: the monitor's and the browser's CPU
+per simulated second, every node's overruns and lateness p99 in both runs, and from the page
+its update rate and frame-to-screen delay.
+
+    python benchmarks/monitor.py [--scenario C1] [--no-browser]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+import realtime  # benchmarks/realtime.py: the run and its CPU sampling
+
+realtime.MODULES["bench"] = "monitor"  # python -m bench monitor, the run's child
+PORT = 18050
+TARGETS = {"update_hz_min": 5.0, "frame_to_screen_ms_max": 500.0}
+
+
+class Page(threading.Thread):
+    """Headless Chromium on the page once the monitor serves it, until ``done``."""
+
+    def __init__(self, out: Path) -> None:
+        super().__init__(daemon=True)
+        self.out, self.done, self.stats, self.cpu_s = out, threading.Event(), None, None
+
+    def run(self) -> None:
+        from selenium import webdriver
+        from selenium.webdriver.chrome.service import Service
+
+        log = self.out / "monitor.out"
+        while not self.done.is_set() and not (log.exists() and "monitor: http" in log.read_text()):
+            time.sleep(0.2)
+        options = webdriver.ChromeOptions()
+        options.binary_location = "/usr/bin/chromium"
+        for flag in ("--headless=new", "--no-sandbox", "--disable-gpu", "--no-first-run",
+                     "--disable-background-networking", "--disable-component-update",
+                     "--disable-sync", "--window-size=1400,1800"):  # fmt: skip
+            options.add_argument(flag)
+        service = Service("/usr/bin/chromedriver")
+        driver = webdriver.Chrome(options=options, service=service)
+        try:
+            driver.get(f"http://127.0.0.1:{PORT}/")
+            start = time.monotonic()
+            while not self.done.is_set():
+                self.stats = driver.execute_script("return window.monitorStats")
+                self.stats["seconds"] = time.monotonic() - start
+                time.sleep(1.0)
+            pids = realtime._descendants(service.process.pid)
+            self.cpu_s = sum((realtime._stat(p) or (0, 0.0))[1] for p in pids)
+        finally:
+            driver.quit()
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--scenario", default="C1")
+    parser.add_argument("--no-browser", action="store_true", help="the monitor alone")
+    args = parser.parse_args()
+    results = {}
+    with tempfile.TemporaryDirectory() as scratch:
+        results["without"] = realtime.run_case(args.scenario, 0, [], Path(scratch) / "a")
+        out = Path(scratch) / "b"
+        page = None if args.no_browser else Page(out / f"{args.scenario}-0hog")
+        if page is not None:
+            page.start()
+        live = ["--live", "--live-port", str(PORT)]
+        results["with"] = realtime.run_case(args.scenario, 0, live, out)
+        if page is not None:
+            page.done.set()
+            page.join(timeout=60)
+    simulated = results["with"]["simulated_s"] or 1.0
+    monitor_cpu = results["with"]["nodes"].get("monitor", {}).get("cpu_s")
+    summary = {
+        "scenario": args.scenario,
+        "monitor_cpu_s": monitor_cpu,
+        "monitor_cpu_per_simulated_s": None
+        if monitor_cpu is None
+        else round(monitor_cpu / simulated, 4),
+        "worst_overruns_pct": {k: r["worst_overruns_pct"] for k, r in results.items()},
+        "worst_lateness_p99_ms": {k: r["worst_lateness_p99_ms"] for k, r in results.items()},
+        "exit_status": {k: r["exit_status"] for k, r in results.items()},
+        "targets": TARGETS,
+    }
+    if page is not None and page.stats:
+        delays = sorted(page.stats["delays"])
+        summary["browser_cpu_per_simulated_s"] = (
+            None if page.cpu_s is None else round(page.cpu_s / simulated, 4)
+        )
+        summary["page_updates_per_s"] = round(page.stats["updates"] / page.stats["seconds"], 2)
+        summary["page_renders_per_s"] = round(page.stats["rendered"] / page.stats["seconds"], 2)
+        if delays:
+            summary["frame_to_screen_ms"] = {
+                "median": round(delays[len(delays) // 2], 1),
+                "p95": round(delays[int(0.95 * (len(delays) - 1))], 1),
+                "max": round(delays[-1], 1),
+            }
+    summary["runs"] = results
+    print(json.dumps(summary, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
