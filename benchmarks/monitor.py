@@ -3,7 +3,7 @@ and a headless Chromium showing the page. Prints JSON: the monitor's and the bro
 per simulated second, every node's overruns and lateness p99 in both runs, and from the page
 its update rate and frame-to-screen delay.
 
-    python benchmarks/monitor.py [--scenario C1] [--no-browser]
+    python benchmarks/monitor.py [--scenario C1] [--no-browser] [--screenshot PNG --at 60]
 """
 
 from __future__ import annotations
@@ -29,9 +29,10 @@ TARGETS = {"update_hz_min": 5.0, "frame_to_screen_ms_max": 500.0}
 class Page(threading.Thread):
     """Headless Chromium on the page once the monitor serves it, until ``done``."""
 
-    def __init__(self, out: Path) -> None:
+    def __init__(self, out: Path, screenshot: Path | None = None, at_s: float = 60.0) -> None:
         super().__init__(daemon=True)
         self.out, self.done, self.stats, self.cpu_s = out, threading.Event(), None, None
+        self.screenshot, self.at_s = screenshot, at_s
 
     def run(self) -> None:
         from selenium import webdriver
@@ -54,6 +55,14 @@ class Page(threading.Thread):
             while not self.done.is_set():
                 self.stats = driver.execute_script("return window.monitorStats")
                 self.stats["seconds"] = time.monotonic() - start
+                if self.screenshot is not None and self.stats["seconds"] >= self.at_s:
+                    driver.execute_script(
+                        "const w = document.getElementById('window'); w.value = '60';"
+                        "w.dispatchEvent(new Event('change'));"
+                    )
+                    time.sleep(1.0)
+                    driver.save_screenshot(str(self.screenshot))
+                    self.screenshot = None
                 time.sleep(1.0)
             pids = realtime._descendants(service.process.pid)
             self.cpu_s = sum((realtime._stat(p) or (0, 0.0))[1] for p in pids)
@@ -65,12 +74,16 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--scenario", default="C1")
     parser.add_argument("--no-browser", action="store_true", help="the monitor alone")
+    parser.add_argument("--screenshot", type=Path, help="save the page here, --at seconds in")
+    parser.add_argument("--at", type=float, default=60.0, help="(default 60)")
     args = parser.parse_args()
     results = {}
     with tempfile.TemporaryDirectory() as scratch:
         results["without"] = realtime.run_case(args.scenario, 0, [], Path(scratch) / "a")
         out = Path(scratch) / "b"
-        page = None if args.no_browser else Page(out / f"{args.scenario}-0hog")
+        page = None
+        if not args.no_browser:
+            page = Page(out / f"{args.scenario}-0hog", args.screenshot, args.at)
         if page is not None:
             page.start()
         live = ["--live", "--live-port", str(PORT)]

@@ -54,6 +54,7 @@ ENTRY = {
     "sweep": ["bench", "sweep", "--latency", "0ms", "--noise", "0", "--jobs", "1"],
     "report": ["bench", "report"],
     "agent": ["bench", "agent"],
+    "monitor": ["bench", "monitor"],
     "plant": ["plant"],
     "brake_unit": ["brake_unit_emulator"],
     "estimator": ["estimator_node"],
@@ -69,6 +70,7 @@ EXTRA = {
     "sweep": "--out {tmp}/out --no-progress",
     "report": "",
     "agent": "--runs {tmp}/out",
+    "monitor": "--port 0 --duration 3",
     "recorder": "--out {tmp}/out " + NODE,
 }
 
@@ -116,6 +118,11 @@ CASES = [
     case("zero-heartbeat-timeout", "run", "--heartbeat-timeout 0 {bus}", "--heartbeat-timeout"),
     case("nan-startup-timeout-run", "run", "--startup-timeout nan {bus}", "--startup-timeout"),
     case("unknown-agent", "agent", "no_such_node", "no_such_node"),
+    case("unknown-interface", "monitor", "--interface nosuchbus --channel x", "nosuchbus"),
+    case("socketcan-missing", "monitor", SOCKETCAN, "nosuchcan9"),
+    case("run-without-logs", "monitor", "{tmp}/runs/bad_json", "bad_json", "no plant.log"),
+    case("not-a-run-dir", "monitor", "{tmp}/nothing_here", "nothing_here", "not a directory"),
+    case("unknown-host", "monitor", "--host no.such.host.invalid", "--host", "no.such.host"),
     case("interface-without-channels", "run", "--transport pcan", "pcan", "--plant-channel"),
     case("missing-socketcan-channel", "run", SOCKETCAN, "nosuchcan9"),
     # bench run --lockstep

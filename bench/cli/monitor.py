@@ -59,11 +59,11 @@ def run(args: argparse.Namespace) -> int:
     state = LiveState(catalogue, load_vehicle(args.vehicle).wheel_radius_m)
     if args.run_dir is not None:
         return _playback(args, state)
-    host = LiveHost(state)
     single = single_interface(args, "vehicle")
+    # the port first (in use: an error before any bus is opened), the URL once they are
+    host = LiveHost(state, on_start=lambda: print(f"monitor: {server.url} (live)", flush=True))
     server = LiveServer(host.snapshot, args.host, args.port)
     server.start()
-    print(f"monitor: {server.url} (live)", flush=True)
     try:
         return run_host_process(args, lambda _c: (host, _segments(single)), "Monitor", single)
     finally:

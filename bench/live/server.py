@@ -63,8 +63,10 @@ class LiveServer:
             self.httpd = ThreadingHTTPServer((host, port), handler)
         except OSError as exc:
             if exc.errno == errno.EADDRINUSE:
-                raise UsageError("--port", f"{host}:{port} is already in use") from None
-            raise UsageError("--host", f"cannot serve on {host}:{port}: {exc.strerror}") from None
+                raise UsageError("--port", f"{port} is already in use on {host}") from None
+            raise UsageError(
+                "--host", f"{host}: cannot serve on port {port}: {exc.strerror}"
+            ) from None
         self.httpd.daemon_threads = True
         self.host, self.port = self.httpd.server_address[:2]
         self._thread: threading.Thread | None = None

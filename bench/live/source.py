@@ -6,7 +6,7 @@ from __future__ import annotations
 import heapq
 import threading
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import can
@@ -25,12 +25,14 @@ class LiveHost:
     #: it only listens and serves a page: no SCHED_FIFO (``--rt-priority auto``)
     keeps_deadlines = False
 
-    def __init__(self, state: LiveState) -> None:
+    def __init__(self, state: LiveState, on_start: Callable[[], None] | None = None) -> None:
+        """``on_start``: called on the first tick, once the buses are open."""
         self.state = state
         self.lock = threading.Lock()
         self.overruns = 0
         self.finished = False
         self._offset = epoch_offset()
+        self._on_start = on_start
 
     def receive(self, segment: str, frame_id: int, data: bytes, timestamp: float) -> None:
         epoch = timestamp + self._offset
@@ -39,6 +41,9 @@ class LiveHost:
             self.state.newest_frame_epoch = epoch
 
     def step(self, _now: float) -> list:
+        if self._on_start is not None:
+            self._on_start()
+            self._on_start = None
         return []
 
     def snapshot(self, cursor: dict) -> dict:
