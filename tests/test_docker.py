@@ -103,3 +103,10 @@ def test_dockerfile_installs_every_package_and_the_dbc() -> None:
     assert "ARG BASE_IMAGE=python:3.11-slim" in text and "FROM ${BASE_IMAGE}" in text
     assert "--no-index --find-links /wheelhouse -e ." in text
     assert "pip install --no-cache-dir -e ." in text
+
+
+def test_live_override_publishes_the_page_on_loopback_only() -> None:
+    live = yaml.safe_load((REPO / "docker-compose.live.yml").read_text())
+    assert live["services"] == {"bus": {"ports": ["127.0.0.1:8050:8050"]}}
+    text = (REPO / "docker-compose.live.yml").read_text()
+    assert '"--live --live-host 0.0.0.0"' in text  # the command it documents

@@ -120,6 +120,12 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
         "its URL (on 127.0.0.1, --live-port)",
     )
     parser.add_argument("--live-port", type=int, default=8050, help="the page's port (8050)")
+    parser.add_argument(
+        "--live-host",
+        default="127.0.0.1",
+        help="the page's address (default 127.0.0.1; 0.0.0.0 in a container whose port is "
+        "published, see the README's Docker)",
+    )
     add_impairment_arguments(parser)
     add_bus_arguments(parser)
     parser.set_defaults(func=run)
@@ -260,7 +266,7 @@ def _run(args: argparse.Namespace) -> int:
     live = None
     try:
         if args.live:
-            live = LiveMonitor(out, transport.cli_args(), "127.0.0.1", args.live_port)
+            live = LiveMonitor(out, transport.cli_args(), args.live_host, args.live_port)
             print(f"live: {live.url}", flush=True)
         return _supervise(supervisor, args, catalogue, out)
     finally:

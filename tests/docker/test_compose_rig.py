@@ -11,12 +11,13 @@ import os
 import shutil
 import subprocess
 import time
+import urllib.request
 import uuid
 from pathlib import Path
 
 import pytest
 
-from ..conftest import REPO
+from ..conftest import REPO, wait_until
 from ..support.c1_checks import assert_c1_run
 
 pytestmark = pytest.mark.docker
@@ -47,7 +48,7 @@ class Rig:
     def __init__(self, root: Path, compose: list[str]) -> None:
         self.root = root
         self.project = f"hil{uuid.uuid4().hex[:8]}"
-        for name in ("docker-compose.yml", "docker-compose.rt.yml"):
+        for name in ("docker-compose.yml", "docker-compose.rt.yml", "docker-compose.live.yml"):
             shutil.copy(REPO / name, root / name)
         self.runs = root / "runs"
         self.runs.mkdir()
@@ -58,10 +59,14 @@ class Rig:
             files += ["-f", "docker-compose.rt.yml"]
         self.compose = [*compose, "-p", self.project, *files]
 
-    def up(self, **env: str) -> subprocess.CompletedProcess:
+    def command(self, live: bool = False) -> list[str]:
         """The README's command: ``up --exit-code-from bench bench`` (images prebuilt)."""
+        files = ["-f", "docker-compose.live.yml"] if live else []
+        return [*self.compose, *files, "up", "--no-build", "--exit-code-from", "bench", "bench"]
+
+    def up(self, **env: str) -> subprocess.CompletedProcess:
         return subprocess.run(
-            [*self.compose, "up", "--no-build", "--exit-code-from", "bench", "bench"],
+            self.command(),
             cwd=self.root,
             env={**os.environ, **env},
             capture_output=True,
@@ -155,12 +160,41 @@ def test_every_service_ends_with_the_run_and_files_belong_to_the_user(rig: Rig, 
     assert wrong == [], wrong[:5]
 
 
+def _live_snapshot(url: str) -> dict | None:
+    """The first update of the live page's stream, None while nothing serves it."""
+    try:
+        with urllib.request.urlopen(url + "events", timeout=5) as stream:
+            for line in stream:
+                if line.startswith(b"data: "):
+                    return json.loads(line[6:])
+    except OSError:
+        return None
+    return None
+
+
 @pytest.mark.timeout(900)
 def test_a_second_run_in_a_row_is_a_fresh_rig_in_a_fresh_directory(rig: Rig, c1) -> None:
+    """The same command again (for smoke, watched live through docker-compose.live.yml)."""
     _, first = c1
     rig.wait_all_ended()
-    result = rig.up(SCENARIO="smoke")
-    assert result.returncode == 0, result.stdout[-4000:] + result.stderr[-2000:]
+    env = {**os.environ, "SCENARIO": "smoke", "BENCH_ARGS": "--live --live-host 0.0.0.0"}
+    log = rig.root / "second-run.out"
+    with open(log, "w") as out, subprocess.Popen(
+        rig.command(live=True), cwd=rig.root, env=env, stdout=out, stderr=subprocess.STDOUT
+    ) as up:  # fmt: skip
+        seen: dict = {}
+
+        def live() -> bool:
+            snap = _live_snapshot("http://127.0.0.1:8050/")
+            if snap is not None and snap["frames"]["plant"] > 1000:
+                seen.update(snap)
+            return bool(seen) or up.poll() is not None
+
+        wait_until(live, 120, "the live page of the compose run")
+        up.wait(timeout=600)
+    output = log.read_text()
+    assert seen, output[-3000:]  # the page served from inside the rig, frames counted
+    assert up.returncode == 0, output[-4000:]
     dirs = rig.run_dirs()
     assert len(dirs) == 2 and first in dirs
     (second,) = [d for d in dirs if d != first]
