@@ -92,8 +92,8 @@ def node_file(run_dir: Path, name: str, suffix: str) -> Path:
     return run_dir / "nodes" / f"{name}.{suffix}"
 
 
-class Host:
-    """The supervisor's side: publish, keep alive, stop, wait, release."""
+class Inviter:
+    """The supervisor's side of the handshake: publish, keep alive, stop, wait, release."""
 
     def __init__(
         self, runs_dir: Path, run_dir: Path, specs: list[ChildSpec], run_id: str | None = None

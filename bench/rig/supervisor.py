@@ -140,7 +140,7 @@ class Supervisor:
         self.group = ProcessGroup(run_dir)
         self.run_id = uuid.uuid4().hex
         self.invitation = (
-            attaching.Host(
+            attaching.Inviter(
                 attach_dir or run_dir.parent,
                 run_dir,
                 [s for s in self.specs if s.name in attach],

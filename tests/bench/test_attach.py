@@ -107,12 +107,12 @@ def test_an_agent_stops_its_node_when_the_supervisor_is_gone(
     stops its node and exits (a node of a dead run never outlives it)."""
     runs, run_dir = tmp_path / "runs", tmp_path / "runs" / "r1"
     agent = procs.spawn(["-m", "bench", "agent", "plant", "--runs", str(runs)], "agent")
-    host = attach.Host(runs, run_dir, [ChildSpec("plant", _stand_in_node(), None)])
-    host.publish()
+    inviter = attach.Inviter(runs, run_dir, [ChildSpec("plant", _stand_in_node(), None)])
+    inviter.publish()
     wait_for_file(run_dir / "nodes" / "plant.ready", 30, agent)
     claimed_by = int((run_dir / "nodes" / "plant.claim").read_text().split()[2])
     assert claimed_by == agent.pid
-    host._done.set()  # the keep-alive stops, as when the supervisor is SIGKILLed
+    inviter._done.set()  # the keep-alive stops, as when the supervisor is SIGKILLed
     killed_at = time.monotonic()
     wait_until(lambda: agent.poll() is not None, attach.STALE_S + 10, "the agent to exit")
     assert time.monotonic() - killed_at >= attach.STALE_S - 1.0
@@ -121,9 +121,11 @@ def test_an_agent_stops_its_node_when_the_supervisor_is_gone(
 
 
 def test_a_stale_or_broken_invitation_is_no_invitation(tmp_path: Path) -> None:
-    host = attach.Host(tmp_path, tmp_path / "r", [ChildSpec("plant", ["python", "-m", "x"], None)])
+    inviter = attach.Inviter(
+        tmp_path, tmp_path / "r", [ChildSpec("plant", ["python", "-m", "x"], None)]
+    )
     path = tmp_path / attach.INVITATION
-    path.write_text(host.invitation.to_json())
+    path.write_text(inviter.invitation.to_json())
     live = attach.read_invitation(tmp_path)
     assert live is not None and live.commands == {"plant": ["-m", "x"]}
     old = time.time() - attach.STALE_S - 1
@@ -142,11 +144,11 @@ def test_bus_setup_holds_until_the_attached_run_ends(tmp_path: Path, procs: Proc
         "bus",
     )  # fmt: skip
     wait_for_file(tmp_path / "ready", 30, holder)
-    host = attach.Host(runs, runs / "r1", [ChildSpec("plant", _stand_in_node(), None)])
-    host.publish()
+    inviter = attach.Inviter(runs, runs / "r1", [ChildSpec("plant", _stand_in_node(), None)])
+    inviter.publish()
     wait_until(lambda: "holding the bus for run" in procs.log(holder), 10, "the holder")
     assert holder.poll() is None  # the run has not ended
-    host.release()
+    inviter.release()
     wait_until(lambda: holder.poll() is not None, 15, "the bus holder to exit")
     assert holder.returncode == 0
 
