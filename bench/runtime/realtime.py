@@ -214,6 +214,7 @@ def run_realtime(
         rx_frames=io.frames,
         rx_kernel_dropped=kernel_drops,
         rx_not_frames=io.error_frames,
+        rx_clock_steps=io.clock_steps,
         tx_failed=io.tx_failed,
         checkpoints=checkpoints,
         checkpoint_failures=checkpoint_failures,
@@ -221,6 +222,13 @@ def run_realtime(
         cpu_s=time.process_time() - cpu_start,
         stalls=stalls,
     )
+
+
+#: a frame converted to the nodes' clock this far ahead of now, or this long ago, tells of
+#: a step of the wall clock since the offset was measured (a frame may wait in its socket
+#: through a stall of the machine, never for seconds, and never arrives before now)
+MAX_RX_AHEAD_S = 0.005
+MAX_RX_AGE_S = 2.0
 
 
 class _BusIO:
@@ -242,6 +250,7 @@ class _BusIO:
         self.scale = scale
         self.time_budget = time_budget
         self.shed_ticks = 0
+        self.clock_steps = 0
         self.frames = 0
         self.error_frames = 0
         self.tx_failed = 0
@@ -260,8 +269,22 @@ class _BusIO:
             return True
         stamp, frame_id, data = item
         # kernel time stamps (wall clock) onto the nodes' clock
-        self.host.receive(segment, frame_id, data, (stamp - self.offset) * self.scale)
+        arrived = stamp - self.offset
+        if not -MAX_RX_AGE_S < arrived - time.monotonic() < MAX_RX_AHEAD_S:
+            arrived = self._clock_stepped(stamp)
+        self.host.receive(segment, frame_id, data, arrived * self.scale)
         return True
+
+    def _clock_stepped(self, stamp: float) -> float:
+        """A frame stamped in the future, or long ago: the wall clock the kernel stamps
+        with has been stepped (NTP, a virtual machine's time sync; seen here: +15.8 s in
+        the middle of a run, which held every frame of the gateway's delay line 15.8 s).
+        Measure the offset again; what still makes no sense is taken as received now."""
+        self.offset = epoch_offset()
+        self.clock_steps += 1
+        arrived = stamp - self.offset
+        now = time.monotonic()
+        return arrived if -MAX_RX_AGE_S < arrived - now < MAX_RX_AHEAD_S else now
 
     def drain(self) -> None:
         """Hand every waiting frame to the host (at most ``budget`` per bus and

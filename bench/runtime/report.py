@@ -28,6 +28,8 @@ class RunnerReport:
     rx_frames: int = 0
     rx_kernel_dropped: dict[str, int | None] = field(default_factory=dict)
     rx_not_frames: int = 0  # error / remote frames, undecodable datagrams
+    #: steps of the wall clock seen in the frames' kernel time stamps (each re-measured)
+    rx_clock_steps: int = 0
     tx_failed: int = 0
     checkpoints: int = 0
     checkpoint_failures: int = 0
