@@ -33,6 +33,7 @@ class Page(threading.Thread):
         super().__init__(daemon=True)
         self.out, self.done, self.stats, self.cpu_s = out, threading.Event(), None, None
         self.screenshot, self.at_s = screenshot, at_s
+        self.rates: list[float] = []
 
     def run(self) -> None:
         from selenium import webdriver
@@ -55,6 +56,8 @@ class Page(threading.Thread):
             while not self.done.is_set():
                 self.stats = driver.execute_script("return window.monitorStats")
                 self.stats["seconds"] = time.monotonic() - start
+                # the page's own rate: updates over its last 2 s
+                self.rates.append(len(self.stats["times"]) / 2.0)
                 if self.screenshot is not None and self.stats["seconds"] >= self.at_s:
                     driver.execute_script(
                         "const w = document.getElementById('window'); w.value = '60';"
@@ -109,7 +112,13 @@ def main() -> int:
         summary["browser_cpu_per_simulated_s"] = (
             None if page.cpu_s is None else round(page.cpu_s / simulated, 4)
         )
-        summary["page_updates_per_s"] = round(page.stats["updates"] / page.stats["seconds"], 2)
+        summary["page_updates_per_s"] = {
+            "whole_run": round(page.stats["updates"] / page.stats["seconds"], 2),
+            "median_of_2s_windows": sorted(page.rates)[len(page.rates) // 2]
+            if page.rates
+            else None,
+            "min_of_2s_windows": min(page.rates[2:], default=None),
+        }
         summary["page_renders_per_s"] = round(page.stats["rendered"] / page.stats["seconds"], 2)
         if delays:
             summary["frame_to_screen_ms"] = {

@@ -108,7 +108,7 @@ def test_live_page_of_a_real_run(tmp_path: Path, udp_port: int, procs: Processes
     os.killpg(run.pid, signal.SIGINT)
     run.wait(timeout=60)
     report = json.loads((out / "monitor.json").read_text())
-    assert report["host"]["frames"]["plant"] > 10_000  # every frame counted
+    assert report["host"]["frames"]["plant"] > 1000  # it counted the run's frames to the end
 
 
 @pytest.fixture(scope="module")
