@@ -85,9 +85,15 @@ class LiveState:
         self.receivers = {s: Receiver(catalogue) for s in SEGMENTS}
         self.frames = dict.fromkeys(SEGMENTS, 0)
         self.latest: dict[tuple[str, str], float] = {}  # (message, signal) -> value
-        self.methods: dict[int, str] = {
-            int(code): _method_name(member.name) for code, member in _choices(catalogue).items()
+        self.methods = {
+            code: name.lower().replace("_", "-")  # as the report names them: fixed-lag
+            for code, name in _names(catalogue, "AdhesionEstimate1", "Method").items()
         }
+        self.valves = {
+            code: name.capitalize()
+            for code, name in _names(catalogue, "BrakeCylinderPressure1", "ValveState").items()
+        }
+        self.node_states = _names(catalogue, "PlantStatus", "State")
         self.estimates: dict[tuple[int, str], float] = {}  # (axle, method) -> mu
         self.series: dict[str, Series] = {}
         self.start: float | None = None
@@ -210,7 +216,7 @@ class LiveState:
             valve = get((f"BrakeCylinderPressure{i}", "ValveState"))
             axles.append(
                 {
-                    "valve": _valve_name(valve),
+                    "valve": None if valve is None else self.valves.get(int(valve), "?"),
                     "wsp": bool(get((f"BrakeCylinderPressure{i}", "WspActive"), 0)),
                     "pressure_kpa": get((f"BrakeCylinderPressure{i}", "Pressure")),
                     "mu_true": get((f"GroundTruthAxle{i}", "Mu")),
@@ -253,12 +259,11 @@ class LiveState:
                 out[node] = {"status": "NOT SEEN", "age_s": None}
                 continue
             age = now - h["seen"]
-            if age > HEARTBEAT_TIMEOUT_S or h["state"] == 3 or now < h["hold"]:
+            said = self.node_states.get(h["state"], "?")  # what the node says of itself
+            if age > HEARTBEAT_TIMEOUT_S or said == "FAULT" or now < h["hold"]:
                 status = "FAULT"
-            elif h["state"] in (0, 2, 4):
-                status = {0: "INIT", 2: "DEGRADED", 4: "STOPPING"}[h["state"]]
             else:
-                status = "OK"
+                status = "OK" if said == "RUNNING" else said
             out[node] = {
                 "status": status,
                 "age_s": round(age, 3),
@@ -269,18 +274,9 @@ class LiveState:
         return out
 
 
-def _choices(catalogue: Catalogue) -> dict:
-    enum_type = catalogue.choices("AdhesionEstimate1", "Method")
-    return {member.value: member for member in enum_type}
-
-
-def _method_name(enum_name: str) -> str:
-    """The DBC's Paper / Kalman / FixedLag as the report names them."""
-    return {"FIXEDLAG": "fixed-lag", "FIXED_LAG": "fixed-lag"}.get(enum_name, enum_name.lower())
-
-
-def _valve_name(code: float | None) -> str | None:
-    return None if code is None else {0: "Fill", 1: "Hold", 2: "Vent"}.get(int(code), "?")
+def _names(catalogue: Catalogue, message: str, signal: str) -> dict[int, str]:
+    """Code -> name of an enumerated signal, from the DBC's value table."""
+    return {int(member): member.name for member in catalogue.choices(message, signal)}
 
 
 def _finite(value: float) -> float | None:

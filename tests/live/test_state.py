@@ -19,18 +19,22 @@ def rig(catalogue: Catalogue):
     return LiveState(catalogue, R), Encoder(catalogue)
 
 
-def _status(encoder: Encoder, name: str, state: int = 1, rejected: int = 0) -> tuple:
-    values = {"State": state, "RxRejected": rejected, "Overruns": 0, "Flags": 0}
+def _status(encoder: Encoder, name: str, state: str = "RUNNING", rejected: int = 0) -> tuple:
+    code = encoder.catalogue.code(name, "State", state)
+    values = {"State": code, "RxRejected": rejected, "Overruns": 0, "Flags": 0}
     return encoder.encode(name, values)
 
 
-def test_speeds_and_pressures_are_sampled_from_the_latest_frames(rig) -> None:
+def test_speeds_and_pressures_are_sampled_from_the_latest_frames(rig, catalogue) -> None:
     state, enc = rig
+    ok = catalogue.code("AxleSpeed1", "SensorStatus", "OK")
+    vent = catalogue.code("BrakeCylinderPressure1", "ValveState", "VENT")
     for k in range(50):  # 0.5 s at 10 ms
         t = 100.0 + 0.01 * k
         state.receive("plant", *enc.encode("GroundTruthTrain", {"Speed": 20.0, "Distance": 0}), t)
-        state.receive("vehicle", *enc.encode("AxleSpeed1", {"SensorStatus": 0, "Omega": 40.0}), t)
-        frame = {"ValveState": 2, "WspActive": 1, "Pressure": 250.0}
+        sensor = {"SensorStatus": ok, "Omega": 40.0}
+        state.receive("vehicle", *enc.encode("AxleSpeed1", sensor), t)
+        frame = {"ValveState": vent, "WspActive": 1, "Pressure": 250.0}
         state.receive("plant", *enc.encode("BrakeCylinderPressure1", frame), t)
     snap = state.snapshot(100.5)
     assert snap["frames"] == {"plant": 100, "vehicle": 50}
@@ -50,7 +54,7 @@ def test_speeds_and_pressures_are_sampled_from_the_latest_frames(rig) -> None:
 def test_a_node_is_fault_once_its_heartbeat_stops_and_degraded_when_it_says_so(rig) -> None:
     state, enc = rig
     state.receive("plant", *_status(enc, "PlantStatus"), 10.0)
-    state.receive("vehicle", *_status(enc, "EstimatorStatus", state=2, rejected=7), 10.0)
+    state.receive("vehicle", *_status(enc, "EstimatorStatus", state="DEGRADED", rejected=7), 10.0)
     nodes = state.snapshot(10.2)["nodes"]
     assert nodes["plant"]["status"] == "OK"
     assert nodes["estimator"]["status"] == "DEGRADED" and nodes["estimator"]["rejected"] == 7
@@ -70,17 +74,18 @@ def test_a_node_is_fault_once_its_heartbeat_stops_and_degraded_when_it_says_so(r
         state.receive("plant", *_status(enc, "PlantStatus"), 10.5 + 0.1 * k)
     end = 10.5 + 0.1 * beats
     assert state.snapshot(end)["nodes"]["plant"]["status"] == "OK"
-    state.receive("plant", *_status(enc, "PlantStatus", state=3), end + 0.1)
+    state.receive("plant", *_status(enc, "PlantStatus", state="FAULT"), end + 0.1)
     assert state.snapshot(end + 0.1)["nodes"]["plant"]["status"] == "FAULT"
 
 
 def test_gateway_latency_from_the_counters_of_forwarded_frames(rig, catalogue) -> None:
     state, _ = rig
+    ok = catalogue.code("AxleSpeed2", "SensorStatus", "OK")
     sent = Encoder(catalogue)  # the plant's frames, then the same bytes 100 ms later
     frames = []
     for k in range(40):
         t = 0.01 * k
-        fid, data = sent.encode("AxleSpeed2", {"SensorStatus": 0, "Omega": 30.0})
+        fid, data = sent.encode("AxleSpeed2", {"SensorStatus": ok, "Omega": 30.0})
         frames.append(("plant", fid, data, t))
         frames.append(("vehicle", fid, data, t + 0.1))
     for segment, fid, data, t in sorted(frames, key=lambda f: f[3]):
@@ -100,15 +105,18 @@ def test_bus_load_over_the_last_second(rig) -> None:
     assert load == pytest.approx(200 * frame_bits_worst_case(8) / 500_000, rel=1e-3)
 
 
-def test_running_error_and_estimates_per_method(rig) -> None:
+def test_running_error_and_estimates_per_method(rig, catalogue) -> None:
     state, enc = rig
+    paper = catalogue.code("AdhesionEstimate1", "Method", "PAPER")
     truth = {"Mu": 0.1, "Creep": 0.01, "Omega": 30.0}
     estimate = {"Valid": 1, "Converged": 1, "InputStale": 0, "Observable": 1, "Force": 0, "Lag": 0}
     for k in range(30):
         t = 0.02 * k
         state.receive("plant", *enc.encode("GroundTruthAxle1", truth), t)
         state.receive(
-            "vehicle", *enc.encode("AdhesionEstimate1", {**estimate, "Mu": 0.105, "Method": 0}), t
+            "vehicle",
+            *enc.encode("AdhesionEstimate1", {**estimate, "Mu": 0.105, "Method": paper}),
+            t,
         )
     snap = state.snapshot(0.6)
     assert snap["errors"]["paper"] == pytest.approx(5.0, abs=0.01)
