@@ -48,3 +48,26 @@ def test_a_wall_clock_step_does_not_move_the_frames(udp_port: int, step_s: float
         assert handed - 0.5 < node_time <= handed + 0.005, (node_time, handed)
     assert io.clock_steps == 1  # measured again once, then right
     assert abs(step_s) > MAX_RX_AGE_S
+
+
+def test_stamps_that_are_not_wall_clock_time_are_taken_as_received_now(udp_port: int) -> None:
+    """An interface whose stamps count from its own start (not the wall clock): no clock
+    step is counted, each frame is taken at the time it is read."""
+    transport = select_transport("udp_multicast", udp_port=udp_port)
+    tx, rx = transport.open("plant"), transport.open("plant")
+    host = Seen()
+    io = _BusIO(host, {"plant": rx}, epoch_offset(), budget=64)
+    io._readers = [("plant", lambda read=io._readers[0][1]: _device_time(read()))]
+    try:
+        tx.send(can.Message(arbitration_id=0x100, data=b"\x00", is_extended_id=False))
+        wait_until(lambda: (io.drain(), host.stamps)[1], 5, "the frame")
+    finally:
+        tx.shutdown()
+        rx.shutdown()
+    ((node_time, handed),) = host.stamps
+    assert handed - 0.05 < node_time <= handed and io.clock_steps == 0
+
+
+def _device_time(item):
+    """A frame as an interface with its own time base would give it: 12.5 s since power-up."""
+    return item if item is None else (12.5, *item[1:])

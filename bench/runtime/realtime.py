@@ -279,9 +279,12 @@ class _BusIO:
         """A frame stamped in the future, or long ago: the wall clock the kernel stamps
         with has been stepped (NTP, a virtual machine's time sync; seen here: +15.8 s in
         the middle of a run, which held every frame of the gateway's delay line 15.8 s).
-        Measure the offset again; what still makes no sense is taken as received now."""
-        self.offset = epoch_offset()
-        self.clock_steps += 1
+        Measure the offset again; what still makes no sense (an interface whose stamps are
+        not wall-clock time) is taken as received now."""
+        offset = epoch_offset()
+        if abs(offset - self.offset) > MAX_RX_AHEAD_S:
+            self.offset = offset
+            self.clock_steps += 1
         arrived = stamp - self.offset
         now = time.monotonic()
         return arrived if -MAX_RX_AGE_S < arrived - now < MAX_RX_AHEAD_S else now
