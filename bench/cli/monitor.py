@@ -9,7 +9,7 @@ from pathlib import Path
 from bench.codec import Catalogue
 from bench.codec.catalogue import SEGMENTS
 from bench.errors import UsageError
-from bench.live.server import LiveServer
+from bench.live.server import DEFAULT_PORT, LiveServer
 from bench.live.source import LiveHost, Playback
 from bench.live.state import LiveState
 from bench.runtime.process import (
@@ -21,8 +21,6 @@ from bench.runtime.process import (
 )
 from bench.transport import Transport
 from bench.vehicle import load_vehicle
-
-DEFAULT_PORT = 8050
 
 
 def add_subparser(subparsers: argparse._SubParsersAction) -> None:

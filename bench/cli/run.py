@@ -13,6 +13,7 @@ from bench.codec import Catalogue
 from bench.errors import UsageError
 from bench.gateway.flags import add_impairment_arguments, apply_impairment_arguments
 from bench.live.launch import LiveMonitor
+from bench.live.server import DEFAULT_PORT
 from bench.paths import give_to_owner_of_parent
 from bench.rig import attach as attaching
 from bench.rig.hosts import WSP_KINDS, check_plan
@@ -119,7 +120,9 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
         help="watch the run in the browser: start `bench monitor` with the rig and print "
         "its URL (on 127.0.0.1, --live-port)",
     )
-    parser.add_argument("--live-port", type=int, default=8050, help="the page's port (8050)")
+    parser.add_argument(
+        "--live-port", type=int, default=DEFAULT_PORT, help=f"the page's port ({DEFAULT_PORT})"
+    )
     parser.add_argument(
         "--live-host",
         default="127.0.0.1",

@@ -23,6 +23,7 @@ from urllib.parse import urlparse
 from bench.errors import UsageError
 
 PAGE_DIR = Path(__file__).resolve().parent / "page"
+DEFAULT_PORT = 8050
 #: at least 5 updates a second (the issue's floor), at most this often
 UPDATE_S = 0.2
 ASSETS = {
@@ -47,7 +48,7 @@ class LiveServer:
         self,
         provider: Provider,
         host: str = "127.0.0.1",
-        port: int = 8050,
+        port: int = DEFAULT_PORT,
         control: Control | None = None,
         update_s: float = UPDATE_S,
     ) -> None:

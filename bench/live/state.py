@@ -13,6 +13,7 @@ import math
 import statistics
 from collections import deque
 from dataclasses import dataclass, field
+from itertools import islice
 
 from bench.codec import Catalogue, Receiver
 from bench.codec.busload import DEFAULT_BITRATE, frame_bits_worst_case
@@ -69,7 +70,7 @@ class Series:
 
     def since(self, index: int) -> tuple[list, list]:
         start = max(0, index - self.first_index)
-        return list(self.t)[start:], list(self.v)[start:]
+        return list(islice(self.t, start, None)), list(islice(self.v, start, None))
 
 
 class LiveState:

@@ -30,7 +30,9 @@ import uuid
 from dataclasses import dataclass
 from pathlib import Path
 
-from bench.rig.processes import ChildSpec, ProcessGroup
+from bench.errors import UsageError
+from bench.rig.processes import ChildSpec, ProcessGroup, node_file
+from bench.runtime.report import write_json
 
 INVITATION = ".attach.json"
 #: an invitation not touched for this long belongs to a supervisor that is gone
@@ -51,16 +53,13 @@ class Invitation:
     commands: dict[str, list[str]]  # node -> argv after the interpreter
     stopping: bool = False
 
-    def to_json(self) -> str:
-        return json.dumps(
-            {
-                "run_id": self.run_id,
-                "run_dir": str(self.run_dir),
-                "nodes": self.commands,
-                "stopping": self.stopping,
-            },
-            indent=1,
-        )
+    def as_dict(self) -> dict:
+        return {
+            "run_id": self.run_id,
+            "run_dir": str(self.run_dir),
+            "nodes": self.commands,
+            "stopping": self.stopping,
+        }
 
 
 def read_invitation(runs_dir: Path, stale_s: float = STALE_S) -> Invitation | None:
@@ -79,17 +78,6 @@ def read_invitation(runs_dir: Path, stale_s: float = STALE_S) -> Invitation | No
     except (OSError, ValueError, KeyError, TypeError, AttributeError):
         return None
     return invitation if age < stale_s else None
-
-
-def _write_atomically(path: Path, text: str) -> None:
-    tmp = path.with_name(f"{path.name}.{os.getpid()}.tmp")
-    tmp.write_text(text)
-    os.replace(tmp, path)
-
-
-def node_file(run_dir: Path, name: str, suffix: str) -> Path:
-    """``run_dir/nodes/NAME.SUFFIX``: where the process group keeps a node's files."""
-    return run_dir / "nodes" / f"{name}.{suffix}"
 
 
 class Inviter:
@@ -114,12 +102,13 @@ class Inviter:
 
     def publish(self) -> None:
         if read_invitation(self.path.parent) is not None:
-            raise RuntimeError(
-                f"another bench run is inviting nodes in {self.path.parent} (its "
-                f"{INVITATION} is live): one attached rig per runs directory"
+            raise UsageError(
+                "--attach-dir",
+                f"{self.path.parent}: another bench run is inviting nodes there (its "
+                f"{INVITATION} is live): one attached rig per runs directory",
             )
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        _write_atomically(self.path, self.invitation.to_json())
+        write_json(self.path, self.invitation.as_dict())
         self._thread = threading.Thread(target=self._touch, name="attach-keepalive", daemon=True)
         self._thread.start()
 
@@ -136,7 +125,7 @@ class Inviter:
 
     def exit_code(self, name: str) -> int | None:
         try:
-            return int(node_file(self.invitation.run_dir, name, "exit").read_text())
+            return int(json.loads(node_file(self.invitation.run_dir, name, "exit").read_text()))
         except (OSError, ValueError):
             return None
 
@@ -146,7 +135,7 @@ class Inviter:
             return
         stopping = Invitation(**{**self.invitation.__dict__, "stopping": True})
         with contextlib.suppress(OSError):
-            _write_atomically(self.path, stopping.to_json())
+            write_json(self.path, stopping.as_dict())
         deadline = time.monotonic() + grace_s
         claimed = [n for n in self.names if self.claimed(n)]
         while time.monotonic() < deadline and any(self.exit_code(n) is None for n in claimed):
@@ -177,7 +166,7 @@ def cancel(runs_dir: Path, names: list[str], run_id: str | None = None) -> None:
     path = runs_dir / INVITATION
     try:
         runs_dir.mkdir(parents=True, exist_ok=True)
-        _write_atomically(path, notice.to_json())
+        write_json(path, notice.as_dict())
         time.sleep(CANCEL_HOLD_S)
         path.unlink()
     except OSError:
@@ -271,7 +260,7 @@ class Agent:
                 break
             time.sleep(self.poll_s)
         code = child.proc.wait()
-        _write_atomically(node_file(invitation.run_dir, self.name, "exit"), f"{code}\n")
+        write_json(node_file(invitation.run_dir, self.name, "exit"), code)
         self.show(f"{self.name}: node exited with {code}" + (f" ({asked})" if asked else ""))
         # the supervisor goes first: it still reads this node's report
         while not self._stop and self._current(invitation.run_id) is not None:

@@ -132,13 +132,14 @@ class ProcessGroup:
     directory, each in its own session, dying with the supervisor."""
 
     def __init__(self, run_dir: Path) -> None:
+        self.run_dir = run_dir
         self.nodes_dir = run_dir / "nodes"
         self.children: dict[str, Child] = {}
 
     def start(self, spec: ChildSpec, restart: bool = False) -> Child:
-        log = self.nodes_dir / f"{spec.name}.out"
-        ready = self.nodes_dir / f"{spec.name}.ready"
-        report = self.nodes_dir / f"{spec.name}.json"
+        log, ready, report = (
+            node_file(self.run_dir, spec.name, s) for s in ("out", "ready", "json")
+        )
         handle = open(log, "a" if restart else "w")  # noqa: SIM115 - the child's from here on
         if restart:
             handle.write(f"--- restarted by the supervisor ({datetime.now(UTC).isoformat()})\n")
@@ -210,6 +211,12 @@ class ProcessGroup:
                 info["report"] = report
             nodes[name] = info
         return nodes
+
+
+def node_file(run_dir: Path, name: str, suffix: str) -> Path:
+    """``run_dir/nodes/NAME.SUFFIX``: a node's log (out), ready file, report (json), and
+    for an attached node its claim and exit status."""
+    return run_dir / "nodes" / f"{name}.{suffix}"
 
 
 def read_report(path: Path) -> dict | None:

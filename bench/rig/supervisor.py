@@ -32,7 +32,7 @@ from bench.rig import attach as attaching
 from bench.rig.monitor import RunMonitor
 from bench.rig.plan import RigPlan
 from bench.rig.policy import FailurePolicy
-from bench.rig.processes import ProcessGroup, child_specs, read_report
+from bench.rig.processes import ProcessGroup, child_specs, node_file, read_report
 from bench.runtime.report import write_json
 from bench.transport import Transport
 from bench.transport.reader import Reader, frame_reader
@@ -193,7 +193,7 @@ class Supervisor:
         if self.invitation is not None:
             for name in self.invitation.names:
                 nodes[name] = {"exit_code": self.invitation.exit_code(name)}
-                report = read_report(attaching.node_file(self.run_dir, name, "json"))
+                report = read_report(node_file(self.run_dir, name, "json"))
                 if report is not None:
                     nodes[name]["report"] = report
         if ok:
@@ -314,7 +314,7 @@ class Supervisor:
             exited = {n: self.invitation.exit_code(n) for n in sorted(self.attach)}
             for name, code in exited.items():
                 if code is not None:
-                    log = attaching.node_file(self.run_dir, name, "out")
+                    log = node_file(self.run_dir, name, "out")
                     return f"{name} exited with code {code} during start-up (log: {log})"
         missing = ", ".join(sorted(waiting) or files)
         return f"no heartbeat from {missing} {within}"

@@ -91,10 +91,10 @@ def _stand_in_node() -> list[str]:
     """A process that does what the agent needs of a node, and nothing else: writes its
     ready file (the argument after --ready-file) and waits for SIGTERM."""
     code = (
-        "import signal, sys, time, pathlib;"
+        "import signal, sys, pathlib;"
         "pathlib.Path(sys.argv[sys.argv.index('--ready-file') + 1]).write_text('up');"
         "signal.signal(signal.SIGTERM, lambda *a: sys.exit(0));"
-        "time.sleep(600)"
+        "signal.pause()"
     )
     return [sys.executable, "-c", code]
 
@@ -125,7 +125,7 @@ def test_a_stale_or_broken_invitation_is_no_invitation(tmp_path: Path) -> None:
         tmp_path, tmp_path / "r", [ChildSpec("plant", ["python", "-m", "x"], None)]
     )
     path = tmp_path / attach.INVITATION
-    path.write_text(inviter.invitation.to_json())
+    path.write_text(json.dumps(inviter.invitation.as_dict()))
     live = attach.read_invitation(tmp_path)
     assert live is not None and live.commands == {"plant": ["-m", "x"]}
     old = time.time() - attach.STALE_S - 1

@@ -10,7 +10,6 @@ import json
 import os
 import shutil
 import subprocess
-import time
 import urllib.request
 import uuid
 from pathlib import Path
@@ -91,10 +90,7 @@ class Rig:
         return out.stdout.split()
 
     def wait_all_ended(self, timeout: float = 30.0) -> None:
-        deadline = time.monotonic() + timeout
-        while self.running():
-            assert time.monotonic() < deadline, f"still running: {self.running()}"
-            time.sleep(0.5)
+        wait_until(lambda: not self.running(), timeout, f"{self.project}'s containers to end")
 
     def run_dirs(self) -> list[Path]:
         return sorted(p for p in self.runs.iterdir() if p.is_dir())
