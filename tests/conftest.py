@@ -6,7 +6,6 @@ from __future__ import annotations
 import contextlib
 import ctypes
 import ctypes.util
-import gc
 import os
 import random
 import signal
@@ -277,15 +276,26 @@ def leaked_processes(
     return leaked
 
 
+#: Every python-can bus this process has constructed, while it lives. python-can keeps no
+#: registry of its buses (but for the virtual interface), so the base class's constructor,
+#: which every interface calls last, adds each one here; a bus that only a reference cycle
+#: still holds stays in the set until the garbage collector frees it, and is found too.
+#: (Finding them among ``gc.get_objects()`` did the same at 0.1-0.2 s a test.)
+_BUSES: weakref.WeakSet[can.BusABC] = weakref.WeakSet()
+_bus_init = can.BusABC.__init__
+
+
+def _registering_init(self: can.BusABC, *args: object, **kwargs: object) -> None:
+    _bus_init(self, *args, **kwargs)
+    _BUSES.add(self)
+
+
+can.BusABC.__init__ = _registering_init  # type: ignore[method-assign]
+
+
 def open_buses() -> list[can.BusABC]:
-    """Every python-can bus of this process not shut down. python-can keeps no registry of
-    its buses (but for the virtual interface): they are found among the live objects, so a
-    bus that only a reference cycle still holds is found too."""
-    return [
-        obj
-        for obj in gc.get_objects()
-        if issubclass(type(obj), can.BusABC) and not getattr(obj, "_is_shutdown", True)
-    ]
+    """Every python-can bus of this process not shut down."""
+    return [bus for bus in list(_BUSES) if not getattr(bus, "_is_shutdown", True)]
 
 
 @pytest.fixture(autouse=True)

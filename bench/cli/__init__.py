@@ -8,10 +8,10 @@ from collections.abc import Sequence
 
 from bench import __version__
 from bench.argparsing import ArgumentParser
-from bench.cli import agent, bus, dbc, monitor, report, run, scenarios, sweep
+from bench.cli import agent, bus, dbc, doctor, monitor, report, run, scenarios, sweep
 from bench.errors import entry_point
 
-SUBCOMMANDS = (run, sweep, report, scenarios, bus, dbc, agent, monitor)
+SUBCOMMANDS = (run, sweep, report, scenarios, bus, dbc, agent, monitor, doctor)
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -56,13 +56,21 @@ class RunResult:
         return bool(self.events)
 
 
-def deadline_verdict(nodes: dict[str, dict], max_fraction: float, reason: str) -> tuple[bool, str]:
+def deadline_verdict(
+    nodes: dict[str, dict],
+    max_fraction: float,
+    reason: str,
+    remedy: Callable[[], str] | None = None,
+) -> tuple[bool, str]:
     """Every node left a report and none missed more than ``max_fraction`` of its
-    deadlines; a failure names every node over the limit with its figures."""
+    deadlines; a failure names every node over the limit with its figures, and when they
+    ran on the normal scheduler because SCHED_FIFO was refused, says so and what gives
+    them SCHED_FIFO on this host (``remedy()``, default: this machine's, see
+    :func:`bench.machine.realtime_remedy`)."""
     missing = [name for name, info in nodes.items() if not info.get("report")]
     if missing:
         return False, f"{', '.join(missing)} left no report"
-    over = []
+    over, refused = [], []
     for name, info in nodes.items():
         if name == "recorder":
             continue  # it ticks only to flush; its lateness is not a deadline
@@ -75,12 +83,27 @@ def deadline_verdict(nodes: dict[str, dict], max_fraction: float, reason: str) -
             over.append(
                 f"{name} missed {overruns} of {ticks} ({100 * overruns / ticks:.1f} %{late})"
             )
-    if over:
-        return False, (
-            f"deadlines missed (more than {100 * max_fraction:g} %) by {len(over)} "
-            f"node{'s' if len(over) > 1 else ''}: " + "; ".join(over)
+            if "not permitted" in str(report.get("rt_policy", "")):
+                refused.append(name)
+    if not over:
+        return True, reason
+    line = (
+        f"deadlines missed (more than {100 * max_fraction:g} %) by {len(over)} "
+        f"node{'s' if len(over) > 1 else ''}: " + "; ".join(over)
+    )
+    if refused:
+        what = remedy() if remedy is not None else _this_machines_remedy()
+        line += (
+            f"; {', '.join(refused)} ran on the normal scheduler because SCHED_FIFO was "
+            f"refused: {what or 'give the nodes SCHED_FIFO (root or CAP_SYS_NICE)'}"
         )
-    return True, reason
+    return False, line
+
+
+def _this_machines_remedy() -> str:
+    from bench.machine import realtime_remedy, scheduling
+
+    return realtime_remedy(scheduling())
 
 
 #: frames read from one bus before the pump looks at the other and at the clock
