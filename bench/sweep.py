@@ -61,6 +61,21 @@ def grid(
     ]
 
 
+#: A quick subset of the default grid (24 points): each condition at 0 and 100 ms with the
+#: nominal noise, the sliding conditions without noise at 0 ms, the non-sliding ones at 0 and
+#: 4x noise, and every condition at the grid's corner (200 ms, 4x). The sweep lane of CI and
+#: ``benchmarks/sweep.py --quick`` run it (``pytest -m quick``).
+QUICK_SUBSET = frozenset(
+    {
+        *grid(("C2", "C3"), (0, 100), (0, 1)),
+        *grid(("C2", "C3"), (100,), (4,)),
+        *grid(("C1", "C4", "C5"), (0, 100), (1,)),
+        *grid(("C1", "C4", "C5"), (0,), (0,)),
+        *grid(DEFAULT_CONDITIONS, (200,), (4,)),
+    }
+)
+
+
 @functools.lru_cache(maxsize=4)
 def _catalogue(path: str | None) -> Catalogue:
     return Catalogue.load(path)

@@ -27,6 +27,7 @@ from bench.sweep import (
     DEFAULT_LATENCIES_MS,
     DEFAULT_NOISE,
     METHODS,
+    QUICK_SUBSET,
     grid,
     sweep,
 )
@@ -50,9 +51,8 @@ def main() -> None:
     parser.add_argument("--quick", action="store_true", help="the pytest quick subset")
     args = parser.parse_args()
     if args.quick:
-        from tests.sweep.test_sweep_grid import QUICK  # the subset is the tests' to define
-
-        kind, points, methods, lags = "quick", sorted(QUICK, key=str), ("paper", "fixed-lag"), ()
+        points = sorted(QUICK_SUBSET, key=str)
+        kind, methods, lags = "quick", ("paper", "fixed-lag"), ()
     else:
         kind, methods, lags = "grid", METHODS, TRADEOFF_LAGS_S
         points = grid(args.conditions.split(","), numbers(args.latency), numbers(args.noise))

@@ -198,9 +198,33 @@ PR_SET_CHILD_SUBREAPER = 36
 LEAK_GRACE_S = 5.0
 
 
+#: lanes whose tests keep time with the wall clock: never two of them at once on the cores
+WALL_CLOCK_MARKERS = ("realtime", "vcan", "docker")
+
+
+def selects_wall_clock_tests(markexpr: str) -> bool:
+    """Would this ``-m`` expression take a test of a wall-clock lane? (The default run's
+    expression names them only to leave them out.)"""
+    if not markexpr.strip():
+        return True
+    from _pytest.mark.expression import Expression
+
+    compiled = Expression.compile(markexpr)
+    return any(compiled.evaluate(lambda name, m=m: name == m) for m in WALL_CLOCK_MARKERS)
+
+
+@pytest.hookimpl(tryfirst=True)
 def pytest_configure(config: pytest.Config) -> None:
-    """The test process adopts orphans (a killed supervisor's nodes) instead of init, so
-    that the leak check sees a test's grandchildren too."""
+    """The default run spreads its tests over the cores (pytest-xdist, ``-n auto`` in the
+    project's addopts); a wall-clock lane does not: a real-time rig beside another test
+    would be judged on cores it does not have. The test process adopts orphans (a killed
+    supervisor's nodes) instead of init, so that the leak check sees a test's grandchildren
+    too."""
+    if getattr(config.option, "numprocesses", None) and selects_wall_clock_tests(
+        config.option.markexpr or ""
+    ):
+        config.option.numprocesses = 0
+        config.option.dist = "no"
     with contextlib.suppress(OSError, AttributeError):
         libc = ctypes.CDLL(ctypes.util.find_library("c") or None, use_errno=True)
         libc.prctl(PR_SET_CHILD_SUBREAPER, 1, 0, 0, 0)

@@ -19,6 +19,9 @@ from bench.transport import select_transport
 
 from .conftest import wait_until
 
+#: wall-clock rigs: real node processes on a real bus (pytest -m realtime)
+pytestmark = pytest.mark.realtime
+
 
 class Seen:
     tick_period = 0.001

@@ -64,7 +64,7 @@ def test_rt_override_fits_in_dockerds_real_time_budget() -> None:
     total = sum(int(s["cpu_rt_runtime"]) for s in services.values())
     # the lane starts dockerd with --cpu-rt-runtime=950000 (per second)
     assert total <= 950_000, total
-    lane = (REPO / ".ci" / "docker-lane").read_text()
+    lane = (REPO / ".ci" / "docker-setup").read_text()
     assert "--cpu-rt-runtime=950000" in lane
 
 

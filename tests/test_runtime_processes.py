@@ -10,6 +10,9 @@ import pytest
 
 from .conftest import Processes, group_alive, wait_for_file
 
+#: wall-clock rigs: real node processes on a real bus (pytest -m realtime)
+pytestmark = pytest.mark.realtime
+
 RAMP = "tests/support/ramp_nodes.py"
 
 

@@ -100,6 +100,7 @@ def _driver(
     return result, (json.loads(report.read_text()) if report.exists() else None)
 
 
+@pytest.mark.realtime
 def test_auto_takes_sched_fifo_where_permitted(tmp_path: Path, udp_port: int) -> None:
     result, report = _driver(tmp_path, udp_port)
     assert result.returncode == 0, result.stderr
@@ -116,12 +117,14 @@ def test_auto_takes_sched_fifo_where_permitted(tmp_path: Path, udp_port: int) ->
     assert report["rt_policy"] == "SCHED_OTHER (--rt-priority off)"
 
 
+@pytest.mark.realtime
 def test_a_bad_default_in_the_environment_is_a_clear_error(tmp_path: Path, udp_port: int) -> None:
     result, report = _driver(tmp_path, udp_port, env_priority="urgent")
     assert result.returncode == 2 and report is None
     assert "BENCH_RT_PRIORITY" in result.stderr and "Traceback" not in result.stderr
 
 
+@pytest.mark.realtime
 def test_without_the_privilege_auto_falls_back_and_a_number_is_a_clear_error(
     tmp_path: Path, udp_port: int
 ) -> None:

@@ -205,6 +205,7 @@ def test_the_brake_unit_brakes_on_a_forgery_unless_it_verifies(catalogue: Catalo
     assert _brake_unit_pressure(catalogue, KEY) < 5.0  # not fooled
 
 
+@pytest.mark.realtime
 @pytest.mark.timeout(120)
 def test_forged_and_replayed_commands_on_a_real_bus(
     procs: Processes, tmp_path: Path, udp_port: int, catalogue: Catalogue

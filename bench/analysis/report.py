@@ -5,7 +5,6 @@ from __future__ import annotations
 from pathlib import Path
 
 from bench.analysis.evaluate import AXLES, brake_application, estimate_methods, evaluate
-from bench.analysis.figures import run_figures
 from bench.analysis.formatting import fmt, markdown_table
 from bench.analysis.logs import RunData, load_run
 from bench.codec import Catalogue
@@ -21,6 +20,8 @@ def make_report(run_dir: str | Path, catalogue: Catalogue | None = None) -> dict
     figures = run.run_dir / "figures"
     figures.mkdir(exist_ok=True)
     t0 = brake_application(run) or 0.0
+    from bench.analysis.figures import run_figures  # matplotlib: only when figures are drawn
+
     result["figures"] = run_figures(run, result, catalogue, figures, t0, estimates)
     write_json(run.run_dir / "metrics.json", result)
     (run.run_dir / "report.md").write_text(run_markdown(run, result))

@@ -8,7 +8,6 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from bench.analysis.formatting import fmt, markdown_table
-from bench.analysis.sweep_figures import heatmaps
 from bench.runtime.report import write_json
 
 
@@ -17,6 +16,8 @@ def write_results(out: Path, rows: Sequence[dict], settings: dict) -> None:
     out.mkdir(parents=True, exist_ok=True)
     write_csv(out / "results.csv", rows)
     write_json(out / "results.json", {"settings": settings, "points": list(rows)})
+    from bench.analysis.sweep_figures import heatmaps  # matplotlib: only when drawn
+
     figures = heatmaps(out / "figures", rows, settings["methods"])
     (out / "report.md").write_text(sweep_markdown(rows, settings, figures))
 

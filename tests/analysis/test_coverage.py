@@ -22,6 +22,9 @@ from bench.rig.lockstep import run_to_directory
 from bench.rig.plan import make_plan
 from bench.scenario import load_scenario
 
+#: whole braking stops, judged as the paper and a WSP test judge them (pytest -m acceptance)
+pytestmark = pytest.mark.acceptance
+
 SCENARIO = """
 name = "patch-no-wsp"
 description = "a low-adhesion patch without WSP: the wheels lock on it, turn again after it"

@@ -24,6 +24,7 @@ def _bus(udp_port: int) -> list[str]:
     return ["--transport", "udp_multicast", "--udp-port", str(udp_port)]
 
 
+@pytest.mark.realtime
 @pytest.mark.timeout(300)
 def test_a_run_with_every_node_attached_through_agents(
     tmp_path: Path, udp_port: int, procs: Processes
@@ -53,6 +54,7 @@ def test_a_run_with_every_node_attached_through_agents(
     assert not (runs / attach.INVITATION).exists()
 
 
+@pytest.mark.realtime
 @pytest.mark.timeout(120)
 def test_no_agent_means_a_start_up_failure_that_says_so(tmp_path: Path, udp_port: int) -> None:
     out = tmp_path / "runs" / "smoke"
@@ -64,6 +66,7 @@ def test_no_agent_means_a_start_up_failure_that_says_so(tmp_path: Path, udp_port
     assert "no agent took plant within 3 s" in result.stdout and "bench agent" in result.stdout
 
 
+@pytest.mark.realtime
 @pytest.mark.timeout(120)
 def test_a_rig_already_on_the_bus_is_refused(
     tmp_path: Path, udp_port: int, procs: Processes, catalogue
@@ -99,6 +102,7 @@ def _stand_in_node() -> list[str]:
     return [sys.executable, "-c", code]
 
 
+@pytest.mark.realtime
 @pytest.mark.timeout(60)
 def test_an_agent_stops_its_node_when_the_supervisor_is_gone(
     tmp_path: Path, procs: Processes
@@ -136,6 +140,7 @@ def test_a_stale_or_broken_invitation_is_no_invitation(tmp_path: Path) -> None:
         assert attach.read_invitation(tmp_path) is None, text
 
 
+@pytest.mark.realtime
 def test_bus_setup_holds_until_the_attached_run_ends(tmp_path: Path, procs: Processes) -> None:
     runs = tmp_path / "runs"
     holder = procs.spawn(
@@ -153,6 +158,7 @@ def test_bus_setup_holds_until_the_attached_run_ends(tmp_path: Path, procs: Proc
     assert holder.returncode == 0
 
 
+@pytest.mark.realtime
 @pytest.mark.timeout(60)
 def test_a_run_that_fails_before_it_starts_sends_its_agents_home(
     tmp_path: Path, procs: Processes

@@ -19,6 +19,7 @@ from ..support.flood import fifo_allowed
 from .conftest import bench
 
 
+@pytest.mark.realtime
 @pytest.mark.timeout(900)
 def test_c1_completes_with_every_node_healthy(c1_run) -> None:
     result, out = c1_run
@@ -53,6 +54,7 @@ def test_c1_completes_with_every_node_healthy(c1_run) -> None:
     assert all(count > 50 for count in statuses.values()), statuses
 
 
+@pytest.mark.realtime
 @pytest.mark.timeout(900)
 def test_c1_report_has_the_paper_metrics(c1_run) -> None:
     _, out = c1_run
@@ -77,6 +79,7 @@ def test_c1_report_has_the_paper_metrics(c1_run) -> None:
     assert (out / "plant.blf").stat().st_size > 0 and (out / "vehicle.blf").stat().st_size > 0
 
 
+@pytest.mark.realtime
 @pytest.mark.timeout(900)
 def test_c1_p95_within_5_percent(c1_run) -> None:
     """The paper's claim, end to end on the bench (measured 2.79 % with the adaptive WSP;
@@ -86,6 +89,7 @@ def test_c1_p95_within_5_percent(c1_run) -> None:
     assert metrics["accuracy"]["paper"]["lag_removed"]["p95"] <= 5.0
 
 
+@pytest.mark.realtime
 @pytest.mark.timeout(900)
 def test_c1_wsp_uses_the_available_adhesion(c1_run) -> None:
     """The WSP-test measures, printed and reported (measured: utilisation 94.4 %, 1.08 x the
@@ -101,6 +105,7 @@ def test_c1_wsp_uses_the_available_adhesion(c1_run) -> None:
     assert (out / "figures" / "utilisation.png").stat().st_size > 10_000
 
 
+@pytest.mark.realtime
 @pytest.mark.timeout(900)
 def test_c1_estimate_tracks(c1_run) -> None:
     """What holds end to end while sliding: half the samples within 4 %."""
@@ -109,6 +114,7 @@ def test_c1_estimate_tracks(c1_run) -> None:
     assert metrics["accuracy"]["paper"]["lag_removed"]["median"] <= 4.0
 
 
+@pytest.mark.realtime
 @pytest.mark.timeout(900)
 def test_c1_run_directory_passes_the_checks_the_compose_rig_gets(c1_run) -> None:
     """The docker lane judges its C1 run with ``assert_c1_run``: it holds here first."""
@@ -116,6 +122,7 @@ def test_c1_run_directory_passes_the_checks_the_compose_rig_gets(c1_run) -> None
     assert_c1_run(out)
 
 
+@pytest.mark.realtime
 @pytest.mark.timeout(300)
 def test_sigint_leaves_no_process_and_a_readable_log(tmp_path: Path, udp_port: int) -> None:
     out = tmp_path / "run"

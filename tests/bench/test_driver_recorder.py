@@ -7,6 +7,7 @@ import signal
 import time
 
 import can
+import pytest
 
 from bench.codec import Catalogue, Encoder
 from bench.driver.node import DriverNode
@@ -44,6 +45,7 @@ def test_driver_plays_lead_in_then_steps(catalogue: Catalogue) -> None:
     assert all(out["BrakeCommand"]["CarMass"] == 64000.0 for out in [node.step(200.0, None)])
 
 
+@pytest.mark.realtime
 def test_recorder_log_is_readable_after_a_kill(
     procs: Processes, udp_port: int, tmp_path, catalogue
 ) -> None:

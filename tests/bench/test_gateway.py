@@ -170,6 +170,7 @@ def test_bad_noise_rules_are_clear(catalogue: Catalogue, noise, message) -> None
         ImpairmentModel(catalogue, replace(QUIET, noise=noise))
 
 
+@pytest.mark.realtime
 def test_gateway_process_latency_loss_and_noise(
     procs: Processes, udp_port: int, tmp_path, catalogue: Catalogue
 ) -> None:

@@ -50,7 +50,15 @@ def frames_digest(frames: dict[str, list[tuple[float, int, bytes]]]) -> str:
     return h.hexdigest()
 
 
-@pytest.mark.parametrize(("name", "latency_ms", "noise_scale", "wsp"), list(PINS))
+def _pins() -> list:
+    """The smoke run's pin in the default run; the whole stops' in the acceptance lane."""
+    return [
+        pytest.param(*key, marks=() if key[0] == "smoke" else pytest.mark.acceptance)
+        for key in PINS
+    ]
+
+
+@pytest.mark.parametrize(("name", "latency_ms", "noise_scale", "wsp"), _pins())
 def test_lockstep_frames_are_pinned(
     catalogue: Catalogue, name: str, latency_ms: float | None, noise_scale: float, wsp: str
 ) -> None:

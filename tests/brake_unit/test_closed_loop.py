@@ -8,6 +8,9 @@ from brake_unit_emulator.wsp import WspConfig
 
 from ..support.closed_loop import ClosedLoop
 
+#: whole braking stops, judged as the paper and a WSP test judge them (pytest -m acceptance)
+pytestmark = pytest.mark.acceptance
+
 
 @pytest.fixture(scope="module")
 def c1():

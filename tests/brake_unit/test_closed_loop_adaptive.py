@@ -14,6 +14,9 @@ from brake_unit_emulator.wsp_adaptive import AdaptiveSlideProtection
 from ..support import wsp_metrics
 from ..support.closed_loop import ClosedLoop
 
+#: whole braking stops, judged as the paper and a WSP test judge them (pytest -m acceptance)
+pytestmark = pytest.mark.acceptance
+
 NOMINAL = {"latency": 0.1, "speed_noise": 0.05, "pressure_noise": 3.0}
 
 

@@ -120,6 +120,7 @@ def test_axle_without_valid_speed_is_never_vented(catalogue: Catalogue) -> None:
     assert rig.node.speed_invalid_events == 1
 
 
+@pytest.mark.realtime
 def test_fail_safe_as_a_process_on_a_real_bus(
     procs: Processes, bus_args, tmp_path, catalogue: Catalogue
 ) -> None:

@@ -21,6 +21,9 @@ import pytest
 
 from ..support.accuracy import estimate, run_condition, score
 
+#: whole braking stops, judged as the paper and a WSP test judge them (pytest -m acceptance)
+pytestmark = pytest.mark.acceptance
+
 MOONSHOT = (
     "C1/C4/C5 still slide (shallow slides under the adaptive WSP, about 90 vents per axle): "
     "p95 3.09 / 3.38 / 3.53 % measured on this seed, above the 3 % moonshot"

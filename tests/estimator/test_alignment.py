@@ -59,6 +59,7 @@ def bank(delay: float | None):
 # -- a delay of 0 (or any small one) pairs every speed sample ------------------------------
 
 
+@pytest.mark.acceptance
 def test_delay_zero_pairs_whatever_order_the_two_frames_of_a_sample_come_in(cases) -> None:
     """Speed then pressure, or pressure then speed, with the same time stamps: the same
     estimate for every speed sample (before, speed-first left every sample unpaired)."""
@@ -85,6 +86,7 @@ def test_delay_zero_pairs_whatever_order_the_two_frames_of_a_sample_come_in(case
     assert results[0] == results[1]
 
 
+@pytest.mark.acceptance
 @pytest.mark.parametrize("delay", [0.0, 0.005])
 def test_replay_with_a_small_delay_estimates_every_sample(
     catalogue: Catalogue, cases, delay: float
@@ -101,6 +103,7 @@ def test_replay_with_a_small_delay_estimates_every_sample(
     assert replayed.shifted.p95 <= 1.25 * offline.shifted.p95
 
 
+@pytest.mark.acceptance
 def test_a_speed_waits_for_its_pressure_only_so_long(cases) -> None:
     """Pressures that never catch up (all speeds first): each speed is held after 0.1 s."""
     run = cases["high_emergency"][0]
@@ -119,6 +122,7 @@ def test_a_speed_waits_for_its_pressure_only_so_long(cases) -> None:
     assert b.stats()["unpaired"][0] == b.gave_up[0]
 
 
+@pytest.mark.acceptance
 def test_a_log_out_of_time_order_says_how_many_samples_went_unpaired(tmp_path: Path, cases) -> None:
     """All speed frames first, then all pressure frames (each message in time order): the
     speeds gave up waiting, and the summary line says how many."""
@@ -146,6 +150,7 @@ def test_a_log_out_of_time_order_says_how_many_samples_went_unpaired(tmp_path: P
     assert unpaired > 0.99 * run.axles * len(run.t)
 
 
+@pytest.mark.acceptance
 def test_a_delay_that_pairs_nothing_is_an_error_that_says_why(tmp_path: Path, cases) -> None:
     run, _, data = cases["high_emergency"]
     pressure_ids = {0x120 + i for i in range(4)}
@@ -193,6 +198,7 @@ def auto(catalogue: Catalogue, cases) -> dict[str, tuple]:
     return out
 
 
+@pytest.mark.acceptance
 @pytest.mark.parametrize("name", list(model.CASES))
 def test_auto_finds_the_true_delay_on_the_independent_logs(cases, auto, name: str) -> None:
     """On the logs that slide hard the delay is found within a sample of 0, by replay and
@@ -214,6 +220,7 @@ def test_auto_finds_the_true_delay_on_the_independent_logs(cases, auto, name: st
             assert b.delay_s == 0.010
 
 
+@pytest.mark.acceptance
 @pytest.mark.parametrize("name", [n for n, c in model.CASES.items() if c.sliding])
 def test_auto_replay_is_as_accurate_as_the_true_delay(cases, auto, name: str) -> None:
     """On the sliding logs replay --pressure-delay auto is about as good as offline with the
@@ -243,6 +250,7 @@ def bench_runs():
     return out
 
 
+@pytest.mark.acceptance
 @pytest.mark.parametrize("latency", [0.0, 0.05, 0.1])
 def test_auto_still_finds_the_bench_delay(bench_runs, latency: float) -> None:
     """Online, as the node: the pressure a speed received at t pairs with was received
@@ -260,6 +268,7 @@ def test_auto_still_finds_the_bench_delay(bench_runs, latency: float) -> None:
     assert abs(found - (2 * latency + 0.010)) <= SAMPLE, b.alignment()
 
 
+@pytest.mark.acceptance
 def test_auto_says_when_it_cannot_tell(tmp_path: Path, cases) -> None:
     """No slide, the pressure held: the summary line says it has not found the delay and
     which value it uses instead (the bank's stats say the same to the node)."""
@@ -278,6 +287,7 @@ def test_auto_says_when_it_cannot_tell(tmp_path: Path, cases) -> None:
     assert "auto: not found" in result.stdout
 
 
+@pytest.mark.acceptance
 def test_auto_says_what_it_found(tmp_path: Path, cases) -> None:
     _, log, _ = cases["low_emergency"]
     result = _cli(

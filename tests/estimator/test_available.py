@@ -345,6 +345,7 @@ def closed_loop() -> dict[str, AvailableScore]:
         return dict(zip(names, pool.map(_evaluate, names), strict=True))
 
 
+@pytest.mark.acceptance
 @pytest.mark.parametrize("name", ["C1", "C4", "C5"])
 def test_sliding_conditions_p95_within_10_percent(closed_loop, name: str) -> None:
     """The issue's goal, once the first slide has been seen, on a seed not tuned on."""
@@ -353,6 +354,7 @@ def test_sliding_conditions_p95_within_10_percent(closed_loop, name: str) -> Non
     assert score.p95 <= 10.0
 
 
+@pytest.mark.acceptance
 @pytest.mark.parametrize("name", ["C1", "C4", "C5"])
 def test_sliding_conditions_are_covered_from_the_first_slide(closed_loop, name: str) -> None:
     score = closed_loop[name]
@@ -360,6 +362,7 @@ def test_sliding_conditions_are_covered_from_the_first_slide(closed_loop, name: 
     assert score.coverage_after_first > 0.95
 
 
+@pytest.mark.acceptance
 def test_no_slide_no_estimate(closed_loop) -> None:
     """C2 (high adhesion): the wheels never pass the peak, so nothing says where it is."""
     score = closed_loop["C2"]

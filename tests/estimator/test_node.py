@@ -109,6 +109,7 @@ def test_lost_pressure_also_holds(catalogue, c2) -> None:
     assert axle3 and all(s["InputStale"] == 1 and s["Method"] == kalman for s in axle3)
 
 
+@pytest.mark.realtime
 def test_estimator_process_on_a_real_bus(
     procs: Processes, bus_args, tmp_path, catalogue, c2
 ) -> None:

@@ -37,6 +37,7 @@ class Page(threading.Thread):
                     self.updates += 1
 
 
+@pytest.mark.realtime
 @pytest.mark.timeout(120)
 def test_every_frame_is_counted_whatever_the_pages_do(
     tmp_path: Path, udp_port: int, procs: Processes, catalogue

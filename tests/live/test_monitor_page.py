@@ -15,6 +15,9 @@ from ..conftest import Processes, wait_until
 from ..support.cli import bench
 from .conftest import console_errors, free_port, screenshot
 
+#: wall-clock rigs: real node processes on a real bus (pytest -m realtime)
+pytestmark = pytest.mark.realtime
+
 PANELS = (
     "panel-speed",
     "panel-pressure",

@@ -118,6 +118,7 @@ def test_bad_pressure_frames_are_rejected_not_applied(catalogue: Catalogue) -> N
     assert rig.host.receiver.rejected_total == 2
 
 
+@pytest.mark.realtime
 def test_plant_process_on_a_real_bus(procs: Processes, bus_args, tmp_path, catalogue) -> None:
     """The plant over a real bus, this test its brake unit: 1 s rolling, then 300 kPa
     (on SocketCAN slower than real time, the sender too: :func:`time_scale_for`)."""

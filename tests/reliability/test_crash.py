@@ -20,6 +20,9 @@ import pytest
 
 from ..conftest import REPO
 
+#: wall-clock rigs: real node processes on a real bus (pytest -m realtime)
+pytestmark = pytest.mark.realtime
+
 #: C1 (low adhesion, emergency, full load) from 140 km/h: ~46 s of braking, so that every
 #: node can be killed while the train brakes and the WSP works (the last kill at 36 s).
 SCENARIO = """

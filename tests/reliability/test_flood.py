@@ -19,6 +19,9 @@ from bench.codec import Catalogue
 
 from ..conftest import REPO, Processes, udp_queued, wait_for_file, wait_until
 
+#: wall-clock rigs: real node processes on a real bus (pytest -m realtime)
+pytestmark = pytest.mark.realtime
+
 FLOOD_S = 4.0
 NODES = {
     # process, its segment to flood, the DBC node it runs

@@ -16,6 +16,9 @@ from bench.rig.lockstep import Lockstep
 from bench.rig.plan import make_plan
 from bench.scenario import ImpairmentRule, load_scenario
 
+#: whole braking stops, judged as the paper and a WSP test judge them (pytest -m acceptance)
+pytestmark = pytest.mark.acceptance
+
 DROP = 0.10
 BURST_PROBABILITY = 0.01  # a burst starts at ~1 frame in 100 of each axle's 100 Hz stream
 BURST_LENGTH = 10

@@ -54,6 +54,9 @@ from tests.support.flood import (
     send_paced,
 )
 
+#: wall-clock rigs: real node processes on a real bus (pytest -m realtime)
+pytestmark = pytest.mark.realtime
+
 #: Listening before the flood (the node's first outputs) and after it (the node drains its
 #: socket, the gateway releases what is in flight: 100 ms latency).
 SETTLE_S = 0.3

@@ -1,7 +1,7 @@
 """Latency x noise sweep suites on the lock-step simulator: bounds from physics and from the
 paper, not snapshots.
 
-The default ``pytest`` run takes a quick subset of the grid; ``pytest -m sweep`` runs the
+``pytest -m quick`` takes a quick subset of the grid (CI's sweep lane); ``pytest -m sweep`` runs the
 whole 150-point grid of ``bench sweep`` with the bench's (adaptive) WSP, and the same grid
 with the classic WSP to compare them (about 25 minutes on two cores). Only the points the
 selected tests need are simulated, all of them at once in parallel processes.
@@ -23,6 +23,7 @@ from bench.sweep import (
     DEFAULT_CONDITIONS,
     DEFAULT_LATENCIES_MS,
     DEFAULT_NOISE,
+    QUICK_SUBSET,
     Point,
     grid,
     run_points,
@@ -31,14 +32,8 @@ from bench.sweep import (
 GRID = grid(DEFAULT_CONDITIONS, DEFAULT_LATENCIES_MS, DEFAULT_NOISE)
 CLASSIC = grid(DEFAULT_CONDITIONS, DEFAULT_LATENCIES_MS, DEFAULT_NOISE, wsps=("classic",))
 
-#: The subset CI runs on every change.
-QUICK = {
-    *grid(("C2", "C3"), (0, 100), (0, 1)),
-    *grid(("C2", "C3"), (100,), (4,)),
-    *grid(("C1", "C4", "C5"), (0, 100), (1,)),
-    *grid(("C1", "C4", "C5"), (0,), (0,)),
-    *grid(DEFAULT_CONDITIONS, (200,), (4,)),
-}
+#: The subset the sweep lane runs on every change (``pytest -m quick``).
+QUICK = QUICK_SUBSET
 
 #: Seed scatter of the error statistics, percentage points: three standard deviations over
 #: 4-5 seeds at 100 ms and 1x noise (measured sd: median <= 0.02 on C1-C4, p95 0.02-0.03
@@ -66,8 +61,7 @@ BEHIND_CLASSIC_PP = 2.0
 
 
 def _mark(point: Point) -> tuple:
-    """Every grid point is ``sweep``; the quick subset is ``quick`` too (selected by the
-    default ``-m "not sweep or quick"``)."""
+    """Every grid point is ``sweep``; the quick subset is ``quick`` too (``-m quick``)."""
     return (pytest.mark.sweep, pytest.mark.quick) if point in QUICK else (pytest.mark.sweep,)
 
 
@@ -133,7 +127,9 @@ def test_fixed_lag_within_5_percent_up_to_100ms_and_nominal_noise(rows, point: P
 @pytest.mark.parametrize(
     "points",
     [
-        pytest.param(tuple(sorted(QUICK, key=_id)), id="quick", marks=pytest.mark.quick),
+        pytest.param(
+            tuple(sorted(QUICK, key=_id)), id="quick", marks=(pytest.mark.sweep, pytest.mark.quick)
+        ),
         pytest.param(tuple(GRID), id="grid", marks=pytest.mark.sweep),
     ],
 )

@@ -33,11 +33,13 @@ def local_rows() -> list[dict]:
     return run_points(SMOKE, jobs=2)
 
 
+@pytest.mark.acceptance
 def test_a_point_is_deterministic(local_rows) -> None:
     again = run_point(SMOKE[1])
     assert _without_timing(again) == _without_timing(local_rows[1])
 
 
+@pytest.mark.acceptance
 def test_the_impairment_reaches_the_estimate(local_rows) -> None:
     quiet, impaired = local_rows
     assert quiet["stopped"] and impaired["stopped"]
@@ -54,9 +56,11 @@ def test_the_impairment_reaches_the_estimate(local_rows) -> None:
         assert behind == sorted(behind) and behind[-1] - behind[0] > 0.15
 
 
+@pytest.mark.dask
 @pytest.mark.timeout(300)
 def test_dask_local_cluster_gives_the_local_results(local_rows) -> None:
-    distributed = pytest.importorskip("distributed")
+    import distributed  # the [dask] extra, which the dask lane installs
+
     with distributed.LocalCluster(
         n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None
     ) as cluster:
@@ -64,6 +68,7 @@ def test_dask_local_cluster_gives_the_local_results(local_rows) -> None:
     assert [_without_timing(r) for r in rows] == [_without_timing(r) for r in local_rows]
 
 
+@pytest.mark.acceptance
 @pytest.mark.timeout(600)
 def test_bench_sweep_writes_csv_json_heat_maps_and_report(tmp_path: Path) -> None:
     out = tmp_path / "sweep"
