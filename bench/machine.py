@@ -157,11 +157,13 @@ def realtime_remedy(s: Scheduling) -> str:
         return ""
     if s.container:
         if s.rt_group_sched and not s.rt_runtime_us:
+            user = "" if s.root else " --ulimit rtprio=99"
             return (
                 "this container has no real-time CPU budget (cgroup v1 with real-time group "
-                "scheduling): start dockerd with --cpu-rt-runtime=950000 and run "
-                "docker compose -f docker-compose.yml -f docker-compose.rt.yml up "
-                "--exit-code-from bench bench (docs/docker.md)"
+                "scheduling): start dockerd with --cpu-rt-runtime=950000 and give the "
+                "container a share: docker compose -f docker-compose.yml -f "
+                "docker-compose.rt.yml up --exit-code-from bench bench, or docker run "
+                f"--cpu-rt-runtime=900000{user} (docs/docker.md)"
             )
         if s.root:
             return (
@@ -186,6 +188,33 @@ def realtime_remedy(s: Scheduling) -> str:
     return f"SCHED_FIFO was refused ({s.refusal}) although this process may ask for it"
 
 
+#: How much slower than real time ``bench run`` runs the rig when its nodes are refused
+#: SCHED_FIFO: on the normal scheduler of a 2-core machine a real-time C1 missed 7.6-18 %
+#: of the plant's 1 ms deadlines (host / container); at half speed 0.5 %.
+FALLBACK_TIME_SCALE = 0.5
+
+
+def time_scale_for(
+    requested: float | None, rt_priority: int | str, s: Scheduling
+) -> tuple[float, str]:
+    """The time scale of a real-time run and, when it is not what was asked for, why.
+
+    Given (``--time-scale``), it is kept. Otherwise 1, unless the nodes will ask for
+    SCHED_FIFO (``--rt-priority auto``) and this machine refuses it: then the rig runs at
+    :data:`FALLBACK_TIME_SCALE`, where the normal scheduler keeps its deadlines, and the
+    note says so and how to get real time. (``--rt-priority off`` is a choice, not a
+    refusal: real time is kept.)"""
+    if requested is not None:
+        return requested, ""
+    if rt_priority != "auto" or s.fifo:
+        return 1.0, ""
+    return FALLBACK_TIME_SCALE, (
+        f"SCHED_FIFO is refused here ({s.refusal}): the rig runs at {FALLBACK_TIME_SCALE:g} x "
+        "real time, where the normal scheduler keeps its deadlines (--time-scale 1 for real "
+        f"time anyway). For real time: {realtime_remedy(s)}"
+    )
+
+
 def realtime_findings(s: Scheduling) -> list[Finding]:
     who = "root" if s.root else ("CAP_SYS_NICE" if s.cap_sys_nice else "an ordinary user")
     where = f"in a {s.container} container" if s.container else "on the host"
@@ -196,8 +225,9 @@ def realtime_findings(s: Scheduling) -> list[Finding]:
             "granted" if s.fifo else f"refused ({s.refusal})",
             "the nodes keep their deadlines beside other work"
             if s.fifo
-            else "the nodes run on the normal scheduler: a busy machine can make a run miss "
-            "deadlines; " + realtime_remedy(s),
+            else "the nodes run on the normal scheduler, and bench run at "
+            f"{FALLBACK_TIME_SCALE:g} x real time unless told --time-scale; for real time: "
+            + realtime_remedy(s),
         ),
         Finding(
             "privileges",

@@ -20,7 +20,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from tests.support.accuracy import estimate, run_condition, score
+from bench.closedloop.accuracy import estimate, run_condition, score
 
 DELAY = 0.21  # 2 x 100 ms gateway + 10 ms sensor window
 

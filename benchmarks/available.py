@@ -23,7 +23,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from tests.support.available import evaluate_trace, play
+from bench.closedloop.available import evaluate_trace, play
 
 
 def run(job: tuple[str, int, str, str, str]) -> dict:

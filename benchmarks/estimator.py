@@ -1,7 +1,7 @@
 """Estimator benchmark: prints JSON.
 
 * update cost per axle per sample of the paper's method, the Kalman baseline and the
-  fixed-lag method (the issue's goal: at most 10 us each);
+  fixed-lag method (the goal: at most 10 us each);
 * the same through the bank (alignment lookup, brake-force law, mu);
 * replay throughput: frames per second through ``estimator-node replay``'s code path
   (log reading with python-can, supervised decoding, the bank) on a candump log.
@@ -21,6 +21,8 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from bench.closedloop.frames import vehicle_frames, write_log  # noqa: E402
+from bench.closedloop.rig import ClosedLoop  # noqa: E402
 from bench.codec import Catalogue  # noqa: E402
 from bench.vehicle import load_vehicle  # noqa: E402
 from estimator_node.bank import EstimatorBank  # noqa: E402
@@ -30,8 +32,6 @@ from estimator_node.node import (  # noqa: E402
     make_estimator_factory,
 )
 from estimator_node.replay import replay_log  # noqa: E402
-from tests.support.closed_loop import ClosedLoop  # noqa: E402
-from tests.support.frames import vehicle_frames, write_log  # noqa: E402
 
 
 def update_cost(method: str, n: int = 50_000) -> float:

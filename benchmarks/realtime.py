@@ -4,7 +4,7 @@ alone and beside CPU-bound competitors at normal priority. Prints JSON.
 For each case: the run's exit status, CPU seconds of every process (sampled from /proc,
 so it works whatever the nodes report) and per simulated second, each node's overruns and
 lateness p99 from its report, and the gateway's one-way latency p99 measured on the
-recorded logs; the issue's targets beside them.
+recorded logs; the targets beside them.
 
     python benchmarks/realtime.py [--scenario C1] [--cases alone,hog] [--hogs 1]
                                   [-- extra bench run options, e.g. --spin 0.0002]

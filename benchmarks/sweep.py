@@ -32,7 +32,7 @@ from bench.sweep import (
     sweep,
 )
 
-#: issue 15: the default grid within 3 minutes on 2 cores (moonshot 2), the quick subset 30 s
+#: the goals: the default grid within 3 minutes on 2 cores (2 at best), the quick subset 30 s
 TARGET_S = {"grid": 180.0, "quick": 30.0}
 MOONSHOT_S = {"grid": 120.0, "quick": None}
 

@@ -1,6 +1,6 @@
 """Wheel-slide protection table: classic against adaptive on the delayed closed loop.
 
-Plant and brake-unit cores in one process (tests/support/closed_loop.py), each condition's
+Plant and brake-unit cores in one process (bench/closedloop/rig.py), each condition's
 brake command as its scenario gives it, the bench's nominal noise (axle speed 0.05 rad/s,
 pressure 3 kPa), at 100 ms each way (nominal) and 200 ms each way, the WSP compensating the
 loop delay (2 x latency + 10 ms) as the bench sets it. Per run: adhesion utilisation (car
@@ -22,10 +22,10 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from bench.closedloop import wsp as wsp_metrics
+from bench.closedloop.rig import ClosedLoop
 from bench.scenario import load_scenario
 from brake_unit_emulator.bcu import Mode
-from tests.support import wsp_metrics
-from tests.support.closed_loop import ClosedLoop
 
 SPEED_NOISE = 0.05  # rad/s
 PRESSURE_NOISE = 3.0  # kPa

@@ -12,11 +12,13 @@ from pathlib import Path
 import pytest
 
 from bench.machine import (
+    FALLBACK_TIME_SCALE,
     Scheduling,
     container_kind,
     cpu_cgroup_dir,
     realtime_remedy,
     scheduling,
+    time_scale_for,
     try_fifo,
 )
 from bench.rig.supervisor import deadline_verdict
@@ -48,6 +50,7 @@ def test_a_docker_container_on_cgroup_v1_without_a_real_time_budget(tmp_path: Pa
     assert s.rt_group_sched and s.rt_runtime_us == 0 and s.container == "docker"
     remedy = realtime_remedy(s)
     assert "--cpu-rt-runtime" in remedy and "docker-compose.rt.yml" in remedy
+    assert ("rtprio" in remedy) is not s.root  # a user that is not root needs a limit too
 
 
 def test_a_host_on_cgroup_v1_is_not_taken_for_a_container(tmp_path: Path) -> None:
@@ -154,3 +157,19 @@ def test_the_fifo_finding_follows_what_the_kernel_said(granted: bool) -> None:
     s = scheduling(fifo=(granted, "" if granted else "Operation not permitted"))
     assert s.fifo is granted
     assert (realtime_remedy(s) == "") is granted
+
+
+def test_the_time_scale_falls_back_only_where_sched_fifo_is_refused(tmp_path: Path) -> None:
+    root = _tree(tmp_path, {"sys/fs/cgroup/cgroup.controllers": "cpu\n"})
+    refused = Scheduling(**{**scheduling(root, (False, "Operation not permitted")).__dict__})
+    granted = Scheduling(**{**refused.__dict__, "fifo": True, "refusal": ""})
+    scale, why = time_scale_for(None, "auto", refused)
+    assert scale == FALLBACK_TIME_SCALE < 1.0
+    assert "Operation not permitted" in why and realtime_remedy(refused) in why
+    assert time_scale_for(None, "auto", granted) == (1.0, "")
+    # asked for: kept, whatever the machine gives
+    assert time_scale_for(1.0, "auto", refused) == (1.0, "")
+    assert time_scale_for(0.25, "auto", granted) == (0.25, "")
+    # the normal scheduler by choice (or a priority that must succeed) is no refusal
+    assert time_scale_for(None, "off", refused) == (1.0, "")
+    assert time_scale_for(None, 20, refused) == (1.0, "")

@@ -177,3 +177,45 @@ def test_a_failed_run_names_every_node_over_the_limit() -> None:
     assert deadline_verdict(nodes, 0.02, "train stopped") == (False, "plant left no report")
     del nodes["plant"], nodes["gateway"], nodes["brake_unit"]
     assert deadline_verdict(nodes, 0.02, "train stopped") == (True, "train stopped")
+
+
+def _unprivileged() -> tuple[str, ...]:
+    """A command prefix under which SCHED_FIFO is refused: root without CAP_SYS_NICE (a
+    process that is not root and has no such capability is refused as it is)."""
+    if os.geteuid() == 0:
+        if shutil.which(WITHOUT_SYS_NICE[0]) is None:
+            pytest.fail("running as root without util-linux's setpriv: cannot drop SYS_NICE")
+        return WITHOUT_SYS_NICE
+    if fifo_allowed():
+        pytest.fail("not root, yet SCHED_FIFO is permitted: no unprivileged case to test")
+    return ()
+
+
+@pytest.mark.realtime
+@pytest.mark.timeout(300)
+def test_a_run_refused_sched_fifo_falls_back_to_half_speed_and_says_so(
+    tmp_path: Path, udp_port: int
+) -> None:
+    """Where the nodes are refused SCHED_FIFO, bench run keeps its deadlines on the normal
+    scheduler at half speed (C1 on these 2 cores missed 7.6-18 % of the plant's deadlines
+    at full speed) and says why, how to get real time, and records it."""
+    out = tmp_path / "run"
+    env = {k: v for k, v in os.environ.items() if k != RT_PRIORITY_ENV}
+    result = subprocess.run(
+        [
+            *_unprivileged(),
+            sys.executable, "-m", "bench", "run", "--scenario", "smoke",
+            "--transport", "udp_multicast", "--udp-port", str(udp_port),
+            "--out", str(out), "--no-report",
+        ],
+        cwd=REPO, env=env, capture_output=True, text=True, timeout=280,
+    )  # fmt: skip
+    assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-3000:]
+    notes = [line for line in result.stdout.splitlines() if "SCHED_FIFO is refused" in line]
+    assert len(notes) == 1, result.stdout[-3000:]
+    assert "0.5 x real time" in notes[0] and "For real time:" in notes[0]
+    manifest = json.loads((out / "manifest.json").read_text())
+    assert manifest["transport"]["time_scale"] == 0.5
+    assert "SCHED_FIFO is refused" in manifest["transport"]["time_scale_reason"]
+    nodes = {k: v for k, v in manifest["realtime"].items() if k != "recorder"}
+    assert nodes and all("SCHED_FIFO not permitted" in p for p in nodes.values()), nodes

@@ -150,7 +150,7 @@ def _accuracy_section(result: dict) -> list[str]:
 
 
 def _available_lines(available: dict | None) -> list[str]:
-    """The node's available-adhesion estimate against the plant's (issue 14, part 4)."""
+    """The node's available-adhesion estimate against the plant's."""
     if available is None:
         return []
     if not available.get("valid"):

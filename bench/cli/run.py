@@ -14,6 +14,7 @@ from bench.errors import UsageError
 from bench.gateway.flags import add_impairment_arguments, apply_impairment_arguments
 from bench.live.launch import LiveMonitor
 from bench.live.server import DEFAULT_PORT
+from bench.machine import scheduling, time_scale_for
 from bench.paths import give_to_owner_of_parent
 from bench.rig import attach as attaching
 from bench.rig.hosts import WSP_KINDS, check_plan
@@ -71,9 +72,10 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument(
         "--time-scale",
         type=float,
-        default=1.0,
+        default=None,
         help="run the whole rig this much slower than real time (0 < s <= 1), for machines "
-        "too slow to keep up (e.g. 0.1 in a software-emulated VM)",
+        "too slow to keep up (e.g. 0.1 in a software-emulated VM); default 1, or "
+        "0.5 where the nodes are refused SCHED_FIFO (bench doctor)",
     )
     parser.add_argument(
         "--attach",
@@ -141,7 +143,7 @@ def check_run_flags(args: argparse.Namespace) -> None:
         raise UsageError("--startup-timeout", f"must be > 0 s, got {args.startup_timeout}")
     if not 0.0 <= args.max_overruns <= 1.0:
         raise UsageError("--max-overruns", f"must be a fraction in [0, 1], got {args.max_overruns}")
-    if not 0.0 < args.time_scale <= 1.0:
+    if args.time_scale is not None and not 0.0 < args.time_scale <= 1.0:
         raise UsageError("--time-scale", f"must be in (0, 1], got {args.time_scale}")
     try:
         parse_rt_priority(args.rt_priority)
@@ -232,7 +234,7 @@ def _run(args: argparse.Namespace) -> int:
                 ("--attach-dir", args.attach_dir is not None),
                 ("--startup-timeout", args.startup_timeout != 60.0),
                 ("--live", args.live),
-                ("--time-scale", args.time_scale != 1.0),
+                ("--time-scale", args.time_scale is not None),
                 ("--transport", args.transport not in (None, "auto")),
                 ("--on-node-failure", args.on_node_failure != "restart"),
                 ("--rt-priority", args.rt_priority is not None),
@@ -250,6 +252,10 @@ def _run(args: argparse.Namespace) -> int:
         finally:
             give_to_owner_of_parent(out)
     print(f"run {plan.scenario.name} on {transport.name} ({transport.reason}) -> {out}")
+    rt_priority = parse_rt_priority(args.rt_priority)
+    time_scale, why = time_scale_for(args.time_scale, rt_priority, scheduling())
+    if why:
+        print(why, flush=True)
     attach = frozenset(n for n in args.attach.split(",") if n)
     supervisor = Supervisor(
         plan,
@@ -260,9 +266,10 @@ def _run(args: argparse.Namespace) -> int:
         startup_timeout=args.startup_timeout,
         max_overrun_fraction=args.max_overruns,
         attach=attach,
-        time_scale=args.time_scale,
+        time_scale=time_scale,
+        time_scale_reason=why,
         on_failure=args.on_node_failure,
-        rt_priority=str(parse_rt_priority(args.rt_priority)),
+        rt_priority=str(rt_priority),
         attach_dir=args.attach_dir,
     )
     args.supervised = True  # from here on the supervisor releases (or cancels) the agents

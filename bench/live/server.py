@@ -24,7 +24,7 @@ from bench.errors import UsageError
 
 PAGE_DIR = Path(__file__).resolve().parent / "page"
 DEFAULT_PORT = 8050
-#: at least 5 updates a second (the issue's floor), at most this often
+#: at least 5 updates a second (the page's floor), at most this often
 UPDATE_S = 0.2
 ASSETS = {
     "/": ("index.html", "text/html; charset=utf-8"),

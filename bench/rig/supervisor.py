@@ -126,6 +126,7 @@ class Supervisor:
         show: Callable[[str], None] | None = None,
         attach: frozenset[str] = frozenset(),
         time_scale: float = 1.0,
+        time_scale_reason: str = "",
         on_failure: str = "restart",
         max_restarts: int = 3,
         rt_priority: str = "auto",
@@ -148,6 +149,7 @@ class Supervisor:
         self.catalogue = catalogue
         self.attach = attach
         self.time_scale = time_scale
+        self.time_scale_reason = time_scale_reason
         self.startup_timeout = startup_timeout
         self.max_overrun_fraction = max_overrun_fraction
         self.show = show or (lambda line: print(line, flush=True))
@@ -370,6 +372,8 @@ class Supervisor:
                 "reason": self.transport.reason,
                 "segments": {s: self.transport.segments[s].describe() for s in SEGMENTS},
                 "time_scale": self.time_scale,
+                # why it is not 1 when nobody asked for another (SCHED_FIFO refused)
+                "time_scale_reason": self.time_scale_reason,
             },
             started,
         )

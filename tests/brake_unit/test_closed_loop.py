@@ -4,9 +4,8 @@ from __future__ import annotations
 
 import pytest
 
+from bench.closedloop.rig import ClosedLoop
 from brake_unit_emulator.wsp import WspConfig
-
-from ..support.closed_loop import ClosedLoop
 
 #: whole braking stops, judged as the paper and a WSP test judge them (pytest -m acceptance)
 pytestmark = pytest.mark.acceptance

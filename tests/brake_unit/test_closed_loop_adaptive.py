@@ -8,11 +8,10 @@ from __future__ import annotations
 
 import pytest
 
+from bench.closedloop import wsp as wsp_metrics
+from bench.closedloop.rig import ClosedLoop
 from brake_unit_emulator.wsp import WheelSlideProtection
 from brake_unit_emulator.wsp_adaptive import AdaptiveSlideProtection
-
-from ..support import wsp_metrics
-from ..support.closed_loop import ClosedLoop
 
 #: whole braking stops, judged as the paper and a WSP test judge them (pytest -m acceptance)
 pytestmark = pytest.mark.acceptance

@@ -58,14 +58,20 @@ class Rig:
             files += ["-f", "docker-compose.rt.yml"]
         self.compose = [*compose, "-p", self.project, *files]
 
-    def command(self, live: bool = False) -> list[str]:
-        """The README's command: ``up --exit-code-from bench bench`` (images prebuilt)."""
+    def command(self, live: bool = False, rt: bool = True) -> list[str]:
+        """The README's command: ``up --exit-code-from bench bench`` (images prebuilt);
+        ``rt=False``: without the real-time overlay, as a host's first try runs it."""
         files = ["-f", "docker-compose.live.yml"] if live else []
-        return [*self.compose, *files, "up", "--no-build", "--exit-code-from", "bench", "bench"]
+        compose = (
+            self.compose
+            if rt
+            else [*self.compose[: self.compose.index("-f")], "-f", "docker-compose.yml"]
+        )
+        return [*compose, *files, "up", "--no-build", "--exit-code-from", "bench", "bench"]
 
-    def up(self, **env: str) -> subprocess.CompletedProcess:
+    def up(self, rt: bool = True, **env: str) -> subprocess.CompletedProcess:
         return subprocess.run(
-            self.command(),
+            self.command(rt=rt),
             cwd=self.root,
             env={**os.environ, **env},
             capture_output=True,
@@ -213,3 +219,53 @@ def test_a_run_made_to_fail_returns_non_zero_and_leaves_nothing_running(rig: Rig
     assert "no-such-scenario" in result.stdout + result.stderr
     rig.wait_all_ended()
     assert rig.run_dirs() == before
+
+
+def _refused_here() -> None:
+    if not _rt_override():
+        pytest.skip(
+            "SCHED_FIFO is refused to containers only on cgroup v1 with real-time group "
+            "scheduling; this host gives it with SYS_NICE"
+        )
+
+
+@pytest.mark.timeout(300)
+def test_the_plain_command_falls_back_to_half_speed_where_real_time_is_refused(
+    rig: Rig, c1
+) -> None:
+    """The README's plain command on a cgroup-v1 host with real-time group scheduling (these
+    machines): without the rt overlay no container gets a real-time budget, every node is
+    refused SCHED_FIFO, and the run keeps its deadlines at half speed, saying so."""
+    _refused_here()
+    rig.wait_all_ended()
+    result = rig.up(rt=False, SCENARIO="smoke", BENCH_ARGS="--no-report")
+    out = result.stdout + result.stderr
+    assert result.returncode == 0, out[-3000:]
+    notes = [line for line in out.splitlines() if "SCHED_FIFO is refused here" in line]
+    assert len(notes) == 1 and "0.5 x real time" in notes[0], out[-3000:]
+    assert "docker-compose.rt.yml" in notes[0] and "--cpu-rt-runtime=950000" in notes[0]
+    manifest = json.loads((rig.run_dirs()[-1] / "manifest.json").read_text())
+    assert manifest["transport"]["time_scale"] == 0.5
+    policies = {k: v for k, v in manifest["realtime"].items() if k != "recorder"}
+    assert policies and all("SCHED_FIFO not permitted" in p for p in policies.values())
+    rig.wait_all_ended()
+
+
+@pytest.mark.timeout(300)
+def test_refused_real_time_fails_with_one_line_naming_the_cause_and_the_remedy(
+    rig: Rig, c1
+) -> None:
+    """The same, with no deadline to spare (``--max-overruns 0``): the run fails, and its
+    one failure line says why and what to do on this host."""
+    _refused_here()
+    rig.wait_all_ended()
+    result = rig.up(rt=False, SCENARIO="smoke", BENCH_ARGS="--max-overruns 0 --no-report")
+    out = result.stdout + result.stderr
+    assert result.returncode == 1, out[-3000:]
+    failed = [line for line in out.splitlines() if "FAILED:" in line]
+    assert len(failed) == 1, out[-3000:]
+    line = failed[0]
+    assert "deadlines missed" in line
+    assert "ran on the normal scheduler because SCHED_FIFO was refused" in line
+    assert "--cpu-rt-runtime=950000" in line and "docker-compose.rt.yml" in line
+    rig.wait_all_ended()

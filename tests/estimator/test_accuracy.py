@@ -19,7 +19,7 @@ from concurrent.futures import ProcessPoolExecutor
 
 import pytest
 
-from ..support.accuracy import estimate, run_condition, score
+from bench.closedloop.accuracy import estimate, run_condition, score
 
 #: whole braking stops, judged as the paper and a WSP test judge them (pytest -m acceptance)
 pytestmark = pytest.mark.acceptance

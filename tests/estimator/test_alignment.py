@@ -19,6 +19,7 @@ import numpy as np
 import pytest
 from scipy.signal import lfilter
 
+from bench.closedloop.rig import ClosedLoop
 from bench.codec import Catalogue
 from bench.vehicle import load_vehicle
 from estimator_node.alignment import DelayEstimator
@@ -32,7 +33,6 @@ from estimator_node.replay import (
 
 from ..support import independent_model as model
 from ..support.cli import estimator_cli as _cli
-from ..support.closed_loop import ClosedLoop
 
 SAMPLE = 0.010
 SEEDS = {name: seed for seed, name in enumerate(model.CASES, start=1)}

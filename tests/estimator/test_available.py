@@ -14,12 +14,11 @@ from concurrent.futures import ProcessPoolExecutor
 
 import pytest
 
+from bench.closedloop.available import TRAINING_SEEDS, AvailableScore, evaluate, polach_speed_law
 from bench.vehicle import load_vehicle
 from estimator_node.available import AvailableAdhesion, AvailableConfig, SpeedLaw
 from estimator_node.reference import SpeedReference
 from plant.polach import CONDITIONS, creep_force, peak_adhesion
-
-from ..support.available import TRAINING_SEEDS, AvailableScore, evaluate, polach_speed_law
 
 RADIUS = 0.42
 DT = 0.010

@@ -13,6 +13,8 @@ import time
 import can
 import pytest
 
+from bench.closedloop.frames import vehicle_frames
+from bench.closedloop.rig import ClosedLoop
 from bench.codec import Catalogue, Receiver
 from bench.runtime import NodeState
 from bench.runtime.host import NodeHost
@@ -22,8 +24,6 @@ from estimator_node.node import EstimatorNode, assumptions_from_vehicle, make_es
 
 from ..conftest import REPO, Processes, open_test_bus, wait_for_file
 from ..support.cli import estimator_cli as _cli
-from ..support.closed_loop import ClosedLoop
-from ..support.frames import vehicle_frames
 
 
 @pytest.fixture(scope="module")

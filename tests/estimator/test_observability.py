@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import pytest
 
+from bench.closedloop.rig import ClosedLoop
 from bench.codec import Catalogue, Encoder
 from bench.runtime.host import NodeHost
 from bench.vehicle import load_vehicle
@@ -16,8 +17,6 @@ from estimator_node.node import (
     make_bank,
     make_estimator_factory,
 )
-
-from ..support.closed_loop import ClosedLoop
 
 DELAY = 0.21  # what the bench tells the estimator at 100 ms each way
 

@@ -8,6 +8,8 @@ from pathlib import Path
 import can
 import pytest
 
+from bench.closedloop.frames import vehicle_frames, write_log
+from bench.closedloop.rig import ClosedLoop
 from bench.codec import Catalogue
 from estimator_node.bank import EstimatorBank
 from estimator_node.node import (
@@ -27,8 +29,6 @@ from estimator_node.replay import (
 
 from ..conftest import REPO
 from ..support.cli import estimator_cli as _cli
-from ..support.closed_loop import ClosedLoop
-from ..support.frames import vehicle_frames, write_log
 
 
 @pytest.fixture(scope="module")

@@ -8,9 +8,10 @@ from pathlib import Path
 
 import pytest
 
+from bench.closedloop.frames import vehicle_frames, write_log
+from bench.closedloop.rig import ClosedLoop
+
 from ..support.cli import estimator_cli as _cli
-from ..support.closed_loop import ClosedLoop
-from ..support.frames import vehicle_frames, write_log
 
 
 @pytest.fixture(scope="module")

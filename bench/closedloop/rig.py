@@ -1,4 +1,4 @@
-"""Plant and brake-unit cores wired directly in one process, no bus (issues 4 and 5).
+"""Plant and brake-unit cores wired directly in one process, no bus.
 
 The crossing signals are impaired the way the bench's gateway impairs them: axle speeds
 reach the brake unit (and an estimator) ``latency`` late with Gaussian noise

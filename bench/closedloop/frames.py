@@ -11,7 +11,7 @@ from bench.codec.catalogue import encode_map
 from brake_unit_emulator.bcu import Mode
 from brake_unit_emulator.pneumatics import Valve
 
-from .closed_loop import ClosedLoop, Trace
+from .rig import ClosedLoop, Trace
 
 
 def vehicle_frames(

@@ -16,7 +16,7 @@ from bench.analysis.utilisation import (
 )
 from brake_unit_emulator.pneumatics import Valve
 
-from .closed_loop import ClosedLoop, Trace
+from .rig import ClosedLoop, Trace
 
 
 def _columns(rows: list[list[float]]) -> list[np.ndarray]:

@@ -2,7 +2,7 @@
 
 ``run_condition`` plays a seed condition through :class:`ClosedLoop` with the bench's
 nominal impairment and feeds what a vehicle-segment node receives to an estimator bank;
-``score`` computes the design.md section 5 metric.
+``score`` computes the accuracy metric of the report (docs/report.md).
 """
 
 from __future__ import annotations
@@ -14,7 +14,7 @@ from brake_unit_emulator.bcu import Mode
 from estimator_node.bank import EstimatorBank
 from estimator_node.node import assumptions_from_vehicle, make_estimator_factory
 
-from .closed_loop import ClosedLoop, Trace
+from .rig import ClosedLoop, Trace
 
 CONDITIONS = {
     "C1": dict(mode=Mode.EMERGENCY),

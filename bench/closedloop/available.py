@@ -1,6 +1,6 @@
 """The available-adhesion estimate on a closed-loop run, scored against the plant's truth.
 
-``run_condition`` (tests.support.accuracy) plays a seed condition with the bench's nominal
+``run_condition`` (bench.closedloop.accuracy) plays a seed condition with the bench's nominal
 impairment; here the estimator's side is rebuilt from what a vehicle-segment node receives:
 the axle speeds ``omega_rx`` (100 ms late, 0.05 rad/s of noise), the paper method's mu_hat
 (``estimate`` with the configured pressure delay 0.21 s), and the car's mass (from the brake
@@ -34,7 +34,7 @@ from plant.polach import CONDITIONS, PolachParams, peak_adhesion
 
 from .accuracy import CONDITIONS as CONDITIONS_RUN
 from .accuracy import estimate, run_condition, score
-from .closed_loop import ClosedLoop, Trace
+from .rig import ClosedLoop, Trace
 
 GRAVITY = 9.81
 TRAINING_SEEDS = (31, 32, 33, 34)
@@ -249,7 +249,7 @@ def score_available(
 
 
 def play(name: str, seed: int, wsp: str = "adaptive") -> tuple[ClosedLoop, Trace]:
-    """A seed condition (tests.support.accuracy.run_condition), or another scenario braked
+    """A seed condition (bench.closedloop.accuracy.run_condition), or another scenario braked
     in emergency with the same impairment (``adhesion_drop``)."""
     if name in CONDITIONS_RUN:
         return run_condition(name, seed=seed, wsp=wsp)
