@@ -195,8 +195,13 @@ def iter_points(
     if executor == "dask":
         if not scheduler:
             raise SweepError("--executor dask needs --scheduler tcp://HOST:PORT")
-        from distributed import Client  # an optional extra: pip install -e '.[dask]'
-        from distributed import as_completed as dask_completed
+        try:
+            from distributed import Client
+            from distributed import as_completed as dask_completed
+        except ImportError:
+            raise SweepError(
+                "--executor dask needs dask.distributed: pip install -e '.[dask]'"
+            ) from None
 
         try:
             client = Client(scheduler, timeout=connect_timeout_s)

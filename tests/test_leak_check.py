@@ -3,6 +3,8 @@ a bus behind, and only such a test."""
 
 from __future__ import annotations
 
+import os
+import signal
 import subprocess
 import sys
 
@@ -30,7 +32,7 @@ def test_an_orphaned_grandchild_is_found() -> None:
     leaked = leaked_processes(before, grace=0.2)
     assert len(leaked) == 1 and leaked[0][1] == "sleep 30", leaked
     pid = leaked[0][0]
-    subprocess.run(["kill", "-9", str(pid)], check=True)
+    os.kill(pid, signal.SIGKILL)
     wait_until(lambda: not leaked_processes(before, grace=0.0), 5.0, "the orphan to die")
 
 

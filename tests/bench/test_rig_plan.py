@@ -225,9 +225,9 @@ def test_importing_a_pure_module_loads_no_bus(module: str) -> None:
 
 
 NODE_PACKAGES = ("plant", "brake_unit_emulator", "estimator_node")
-#: the only bench modules that may import a node package (the plan's renderer as hosts, and
-#: the analysis, which replays the estimators)
-REACH_NODES = ("bench/rig/hosts.py", "bench/analysis/")
+#: the only bench modules that may import a node package (the plan's renderer as hosts, the
+#: analysis, which replays the estimators, and the closed loop, which wires the cores)
+REACH_NODES = ("bench/rig/hosts.py", "bench/analysis/", "bench/closedloop/")
 
 
 def _imports(path: Path) -> set[str]:

@@ -138,6 +138,7 @@ def test_bad_sweep_options_are_one_clear_error(tmp_path: Path, args, message) ->
     assert not (tmp_path / "never").exists()
 
 
+@pytest.mark.dask
 @pytest.mark.timeout(120)
 def test_unreachable_scheduler_is_a_clear_error(tmp_path: Path) -> None:
     result = bench(
