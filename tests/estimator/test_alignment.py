@@ -3,7 +3,7 @@
 The independent model (tests/support/independent_model.py: another vehicle, adhesion law,
 WSP and integrator than ours) writes its logs with the DBC-text encoder, each pressure
 frame 0.1 ms after its speed frame; the true pressure delay is 0. The bench's closed loop
-(tests/support/closed_loop.py) has a true delay of 2L + 10 ms at gateway latency L.
+(bench/closedloop/rig.py) has a true delay of 2L + 10 ms at gateway latency L.
 
 The delay estimator (estimator_node/alignment.py) was developed on seeds 21-25 of both
 (the model's five cases, C1 at 0 / 50 / 100 ms); the assertions here run on seeds 1-5,

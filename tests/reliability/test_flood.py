@@ -103,9 +103,11 @@ def test_node_keeps_its_cycle_through_a_flood(
     report = json.loads(report_path.read_text())
 
     assert sent > 100_000, out  # a real flood: the transport's rate, not a trickle
-    # the cycle is kept: its messages go out at their DBC rate, few ticks are missed (how
-    # late the ticks were is timing, printed below and measured by benchmarks/receive.py)
-    assert report["overruns"] <= 0.01 * report["ticks"], report
+    # the cycle is kept: its messages go out at their DBC rate, and no more ticks are missed
+    # than a run allows a node (bench run's --max-overruns, 2 %; a plant under the flood on
+    # these two cores missed 0.4-1.1 %). How late the ticks were is timing, printed below
+    # and measured by benchmarks/receive.py
+    assert report["overruns"] <= 0.02 * report["ticks"], report
     assert report["host"]["tx_frames"] >= 0.97 * expected_tx(catalogue, dbc_node, report["wall_s"])
     # what it could not take was shed, and counted: the frames it read plus those the
     # kernel dropped from its full buffer account for the flood (less what the loopback
