@@ -91,6 +91,8 @@ class PlantNode(Node):
 
     name = "Plant"
     tick_period = STEP
+    #: a step integrates up to the time it is given (see ``NodeHost.integrates``)
+    integrates = True
 
     def __init__(
         self,
@@ -171,6 +173,11 @@ class PlantNode(Node):
             if self._step_in_window >= self.window_steps:
                 outputs = self._publish()
         return outputs
+
+    @property
+    def next_check(self) -> float:
+        """When the pressures' validity is looked at next, frames or not."""
+        return self._next_validity_check
 
     def _check_pressures(self, inputs: Inputs) -> None:
         for i, name in enumerate(self.pressure_names):

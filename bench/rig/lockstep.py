@@ -12,6 +12,11 @@ buses are simulated:
   latency would;
 * a host with timed events of its own (the gateway) is stepped at their exact deadlines,
   between ticks;
+* a host whose node integrates over the time since its last step (the plant) is stepped
+  only at the ticks where a step does more than integrate (a frame reaches it, a
+  transmission or a check is due) and, before a frame reaches it, up to the tick before:
+  the same frames as a step every tick, bit for bit (the pinned digests hold it), for a
+  fraction of the calls;
 * the node that starts the scenario (the driver) starts ``startup_s`` after the others, as
   the supervisor waits for heartbeats.
 
@@ -52,6 +57,19 @@ class SimHost:
     start_tick: int = 0
     steps: int = 0
     received: int = 0
+    integrates: bool = False
+    last_tick: int = -1  # the last tick it was stepped at
+
+    def on_grid(self, k: int) -> bool:
+        return k >= self.start_tick and (k - self.start_tick) % self.every == 0
+
+    def grid_before(self, k: int) -> int:
+        """The last tick of its own grid before ``k`` (below ``start_tick``: none)."""
+        return self.start_tick + ((k - 1 - self.start_tick) // self.every) * self.every
+
+    def ticks_to(self, k: int) -> int:
+        """How many ticks of its grid there were up to ``k``, inclusive."""
+        return 0 if k < self.start_tick else (k - self.start_tick) // self.every + 1
 
 
 @dataclass
@@ -103,6 +121,7 @@ class Lockstep:
                     host.segments if isinstance(host, NodeHost) else SEGMENTS,
                     round(host.tick_period / TICK),
                     start_tick=round(startup_s / TICK) if node.starts_scenario else 0,
+                    integrates=isinstance(host, NodeHost) and host.integrates,
                 )
             )
         self.by_name = {h.name: h for h in self.hosts}
@@ -138,21 +157,30 @@ class Lockstep:
                         monitor.receive(fid, data, ts)
                     for sim in attached[segment]:
                         if sim is not sender:
+                            if sim.integrates and sim.last_tick != k:
+                                self._catch_up(sim, k)
                             sim.host.receive(segment, fid, data, ts)
                             sim.received += 1
                 pending = []
             if k == scenario_tick:
                 monitor.start(t)
             for sim in hosts:
-                if k >= sim.start_tick and (k - sim.start_tick) % sim.every == 0:
-                    sim.steps += 1
-                    for segment, fid, data in sim.host.step(t):
-                        pending.append((segment, t, fid, data, sim))
+                if not sim.on_grid(k):
+                    continue
+                if sim.integrates and sim.last_tick != k and not sim.host.needs_step(t):
+                    continue
+                sim.steps += 1
+                sim.last_tick = k
+                for segment, fid, data in sim.host.step(t):
+                    pending.append((segment, t, fid, data, sim))
             k += 1
             if progress is not None and k % 1000 == 0:
                 progress(t, monitor.progress.speed)
             verdict = monitor.verdict(t)
         wall = time.perf_counter() - start
+        for sim in hosts:
+            if sim.integrates:
+                sim.steps = sim.ticks_to(k - 1)  # what a process stepping each tick counts
         return LockstepResult(
             frames=frames,
             simulated_s=t,
@@ -160,6 +188,18 @@ class Lockstep:
             verdict=verdict,
             stats={sim.name: sim.host.stats() for sim in hosts},
         )
+
+    @staticmethod
+    def _catch_up(sim: SimHost, k: int) -> None:
+        """Integrate an integrating host up to its last tick before ``k`` (where it would
+        have been stepped), so that a frame delivered now acts from the next step on only.
+        Nothing is due there (else it was stepped then), so nothing is sent."""
+        before = sim.grid_before(k)
+        if before > sim.last_tick and before >= sim.start_tick:
+            sim.last_tick = before
+            sim.steps += 1
+            if sim.host.step(before * TICK):
+                raise AssertionError(f"{sim.name} sent frames on a tick it had nothing due")
 
     def reports(self, result: LockstepResult) -> dict[str, RunnerReport]:
         """What each host's process would report, from the same report type."""

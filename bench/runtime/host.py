@@ -81,6 +81,25 @@ class NodeHost:
         """The node says its job is done (a scenario played to its end, a test source)."""
         return bool(getattr(self.node, "finished", False))
 
+    @property
+    def integrates(self) -> bool:
+        """The node advances over however much time passed since its last step (the plant's
+        physics), so a simulator need step it only when a frame reaches it or when
+        :meth:`needs_step` says so, with the same result as stepping it every tick."""
+        return bool(getattr(self.node, "integrates", False))
+
+    def needs_step(self, now: float) -> bool:
+        """Would a step at ``now`` do more than integrate: frames to hand over, a
+        transmission due, the timeout check, or the node's own next check
+        (``Node.next_check``)?"""
+        return (
+            bool(self._pending)
+            or now >= self._next_timeout_check
+            or self.schedule.any_due(now)
+            or now >= getattr(self.node, "next_check", -math.inf)
+            or self._resume_from is not None
+        )
+
     def receive(self, segment: str, frame_id: int, data: bytes, timestamp: float) -> None:
         """Hand over one received frame (any frame: the receiver supervises it)."""
         frame = self.receiver.decode(frame_id, data, timestamp)

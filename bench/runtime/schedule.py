@@ -33,6 +33,10 @@ class TxSchedule:
         self._next = {name: start for name in self.periods}
         self._earliest = start
 
+    def any_due(self, now: float) -> bool:
+        """Would :meth:`due` return anything at ``now`` (without scheduling anything)?"""
+        return not self._next or now + self.tolerance >= self._earliest
+
     def due(self, now: float) -> list[str]:
         """Messages due at ``now``; each is then scheduled one period later on its grid.
 
