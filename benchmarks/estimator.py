@@ -6,11 +6,14 @@
 * replay throughput: frames per second through ``estimator-node replay``'s code path
   (log reading with python-can, supervised decoding, the bank) on a candump log.
 
-    python benchmarks/estimator.py
+    python benchmarks/estimator.py [--quick]
+
+``--quick``: a tenth of the samples, and the replay of a 10 s closed-loop run (not 30 s).
 """
 
 from __future__ import annotations
 
+import argparse
 import json
 import random
 import sys
@@ -33,35 +36,53 @@ from estimator_node.node import (  # noqa: E402
 )
 from estimator_node.replay import replay_log  # noqa: E402
 
+#: samples fed to a throwaway estimator or bank first, so that code compiled or loaded on
+#: first use is not timed
+WARM_UP = 100
+
 
 def update_cost(method: str, n: int = 50_000) -> float:
     assumptions = assumptions_from_vehicle(load_vehicle())
-    est = make_estimator_factory(method, assumptions)()
+    factory = make_estimator_factory(method, assumptions)
     rng = random.Random(1)
     samples = [(0.01 * k, 150.0 - 0.02 * k + rng.gauss(0, 0.05), 12000.0) for k in range(n)]
+    warm = factory()
+    for t, omega, fb in samples[:WARM_UP]:
+        warm.update(t, omega, fb)
+    est = factory()
     start = time.perf_counter()
     for t, omega, fb in samples:
         est.update(t, omega, fb)
     return (time.perf_counter() - start) / n * 1e6
 
 
-def bank_cost(method: str, n: int = 20_000) -> float:
+def _bank(method: str) -> EstimatorBank:
     assumptions = assumptions_from_vehicle(load_vehicle())
     bank = EstimatorBank(make_estimator_factory(method, assumptions), assumptions, 0.21)
     for k in range(30):
         bank.pressure(0, 0.01 * k, 300.0)
-    start = time.perf_counter()
+    return bank
+
+
+def _feed(bank: EstimatorBank, n: int) -> None:
     for k in range(30, 30 + n):
         t = 0.01 * k
         bank.pressure(0, t, 300.0)
         bank.speed(0, t, 150.0 - 0.02 * k)
+
+
+def bank_cost(method: str, n: int = 20_000) -> float:
+    _feed(_bank(method), WARM_UP)
+    bank = _bank(method)
+    start = time.perf_counter()
+    _feed(bank, n)
     return (time.perf_counter() - start) / n * 1e6
 
 
-def replay_throughput() -> dict[str, float]:
+def replay_throughput(limit: float = 30.0) -> dict[str, float]:
     catalogue = Catalogue.load()
     loop = ClosedLoop("C1", latency=0.1, speed_noise=0.05, pressure_noise=3.0)
-    trace = loop.run(limit=30.0)
+    trace = loop.run(limit=limit)
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / "vehicle.log"
         frames = write_log(path, vehicle_frames(catalogue, loop, trace))
@@ -80,10 +101,15 @@ def replay_throughput() -> dict[str, float]:
 
 
 def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--quick", action="store_true", help="fewer samples, a shorter log")
+    args = parser.parse_args()
+    scale = 10 if args.quick else 1
     result = {
-        "update_us_per_sample": {m: update_cost(m) for m in METHODS},
-        "bank_us_per_sample": {m: bank_cost(m) for m in METHODS},
-        "replay": replay_throughput(),
+        "quick": args.quick,
+        "update_us_per_sample": {m: update_cost(m, 50_000 // scale) for m in METHODS},
+        "bank_us_per_sample": {m: bank_cost(m, 20_000 // scale) for m in METHODS},
+        "replay": replay_throughput(10.0 if args.quick else 30.0),
         "targets": {"update_us": 10},
     }
     print(json.dumps(result, indent=2))
