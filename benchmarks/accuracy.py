@@ -6,7 +6,9 @@ it: median / p95 / max percentage error and RMSE of mu, lag removed, for the pap
 the Kalman baseline and the fixed-lag method (aligned by its published lag first); and for
 C1 the effect of the input alignment. Prints JSON.
 
-    python benchmarks/accuracy.py [--conditions C1,C2,C3,C4,C5] [--seed 1]
+    python benchmarks/accuracy.py [--conditions C1,C2,C3,C4,C5] [--seed 1] [--quick]
+
+``--quick``: C2 alone (the shortest stop; the alignment rows are C1's).
 """
 
 from __future__ import annotations
@@ -53,10 +55,11 @@ def evaluate(args: tuple[str, int]) -> dict:
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__)
-    parser.add_argument("--conditions", default="C1,C2,C3,C4,C5")
+    parser.add_argument("--conditions", help="(default C1,C2,C3,C4,C5)")
     parser.add_argument("--seed", type=int, default=1)
+    parser.add_argument("--quick", action="store_true", help="C2 alone")
     args = parser.parse_args()
-    names = args.conditions.split(",")
+    names = (args.conditions or ("C2" if args.quick else "C1,C2,C3,C4,C5")).split(",")
     with ProcessPoolExecutor(2) as pool:
         results = list(pool.map(evaluate, [(n, args.seed) for n in names]))
     print(json.dumps(results, indent=1))

@@ -5,6 +5,9 @@ reference's error and the cost of one axle's update. Prints JSON (NaN as null).
 
     python benchmarks/available.py [--conditions C1,C2,C3,C4,C5,adhesion_drop]
         [--seeds 1] [--wsp adaptive,classic] [--source paper|truth] [--law polach|flat|low|...]
+        [--quick]
+
+``--quick``: C2 alone (with both WSPs, one worker each).
 
 Seeds 31-34 are the training seeds (the settings of estimator_node.available were chosen on
 them); judge the method on others.
@@ -49,17 +52,19 @@ def _null_nan(value: object) -> object:
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__)
-    parser.add_argument("--conditions", default="C1,C2,C3,C4,C5,adhesion_drop")
+    parser.add_argument("--conditions", help="(default C1,C2,C3,C4,C5,adhesion_drop)")
     parser.add_argument("--seeds", default="1")
     parser.add_argument("--wsp", default="adaptive,classic")
     parser.add_argument("--source", default="paper", choices=("paper", "truth"))
     parser.add_argument("--law", default="flat")
     parser.add_argument("--workers", type=int, default=2)
+    parser.add_argument("--quick", action="store_true", help="C2 alone")
     args = parser.parse_args()
+    conditions = args.conditions or ("C2" if args.quick else "C1,C2,C3,C4,C5,adhesion_drop")
     jobs = [
         (name, int(seed), wsp, args.source, args.law)
         for wsp, name, seed in itertools.product(
-            args.wsp.split(","), args.conditions.split(","), args.seeds.split(",")
+            args.wsp.split(","), conditions.split(","), args.seeds.split(",")
         )
     ]
     with ProcessPoolExecutor(args.workers) as pool:

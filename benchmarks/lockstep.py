@@ -1,7 +1,9 @@
 """Lock-step speed: simulated seconds per wall second for a seed condition, with the time
 spent in each host per simulated millisecond (where the CPU goes). Prints JSON.
 
-    python benchmarks/lockstep.py [--scenario C1] [--repeat 1]
+    python benchmarks/lockstep.py [--scenario C1] [--repeat 1] [--quick]
+
+``--quick``: the smoke scenario (a stop from 60 km/h) once, and once instrumented.
 """
 
 from __future__ import annotations
@@ -44,9 +46,11 @@ def timed_hosts(sim: Lockstep, spent: Counter) -> None:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--scenario", default="C1")
+    parser.add_argument("--scenario", help="(default C1; smoke with --quick)")
     parser.add_argument("--repeat", type=int, default=1, help="runs (the best is reported)")
+    parser.add_argument("--quick", action="store_true", help="the smoke scenario")
     args = parser.parse_args()
+    args.scenario = args.scenario or ("smoke" if args.quick else "C1")
     catalogue = Catalogue.load()
     scenario = load_scenario(args.scenario)
     plan = make_plan(scenario, args.scenario, scenario.gateway, catalogue)

@@ -4,6 +4,11 @@ per simulated second, every node's overruns and lateness p99 in both runs, and f
 its update rate and frame-to-screen delay.
 
     python benchmarks/monitor.py [--scenario C1] [--no-browser] [--screenshot PNG --at 60]
+                                 [--quick]
+
+``--quick``: the quick scenario (benchmarks/quick.toml: smoke's stop cut off after 4 s)
+without the browser, so the monitor's own cost only: the page's figures need Chromium and
+a longer run.
 """
 
 from __future__ import annotations
@@ -23,6 +28,7 @@ import realtime  # benchmarks/realtime.py: the run and its CPU sampling
 
 realtime.MODULES["bench"] = "monitor"  # python -m bench monitor, the run's child
 PORT = 18050
+CHROMIUM, CHROMEDRIVER = "/usr/bin/chromium", "/usr/bin/chromedriver"
 TARGETS = {"update_hz_min": 5.0, "frame_to_screen_ms_max": 500.0}
 
 
@@ -43,12 +49,12 @@ class Page(threading.Thread):
         while not self.done.is_set() and not (log.exists() and "monitor: http" in log.read_text()):
             time.sleep(0.2)
         options = webdriver.ChromeOptions()
-        options.binary_location = "/usr/bin/chromium"
+        options.binary_location = CHROMIUM
         for flag in ("--headless=new", "--no-sandbox", "--disable-gpu", "--no-first-run",
                      "--disable-background-networking", "--disable-component-update",
                      "--disable-sync", "--window-size=1400,1800"):  # fmt: skip
             options.add_argument(flag)
-        service = Service("/usr/bin/chromedriver")
+        service = Service(CHROMEDRIVER)
         driver = webdriver.Chrome(options=options, service=service)
         try:
             driver.get(f"http://127.0.0.1:{PORT}/")
@@ -75,18 +81,29 @@ class Page(threading.Thread):
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--scenario", default="C1")
+    parser.add_argument("--scenario", help="(default C1)")
     parser.add_argument("--no-browser", action="store_true", help="the monitor alone")
     parser.add_argument("--screenshot", type=Path, help="save the page here, --at seconds in")
     parser.add_argument("--at", type=float, default=60.0, help="(default 60)")
+    parser.add_argument("--quick", action="store_true", help="the quick scenario, no browser")
     args = parser.parse_args()
+    args.scenario = args.scenario or (realtime.QUICK_SCENARIO if args.quick else "C1")
+    if args.quick:
+        args.no_browser = True
+    if not args.no_browser:
+        missing = [b for b in (CHROMIUM, CHROMEDRIVER) if not Path(b).exists()]
+        if missing:
+            parser.error(
+                f"no {', '.join(missing)}: install Debian's chromium and chromium-driver "
+                "(and the [browser] extra), or measure the monitor alone with --no-browser"
+            )
     results = {}
     with tempfile.TemporaryDirectory() as scratch:
         results["without"] = realtime.run_case(args.scenario, 0, [], Path(scratch) / "a")
         out = Path(scratch) / "b"
         page = None
         if not args.no_browser:
-            page = Page(out / f"{args.scenario}-0hog", args.screenshot, args.at)
+            page = Page(realtime.case_dir(out, args.scenario, 0), args.screenshot, args.at)
         if page is not None:
             page.start()
         live = ["--live", "--live-port", str(PORT)]
@@ -98,6 +115,7 @@ def main() -> int:
     monitor_cpu = results["with"]["nodes"].get("monitor", {}).get("cpu_s")
     summary = {
         "scenario": args.scenario,
+        "browser": page is not None,
         "monitor_cpu_s": monitor_cpu,
         "monitor_cpu_per_simulated_s": None
         if monitor_cpu is None

@@ -6,8 +6,11 @@ so it works whatever the nodes report) and per simulated second, each node's ove
 lateness p99 from its report, and the gateway's one-way latency p99 measured on the
 recorded logs; the targets beside them.
 
-    python benchmarks/realtime.py [--scenario C1] [--cases alone,hog] [--hogs 1]
+    python benchmarks/realtime.py [--scenario C1] [--cases alone,hog] [--hogs 1] [--quick]
                                   [-- extra bench run options, e.g. --spin 0.0002]
+
+``--quick``: the alone case of the quick scenario (benchmarks/quick.toml: smoke's stop cut
+off after 4 s, about 6 s of real time).
 
 To reproduce the Quick start on a busy machine by hand: start ``python -c "while True:
 pass"`` in another terminal, then ``bench run``.
@@ -43,6 +46,13 @@ TARGETS = {
 CLOCK_TICK = os.sysconf("SC_CLK_TCK")
 UNJUDGED = ("recorder", "supervisor")
 BENCH = (sys.executable, "-m", "bench")
+#: the quick forms' scenario (relative to the repository, where ``bench run`` runs)
+QUICK_SCENARIO = "benchmarks/quick.toml"
+
+
+def case_dir(scratch: Path, scenario: str, hogs: int) -> Path:
+    """The run directory of one case (a scenario given as a path is named by its stem)."""
+    return scratch / f"{Path(scenario).stem}-{hogs}hog"
 
 
 def _stat(pid: int) -> tuple[int, float] | None:
@@ -95,7 +105,7 @@ def _descendants(root: int) -> list[int]:
 
 def run_case(scenario: str, hogs: int, extra: list[str], scratch: Path) -> dict:
     """One ``bench run`` with ``hogs`` busy loops beside it; CPU sampled every 0.5 s."""
-    out = scratch / f"{scenario}-{hogs}hog"
+    out = case_dir(scratch, scenario, hogs)
     busy = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(hogs)]
     cpu: dict[int, tuple[str, float]] = {}
     stolen = steal_s()
@@ -229,12 +239,15 @@ def verdict(case: str, result: dict) -> dict[str, bool]:
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--scenario", default="C1")
-    parser.add_argument("--cases", default="alone,hog", help="alone, hog, or both")
+    parser.add_argument("--scenario", help="(default C1)")
+    parser.add_argument("--cases", help="alone, hog, or both (default alone,hog)")
     parser.add_argument("--hogs", type=int, default=1, help="busy loops in the hog case")
     parser.add_argument("--keep", type=Path, help="keep the run directories here")
+    parser.add_argument("--quick", action="store_true", help="the quick scenario, alone")
     parser.add_argument("extra", nargs="*", help="more bench run options (after --)")
     args = parser.parse_args()
+    args.scenario = args.scenario or (QUICK_SCENARIO if args.quick else "C1")
+    args.cases = args.cases or ("alone" if args.quick else "alone,hog")
     cases = [c.strip() for c in args.cases.split(",") if c.strip()]
     unknown = set(cases) - set(TARGETS)
     if unknown:

@@ -6,7 +6,9 @@
 * SecOC: the cost of one truncated CMAC, of signing a frame, and of rejecting a forgery
   (the receiver tries the forward and the replay windows).
 
-    python benchmarks/receive.py [--frames 8000]
+    python benchmarks/receive.py [--frames 8000] [--quick]
+
+``--quick``: 1000 frames per read measurement, a 0.25 s flood, 1000 SecOC frames.
 """
 
 from __future__ import annotations
@@ -29,7 +31,7 @@ from bench.codec.secoc import Authenticator, Signer, Verifier  # noqa: E402
 from bench.transport import select_transport  # noqa: E402
 
 
-def read_costs(frames: int, port: int) -> dict[str, float]:
+def read_costs(frames: int, port: int, flood_s: float = 1.0) -> dict[str, float]:
     transport = select_transport("udp_multicast", udp_port=port)
     rx, tx = transport.open("plant"), transport.open("plant")
     msg = can.Message(arbitration_id=0x7FF, data=bytes(8), is_extended_id=False)
@@ -46,7 +48,7 @@ def read_costs(frames: int, port: int) -> dict[str, float]:
             out[f"{label[:-3]}_frames"] = n
         start = time.perf_counter()
         sent = 0
-        while time.perf_counter() - start < 1.0:
+        while time.perf_counter() - start < flood_s:
             sent += tx.send_repeatedly(msg, 256)
         out["flood_frames_per_s"] = round(sent / (time.perf_counter() - start))
     finally:
@@ -92,16 +94,15 @@ def secoc_costs(catalogue: Catalogue, n: int = 5000) -> dict[str, float]:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--frames", type=int, default=8000, help="frames per read measurement")
+    parser.add_argument("--frames", type=int, help="frames per read measurement (8000)")
     parser.add_argument("--udp-port", type=int, default=random.randrange(20000, 60000, 2))
+    parser.add_argument("--quick", action="store_true", help="fewer frames, a shorter flood")
     args = parser.parse_args()
+    frames = args.frames or (1000 if args.quick else 8000)
     catalogue = Catalogue.load()
-    print(
-        json.dumps(
-            {"read": read_costs(args.frames, args.udp_port), "secoc": secoc_costs(catalogue)},
-            indent=2,
-        )
-    )
+    read = read_costs(frames, args.udp_port, 0.25 if args.quick else 1.0)
+    secoc = secoc_costs(catalogue, 1000 if args.quick else 5000)
+    print(json.dumps({"read": read, "secoc": secoc}, indent=2))
 
 
 if __name__ == "__main__":

@@ -6,7 +6,9 @@
   kernel receive timestamps;
 * codec encode + decode time per frame.
 
-    python benchmarks/runtime.py [--duration 10] [--transport udp_multicast]
+    python benchmarks/runtime.py [--duration 10] [--transport udp_multicast] [--quick]
+
+``--quick``: 2 s of measurement (after the same 1 s of warm-up), 2000 codec frames.
 """
 
 from __future__ import annotations
@@ -49,9 +51,12 @@ def codec_cost(catalogue: Catalogue, n: int = 20000) -> dict[str, float]:
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__)
-    parser.add_argument("--duration", type=float, default=10.0)
+    parser.add_argument("--duration", type=float, help="s of measurement (10)")
     parser.add_argument("--transport", default="udp_multicast")
+    parser.add_argument("--quick", action="store_true", help="2 s, fewer codec frames")
     args = parser.parse_args()
+    if args.duration is None:
+        args.duration = 2.0 if args.quick else 10.0
     catalogue = Catalogue.load()
     port = random.randrange(20000, 60000, 2)
     bus_args = ["--transport", args.transport, "--udp-port", str(port)]
@@ -77,6 +82,11 @@ def main() -> int:
         )
     axle_id = catalogue["AxleSpeed1"].frame_id
     stamps: list[float] = []
+    # the warm-up counts from the first AxleSpeed1: the node processes are up by then
+    started = time.monotonic()
+    while (msg := listener.recv(0.1)) is None or msg.arbitration_id != axle_id:
+        if time.monotonic() - started > 60.0:
+            raise SystemExit("no AxleSpeed1 from the synthetic Plant within 60 s")
     warmup_end = time.monotonic() + 1.0
     end = warmup_end + args.duration
     while (now := time.monotonic()) < end:
@@ -103,7 +113,7 @@ def main() -> int:
             "mean_interval_ms": statistics.fmean(intervals) * 1e3 if intervals else None,
             "error": percentiles(errors),
         },
-        "codec": codec_cost(catalogue),
+        "codec": codec_cost(catalogue, 2000 if args.quick else 20000),
         "targets": {
             "lateness_1khz_p99_ms": 0.5,
             "period_error_p99_ms": 1.0,

@@ -4,7 +4,11 @@ method's lags, as ``bench sweep`` runs it; ``--quick``: the pytest quick subset 
 run it, 24 points with the paper's and the fixed-lag method and no lags). Prints JSON.
 
     python benchmarks/sweep.py [--quick] [--jobs N] [--conditions C1,C2] [--latency 0,100]
-                               [--noise 0,1]
+                               [--noise 0,1] [--points N]
+
+``--points N``: the first N of those points only (in the order the JSON's points are
+sorted), e.g. ``--quick --points 2``, the form CI runs; the targets are the whole set's,
+so against a part of it ``meets_target`` is null.
 """
 
 from __future__ import annotations
@@ -49,6 +53,7 @@ def main() -> None:
     parser.add_argument("--noise", default=",".join(f"{v:g}" for v in DEFAULT_NOISE))
     parser.add_argument("--out", type=Path, help="keep the sweep directory here")
     parser.add_argument("--quick", action="store_true", help="the pytest quick subset")
+    parser.add_argument("--points", type=int, help="the first N points only")
     args = parser.parse_args()
     if args.quick:
         points = sorted(QUICK_SUBSET, key=str)
@@ -56,6 +61,12 @@ def main() -> None:
     else:
         kind, methods, lags = "grid", METHODS, TRADEOFF_LAGS_S
         points = grid(args.conditions.split(","), numbers(args.latency), numbers(args.noise))
+    of = len(points)
+    if args.points is not None:
+        if args.points < 1:
+            parser.error("--points must be at least 1")
+        points = points[: args.points]
+    whole = len(points) == of
     with tempfile.TemporaryDirectory() as scratch:
         out = args.out or Path(scratch) / "sweep"
         start = time.perf_counter()
@@ -71,16 +82,17 @@ def main() -> None:
             {
                 "kind": kind,
                 "points": len(rows) + len(failed),
+                "points_of": of,
                 "failed_points": [row["error"] for row in failed],
                 "methods": list(methods),
                 "lags_s": list(lags),
                 "jobs": args.jobs or os.cpu_count(),
                 "wall_s": round(wall, 1),
                 "target_s": TARGET_S[kind],
-                "meets_target": wall <= TARGET_S[kind],
+                "meets_target": wall <= TARGET_S[kind] if whole else None,
                 "moonshot_s": MOONSHOT_S[kind],
                 "point_wall_s_mean": round(
-                    wall * (args.jobs or os.cpu_count() or 1) / len(rows), 2
+                    wall * (args.jobs or os.cpu_count() or 1) / max(1, len(rows)), 2
                 ),
                 "lockstep_wall_s_by_condition": {
                     c: round(sum(v) / len(v), 2) for c, v in sorted(per_condition.items())

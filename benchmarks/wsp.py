@@ -9,6 +9,9 @@ the ideal adhesion-limited stop, longest wheel lock, deepest slip velocity, air 
 vents per axle. Prints JSON.
 
     python benchmarks/wsp.py [--conditions C1,C2,C3,C4,C5] [--latencies 0.1,0.2] [--seed 21]
+                             [--quick]
+
+``--quick``: C2 at 100 ms alone (both WSPs, one worker each).
 """
 
 from __future__ import annotations
@@ -75,17 +78,20 @@ def evaluate(job: tuple[str, str, float, int, float]) -> dict:
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--conditions", default="C1,C2,C3,C4,C5")
-    parser.add_argument("--latencies", default="0.1,0.2", help="seconds each way")
+    parser.add_argument("--conditions", help="(default C1,C2,C3,C4,C5)")
+    parser.add_argument("--latencies", help="seconds each way (default 0.1,0.2)")
     parser.add_argument("--wsp", default="classic,adaptive")
     parser.add_argument("--seed", type=int, default=21, help="not one the WSP was tuned on")
     parser.add_argument("--noise", type=float, default=1.0, help="x the nominal noise")
     parser.add_argument("--jobs", type=int, default=2)
+    parser.add_argument("--quick", action="store_true", help="C2 at 100 ms alone")
     args = parser.parse_args(argv)
+    conditions = args.conditions or ("C2" if args.quick else "C1,C2,C3,C4,C5")
+    latencies = args.latencies or ("0.1" if args.quick else "0.1,0.2")
     jobs = [
         (condition, wsp, float(latency), args.seed, args.noise)
-        for condition in args.conditions.split(",")
-        for latency in args.latencies.split(",")
+        for condition in conditions.split(",")
+        for latency in latencies.split(",")
         for wsp in args.wsp.split(",")
     ]
     with ProcessPoolExecutor(args.jobs) as pool:
