@@ -199,7 +199,8 @@ LEAK_GRACE_S = 5.0
 
 
 #: lanes whose tests keep time with the wall clock: never two of them at once on the cores
-WALL_CLOCK_MARKERS = ("realtime", "vcan", "docker")
+#: (the benchmarks lane's scripts time themselves, and some run node processes in real time)
+WALL_CLOCK_MARKERS = ("realtime", "vcan", "docker", "benchmark")
 
 
 def selects_wall_clock_tests(markexpr: str) -> bool:
