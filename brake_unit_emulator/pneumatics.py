@@ -387,6 +387,10 @@ class Pneumatics:
             pneumatic_step(self.cfg, self.st, self.cyl, self._asv_code, h)
             self.t += h
 
+    def warm(self) -> None:
+        """Load the compiled step now (on a copy of the state: nothing changes)."""
+        pneumatic_step(self.cfg, self.st.copy(), self.cyl.copy(), self._asv_code.copy(), 0.0)
+
     def _actuate(self) -> None:
         t = self.t
         pending = self._ep_pending

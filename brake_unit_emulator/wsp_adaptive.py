@@ -789,6 +789,15 @@ class AdaptiveSlideProtection:
         self.__dict__.update(state)
         self.axles = [_AxleView(self, i) for i in range(self.config.axles)]
 
+    def warm(self) -> None:
+        """Load the compiled controller now (on copies of the state: nothing changes)."""
+        n = self.config.axles
+        state = [a.copy() for a in (self.g, self.ax, self.sp_t, self.sp_v, self.f_t, self.f_v)]
+        adaptive_update(
+            self.cfg, *state, self.h_t.copy(), self.h_p.copy(), self.span, 0.0,
+            np.full(n, 10.0), True, np.zeros(n), 1.0, self._out.copy(),
+        )  # fmt: skip
+
     def update(
         self,
         now: float,

@@ -146,6 +146,19 @@ class PlantNode(Node):
 
     def bind(self, catalogue: Catalogue) -> None:
         self._status_code = catalogue.encode_map("AxleSpeed", "SensorStatus", SensorStatus)
+        self.warm()
+
+    def warm(self) -> None:
+        """Load the compiled kernels now, not on the first tick of a run (0.5-1 s; a
+        process would miss that many deadlines): each is called once on state it leaves as
+        it was."""
+        train = self.train
+        kernel.advance(
+            train.par, train.zones, train.st, train.ax, self.sens, self.sums, self.pressures,
+            self._pitch, self._resolution, 0,
+        )  # fmt: skip
+        sample(self.sens[0].copy(), self._pitch, self._timeout, train.t)
+        train.available_adhesion()
 
     def step(self, now: float, inputs: Inputs) -> dict[str, dict[str, float]]:
         for frame in inputs.frames:
