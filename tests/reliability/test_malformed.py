@@ -83,7 +83,11 @@ CASES = {
     "plant": Case("Plant", "plant", ("-m", "plant", "--scenario", "C1"), rate=RATE / 2),
     "brake_unit": Case("BrakeUnit", "vehicle", ("-m", "brake_unit_emulator")),
     "estimator": Case("Estimator", "vehicle", ("-m", "estimator_node")),
-    "gateway": Case(GATEWAY, "plant", ("-m", "bench.gateway", "--scenario", "C1")),
+    # the gateway decodes, impairs, re-encodes and delays every frame it routes: at 20 000
+    # frames/s it shed its receive budget on most ticks, and in a slow spell of these two
+    # cores (hypervisor steal) its socket overflowed, 1 % of the routed frames lost, twice
+    # in a row in CI. Half the rate, as the plant.
+    "gateway": Case(GATEWAY, "plant", ("-m", "bench.gateway", "--scenario", "C1"), rate=RATE / 2),
 }
 
 
