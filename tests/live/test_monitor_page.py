@@ -131,9 +131,11 @@ def test_playback_of_a_recorded_run(recorded: Path, procs: Processes, browser) -
     wait_until(lambda: "monitor: http" in procs.log(player), 30, "the URL")
     _wait_for_page(browser, f"http://127.0.0.1:{port}/", "playback")
     wait_until(lambda: float(browser.find_element("id", "time").text or 0) > 3, 30, "playback")
-    _assert_every_panel_renders(browser)
     assert browser.find_element("id", "playback").is_displayed()
-    # pause: the time stands while updates go on; resume: it moves again
+    # pause: the time stands while updates go on; resume: it moves again. Paused first,
+    # with most of the 19 s recording still to play (at twice real time it ends 9 s after
+    # the start: on a slow day the panels' checks took that long, and there was nothing
+    # left to resume)
     browser.find_element("id", "pause").click()
     wait_until(lambda: browser.find_element("id", "pause").text == "resume", 5, "paused")
     held = browser.find_element("id", "time").text
@@ -144,5 +146,6 @@ def test_playback_of_a_recorded_run(recorded: Path, procs: Processes, browser) -
     assert browser.find_element("id", "time").text == held
     browser.find_element("id", "pause").click()
     wait_until(lambda: browser.find_element("id", "time").text != held, 5, "playing again")
+    _assert_every_panel_renders(browser)
     screenshot(browser, "monitor-playback")
     assert console_errors(browser) == []
