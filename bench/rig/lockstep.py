@@ -157,7 +157,7 @@ class Lockstep:
                         monitor.receive(fid, data, ts)
                     for sim in attached[segment]:
                         if sim is not sender:
-                            if sim.integrates and sim.last_tick != k:
+                            if sim.integrates:
                                 self._catch_up(sim, k)
                             sim.host.receive(segment, fid, data, ts)
                             sim.received += 1
@@ -167,9 +167,9 @@ class Lockstep:
             for sim in hosts:
                 if not sim.on_grid(k):
                     continue
-                if sim.integrates and sim.last_tick != k and not sim.host.needs_step(t):
+                if sim.integrates and not sim.host.needs_step(t):
                     continue
-                sim.steps += 1
+                sim.steps += 1  # (an integrating host's count is set after the run)
                 sim.last_tick = k
                 for segment, fid, data in sim.host.step(t):
                     pending.append((segment, t, fid, data, sim))
@@ -197,7 +197,6 @@ class Lockstep:
         before = sim.grid_before(k)
         if before > sim.last_tick and before >= sim.start_tick:
             sim.last_tick = before
-            sim.steps += 1
             if sim.host.step(before * TICK):
                 raise AssertionError(f"{sim.name} sent frames on a tick it had nothing due")
 

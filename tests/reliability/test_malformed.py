@@ -85,8 +85,8 @@ CASES = {
     "estimator": Case("Estimator", "vehicle", ("-m", "estimator_node")),
     # the gateway decodes, impairs, re-encodes and delays every frame it routes: at 20 000
     # frames/s it shed its receive budget on most ticks, and in a slow spell of these two
-    # cores (hypervisor steal) its socket overflowed, 1 % of the routed frames lost, twice
-    # in a row in CI. Half the rate, as the plant.
+    # cores (hypervisor steal) its socket overflowed in three of four attempts over two CI
+    # runs (1-15 % of the routed frames lost). Half the rate, as the plant.
     "gateway": Case(GATEWAY, "plant", ("-m", "bench.gateway", "--scenario", "C1"), rate=RATE / 2),
 }
 
