@@ -27,6 +27,10 @@ RUN if ls /wheelhouse/*.whl > /dev/null 2>&1; then \
         pip install --no-cache-dir -e . ; \
     fi \
     && rm -rf /wheelhouse
+# compile the node kernels into the image (numba's cache beside the sources): a short
+# lock-step run calls every kernel a run calls, so no container compiles at start
+RUN bench run --lockstep --scenario smoke --no-report --out /tmp/warm > /dev/null \
+    && rm -rf /tmp/warm
 
 ENV PYTHONUNBUFFERED=1 \
     MPLBACKEND=Agg

@@ -14,6 +14,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from bench.config import Rule, load_toml, read, setting
+from bench.laws import davis_force, pad_friction, tread_force
 
 GRAVITY = 9.81
 VEHICLES_DIR = Path(__file__).resolve().parent / "vehicles"
@@ -36,10 +37,12 @@ class PadFriction:
 
     def __call__(self, v: float, v0: float) -> float:
         """Friction coefficient at speed ``v`` after a brake application at ``v0`` (m/s)."""
-        vk = 3.6 * v
-        return self.phi_a * (vk + self.v_a_kmh) / (self.k_a * vk + self.v_a_kmh) + (
-            self.c0_per_kmh * (self.v_r_kmh - 3.6 * v0)
-        )
+        return pad_friction(v, v0, *self.law)
+
+    @functools.cached_property
+    def law(self) -> tuple[float, float, float, float, float]:
+        """The law's numbers in the order the compiled laws take them (bench.laws)."""
+        return (self.phi_a, self.v_a_kmh, self.k_a, self.c0_per_kmh, self.v_r_kmh)
 
 
 @dataclass(frozen=True)
@@ -63,11 +66,14 @@ class BrakeRigging:
         """Pad clamping force K per kPa of cylinder pressure."""
         return 1000.0 * self.piston_area_m2 * self.multiplier * self.efficiency
 
+    @functools.cached_property
+    def law(self) -> tuple[float, ...]:
+        """K per kPa and the pad friction law: the arguments of ``bench.laws.tread_force``."""
+        return (self.newton_per_kpa, *self.pad.law)
+
     def brake_force(self, pressure_kpa: float, v: float, v0: float) -> float:
         """Braking force at the wheel tread, N (eq. 2), for a gauge pressure in kPa."""
-        if pressure_kpa <= 0.0:
-            return 0.0
-        return pressure_kpa * self.newton_per_kpa * self.pad(v, v0)
+        return tread_force(pressure_kpa, v, v0, *self.law)
 
 
 @dataclass(frozen=True)
@@ -78,12 +84,13 @@ class Resistance:
     b: float = setting(minimum=0.0)
     c: float = setting(minimum=0.0)
 
+    def law(self, mass_kg: float) -> tuple[float, float, float, float]:
+        """The arguments of ``bench.laws.davis_force`` for a car of ``mass_kg``."""
+        return (mass_kg * GRAVITY * 1e-3, self.a, self.b, self.c)
+
     def force(self, mass_kg: float, v: float) -> float:
         """Resistance force (N) of a car of ``mass_kg`` at ``v`` m/s; none at standstill."""
-        if v <= 0.0:
-            return 0.0
-        vk = 3.6 * v
-        return mass_kg * GRAVITY * 1e-3 * (self.a + self.b * vk + self.c * vk * vk)
+        return davis_force(mass_kg * GRAVITY * 1e-3, self.a, self.b, self.c, v)
 
 
 @dataclass(frozen=True)

@@ -1,7 +1,7 @@
 """Plant benchmark: prints JSON.
 
 * physics step cost: one 1 ms step of the car with four wheelsets (``Train.step`` alone), and
-  the node's cost per simulated millisecond (``PlantNode.step``: the physics,
+  the node's cost per simulated millisecond (``PlantNode.step``: the compiled kernel's physics,
   the sensors and the ground-truth sums, and the frames of each 10 ms window) called every
   1 ms as the real-time host does and every 10 ms; the real-time factor each allows;
 * lateness p50 / p99 / max of the plant process at 1 kHz while the other node processes run
@@ -28,6 +28,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+import numpy as np  # noqa: E402
 
 from bench.codec import Catalogue, Receiver  # noqa: E402
 from bench.runtime import Inputs  # noqa: E402
@@ -44,7 +45,7 @@ def node_cost(scenario: str, catalogue: Catalogue, ms: int, every_ms: int) -> fl
     ``every_ms`` ms, with no frames (the pressures held at ``PRESSURE_KPA``)."""
     node = PlantNode.from_scenario(load_scenario(scenario), load_vehicle())
     node.bind(catalogue)
-    node.pressures[:] = [PRESSURE_KPA] * len(node.pressures)
+    node.pressures[:] = PRESSURE_KPA
     receiver = Receiver(catalogue, node.subscribe)
     node.step(0.0, Inputs([], receiver, 0.0))
     calls = max(1, ms // every_ms)
@@ -58,13 +59,13 @@ def node_cost(scenario: str, catalogue: Catalogue, ms: int, every_ms: int) -> fl
 def step_cost(scenario: str, catalogue: Catalogue, steps: int = 20000) -> dict[str, float]:
     vehicle = load_vehicle()
     train = build_train(load_scenario(scenario), vehicle)
-    pressures = [PRESSURE_KPA] * train.n
-    train.step(pressures)  # a first step before the clock starts
+    pressures = np.full(train.n, PRESSURE_KPA)
+    train.step(pressures)  # the compiled step loaded before the clock starts
     start = time.perf_counter()
     for _ in range(steps):
         train.step(pressures)
     physics = (time.perf_counter() - start) / steps
-    node_cost(scenario, catalogue, 20, 1)  # the node's first steps, likewise
+    node_cost(scenario, catalogue, 20, 1)  # the node's kernel, likewise
     every_1ms = node_cost(scenario, catalogue, steps, 1)
     every_10ms = node_cost(scenario, catalogue, steps, 10)
     return {

@@ -129,7 +129,15 @@ class BrakeUnitNode(Node):
 
         return cls(bcu, pn, protection, axles=vehicle.axles)
 
+    def warm(self) -> None:
+        """Load the compiled pneumatics and WSP now, not on the first tick of a run."""
+        self.pneumatics.warm()
+        warm = getattr(self.wsp, "warm", None)
+        if warm is not None:
+            warm()
+
     def bind(self, catalogue: Catalogue) -> None:
+        self.warm()
         self._mode_of = catalogue.decode_map("BrakeCommand", "Mode", Mode)
         self._sensor_fault = catalogue.code("AxleSpeed", "SensorStatus", "FAULT")
         self._valve_code = catalogue.encode_map("BrakeCylinderPressure", "ValveState", Valve)

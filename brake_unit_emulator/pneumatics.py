@@ -37,6 +37,10 @@ import enum
 import math
 from dataclasses import dataclass
 
+import numpy as np
+
+from bench.jit import kernel
+
 P_ATM = 101_325.0  # Pa
 T0 = 293.15  # K, ISO 6358 reference temperature
 RHO0 = 1.185  # kg/m^3, ISO 6358 reference density (ANR)
@@ -56,6 +60,7 @@ class Valve(enum.Enum):
 FILL, HOLD, VENT = Valve.FILL, Valve.HOLD, Valve.VENT
 
 
+@kernel
 def _psi(r: float, b: float) -> float:
     if r <= b:
         return 1.0
@@ -68,6 +73,7 @@ def _psi(r: float, b: float) -> float:
     return math.sqrt(1.0 - x * x)
 
 
+@kernel
 def orifice_flow(conductance: float, critical_ratio: float, p_up: float, p_down: float) -> float:
     """ISO 6358 mass flow (kg/s) from ``p_up`` to ``p_down`` (absolute Pa); negative if reversed."""
     if p_up >= p_down:
@@ -108,45 +114,207 @@ class PneumaticConfig:
     calibration_pressure_kpa: float = 380.0
 
 
+#: the configuration as numbers (``cfg[...]``), these fields of :class:`PneumaticConfig`
+CONFIG_FIELDS = (
+    "main_reservoir_kpa", "supply_volume_l", "feed_conductance", "pilot_volume_l",
+    "ep_inlet_conductance", "ep_exhaust_conductance", "ep_hysteresis_kpa", "solenoid_delay_s",
+    "relay_output_volume_l", "relay_supply_conductance", "relay_exhaust_conductance",
+    "relay_dead_band_kpa", "relay_full_open_kpa", "cylinder_dead_volume_l",
+    "cylinder_slack_volume_l", "spring_preload_kpa", "spring_travel_kpa",
+    "asv_fill_conductance", "asv_vent_conductance", "asv_delay_s", "critical_ratio",
+)  # fmt: skip
+(C_MAIN, C_SUPPLY_VOLUME, C_FEED, C_PILOT_VOLUME, C_EP_INLET, C_EP_EXHAUST, C_EP_HYSTERESIS,
+ C_SOLENOID_DELAY, C_RELAY_VOLUME, C_RELAY_SUPPLY, C_RELAY_EXHAUST, C_RELAY_DEAD_BAND,
+ C_RELAY_FULL_OPEN, C_CYL_DEAD, C_CYL_SLACK, C_SPRING_PRELOAD, C_SPRING_TRAVEL, C_ASV_FILL,
+ C_ASV_VENT, C_ASV_DELAY, C_CRITICAL_RATIO) = range(21)  # fmt: skip
+#: the unit's state: ``st[...]`` (absolute Pa, kg; solenoids 0 / 1)
+(P_SUPPLY, P_PILOT, P_RELAY, M_SUPPLY, M_PILOT, M_RELAY, EP_INLET, EP_EXHAUST, AIR_DRAWN,
+ AIR_VENTED) = range(10)  # fmt: skip
+ST_SIZE = 10
+#: per cylinder: ``cyl[ROW, axle]``
+CYL_P, CYL_M = range(2)
+_FILL_CODE, _HOLD_CODE, _VENT_CODE = 1, 2, 3  # Valve values (enum.auto from 1)
+
+
+@kernel
+def cylinder_volume_l(cfg: np.ndarray, p_abs: float) -> float:
+    """A brake cylinder's volume: its piston takes up slack against the return spring."""
+    above = (p_abs - P_ATM) * 1e-3 - cfg[C_SPRING_PRELOAD]
+    travel = min(1.0, max(0.0, above / cfg[C_SPRING_TRAVEL]))
+    return cfg[C_CYL_DEAD] + cfg[C_CYL_SLACK] * travel
+
+
+@kernel
+def cylinder_pressure(cfg: np.ndarray, mass: float) -> float:
+    """Invert m = p V(p) / (R T) for a cylinder whose piston takes up slack."""
+    rt = R_AIR * T0
+    v_dead = 1e-3 * cfg[C_CYL_DEAD]
+    v_slack = 1e-3 * cfg[C_CYL_SLACK]
+    p_start = P_ATM + 1e3 * cfg[C_SPRING_PRELOAD]
+    span = 1e3 * cfg[C_SPRING_TRAVEL]
+    mrt = mass * rt
+    p = mrt / v_dead
+    if p <= p_start:
+        return p
+    p = mrt / (v_dead + v_slack)
+    if p >= p_start + span:
+        return p
+    # on the slack stroke: (v_slack/span) p^2 + (v_dead - v_slack p_start/span) p = mRT
+    a = v_slack / span
+    b = v_dead - v_slack * p_start / span
+    return (-b + math.sqrt(b * b + 4.0 * a * mrt)) / (2.0 * a)
+
+
+@kernel
+def _capacity(volume_l: float) -> float:
+    """dm/dp of a fixed volume, kg/Pa."""
+    return 1e-3 * volume_l / (R_AIR * T0)
+
+
+@kernel
+def cylinder_capacity(cfg: np.ndarray, p_abs: float) -> float:
+    """dm/dp of a brake cylinder, kg/Pa (its volume grows on the slack stroke)."""
+    rt = R_AIR * T0
+    volume = cylinder_volume_l(cfg, p_abs)
+    above = (p_abs - P_ATM) * 1e-3 - cfg[C_SPRING_PRELOAD]
+    if 0.0 < above < cfg[C_SPRING_TRAVEL]:
+        volume += cfg[C_CYL_SLACK] * p_abs / (1e3 * cfg[C_SPRING_TRAVEL])
+    return 1e-3 * volume / rt
+
+
+@kernel
+def _transfer(
+    h: float,
+    b: float,
+    conductance: float,
+    p_up: float,
+    cap_up: float,
+    p_down: float,
+    cap_down: float,
+    to_atmosphere: bool,
+) -> float:
+    """Mass moved in ``h`` through one orifice, capped at what equalises its two ends."""
+    if conductance <= 0.0 or p_up <= p_down:
+        return 0.0
+    dm = h * orifice_flow(conductance, b, p_up, p_down)
+    if to_atmosphere:
+        limit = (p_up - p_down) * cap_up
+    else:
+        limit = (p_up - p_down) / (1.0 / cap_up + 1.0 / cap_down)
+    return dm if dm < limit else limit
+
+
+@kernel
+def pneumatic_step(
+    cfg: np.ndarray, st: np.ndarray, cyl: np.ndarray, asv: np.ndarray, h: float
+) -> None:
+    """Move mass through every open orifice, each transfer capped so that it cannot carry
+    its two ends past equal pressure; then the pressures from the new masses."""
+    b = cfg[C_CRITICAL_RATIO]
+    ps, pp, pr = st[P_SUPPLY], st[P_PILOT], st[P_RELAY]
+    cap_s = _capacity(cfg[C_SUPPLY_VOLUME])
+    cap_p = _capacity(cfg[C_PILOT_VOLUME])
+    cap_r = _capacity(cfg[C_RELAY_VOLUME])
+    p_main = P_ATM + 1e3 * cfg[C_MAIN]
+    feed = _transfer(h, b, cfg[C_FEED], p_main, math.inf, ps, cap_s, False)
+    ep_in = 0.0
+    if st[EP_INLET] != 0.0:
+        ep_in = _transfer(h, b, cfg[C_EP_INLET], ps, cap_s, pp, cap_p, False)
+    ep_ex = 0.0
+    if st[EP_EXHAUST] != 0.0:
+        ep_ex = _transfer(h, b, cfg[C_EP_EXHAUST], pp, cap_p, P_ATM, 0.0, True)
+    diff_kpa = (pp - pr) * 1e-3
+    span = cfg[C_RELAY_FULL_OPEN] - cfg[C_RELAY_DEAD_BAND]
+    opening = min(1.0, max(0.0, (abs(diff_kpa) - cfg[C_RELAY_DEAD_BAND]) / span))
+    relay_in = relay_ex = 0.0
+    if diff_kpa > 0.0:
+        relay_in = _transfer(h, b, opening * cfg[C_RELAY_SUPPLY], ps, cap_s, pr, cap_r, False)
+    elif diff_kpa < 0.0:
+        relay_ex = _transfer(h, b, opening * cfg[C_RELAY_EXHAUST], pr, cap_r, P_ATM, 0.0, True)
+    to_cylinders = 0.0
+    vented = ep_ex + relay_ex
+    for i in range(cyl.shape[1]):
+        state = asv[i]
+        if state == _HOLD_CODE:
+            continue
+        p = cyl[CYL_P, i]
+        cap = cylinder_capacity(cfg, p)
+        if state == _FILL_CODE:
+            if pr >= p:
+                dm = _transfer(h, b, cfg[C_ASV_FILL], pr, cap_r, p, cap, False)
+            else:  # air flows back while the relay output is lower (release)
+                dm = -_transfer(h, b, cfg[C_ASV_FILL], p, cap, pr, cap_r, False)
+            to_cylinders += dm
+        else:
+            dm = -_transfer(h, b, cfg[C_ASV_VENT], p, cap, P_ATM, 0.0, True)
+            vented -= dm
+        cyl[CYL_M, i] += dm
+        cyl[CYL_P, i] = cylinder_pressure(cfg, cyl[CYL_M, i])
+    st[M_SUPPLY] += feed - ep_in - relay_in
+    st[M_PILOT] += ep_in - ep_ex
+    st[M_RELAY] += relay_in - relay_ex - to_cylinders
+    rt = R_AIR * T0
+    st[P_SUPPLY] = st[M_SUPPLY] * rt / (1e-3 * cfg[C_SUPPLY_VOLUME])
+    st[P_PILOT] = st[M_PILOT] * rt / (1e-3 * cfg[C_PILOT_VOLUME])
+    st[P_RELAY] = st[M_RELAY] * rt / (1e-3 * cfg[C_RELAY_VOLUME])
+    st[AIR_DRAWN] += ep_in + relay_in
+    st[AIR_VENTED] += vented
+
+
 class Pneumatics:
-    """State and integrator of the unit's air system (explicit, sub-stepped, flow-limited)."""
+    """State and integrator of the unit's air system (explicit, sub-stepped, flow-limited).
+
+    The state is flat numbers (``st``, ``cyl``) integrated by the compiled
+    :func:`pneumatic_step`; the solenoid and valve delays are kept here."""
 
     def __init__(self, config: PneumaticConfig, axles: int = 4, substep: float = 0.002) -> None:
         """``substep``: the explicit step, 2 ms: the fastest pneumatic time constants here
         (relay output with every seat open) are ~5 ms, and transfers are capped anyway."""
         self.config = c = config
+        self.cfg = np.array([getattr(config, name) for name in CONFIG_FIELDS], np.float64)
         self.axles = axles
         self.substep = substep
-        self.p_supply = P_ATM + 1e3 * c.main_reservoir_kpa
-        self.p_pilot = P_ATM
-        self.p_relay = P_ATM
-        self.p_cyl = [P_ATM] * axles
+        self.st = np.zeros(ST_SIZE)
+        self.cyl = np.zeros((2, axles))
+        self.st[P_SUPPLY] = P_ATM + 1e3 * c.main_reservoir_kpa
+        self.st[P_PILOT] = self.st[P_RELAY] = P_ATM
+        self.cyl[CYL_P] = P_ATM
         self._sync_masses()
-        self.ep_inlet = self.ep_exhaust = False  # solenoid positions
         self._ep_cmd = (False, False)
         self._ep_pending: list[tuple[float, tuple[bool, bool]]] = []
         self.asv = [FILL] * axles  # valve positions
-        self._asv_pending: list[list[tuple[float, int]]] = [[] for _ in range(axles)]
+        self._asv_code = np.full(axles, FILL.value, dtype=np.int64)  # the same, as numbers
+        self._asv_pending: list[list[tuple[float, Valve]]] = [[] for _ in range(axles)]
         self._asv_cmd = [FILL] * axles
         self.t = 0.0
-        self.air_drawn_kg = 0.0
-        self.air_vented_kg = 0.0
+
+    p_supply = property(lambda self: float(self.st[P_SUPPLY]))
+    p_pilot = property(lambda self: float(self.st[P_PILOT]))
+    p_relay = property(lambda self: float(self.st[P_RELAY]))
+    ep_inlet = property(lambda self: bool(self.st[EP_INLET]))
+    ep_exhaust = property(lambda self: bool(self.st[EP_EXHAUST]))
+    air_drawn_kg = property(lambda self: float(self.st[AIR_DRAWN]))
+    air_vented_kg = property(lambda self: float(self.st[AIR_VENTED]))
+    #: absolute cylinder pressures, Pa (a view of the state)
+    p_cyl = property(lambda self: self.cyl[CYL_P])
 
     def _sync_masses(self) -> None:
         """Gas masses from the pressures (after construction or a direct state change)."""
-        c = self.config
+        c, st = self.config, self.st
         rt = R_AIR * T0
-        self.m_supply = self.p_supply * 1e-3 * c.supply_volume_l / rt
-        self.m_pilot = self.p_pilot * 1e-3 * c.pilot_volume_l / rt
-        self.m_relay = self.p_relay * 1e-3 * c.relay_output_volume_l / rt
-        self.m_cyl = [p * 1e-3 * self._cylinder_volume_l(p) / rt for p in self.p_cyl]
+        st[M_SUPPLY] = st[P_SUPPLY] * 1e-3 * c.supply_volume_l / rt
+        st[M_PILOT] = st[P_PILOT] * 1e-3 * c.pilot_volume_l / rt
+        st[M_RELAY] = st[P_RELAY] * 1e-3 * c.relay_output_volume_l / rt
+        for i in range(self.axles):
+            p = self.cyl[CYL_P, i]
+            self.cyl[CYL_M, i] = p * 1e-3 * cylinder_volume_l(self.cfg, p) / rt
 
     # -- commands -----------------------------------------------------------------------
 
     def set_pilot_target(self, target_kpa: float) -> None:
         """EP electronics: drive the solenoids towards a pilot pressure (gauge kPa)."""
         c = self.config
-        p = (self.p_pilot - P_ATM) * 1e-3
+        p = (self.st[P_PILOT] - P_ATM) * 1e-3
         inlet, exhaust = self._ep_cmd
         h = c.ep_hysteresis_kpa
         if p < target_kpa - h:
@@ -161,7 +329,7 @@ class Pneumatics:
             self._ep_cmd = (inlet, exhaust)
             self._ep_pending.append((self.t + c.solenoid_delay_s, (inlet, exhaust)))
 
-    def set_valve(self, axle: int, state: int) -> None:
+    def set_valve(self, axle: int, state: Valve) -> None:
         """Anti-slip valve command (FILL, HOLD, VENT); takes effect after its delay."""
         if state != self._asv_cmd[axle]:
             self._asv_cmd[axle] = state
@@ -173,19 +341,19 @@ class Pneumatics:
         """Pilot, relay output and every cylinder at ``kpa`` (gauge), as after a long
         application; the supply reservoir keeps its pressure."""
         p = P_ATM + 1e3 * kpa
-        self.p_pilot = self.p_relay = p
-        self.p_cyl = [p] * self.axles
+        self.st[P_PILOT] = self.st[P_RELAY] = p
+        self.cyl[CYL_P] = p
         self._sync_masses()
 
     def set_cylinder_kpa(self, axle: int, kpa: float) -> None:
         """Put one cylinder at ``kpa`` (gauge), its air with it."""
-        self.p_cyl[axle] = P_ATM + 1e3 * kpa
+        self.cyl[CYL_P, axle] = P_ATM + 1e3 * kpa
         self._sync_masses()
 
     # -- outputs --------------------------------------------------------------------------
 
     def cylinder_kpa(self, axle: int) -> float:
-        return (self.p_cyl[axle] - P_ATM) * 1e-3
+        return (float(self.cyl[CYL_P, axle]) - P_ATM) * 1e-3
 
     @property
     def supply_kpa(self) -> float:
@@ -203,10 +371,10 @@ class Pneumatics:
         total = (self.p_pilot - P_ATM) * 1e-3 * c.pilot_volume_l / rt
         total += (self.p_relay - P_ATM) * 1e-3 * c.relay_output_volume_l / rt
         for p in self.p_cyl:
-            total += (p * self._cylinder_volume_l(p) - P_ATM * c.cylinder_dead_volume_l) * (
+            total += (p * cylinder_volume_l(self.cfg, p) - P_ATM * c.cylinder_dead_volume_l) * (
                 1e-3 / rt
             )
-        return total
+        return float(total)
 
     # -- integration ----------------------------------------------------------------------
 
@@ -216,117 +384,21 @@ class Pneumatics:
         h = dt / steps
         for _ in range(steps):
             self._actuate()
-            self._step(h)
+            pneumatic_step(self.cfg, self.st, self.cyl, self._asv_code, h)
             self.t += h
+
+    def warm(self) -> None:
+        """Load the compiled step now (on a copy of the state: nothing changes)."""
+        pneumatic_step(self.cfg, self.st.copy(), self.cyl.copy(), self._asv_code.copy(), 0.0)
 
     def _actuate(self) -> None:
         t = self.t
         pending = self._ep_pending
         while pending and pending[0][0] <= t:
-            self.ep_inlet, self.ep_exhaust = pending.pop(0)[1]
+            inlet, exhaust = pending.pop(0)[1]
+            self.st[EP_INLET], self.st[EP_EXHAUST] = float(inlet), float(exhaust)
         for i, queue in enumerate(self._asv_pending):
             while queue and queue[0][0] <= t:
-                self.asv[i] = queue.pop(0)[1]
-
-    def _cylinder_volume_l(self, p_abs: float) -> float:
-        c = self.config
-        above = (p_abs - P_ATM) * 1e-3 - c.spring_preload_kpa
-        travel = min(1.0, max(0.0, above / c.spring_travel_kpa))
-        return c.cylinder_dead_volume_l + c.cylinder_slack_volume_l * travel
-
-    def _cylinder_pressure(self, mass: float) -> float:
-        """Invert m = p V(p) / (R T) for a cylinder whose piston takes up slack."""
-        c = self.config
-        rt = R_AIR * T0
-        v_dead = 1e-3 * c.cylinder_dead_volume_l
-        v_slack = 1e-3 * c.cylinder_slack_volume_l
-        p_start = P_ATM + 1e3 * c.spring_preload_kpa
-        span = 1e3 * c.spring_travel_kpa
-        mrt = mass * rt
-        p = mrt / v_dead
-        if p <= p_start:
-            return p
-        p = mrt / (v_dead + v_slack)
-        if p >= p_start + span:
-            return p
-        # on the slack stroke: (v_slack/span) p^2 + (v_dead - v_slack p_start/span) p = mRT
-        a = v_slack / span
-        b = v_dead - v_slack * p_start / span
-        return (-b + math.sqrt(b * b + 4.0 * a * mrt)) / (2.0 * a)
-
-    def _capacity(self, p_abs: float, volume_l: float | None) -> float:
-        """dm/dp of a node, kg/Pa (``volume_l`` None: a cylinder)."""
-        rt = R_AIR * T0
-        if volume_l is not None:
-            return 1e-3 * volume_l / rt
-        c = self.config
-        volume = self._cylinder_volume_l(p_abs)
-        above = (p_abs - P_ATM) * 1e-3 - c.spring_preload_kpa
-        if 0.0 < above < c.spring_travel_kpa:
-            volume += c.cylinder_slack_volume_l * p_abs / (1e3 * c.spring_travel_kpa)
-        return 1e-3 * volume / rt
-
-    def _step(self, h: float) -> None:
-        """Move mass through every open orifice, each transfer capped so that it cannot
-        carry its two ends past equal pressure; then the pressures from the new masses."""
-        c = self.config
-        b = c.critical_ratio
-        ps, pp, pr = self.p_supply, self.p_pilot, self.p_relay
-        cap_s = self._capacity(ps, c.supply_volume_l)
-        cap_p = self._capacity(pp, c.pilot_volume_l)
-        cap_r = self._capacity(pr, c.relay_output_volume_l)
-
-        def transfer(
-            conductance: float, p_up: float, cap_up: float, p_down: float, cap_down: float | None
-        ) -> float:
-            if conductance <= 0.0 or p_up <= p_down:
-                return 0.0
-            dm = h * orifice_flow(conductance, b, p_up, p_down)
-            if cap_down is None:  # to atmosphere
-                limit = (p_up - p_down) * cap_up
-            else:
-                limit = (p_up - p_down) / (1.0 / cap_up + 1.0 / cap_down)
-            return dm if dm < limit else limit
-
-        p_main = P_ATM + 1e3 * c.main_reservoir_kpa
-        feed = transfer(c.feed_conductance, p_main, math.inf, ps, cap_s)
-        ep_in = transfer(c.ep_inlet_conductance, ps, cap_s, pp, cap_p) if self.ep_inlet else 0.0
-        ep_ex = (
-            transfer(c.ep_exhaust_conductance, pp, cap_p, P_ATM, None) if self.ep_exhaust else 0.0
-        )
-        diff_kpa = (pp - pr) * 1e-3
-        span = c.relay_full_open_kpa - c.relay_dead_band_kpa
-        opening = min(1.0, max(0.0, (abs(diff_kpa) - c.relay_dead_band_kpa) / span))
-        relay_in = relay_ex = 0.0
-        if diff_kpa > 0.0:
-            relay_in = transfer(opening * c.relay_supply_conductance, ps, cap_s, pr, cap_r)
-        elif diff_kpa < 0.0:
-            relay_ex = transfer(opening * c.relay_exhaust_conductance, pr, cap_r, P_ATM, None)
-        to_cylinders = 0.0
-        vented = ep_ex + relay_ex
-        for i in range(self.axles):
-            state = self.asv[i]
-            if state == HOLD:
-                continue
-            p = self.p_cyl[i]
-            cap = self._capacity(p, None)
-            if state == FILL:
-                if pr >= p:
-                    dm = transfer(c.asv_fill_conductance, pr, cap_r, p, cap)
-                else:  # air flows back while the relay output is lower (release)
-                    dm = -transfer(c.asv_fill_conductance, p, cap, pr, cap_r)
-                to_cylinders += dm
-            else:
-                dm = -transfer(c.asv_vent_conductance, p, cap, P_ATM, None)
-                vented -= dm
-            self.m_cyl[i] += dm
-            self.p_cyl[i] = self._cylinder_pressure(self.m_cyl[i])
-        self.m_supply += feed - ep_in - relay_in
-        self.m_pilot += ep_in - ep_ex
-        self.m_relay += relay_in - relay_ex - to_cylinders
-        rt = R_AIR * T0
-        self.p_supply = self.m_supply * rt / (1e-3 * c.supply_volume_l)
-        self.p_pilot = self.m_pilot * rt / (1e-3 * c.pilot_volume_l)
-        self.p_relay = self.m_relay * rt / (1e-3 * c.relay_output_volume_l)
-        self.air_drawn_kg += ep_in + relay_in
-        self.air_vented_kg += vented
+                valve = queue.pop(0)[1]
+                self.asv[i] = valve
+                self._asv_code[i] = valve.value

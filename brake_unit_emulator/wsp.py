@@ -96,9 +96,11 @@ from __future__ import annotations
 
 import enum
 import itertools
+import math
 from collections import deque
 from dataclasses import dataclass
 
+from bench.jit import kernel
 from brake_unit_emulator.pneumatics import FILL, HOLD, VENT
 
 
@@ -241,6 +243,20 @@ def recovery_wait(config: WspConfig) -> float:
     return max(config.recover_wait_s, config.loop_delay_s)
 
 
+@kernel
+def safety_timer(
+    safety_time_s: float, out_of_fill_since: float, now: float, filling: bool, at_reference: bool
+) -> tuple[float, bool]:
+    """:func:`watchdog` on plain numbers (NaN for None), for the compiled adaptive WSP."""
+    if filling or at_reference:
+        return math.nan, False
+    if math.isnan(out_of_fill_since):
+        return now, False
+    if now - out_of_fill_since > safety_time_s:
+        return math.nan, True
+    return out_of_fill_since, False
+
+
 def watchdog(
     safety_time_s: float,
     out_of_fill_since: float | None,
@@ -251,13 +267,9 @@ def watchdog(
     """The safety timer of one axle (both WSPs): (when its current time out of FILL below the
     reference began, None if it is not; tripped). Trips after ``safety_time_s``, and
     restarts."""
-    if filling or at_reference:
-        return None, False
-    if out_of_fill_since is None:
-        return now, False
-    if now - out_of_fill_since > safety_time_s:
-        return None, True
-    return out_of_fill_since, False
+    since = math.nan if out_of_fill_since is None else out_of_fill_since
+    since, tripped = safety_timer(safety_time_s, since, now, filling, at_reference)
+    return (None if math.isnan(since) else since), tripped
 
 
 @dataclass

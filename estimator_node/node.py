@@ -159,6 +159,11 @@ class EstimatorNode(Node):
     def bind(self, catalogue: Catalogue) -> None:
         self._method_code = method_code(catalogue, self.method)
         self._sensor = sensor_codes(catalogue)
+        # the vehicle's force laws are compiled: loaded now, not on the first sample
+        assumptions = self.bank.assumptions
+        assumptions.brake_force(1.0, 1.0, 1.0)
+        if assumptions.running_resistance is not None:
+            assumptions.running_resistance(1.0, 1.0)
 
     def step(self, now: float, inputs: Inputs) -> dict[str, dict[str, float]]:
         bank = self.bank

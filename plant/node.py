@@ -14,18 +14,20 @@ bit 4 brakes applied, bit 5 train at standstill.
 
 from __future__ import annotations
 
-import functools
 from collections.abc import Sequence
 from typing import TYPE_CHECKING
+
+import numpy as np
 
 from bench.config import ConfigError
 from bench.runtime import Health, Inputs, Node, NodeState
 from bench.scenario import Condition, Scenario
 from bench.vehicle import Vehicle
+from plant import kernel
 from plant.adhesion import AdhesionProfile, AdhesionZone
 from plant.dynamics import Train
 from plant.polach import CONDITIONS, PolachParams
-from plant.sensor import SensorStatus, ToothedWheelSensor
+from plant.sensor import SensorStatus, ToothedWheelSensor, sample
 
 if TYPE_CHECKING:
     from bench.codec import Catalogue
@@ -74,8 +76,8 @@ def build_train(scenario: Scenario, vehicle: Vehicle, dt: float = STEP) -> Train
         normal_force=vehicle.axle_load(mass),
         contact_stiffness=vehicle.contact.stiffness,
         contacts=vehicle.contact.contacts_per_wheelset,
-        brake_force=vehicle.brake.brake_force,
-        resistance=functools.partial(vehicle.resistance.force, mass),  # picklable
+        brake_law=vehicle.brake.law,
+        resistance_law=vehicle.resistance.law(mass),
         adhesion=build_profile(scenario),
         initial_speed=scenario.train.initial_speed_kmh / 3.6,
         application_threshold=vehicle.brake.application_threshold_kpa,
@@ -108,7 +110,7 @@ class PlantNode(Node):
         self._truth_names = [f"GroundTruthAxle{i + 1}" for i in range(n)]
         self._available_names = [f"MuAvailable{i + 1}" for i in range(n)]
         self.window_steps = max(1, round(window / train.dt))
-        self.pressures = [0.0] * n
+        self.pressures = np.zeros(n)
         self.held = [True] * n  # no valid pressure yet
         self._ever_valid = [False] * n
         self.hold_events = 0
@@ -116,11 +118,14 @@ class PlantNode(Node):
         self._next_validity_check = -1e300
 
         self._step_in_window = 0
-        self._sum_mu = [0.0] * n
-        self._sum_creep = [0.0] * n
-        self._sum_omega = [0.0] * n
-        for sensor, omega in zip(self.sensors, train.omega, strict=True):
-            sensor.prime(omega)
+        self.sums = np.zeros((kernel.SUM_ROWS, n))
+        pitches = {(s.pitch, s.resolution, s.standstill_timeout) for s in self.sensors}
+        if len(pitches) != 1:
+            raise ValueError("the axles' speed sensors must be alike")
+        (self._pitch, self._resolution, self._timeout) = pitches.pop()
+        for s, omega in zip(self.sensors, train.omega, strict=True):
+            s.prime(float(omega))
+        self.sens = np.stack([s.state for s in self.sensors])
         self._status_code: dict[SensorStatus, int] | None = None
 
     @classmethod
@@ -141,6 +146,19 @@ class PlantNode(Node):
 
     def bind(self, catalogue: Catalogue) -> None:
         self._status_code = catalogue.encode_map("AxleSpeed", "SensorStatus", SensorStatus)
+        self.warm()
+
+    def warm(self) -> None:
+        """Load the compiled kernels now, not on the first tick of a run (0.5-1 s; a
+        process would miss that many deadlines): each is called once on state it leaves as
+        it was."""
+        train = self.train
+        kernel.advance(
+            train.par, train.zones, train.st, train.ax, self.sens, self.sums, self.pressures,
+            self._pitch, self._resolution, 0,
+        )  # fmt: skip
+        sample(self.sens[0].copy(), self._pitch, self._timeout, train.t)
+        train.available_adhesion()
 
     def step(self, now: float, inputs: Inputs) -> dict[str, dict[str, float]]:
         for frame in inputs.frames:
@@ -154,11 +172,19 @@ class PlantNode(Node):
         if self._t is None:
             self._t = now
         steps = round((now - self._t) / self.train.dt)
-        outputs: dict[str, dict[str, float]] = {}
-        for _ in range(steps):
-            if self._advance():
-                outputs = self._publish()
         self._t += steps * self.train.dt
+        outputs: dict[str, dict[str, float]] = {}
+        train = self.train
+        while steps > 0:
+            batch = min(steps, self.window_steps - self._step_in_window)
+            kernel.advance(
+                train.par, train.zones, train.st, train.ax, self.sens, self.sums,
+                self.pressures, self._pitch, self._resolution, batch,
+            )  # fmt: skip
+            steps -= batch
+            self._step_in_window += batch
+            if self._step_in_window >= self.window_steps:
+                outputs = self._publish()
         return outputs
 
     @property
@@ -175,35 +201,28 @@ class PlantNode(Node):
                 self.hold_events += 1
             self.held[i] = not valid
 
-    def _advance(self) -> bool:
-        """One physics step; True when a sensor window closed."""
-        train = self.train
-        t0 = train.t
-        theta0 = list(train.theta)
-        train.step(self.pressures)
-        for i, sensor in enumerate(self.sensors):
-            sensor.advance(t0, theta0[i], train.t, train.theta[i])
-            self._sum_mu[i] += train.creep_force[i]
-            self._sum_creep[i] += train.creep(i)
-            self._sum_omega[i] += train.omega[i]
-        self._step_in_window += 1
-        return self._step_in_window >= self.window_steps
-
     def _publish(self) -> dict[str, dict[str, float]]:
+        """Close a sensor window: the measured speeds and the window's ground truth."""
         train = self.train
         k = self._step_in_window
         q = train.normal_force
-        status_code = self._status_code
+        ok_code = self._status_code[SensorStatus.OK]
+        no_pulse_code = self._status_code[SensorStatus.NO_PULSE]
+        force, creep, omega_sum = self.sums
+        t = train.t
         out: dict[str, dict[str, float]] = {}
-        for i, sensor in enumerate(self.sensors):
-            omega, status = sensor.sample(train.t)
-            out[self._speed_names[i]] = {"Omega": omega, "SensorStatus": status_code[status]}
-            out[self._truth_names[i]] = {
-                "Mu": self._sum_mu[i] / (k * q),
-                "Creep": self._sum_creep[i] / k,
-                "Omega": self._sum_omega[i] / k,
+        for i, s in enumerate(self.sensors):
+            omega, ok = sample(self.sens[i], self._pitch, self._timeout, t)
+            out[self._speed_names[i]] = {
+                "Omega": s.noisy(omega),
+                "SensorStatus": ok_code if ok else no_pulse_code,
             }
-            self._sum_mu[i] = self._sum_creep[i] = self._sum_omega[i] = 0.0
+            out[self._truth_names[i]] = {
+                "Mu": float(force[i]) / (k * q),
+                "Creep": float(creep[i]) / k,
+                "Omega": float(omega_sum[i]) / k,
+            }
+        self.sums[:] = 0.0
         out["GroundTruthTrain"] = {"Speed": train.v, "Distance": train.x}
         available = train.available_adhesion()
         out["GroundTruthAvailable"] = dict.fromkeys(self._available_names, available)

@@ -16,6 +16,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from bench.jit import kernel
+
 _TWO_OVER_PI = 2.0 / math.pi
 
 
@@ -73,21 +75,42 @@ def creep_force_and_slope(
     ``creep = w / reference_speed``; the derivative holds the reference speed fixed and
     includes the fall of mu with w (negative on the falling branch of the curve).
     """
+    return creep_law(
+        p.kA, p.kS, p.mu0, p.A, p.B,
+        creep, slip_velocity, normal_force, stiffness, contacts, reference_speed,
+    )  # fmt: skip
+
+
+@kernel
+def creep_law(
+    kA: float,
+    kS: float,
+    mu0: float,
+    A: float,
+    B: float,
+    creep: float,
+    slip_velocity: float,
+    normal_force: float,
+    stiffness: float,
+    contacts: int,
+    reference_speed: float,
+) -> tuple[float, float]:
+    """:func:`creep_force_and_slope` on plain numbers, for compiled callers (the plant's step)."""
     q_contact = normal_force / contacts
-    decay = (1.0 - p.A) * math.exp(-p.B * abs(slip_velocity))
-    mu = p.mu0 * (decay + p.A)
+    decay = (1.0 - A) * math.exp(-B * abs(slip_velocity))
+    mu = mu0 * (decay + A)
     s = abs(creep)
     eps = stiffness * s / (q_contact * mu)
-    ka = p.kA * eps
-    ks = p.kS * eps
+    ka = kA * eps
+    ks = kS * eps
     one_ka2 = 1.0 + ka * ka
     f = ka / one_ka2 + math.atan(ks)
-    df = p.kA * (1.0 - ka * ka) / (one_ka2 * one_ka2) + p.kS / (1.0 + ks * ks)
+    df = kA * (1.0 - ka * ka) / (one_ka2 * one_ka2) + kS / (1.0 + ks * ks)
     force = _TWO_OVER_PI * normal_force * mu * f
     # dF/ds at constant mu, and dF/dmu at constant s (eps ~ 1/mu)
     dforce_ds = _TWO_OVER_PI * stiffness * contacts * df
     dforce_dmu = _TWO_OVER_PI * normal_force * (f - eps * df)
-    dmu_dw = -p.mu0 * p.B * decay
+    dmu_dw = -mu0 * B * decay
     slope = dforce_ds / reference_speed + dforce_dmu * dmu_dw
     return (force if creep >= 0.0 else -force), slope
 

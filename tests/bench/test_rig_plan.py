@@ -213,9 +213,11 @@ PURE = [
 
 @pytest.mark.parametrize("module", PURE)
 def test_importing_a_pure_module_loads_no_bus(module: str) -> None:
+    # (not the socket module: the standard library's importlib.metadata loads it, which
+    # numba uses for its entry points when the kernels are imported)
     code = (
         f"import sys, {module}\n"
-        "loaded = [m for m in ('can', 'cantools', 'socket') if m in sys.modules]\n"
+        "loaded = [m for m in ('can', 'cantools', 'bench.transport') if m in sys.modules]\n"
         "print(','.join(loaded))"
     )
     result = subprocess.run(

@@ -14,6 +14,7 @@ from plant.polach import CONDITIONS, creep_force, creep_force_and_slope
 
 VEHICLE = load_vehicle()
 MASS = VEHICLE.mass("full")
+RESISTANCE = VEHICLE.resistance.law(MASS)
 Q = VEHICLE.axle_load(MASS)
 R = VEHICLE.wheel_radius_m
 K = VEHICLE.contact.stiffness
@@ -23,8 +24,8 @@ V0 = 250 / 3.6
 def make_train(
     condition: str = "high",
     *,
-    brake_force=VEHICLE.brake.brake_force,
-    resistance=lambda v: VEHICLE.resistance.force(MASS, v),
+    brake_law=VEHICLE.brake.law,
+    resistance_law=RESISTANCE,
     inertia: float = VEHICLE.wheelset_inertia_kgm2,
     v0: float = V0,
     cruise: bool = False,
@@ -36,8 +37,8 @@ def make_train(
         normal_force=Q,
         contact_stiffness=K,
         contacts=2,
-        brake_force=brake_force,
-        resistance=resistance,
+        brake_law=brake_law,
+        resistance_law=resistance_law,
         adhesion=AdhesionProfile(CONDITIONS[condition]),
         initial_speed=v0,
         application_threshold=VEHICLE.brake.application_threshold_kpa,
@@ -53,7 +54,7 @@ def run_to_stop(train: Train, pressure: float, limit_s: float = 400.0, record=No
 
 
 def test_no_brake_no_resistance_keeps_speed() -> None:
-    train = make_train(resistance=lambda v: 0.0)
+    train = make_train(resistance_law=NO_RESISTANCE)
     for _ in range(60_000):  # 60 s at 1 ms
         train.step([0.0] * 4)
     assert train.v == pytest.approx(V0, rel=1e-6)
@@ -72,6 +73,9 @@ def test_cruise_holds_speed_until_the_first_application() -> None:
 
 
 CONSTANT_BRAKE_N_PER_KPA = 50.0
+#: K per kPa and a pad friction of exactly 1 at any speed: phi = (v + 1) / (v + 1)
+CONSTANT_BRAKE = (CONSTANT_BRAKE_N_PER_KPA, 1.0, 1.0, 1.0, 0.0, 0.0)
+NO_RESISTANCE = (0.0, 0.0, 0.0, 0.0)
 
 
 def constant_brake(pressure: float, _v: float, _v0: float) -> float:
@@ -84,7 +88,7 @@ def test_constant_brake_force_deceleration_and_stopping_distance(inertia: float)
     total = 4 * constant_brake(pressure, 0, 0)
     # the braked wheels must be decelerated too: their inertia adds I / R^2 per axle
     expected = total / (MASS + 4 * inertia / R**2)
-    train = make_train(brake_force=constant_brake, resistance=lambda v: 0.0, inertia=inertia)
+    train = make_train(brake_law=CONSTANT_BRAKE, resistance_law=NO_RESISTANCE, inertia=inertia)
     speeds = []
     run_to_stop(train, pressure, record=lambda t: speeds.append(t.v))
     # mid-stop deceleration from the speed history (1 s apart)

@@ -95,7 +95,7 @@ def test_node_holds_last_pressure_when_frames_stop(catalogue: Catalogue) -> None
     assert health.state == NodeState.DEGRADED
     assert health.flags & 0xF == 0xF
     assert rig.node.hold_events == 4
-    assert rig.node.pressures == [pytest.approx(300.0)] * 4
+    assert list(rig.node.pressures) == [pytest.approx(300.0)] * 4
     decel = speed_before - rig.last("GroundTruthTrain")["Speed"]
     assert decel > 0.9  # still braking at ~1 m/s^2 on the held pressure
     status = rig.last("PlantStatus")
@@ -103,7 +103,7 @@ def test_node_holds_last_pressure_when_frames_stop(catalogue: Catalogue) -> None
     assert status["State"] == degraded and int(status["Flags"]) & 0xF == 0xF
     rig.run(0.2, 100.0)  # frames come back
     assert rig.node.health().state == NodeState.RUNNING
-    assert rig.node.pressures == [pytest.approx(100.0)] * 4
+    assert list(rig.node.pressures) == [pytest.approx(100.0)] * 4
 
 
 def test_bad_pressure_frames_are_rejected_not_applied(catalogue: Catalogue) -> None:
