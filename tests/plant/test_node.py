@@ -196,11 +196,13 @@ def test_plant_process_on_a_real_bus(procs: Processes, bus_args, tmp_path, catal
     decel = (first["Speed"] ** 2 - last_["Speed"] ** 2) / (2 * travelled)
     # against the force balance at the mean speed: four pads at 300 kPa (pad friction from
     # the application speed) plus running resistance, over the body and the wheels' inertia
-    train = build_train(load_scenario("C2"), load_vehicle())
+    vehicle = load_vehicle()
+    train = build_train(load_scenario("C2"), vehicle)
     v0, v = rolling[-1], (first["Speed"] + last_["Speed"]) / 2
-    brakes = sum(train.brake_force(300.0, v, v0) for _ in train.radii)
+    brakes = sum(vehicle.brake.brake_force(300.0, v, v0) for _ in train.radii)
     rotating = sum(train.inertia / r**2 for r in train.radii)
-    expected = (brakes + train.resistance(v)) / (train.mass + rotating)
+    resistance = vehicle.resistance.force(train.mass, v)
+    expected = (brakes + resistance) / (train.mass + rotating)
     assert decel == pytest.approx(expected, rel=0.02), (decel, expected)
     assert samples["AxleSpeed3"][0]["Omega"] > samples["AxleSpeed3"][-1]["Omega"]
     # every pressure sent while it ran was taken (the ones after SIGTERM may come too late)
