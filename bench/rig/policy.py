@@ -10,11 +10,11 @@ node was back) and the run is marked degraded.
 from __future__ import annotations
 
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 
 from bench.errors import UsageError
 from bench.rig.monitor import RunMonitor
-from bench.rig.processes import Child, ProcessGroup
+from bench.rig.processes import Child, ChildSpec, ProcessGroup
 
 POLICIES = ("restart", "abort")
 
@@ -46,6 +46,14 @@ class FailurePolicy:
         self.attached = attached
         self.max_restarts = max_restarts
         self.show = show
+
+    def prepare_spares(self, specs: Iterable[ChildSpec]) -> None:
+        """A warm spare of every node this policy would restart (see ProcessGroup)."""
+        if self.policy != "restart":
+            return
+        for spec in specs:
+            if spec.name not in self.attached:
+                self.group.prepare_spare(spec)
         self.events: list[dict] = []
         self.restarts: dict[str, int] = {}
         self._awaiting: dict[str, tuple[float, dict]] = {}  # heartbeat node -> (deadline, event)
@@ -102,6 +110,8 @@ class FailurePolicy:
         event["action"] = "restart"
         self.show(f"{what.split(':')[0]}; restarting it (policy restart)")
         self.group.start(child.spec, restart=True)
+        if self.restarts[name] < self.max_restarts:
+            self.group.prepare_spare(child.spec)  # for the next time
         if heartbeat:
             self.monitor.last_seen.pop(heartbeat, None)
             self._awaiting[heartbeat] = (monotonic + self.comeback_timeout_s, event)

@@ -129,34 +129,89 @@ class Child:
 
 class ProcessGroup:
     """The rig's child processes: started with their report and ready files in the run
-    directory, each in its own session, dying with the supervisor."""
+    directory, each in its own session, dying with the supervisor.
+
+    A restart takes a warm spare where one is ready (:meth:`prepare_spare`): a process of
+    the node's restart command that has imported and built everything and waits on its
+    standard input (``--standby``), so the node is back on the bus in the time it takes to
+    resume and open its buses, not a Python start-up (about 1 s of CPU with the compiled
+    kernels, on cores the running nodes share)."""
 
     def __init__(self, run_dir: Path) -> None:
         self.run_dir = run_dir
         self.nodes_dir = run_dir / "nodes"
         self.children: dict[str, Child] = {}
+        self.spares: dict[str, subprocess.Popen] = {}
 
-    def start(self, spec: ChildSpec, restart: bool = False) -> Child:
+    def _argv(self, spec: ChildSpec, restart: bool) -> tuple[list[str], Path, Path, Path]:
         log, ready, report = (
             node_file(self.run_dir, spec.name, s) for s in ("out", "ready", "json")
         )
-        handle = open(log, "a" if restart else "w")  # noqa: SIM115 - the child's from here on
-        if restart:
-            handle.write(f"--- restarted by the supervisor ({datetime.now(UTC).isoformat()})\n")
-            handle.flush()
         extra = spec.restart_args if restart else []
-        proc = subprocess.Popen(
-            [*spec.argv, *extra, "--report", str(report), "--ready-file", str(ready)],
-            preexec_fn=die_with_parent,
-            stdout=handle,
-            stderr=subprocess.STDOUT,
-            start_new_session=True,
-            env={**os.environ, "PYTHONUNBUFFERED": "1"},
-        )
-        handle.close()
+        argv = [*spec.argv, *extra, "--report", str(report), "--ready-file", str(ready)]
+        return argv, log, ready, report
+
+    def _popen(self, argv: list[str], log: Path, mode: str, **options: object) -> subprocess.Popen:
+        with open(log, mode) as handle:  # the child's from here on
+            return subprocess.Popen(
+                argv,
+                preexec_fn=die_with_parent,
+                stdout=handle,
+                stderr=subprocess.STDOUT,
+                start_new_session=True,
+                env={**os.environ, "PYTHONUNBUFFERED": "1"},
+                **options,
+            )
+
+    def start(self, spec: ChildSpec, restart: bool = False) -> Child:
+        argv, log, ready, report = self._argv(spec, restart)
+        if restart:
+            with open(log, "a") as handle:
+                stamp = datetime.now(UTC).isoformat()
+                handle.write(f"--- restarted by the supervisor ({stamp})\n")
+        spare = self.spares.pop(spec.name, None) if restart else None
+        proc = None
+        if spare is not None and spare.poll() is None and self.spare_ready(spec.name):
+            try:
+                spare.stdin.write(b"go\n")
+                spare.stdin.close()
+                proc = spare
+            except OSError:  # it died meanwhile: start one afresh
+                self._discard(spare)
+        elif spare is not None:
+            self._discard(spare)
+        node_file(self.run_dir, spec.name, "spare").unlink(missing_ok=True)
+        if proc is None:
+            proc = self._popen(argv, log, "a" if restart else "w")
         child = Child(spec, proc, log, ready, report, time.monotonic())
         self.children[spec.name] = child
         return child
+
+    def prepare_spare(self, spec: ChildSpec) -> None:
+        """Start a warm spare of ``spec``'s restart command (see the class)."""
+        if spec.name in self.spares:
+            return
+        argv, log, _, _ = self._argv(spec, restart=True)
+        marker = node_file(self.run_dir, spec.name, "spare")
+        marker.unlink(missing_ok=True)
+        self.spares[spec.name] = self._popen(
+            [*argv, "--standby", str(marker)], log, "a", stdin=subprocess.PIPE
+        )
+
+    def spare_ready(self, name: str) -> bool:
+        """The spare of ``name`` has built its node and waits (its marker file exists)."""
+        return name in self.spares and node_file(self.run_dir, name, "spare").exists()
+
+    def _discard(self, proc: subprocess.Popen) -> None:
+        """End a spare: the end of its input tells it to exit; a kill if it does not."""
+        with contextlib.suppress(OSError):
+            proc.stdin.close()
+        try:
+            proc.wait(timeout=2)
+        except subprocess.TimeoutExpired:
+            with contextlib.suppress(ProcessLookupError):
+                os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait(timeout=5)
 
     def ready(self, name: str) -> bool:
         child = self.children.get(name)
@@ -184,8 +239,11 @@ class ProcessGroup:
             child.proc.wait(timeout=5)
 
     def stop_all(self, grace_s: float = 10.0) -> None:
-        """SIGTERM every child in ``STOP_ORDER``, then SIGKILL what is left after
-        ``grace_s``."""
+        """End the spares, then SIGTERM every child in ``STOP_ORDER``, then SIGKILL what is
+        left after ``grace_s``."""
+        for proc in self.spares.values():
+            self._discard(proc)
+        self.spares.clear()
         order = [n for n in STOP_ORDER if n in self.children]
         order += [n for n in self.children if n not in order]
         for name in order:

@@ -302,10 +302,20 @@ class Supervisor:
                 return False, self._startup_failure(waiting, files)
             self._pump(readers)
             waiting -= set(self.monitor.last_seen)
+        scenario_spec = next(s for s in self.specs if s.name == self._scenario_node)
+        # the spares start while the scenario has not: their start-up costs no deadline
+        self.policy.prepare_spares(self.specs)
+        while not all(self.group.spare_ready(name) for name in self.group.spares):
+            if self._stop_reason:
+                return False, self._stop_reason
+            if time.monotonic() > deadline:
+                slow = sorted(n for n in self.group.spares if not self.group.spare_ready(n))
+                self.show(f"no warm spare of {', '.join(slow)} yet: a restart starts afresh")
+                break
+            self._pump(readers)
         self.show(
             f"all nodes up on {self.transport.name}; starting scenario {self.plan.scenario.name}"
         )
-        scenario_spec = next(s for s in self.specs if s.name == self._scenario_node)
         self.group.start(scenario_spec)
         self.monitor.start(self._now())
         finished_ok = frozenset({self._scenario_node})  # it exits 0 when its scenario ends

@@ -144,6 +144,14 @@ def add_runner_arguments(parser: argparse.ArgumentParser) -> None:
         help="carry on from --checkpoint if it exists (a restart after a crash); "
         "without one the node starts afresh",
     )
+    group.add_argument(
+        "--standby",
+        type=Path,
+        metavar="FILE",
+        help="a warm spare: build the node (its compiled code loaded), create FILE, then wait "
+        "for a line on standard input before resuming and opening the buses (end of input: "
+        "exit at once). The supervisor keeps one per node, so a restart costs no start-up",
+    )
 
 
 def add_secoc_arguments(parser: argparse.ArgumentParser) -> None:
@@ -205,6 +213,8 @@ def run_host_process(
     catalogue = Catalogue.load(args.dbc)
     host, segments = make_host(catalogue)
     transport = transport or transport_from_args(args)
+    if getattr(args, "standby", None) is not None and not _wait_for_go(args.standby):
+        return EXIT_OK  # a spare the supervisor did not need
     resumed = _resume(host, args) if checkpoint_path is not None else None
     try:
         rt_request = parse_rt_priority(args.rt_priority)
@@ -289,6 +299,13 @@ def run_host_process(
         write_json(args.report, report)
     log.info("%s stopped (%s)", name, result.stopped_by or "end")
     return EXIT_OK
+
+
+def _wait_for_go(ready: Path) -> bool:
+    """A warm spare's wait: say so in ``ready``, then block on standard input. True for a
+    line (take over now), False at the end of input (not needed)."""
+    _touch(ready)
+    return bool(sys.stdin.readline())
 
 
 def _resume(host: NodeHost, args: argparse.Namespace) -> dict[str, object] | None:

@@ -155,8 +155,25 @@ def test_every_crash_detected_within_a_second_and_restarted(crashed_run: dict) -
         assert event["exit_code"] == -signal.SIGKILL
         assert 0.0 <= event["detected_monotonic"] - kill["monotonic"] <= 1.0, event
         if event["node"] != "recorder":  # the recorder has no heartbeat
-            assert event["back_after_s"] is not None and event["back_after_s"] < 5.0, event
+            # a warm spare takes over: no Python start-up (2.3-2.5 s here without one)
+            assert event["back_after_s"] is not None and event["back_after_s"] < 1.0, event
     assert manifest["restarts"] == {k["node"]: 1 for k in crashed_run["kills"]}
+    # and no warm spare outlived the run
+    assert _processes_with(f"--standby {crashed_run['out']}") == []
+
+
+def _processes_with(text: str) -> list[int]:
+    """Pids of the processes whose command line contains ``text``."""
+    found = []
+    for entry in Path("/proc").iterdir():
+        if entry.name.isdigit():
+            try:
+                argv = (entry / "cmdline").read_bytes().replace(b"\0", b" ").decode()
+            except OSError:
+                continue
+            if text in argv:
+                found.append(int(entry.name))
+    return found
 
 
 @pytest.mark.timeout(300)
