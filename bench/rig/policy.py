@@ -46,6 +46,9 @@ class FailurePolicy:
         self.attached = attached
         self.max_restarts = max_restarts
         self.show = show
+        self.events: list[dict] = []
+        self.restarts: dict[str, int] = {}
+        self._awaiting: dict[str, tuple[float, dict]] = {}  # heartbeat node -> (deadline, event)
 
     def prepare_spares(self, specs: Iterable[ChildSpec]) -> None:
         """A warm spare of every node this policy would restart (see ProcessGroup)."""
@@ -54,9 +57,6 @@ class FailurePolicy:
         for spec in specs:
             if spec.name not in self.attached:
                 self.group.prepare_spare(spec)
-        self.events: list[dict] = []
-        self.restarts: dict[str, int] = {}
-        self._awaiting: dict[str, tuple[float, dict]] = {}  # heartbeat node -> (deadline, event)
 
     def check(self, finished_ok: frozenset[str]) -> str:
         """Handle dead and silent nodes; a reason to end the run, or "" to carry on."""

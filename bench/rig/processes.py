@@ -169,9 +169,10 @@ class ProcessGroup:
             with open(log, "a") as handle:
                 stamp = datetime.now(UTC).isoformat()
                 handle.write(f"--- restarted by the supervisor ({stamp})\n")
+        warm = restart and self.spare_ready(spec.name)
         spare = self.spares.pop(spec.name, None) if restart else None
         proc = None
-        if spare is not None and spare.poll() is None and self.spare_ready(spec.name):
+        if spare is not None and spare.poll() is None and warm:
             try:
                 spare.stdin.write(b"go\n")
                 spare.stdin.close()
@@ -180,7 +181,8 @@ class ProcessGroup:
                 self._discard(spare)
         elif spare is not None:
             self._discard(spare)
-        node_file(self.run_dir, spec.name, "spare").unlink(missing_ok=True)
+        if restart:  # the next spare says it is ready with a marker of its own
+            node_file(self.run_dir, spec.name, "spare").unlink(missing_ok=True)
         if proc is None:
             proc = self._popen(argv, log, "a" if restart else "w")
         child = Child(spec, proc, log, ready, report, time.monotonic())

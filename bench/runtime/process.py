@@ -305,7 +305,10 @@ def _wait_for_go(ready: Path) -> bool:
     """A warm spare's wait: say so in ``ready``, then block on standard input. True for a
     line (take over now), False at the end of input (not needed)."""
     _touch(ready)
-    return bool(sys.stdin.readline())
+    go = bool(sys.stdin.readline())
+    if go:
+        log.info("warm spare taking over")
+    return go
 
 
 def _resume(host: NodeHost, args: argparse.Namespace) -> dict[str, object] | None:
