@@ -44,6 +44,14 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     )
     parser.add_argument("--speed", type=float, default=1.0, help="playback speed (default 1)")
     parser.add_argument("--vehicle", help="vehicle of the run, for the wheel radius (default)")
+    parser.add_argument(
+        "--events",
+        type=Path,
+        metavar="FILE",
+        help="a supervisor's failure events (a run directory's events.jsonl, which bench run "
+        "--live passes): a node it restarts is FAULT on the page even when it was back "
+        "before its heartbeat was missed",
+    )
     add_interface_arguments(parser, "monitor")
     add_bus_arguments(parser)
     add_runner_arguments(parser)
@@ -59,7 +67,11 @@ def run(args: argparse.Namespace) -> int:
         return _playback(args, state)
     single = single_interface(args, "vehicle")
     # the port first (in use: an error before any bus is opened), the URL once they are
-    host = LiveHost(state, on_start=lambda: print(f"monitor: {server.url} (live)", flush=True))
+    host = LiveHost(
+        state,
+        on_start=lambda: print(f"monitor: {server.url} (live)", flush=True),
+        events=args.events,
+    )
     server = LiveServer(host.snapshot, args.host, args.port)
     server.start()
     try:

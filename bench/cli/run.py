@@ -20,6 +20,7 @@ from bench.rig import attach as attaching
 from bench.rig.hosts import WSP_KINDS, check_plan
 from bench.rig.lockstep import run_to_directory
 from bench.rig.plan import RigPlan, make_plan
+from bench.rig.policy import EVENTS_FILE
 from bench.rig.supervisor import Supervisor
 from bench.runtime.clock import parse_rt_priority
 from bench.runtime.process import add_bus_arguments, fail, transport_from_args
@@ -276,7 +277,9 @@ def _run(args: argparse.Namespace) -> int:
     live = None
     try:
         if args.live:
-            live = LiveMonitor(out, transport.cli_args(), args.live_host, args.live_port)
+            live = LiveMonitor(
+                out, transport.cli_args(), args.live_host, args.live_port, out / EVENTS_FILE
+            )
             print(f"live: {live.url}", flush=True)
         return _supervise(supervisor, args, catalogue, out)
     finally:

@@ -21,10 +21,15 @@ class LiveMonitor:
     """``bench monitor`` on the run's transport; its output and report in the run
     directory (``monitor.out``, ``monitor.json``: not a node of the rig)."""
 
-    def __init__(self, run_dir: Path, bus_args: list[str], host: str, port: int) -> None:
+    def __init__(
+        self, run_dir: Path, bus_args: list[str], host: str, port: int, events: Path | None = None
+    ) -> None:
+        """``events``: the supervisor's failure events file, for the page's node health."""
         self.log = run_dir / "monitor.out"
         argv = [sys.executable, "-m", "bench", "monitor", *bus_args, "--host", host]
         argv += ["--port", str(port), "--rt-priority", "off"]
+        if events is not None:
+            argv += ["--events", str(events)]
         argv += ["--report", str(run_dir / "monitor.json")]
         run_dir.mkdir(parents=True, exist_ok=True)
         with open(self.log, "w") as out:

@@ -4,6 +4,7 @@ the logs of a recorded run played back at a chosen speed."""
 from __future__ import annotations
 
 import heapq
+import json
 import threading
 import time
 from collections.abc import Callable, Iterator
@@ -25,14 +26,21 @@ class LiveHost:
     #: it only listens and serves a page: no SCHED_FIFO (``--rt-priority auto``)
     keeps_deadlines = False
 
-    def __init__(self, state: LiveState, on_start: Callable[[], None] | None = None) -> None:
-        """``on_start``: called on the first tick, once the buses are open."""
+    def __init__(
+        self,
+        state: LiveState,
+        on_start: Callable[[], None] | None = None,
+        events: Path | None = None,
+    ) -> None:
+        """``on_start``: called on the first tick, once the buses are open; ``events``: a
+        supervisor's failure events file, read on every tick (:class:`EventsFile`)."""
         self.state = state
         self.lock = threading.Lock()
         self.overruns = 0
         self.finished = False
         self._offset = epoch_offset()
         self._on_start = on_start
+        self._events = EventsFile(events) if events is not None else None
 
     def receive(self, segment: str, frame_id: int, data: bytes, timestamp: float) -> None:
         epoch = timestamp + self._offset
@@ -44,6 +52,10 @@ class LiveHost:
         if self._on_start is not None:
             self._on_start()
             self._on_start = None
+        if self._events is not None:
+            for event in self._events.new():
+                with self.lock:
+                    self.state.node_failed(event["node"], event["detected_epoch"])
         return []
 
     def snapshot(self, cursor: dict) -> dict:
@@ -54,6 +66,38 @@ class LiveHost:
 
     def stats(self) -> dict[str, object]:
         return {"node": "Monitor", "frames": dict(self.state.frames)}
+
+
+class EventsFile:
+    """The new lines of a supervisor's events file (``events.jsonl``): one failure each,
+    as a JSON object with ``node`` and ``detected_epoch``. A missing file is no event yet;
+    a line that is not such an object (cut short, or someone else's) is skipped and
+    counted."""
+
+    def __init__(self, path: Path) -> None:
+        self.path = path
+        self.offset = 0
+        self.skipped = 0
+
+    def new(self) -> list[dict]:
+        try:
+            with open(self.path, "rb") as handle:
+                handle.seek(self.offset)
+                chunk = handle.read()
+        except OSError:
+            return []
+        end = chunk.rfind(b"\n") + 1  # a line still being written waits for its end
+        self.offset += end
+        events = []
+        for line in chunk[:end].splitlines():
+            try:
+                event = json.loads(line)
+                node, epoch = str(event["node"]), float(event["detected_epoch"])
+            except (ValueError, TypeError, KeyError):
+                self.skipped += 1
+                continue
+            events.append({"node": node, "detected_epoch": epoch})
+        return events
 
 
 def log_files(run_dir: Path) -> dict[str, Path]:

@@ -125,25 +125,40 @@ class LiveState:
         if t >= self._next_sample:
             self._sample(t)
 
+    def node_failed(self, node: str, epoch: float) -> None:
+        """The supervisor saw ``node`` fail at ``epoch``: an outage, FAULT on the page for
+        ``FAULT_HOLD_S``, whether or not its heartbeat was missed (a warm spare can be back
+        within three heartbeat cycles). A node the page has not seen, or without a
+        heartbeat (the recorder), has no health to mark."""
+        h = self.health.get(node)
+        if h is None:
+            return
+        h["hold"] = max(h["hold"], epoch + FAULT_HOLD_S)
+        if not h["gap_from"] <= epoch <= h["seen"]:  # that gap's outage is this one
+            h["outages"] += 1
+        h["reported"] = epoch
+
     def _take(self, segment: str, name: str, values: dict, counter: int, t: float) -> None:
         for signal, value in values.items():
             self.latest[(name, signal)] = float(value)
         node = NODES.get(name)
         if node is not None:
             before = self.health.get(node)
-            outages, hold = (
-                (0, -math.inf) if before is None else (before["outages"], before["hold"])
-            )
+            h = before or {"outages": 0, "hold": -math.inf, "gap_from": math.inf}
+            h.setdefault("reported", -math.inf)
             if before is not None and t - before["seen"] > HEARTBEAT_TIMEOUT_S:
-                outages, hold = outages + 1, t + FAULT_HOLD_S
-            self.health[node] = {
-                "state": int(values["State"]),
-                "rejected": int(values["RxRejected"]),
-                "overruns": int(values["Overruns"]),
-                "seen": t,
-                "outages": outages,
-                "hold": hold,
-            }
+                # a gap: an outage, unless the supervisor already said so during it
+                if not before["seen"] <= h["reported"] <= t:
+                    h["outages"] += 1
+                h["hold"] = max(h["hold"], t + FAULT_HOLD_S)
+                h["gap_from"] = before["seen"]
+            h.update(
+                state=int(values["State"]),
+                rejected=int(values["RxRejected"]),
+                overruns=int(values["Overruns"]),
+                seen=t,
+            )
+            self.health[node] = h
         elif name.startswith("AdhesionEstimate") and name[-1].isdigit():
             method = self.methods.get(int(values["Method"]), str(int(values["Method"])))
             axle = int(name[-1])

@@ -9,14 +9,18 @@ node was back) and the run is marked degraded.
 
 from __future__ import annotations
 
+import json
 import time
 from collections.abc import Callable, Iterable
+from pathlib import Path
 
 from bench.errors import UsageError
 from bench.rig.monitor import RunMonitor
 from bench.rig.processes import Child, ChildSpec, ProcessGroup
 
 POLICIES = ("restart", "abort")
+#: in the run directory: one JSON line per failure, written as it is seen
+EVENTS_FILE = "events.jsonl"
 
 
 class FailurePolicy:
@@ -32,9 +36,11 @@ class FailurePolicy:
         attached: frozenset[str] = frozenset(),
         max_restarts: int = 3,
         show: Callable[[str], None] = print,
+        events_file: Path | None = None,
     ) -> None:
         """``clock``: the nodes' clock (heartbeat times are on it); ``attached``: nodes
-        someone else started, never restarted here."""
+        someone else started, never restarted here; ``events_file``: each failure is
+        appended there as a JSON line the moment it is seen."""
         if policy not in POLICIES:
             raise UsageError("--on-node-failure", f"{policy!r} is not one of {', '.join(POLICIES)}")
         self.policy = policy
@@ -46,9 +52,22 @@ class FailurePolicy:
         self.attached = attached
         self.max_restarts = max_restarts
         self.show = show
+        self.events_file = events_file
         self.events: list[dict] = []
         self.restarts: dict[str, int] = {}
         self._awaiting: dict[str, tuple[float, dict]] = {}  # heartbeat node -> (deadline, event)
+
+    def _publish(self, event: dict) -> None:
+        """The failure as a line of ``events_file`` now, for whoever watches the run (the
+        live page); the manifest gets every event at the end."""
+        if self.events_file is None:
+            return
+        line = {k: event[k] for k in ("node", "what", "action", "detected_epoch")}
+        try:
+            with open(self.events_file, "a") as out:
+                out.write(json.dumps(line) + "\n")
+        except OSError as exc:  # the run goes on: the manifest still gets the event
+            self.show(f"could not write {self.events_file}: {exc}")
 
     def prepare_spares(self, specs: Iterable[ChildSpec]) -> None:
         """A warm spare of every node this policy would restart (see ProcessGroup)."""
@@ -101,13 +120,16 @@ class FailurePolicy:
         }
         self.events.append(event)
         count = self.restarts.get(name, 0)
-        if self.policy != "restart" or name in self.attached or count >= self.max_restarts:
-            if count >= self.max_restarts:
-                event["why_not_restarted"] = f"restarted {count} times already"
+        restart = self.policy == "restart" and name not in self.attached
+        if count >= self.max_restarts:
+            event["why_not_restarted"] = f"restarted {count} times already"
+            restart = False
+        event["action"] = "restart" if restart else "abort"
+        self._publish(event)
+        if not restart:
             return False
         self.group.kill(child)  # silent but alive: hung, so it goes
         self.restarts[name] = count + 1
-        event["action"] = "restart"
         self.show(f"{what.split(':')[0]}; restarting it (policy restart)")
         self.group.start(child.spec, restart=True)
         if self.restarts[name] < self.max_restarts:

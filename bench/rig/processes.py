@@ -243,8 +243,9 @@ class ProcessGroup:
     def stop_all(self, grace_s: float = 10.0) -> None:
         """End the spares, then SIGTERM every child in ``STOP_ORDER``, then SIGKILL what is
         left after ``grace_s``."""
-        for proc in self.spares.values():
+        for name, proc in self.spares.items():
             self._discard(proc)
+            node_file(self.run_dir, name, "spare").unlink(missing_ok=True)
         self.spares.clear()
         order = [n for n in STOP_ORDER if n in self.children]
         order += [n for n in self.children if n not in order]

@@ -31,7 +31,7 @@ from bench.manifest import base_manifest
 from bench.rig import attach as attaching
 from bench.rig.monitor import RunMonitor
 from bench.rig.plan import RigPlan
-from bench.rig.policy import FailurePolicy
+from bench.rig.policy import EVENTS_FILE, FailurePolicy
 from bench.rig.processes import ProcessGroup, child_specs, node_file, read_report
 from bench.runtime.report import write_json
 from bench.transport import Transport
@@ -185,6 +185,7 @@ class Supervisor:
             attached=attach,
             max_restarts=max_restarts,
             show=self.show,
+            events_file=run_dir / EVENTS_FILE,
         )
         self._scenario_node = next(n.name for n in plan.nodes if n.starts_scenario)
         self._stop_reason = ""

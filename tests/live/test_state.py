@@ -9,6 +9,7 @@ import pytest
 
 from bench.codec import Catalogue, Encoder
 from bench.codec.busload import frame_bits_worst_case
+from bench.live.source import EventsFile
 from bench.live.state import FAULT_HOLD_S, HEARTBEAT_TIMEOUT_S, HISTORY_S, SAMPLE_S, LiveState
 
 R = 0.42
@@ -76,6 +77,50 @@ def test_a_node_is_fault_once_its_heartbeat_stops_and_degraded_when_it_says_so(r
     assert state.snapshot(end)["nodes"]["plant"]["status"] == "OK"
     state.receive("plant", *_status(enc, "PlantStatus", state="FAULT"), end + 0.1)
     assert state.snapshot(end + 0.1)["nodes"]["plant"]["status"] == "FAULT"
+
+
+def test_a_restart_the_supervisor_saw_is_fault_though_no_heartbeat_was_missed(rig) -> None:
+    """A warm spare is back within three heartbeat cycles: the bus shows no gap, and the
+    supervisor's event alone marks the outage; when there was a gap too, it is one outage."""
+    state, enc = rig
+    for k in range(5):
+        state.receive("plant", *_status(enc, "PlantStatus"), 10.0 + 0.1 * k)
+    state.node_failed("plant", 10.45)  # killed after its beat at 10.4, back for 10.6
+    state.node_failed("recorder", 10.45)  # no heartbeat, no health: nothing to mark
+    state.node_failed("driver", 10.45)  # not seen yet: nothing either
+    state.receive("plant", *_status(enc, "PlantStatus"), 10.6)
+    nodes = state.snapshot(10.6)["nodes"]
+    assert nodes["plant"]["status"] == "FAULT" and nodes["plant"]["outages"] == 1
+    assert nodes["driver"]["status"] == "NOT SEEN" and "recorder" not in nodes
+    assert state.snapshot(10.45 + FAULT_HOLD_S - 0.01)["nodes"]["plant"]["status"] == "FAULT"
+    beats = [10.6 + 0.1 * k for k in range(1, round(FAULT_HOLD_S / 0.1) + 1)]
+    for t in beats:
+        state.receive("plant", *_status(enc, "PlantStatus"), t)
+    assert state.snapshot(beats[-1])["nodes"]["plant"]["status"] == "OK"
+    # a slower restart: the event during the gap and the gap itself are one outage
+    start = beats[-1]
+    state.node_failed("plant", start + 0.05)
+    state.receive("plant", *_status(enc, "PlantStatus"), start + 1.0)
+    assert state.snapshot(start + 1.0)["nodes"]["plant"]["outages"] == 2
+    # and the other way round: a gap counted first, its event read afterwards
+    state.receive("plant", *_status(enc, "PlantStatus"), start + 2.0)
+    state.node_failed("plant", start + 1.5)
+    assert state.snapshot(start + 2.0)["nodes"]["plant"]["outages"] == 3
+
+
+def test_the_events_file_is_read_line_by_line_as_it_grows(tmp_path) -> None:
+    events = EventsFile(tmp_path / "events.jsonl")
+    assert events.new() == []  # no file yet: no event
+    path = events.path
+    path.write_text('{"node": "plant", "detected_epoch": 12.5, "action": "restart"}\n')
+    assert events.new() == [{"node": "plant", "detected_epoch": 12.5}]
+    assert events.new() == []
+    with open(path, "a") as out:
+        out.write('not json\n[1]\n{"node": "gateway"}\n{"node": "estimator", "detec')
+    assert events.new() == [] and events.skipped == 3
+    with open(path, "a") as out:  # the line being written, finished
+        out.write('ted_epoch": 13.0}\n')
+    assert events.new() == [{"node": "estimator", "detected_epoch": 13.0}]
 
 
 def test_gateway_latency_from_the_counters_of_forwarded_frames(rig, catalogue) -> None:

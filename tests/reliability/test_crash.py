@@ -158,8 +158,16 @@ def test_every_crash_detected_within_a_second_and_restarted(crashed_run: dict) -
             # a warm spare takes over: no Python start-up (2.3-2.5 s here without one)
             assert event["back_after_s"] is not None and event["back_after_s"] < 1.0, event
     assert manifest["restarts"] == {k["node"]: 1 for k in crashed_run["kills"]}
-    # and no warm spare outlived the run
+    # each failure was in events.jsonl as it happened (the live page reads it), and no
+    # warm spare outlived the run or left its marker
+    lines = (crashed_run["out"] / "events.jsonl").read_text().splitlines()
+    published = [json.loads(line) for line in lines]
+    assert [(e["node"], e["action"]) for e in published] == [
+        (e["node"], e["action"]) for e in events
+    ]
+    assert [e["detected_epoch"] for e in published] == [e["detected_epoch"] for e in events]
     assert _processes_with(f"--standby {crashed_run['out']}") == []
+    assert not list((crashed_run["out"] / "nodes").glob("*.spare"))
 
 
 def _processes_with(text: str) -> list[int]:
