@@ -163,7 +163,8 @@ def test_fail_safe_as_a_process_on_a_real_bus(
             msg = bus.recv(0.002)
             if msg is not None:
                 frame = reader.decode(msg.arbitration_id, bytes(msg.data), now)
-                if frame is not None:
+                # frames that reached the socket before its filter was set come too
+                if frame is not None and frame.name == "BrakeCylinderPressure1":
                     pressure.append(((now - start) * scale, frame.signals["Pressure"]))
     finally:
         bus.shutdown()
