@@ -7,7 +7,7 @@ import argparse
 from pathlib import Path
 
 from bench.rig.attach import Agent
-from bench.rig.supervisor import ATTACHABLE
+from bench.rig.plan import ATTACHABLE
 
 
 def add_subparser(subparsers: argparse._SubParsersAction) -> None:

@@ -131,28 +131,3 @@ def apply_impairment_arguments(setup: GatewaySetup, args: argparse.Namespace) ->
     if args.noise_scale is not None:
         changes["noise_scale"] = args.noise_scale
     return replace(setup, **changes)
-
-
-def impairment_cli_args(setup: GatewaySetup) -> list[str]:
-    """Flags reproducing the global knobs of ``setup`` (for starting a gateway process)."""
-    args = [
-        "--latency",
-        f"{setup.latency_s * 1e3:g}ms",
-        "--jitter",
-        f"{setup.jitter_s * 1e3:g}ms",
-        "--drop",
-        f"{setup.drop:g}",
-        "--duplicate",
-        f"{setup.duplicate:g}",
-        "--reorder",
-        f"{setup.reorder:g}",
-        "--corrupt",
-        f"{setup.corrupt:g}",
-        "--noise-scale",
-        f"{setup.noise_scale:g}",
-    ]
-    if setup.burst_probability:
-        args += ["--burst", f"{setup.burst_probability:g}:{setup.burst_length}"]
-    for key, sigma in setup.noise:
-        args += ["--noise", f"{key}={sigma:g}"]
-    return args

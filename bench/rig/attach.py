@@ -226,8 +226,20 @@ class Agent:
 
     def _wait_for_invitation(self) -> Invitation | None:
         self.show(f"{self.name}: waiting for a bench run in {self.runs_dir}")
+        passed_over = ""
         while not self._stop:
             invitation = read_invitation(self.runs_dir, self.stale_s)
+            if (
+                invitation is not None
+                and self.name not in invitation.commands
+                and invitation.run_id != passed_over
+            ):  # once per run: a misspelt node would otherwise wait in silence
+                passed_over = invitation.run_id
+                invited = ", ".join(sorted(invitation.commands)) or "nothing"
+                self.show(
+                    f"{self.name}: run {invitation.run_id} attaches {invited}, not "
+                    f"{self.name}; waiting for another run"
+                )
             if invitation is not None and self.name in invitation.commands:
                 if invitation.stopping:
                     self.show(f"{self.name}: run {invitation.run_id} ended without it")

@@ -1,6 +1,8 @@
-"""The rig plan rendered as host objects: each node built as its own process builds it.
+"""The one builder of a node's host from the rig plan, for both clocks.
 
-The lock-step runs these hosts; ``check_plan`` builds them once before a real-time run, so
+The lock-step runs these hosts in one process, and every node process of a real-time run
+builds its own with the same function (``bench.rig.node_process``, from the run's plan
+file). ``check_plan`` builds them once before a real-time run, so
 whatever a node would refuse (an unknown adhesion condition, radii for the wrong number of
 axles, a noise rule on a signal that does not exist) is one error before anything starts.
 This and ``bench.analysis`` are the only places where ``bench`` reaches into the node
@@ -36,7 +38,7 @@ __all__ = ["WSP_KINDS", "build_host", "check_plan"]  # WSP_KINDS: the CLI's --ws
 def build_host(
     node: NodePlan, plan: RigPlan, catalogue: Catalogue, secoc_key: bytes | None = None
 ) -> Host:
-    """The host of one node of the plan, built as its process builds it."""
+    """The host of one node of the plan (the lock-step's and each node process's)."""
     s = node.settings
     key = secoc_key if node.secured else None
     if isinstance(s, GatewaySettings):

@@ -2,14 +2,15 @@
 
 Built from the scenario, the gateway set-up and the vehicle file, it says which nodes make
 the rig, in which order they start, what each is told (loop delay, pressure delay, sensor
-window...) and on which segments it sits. The supervisor renders it as processes
-(``bench.rig.processes``), the lock-step as hosts (``bench.rig.lockstep``); neither decides
-anything the plan has not.
+window...) and on which segments it sits. Both clocks build each node's host from it with
+one function, ``bench.rig.hosts.build_host``: the lock-step in its own process, a real-time
+run in each node process, from the plan file the supervisor writes
+(``bench.rig.planfile``). Neither decides anything the plan has not.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 from bench.codec import Catalogue
 from bench.gateway.impairment import resolved_impairment
@@ -19,14 +20,11 @@ from bench.vehicle import Vehicle, load_vehicle
 
 @dataclass(frozen=True)
 class PlantSettings:
-    """The train: everything it needs is in the scenario file and its vehicle."""
-
-    scenario_ref: str
+    """The train: everything it needs is in the plan's scenario and vehicle."""
 
 
 @dataclass(frozen=True)
 class BrakeUnitSettings:
-    vehicle: str
     wsp: str  # adaptive, classic or off
     #: delay of the WSP's loop to compensate: speeds in, pressures out, plus the sensor window
     loop_delay_s: float
@@ -34,7 +32,6 @@ class BrakeUnitSettings:
 
 @dataclass(frozen=True)
 class EstimatorSettings:
-    vehicle: str
     method: str
     #: how much earlier the pressure that acted was received than the speed (None: auto)
     pressure_delay_s: float | None
@@ -44,12 +41,11 @@ class EstimatorSettings:
 
 @dataclass(frozen=True)
 class DriverSettings:
-    scenario_ref: str
+    """The scenario's brake steps, with the car mass of its load: all in the plan."""
 
 
 @dataclass(frozen=True)
 class GatewaySettings:
-    scenario_ref: str
     setup: GatewaySetup
     seed: int
 
@@ -83,6 +79,8 @@ class NodePlan:
     secured: bool = False
     #: started once every other node is up: its first step is the scenario's time zero
     starts_scenario: bool = False
+    #: another machine or container may run it (``bench run --attach``, ``bench agent``)
+    attachable: bool = False
 
 
 @dataclass(frozen=True)
@@ -106,6 +104,11 @@ class RigPlan:
     @property
     def names(self) -> tuple[str, ...]:
         return tuple(n.name for n in self.nodes)
+
+
+#: the nodes another machine or container may run (the compose rig's services); ``bench
+#: agent`` offers these, and the plan marks them ``attachable``
+ATTACHABLE = ("gateway", "plant", "brake_unit", "estimator")
 
 
 def loop_delay(catalogue: Catalogue, setup: GatewaySetup, label: str = "") -> float:
@@ -144,32 +147,31 @@ def make_plan(
         NodePlan("recorder", RecorderSettings(), None, resumable=False),
         NodePlan(
             "gateway",
-            GatewaySettings(scenario_ref, gateway, scenario.seed),
+            GatewaySettings(gateway, scenario.seed),
             "Gateway",
         ),
-        NodePlan("plant", PlantSettings(scenario_ref), "Plant", resumable=True),
+        NodePlan("plant", PlantSettings(), "Plant", resumable=True),
         NodePlan(
             "brake_unit",
-            BrakeUnitSettings(scenario.vehicle, wsp or scenario.wsp, compensation),
+            BrakeUnitSettings(wsp or scenario.wsp, compensation),
             "BrakeUnit",
             resumable=True,
             secured=True,
         ),
         NodePlan(
             "estimator",
-            EstimatorSettings(
-                scenario.vehicle, est.method, pressure_delay, est.wheel_radius_m, est.lag_s
-            ),
+            EstimatorSettings(est.method, pressure_delay, est.wheel_radius_m, est.lag_s),
             "Estimator",
             secured=True,
         ),
         NodePlan(
             "driver",
-            DriverSettings(scenario_ref),
+            DriverSettings(),
             "Driver",
             resumable=True,
             secured=True,
             starts_scenario=True,
         ),
     )
+    nodes = tuple(replace(n, attachable=n.name in ATTACHABLE) for n in nodes)
     return RigPlan(scenario, scenario_ref, gateway, vehicle, delay, nodes, secoc)

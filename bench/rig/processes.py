@@ -1,9 +1,9 @@
 """The rig plan rendered as OS processes, and the group that starts, watches and stops them.
 
-Each node of the plan becomes the command line of its own process (``python -m plant
---scenario C1 ...``) with the bus options of the run's transport; the process builds its
-node from those flags exactly as the lock-step builds it from the plan (a test holds the
-two renderings to the same node parameters).
+The plan is written into the run directory, and each node becomes the command line of its
+own process (``python -m bench.rig.node_process RUN/plan.pickle plant ...``) with the bus
+and runner options of the run: the process builds its host from the plan with the
+lock-step's builder, so there is one way to build a node.
 """
 
 from __future__ import annotations
@@ -20,22 +20,10 @@ from dataclasses import dataclass, field
 from datetime import UTC, datetime
 from pathlib import Path
 
-from bench.gateway.flags import impairment_cli_args
-from bench.rig.plan import (
-    BrakeUnitSettings,
-    DriverSettings,
-    EstimatorSettings,
-    GatewaySettings,
-    NodePlan,
-    PlantSettings,
-    RecorderSettings,
-    RigPlan,
-)
-from bench.scenario import load_scenario
+from bench.rig.plan import RecorderSettings, RigPlan
+from bench.rig.planfile import PLAN_FILE
 
 PR_SET_PDEATHSIG = 1  # linux/prctl.h
-#: stopping order: the scenario first, the recorder last (it must see everything)
-STOP_ORDER = ("driver", "estimator", "brake_unit", "plant", "gateway", "recorder")
 
 
 @dataclass
@@ -44,45 +32,6 @@ class ChildSpec:
     argv: list[str]
     heartbeat: str | None  # DBC node whose Status shows it is up (None: a ready file)
     restart_args: list[str] = field(default_factory=list)  # added when restarted
-
-
-def _seconds(value: float) -> str:
-    """A float on a command line, exactly (the process must get the plan's value)."""
-    return repr(float(value))
-
-
-def node_args(node: NodePlan, run_dir: Path) -> list[str]:
-    """The module and node-specific flags of one node's process."""
-    s = node.settings
-    if isinstance(s, RecorderSettings):
-        return ["bench.recorder", "--out", str(run_dir)]
-    if isinstance(s, GatewaySettings):
-        return [
-            "bench.gateway",
-            "--scenario",
-            s.scenario_ref,
-            "--seed",
-            str(s.seed),
-            *impairment_cli_args(s.setup),
-        ]
-    if isinstance(s, PlantSettings):
-        return ["plant", "--scenario", s.scenario_ref]
-    if isinstance(s, BrakeUnitSettings):
-        argv = ["brake_unit_emulator", "--vehicle", s.vehicle]
-        argv += ["--wsp-loop-delay", _seconds(s.loop_delay_s)]
-        return [*argv, "--wsp", s.wsp]
-    if isinstance(s, EstimatorSettings):
-        delay = "auto" if s.pressure_delay_s is None else _seconds(s.pressure_delay_s)
-        argv = ["estimator_node", "--method", s.method, "--vehicle", s.vehicle]
-        argv += ["--pressure-delay", delay]
-        if s.wheel_radius_m is not None:
-            argv += ["--wheel-radius", _seconds(s.wheel_radius_m)]
-        if s.lag_s is not None:
-            argv += ["--lag", _seconds(s.lag_s)]
-        return argv
-    if isinstance(s, DriverSettings):
-        return ["bench.driver", "--scenario", s.scenario_ref]
-    raise TypeError(f"no process for {node.name} ({type(s).__name__})")
 
 
 def child_specs(
@@ -94,16 +43,17 @@ def child_specs(
     secoc_key: Path | None = None,
     rt_priority: str = "auto",
 ) -> list[ChildSpec]:
-    """Every node of ``plan`` as a process, in the plan's start order."""
-    renderable = load_scenario(plan.scenario_ref)
-    if renderable != plan.scenario or plan.gateway.rules != plan.scenario.gateway.rules:
-        raise ValueError(
-            "a plan for processes must come from its scenario file "
-            f"({plan.scenario_ref}) with impairment flags only"
-        )
+    """Every node of ``plan`` as a process, in the plan's start order: each builds its host
+    from the plan file in ``run_dir`` (:func:`~bench.rig.planfile.write_plan` it before
+    starting them)."""
+    plan_path = run_dir / PLAN_FILE
     specs = []
     for node in plan.nodes:
-        argv = [sys.executable, "-m", *node_args(node, run_dir), *bus_args]
+        if isinstance(node.settings, RecorderSettings):
+            module = ["bench.recorder", "--out", str(run_dir)]
+        else:
+            module = ["bench.rig.node_process", str(plan_path), node.name]
+        argv = [sys.executable, "-m", *module, *bus_args]
         argv += ["--time-scale", f"{time_scale:g}", "--rt-priority", str(rt_priority)]
         restart: list[str] = []
         if node.secured and secoc_key is not None:
@@ -241,14 +191,14 @@ class ProcessGroup:
             child.proc.wait(timeout=5)
 
     def stop_all(self, grace_s: float = 10.0) -> None:
-        """End the spares, then SIGTERM every child in ``STOP_ORDER``, then SIGKILL what is
-        left after ``grace_s``."""
+        """End the spares, then SIGTERM every child in the reverse of their start order
+        (the plan's: the scenario first, the recorder, which must see everything, last),
+        then SIGKILL what is left after ``grace_s``."""
         for name, proc in self.spares.items():
             self._discard(proc)
             node_file(self.run_dir, name, "spare").unlink(missing_ok=True)
         self.spares.clear()
-        order = [n for n in STOP_ORDER if n in self.children]
-        order += [n for n in self.children if n not in order]
+        order = list(reversed(self.children))
         for name in order:
             child = self.children[name]
             if child.proc.poll() is None:

@@ -31,15 +31,13 @@ from bench.manifest import base_manifest
 from bench.rig import attach as attaching
 from bench.rig.monitor import RunMonitor
 from bench.rig.plan import RigPlan
+from bench.rig.planfile import write_plan
 from bench.rig.policy import EVENTS_FILE, FailurePolicy
 from bench.rig.processes import ProcessGroup, child_specs, node_file, read_report
 from bench.runtime.report import write_json
 from bench.transport import Transport
 from bench.transport.reader import Reader, frame_reader
 from bench.transport.udp_loopback import UNDECODABLE
-
-#: nodes the compose rig (or anyone) may start elsewhere, through their agents
-ATTACHABLE = ("gateway", "plant", "brake_unit", "estimator")
 
 
 @dataclass
@@ -137,11 +135,12 @@ class Supervisor:
         invitation published in ``attach_dir`` (default: the run directory's parent); they are
         never restarted here. With the plan's ``secoc`` BrakeCommand is authenticated with a
         key made for this run (``secoc.key`` in the run directory)."""
-        unknown = attach - set(ATTACHABLE)
+        attachable = [n.name for n in plan.nodes if n.attachable]
+        unknown = attach - set(attachable)
         if unknown:
             raise UsageError(
                 "--attach",
-                f"{', '.join(sorted(unknown))}: no node to attach ({', '.join(ATTACHABLE)})",
+                f"{', '.join(sorted(unknown))}: no node to attach ({', '.join(attachable)})",
             )
         self.plan = plan
         self.transport = transport
@@ -203,6 +202,7 @@ class Supervisor:
             self.group.nodes_dir.mkdir(parents=True, exist_ok=True)
             if self.secoc_key is not None:
                 write_key(self.secoc_key)
+            write_plan(self.plan, self.run_dir)  # what every node process builds from
             manifest = self._manifest(datetime.now(UTC))
             write_json(self.run_dir / "manifest.json", manifest)
             ok, reason = self._run(buses)

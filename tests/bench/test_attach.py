@@ -179,3 +179,23 @@ def test_a_run_that_fails_before_it_starts_sends_its_agents_home(
     wait_until(lambda: holder.poll() is not None, 15, "the bus holder to exit")
     assert holder.returncode == 0
     assert not (runs / attach.INVITATION).exists()
+
+
+@pytest.mark.timeout(60)
+def test_an_agent_for_a_node_the_run_does_not_attach_says_so(
+    tmp_path: Path, procs: Processes
+) -> None:
+    """An agent the run does not invite (a run that attaches only the plant) says so once
+    and keeps waiting, never joining it."""
+    runs, run_dir = tmp_path / "runs", tmp_path / "runs" / "r1"
+    inviter = attach.Inviter(runs, run_dir, [ChildSpec("plant", _stand_in_node(), None)])
+    inviter.publish()
+    try:
+        agent = procs.spawn(["-m", "bench", "agent", "estimator", "--runs", str(runs)], "agent")
+        said = f"run {inviter.invitation.run_id} attaches plant, not estimator; waiting"
+        wait_until(lambda: said in procs.log(agent), 30, "the agent to say it was passed over")
+        assert agent.poll() is None
+        assert not (run_dir / "nodes" / "estimator.claim").exists()
+        assert procs.log(agent).count("attaches plant, not estimator") == 1
+    finally:
+        inviter._done.set()

@@ -22,8 +22,9 @@ from bench.analysis.metrics import accuracy
 from bench.codec import Catalogue
 from bench.codec.catalogue import SEGMENTS
 from bench.rig.lockstep import Lockstep
+from bench.rig.node_process import host_from_plan, plan_node
 from bench.rig.plan import make_plan
-from bench.rig.processes import node_args
+from bench.rig.planfile import load_plan, write_plan
 from bench.scenario import load_scenario
 from bench.vehicle import load_vehicle
 from estimator_node.node import make_bank, sensor_codes
@@ -69,12 +70,12 @@ def rig(tmp_path_factory, catalogue: Catalogue):
     return plan, RunData(None, manifest, segments, nodes)
 
 
-def test_the_process_is_told_the_method_and_its_lag(rig, tmp_path) -> None:
+def test_the_process_is_told_the_method_and_its_lag(rig, catalogue, tmp_path) -> None:
     plan, _ = rig
-    node = next(n for n in plan.nodes if n.name == "estimator")
-    argv = node_args(node, tmp_path)
-    assert argv[argv.index("--method") + 1] == "fixed-lag"
-    assert float(argv[argv.index("--lag") + 1]) == 0.05
+    node = plan_node(load_plan(write_plan(plan, tmp_path)), "estimator")
+    host, _ = host_from_plan(plan, node, catalogue)
+    assert host.node.method == "fixed-lag"
+    assert host.node.bank.estimators[0].lag_s == 0.05
 
 
 def test_the_online_estimate_is_aligned_by_its_published_lag(rig, catalogue) -> None:

@@ -14,6 +14,7 @@ from bench.analysis.logs import read_log
 from bench.codec import Catalogue
 from bench.rig.lockstep import Lockstep, LockstepResult
 from bench.rig.plan import make_plan
+from bench.rig.planfile import load_plan
 from bench.runtime.host import NodeHost
 from bench.scenario import load_scenario
 
@@ -102,8 +103,9 @@ def _files(run: Path) -> set[str]:
     return {
         str(p.relative_to(run))
         for p in run.rglob("*")
-        # process logs, pid files and checkpoints belong to processes, not to the run's data
-        if p.is_file() and p.suffix not in (".out", ".ready", ".ckpt")
+        # process logs, pid files, checkpoints and the plan they build from belong to
+        # processes, not to the run's data
+        if p.is_file() and p.suffix not in (".out", ".ready", ".ckpt", ".pickle")
     }
 
 
@@ -115,6 +117,8 @@ def test_lockstep_run_directory_matches_a_real_time_one(c1_run, c1_lockstep) -> 
     assert lockstep.returncode == 0, lockstep.stdout[-2000:] + lockstep.stderr[-2000:]
     assert "x real time" in lockstep.stdout
     assert _files(ls_dir) == _files(rt_dir)
+    # the nodes of the real-time run built from the plan the lock-step builds from
+    assert load_plan(rt_dir / "plan.pickle").scenario == load_scenario("C1")
     rt_metrics = json.loads((rt_dir / "metrics.json").read_text())
     ls_metrics = json.loads((ls_dir / "metrics.json").read_text())
     assert ls_metrics.keys() == rt_metrics.keys()

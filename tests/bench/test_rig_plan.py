@@ -1,10 +1,9 @@
-"""One rig plan, two renderings: a process builds from its command line the very node the
-lock-step builds from the plan; the run monitor's rules; the import boundaries."""
+"""One rig plan for both clocks: every node process of a run builds its host from the plan
+file, as the lock-step does from the plan; the run monitor's rules; the import boundaries."""
 
 from __future__ import annotations
 
 import ast
-import pickle
 import subprocess
 import sys
 from dataclasses import replace
@@ -16,75 +15,33 @@ from bench.codec import Catalogue, Encoder
 from bench.rig.hosts import build_host
 from bench.rig.monitor import NO_BRAKE_AFTER_S, RunMonitor
 from bench.rig.plan import make_plan
+from bench.rig.planfile import PLAN_FILE, load_plan, write_plan
 from bench.rig.processes import child_specs
-from bench.runtime.host import NodeHost
-from bench.scenario import builtin_scenarios, load_scenario
+from bench.scenario import load_scenario
 
 from ..conftest import REPO
 
 BUS = ["--transport", "udp_multicast", "--udp-port", "40000"]
 
 
-def _process_node(argv: list[str]):
-    """What the process started with ``argv`` builds: its own parser, its own builder."""
-    module, flags = argv[2], argv[3:]
-    if module == "plant":
-        from plant.__main__ import build_parser, node_from_args
-    elif module == "brake_unit_emulator":
-        from brake_unit_emulator.__main__ import build_parser, node_from_args
-    elif module == "estimator_node":
-        from estimator_node.__main__ import build_run_parser as build_parser
-        from estimator_node.__main__ import node_from_args
-    elif module == "bench.driver":
-        from bench.driver.__main__ import build_parser, node_from_args
-    elif module == "bench.gateway":
-        from bench.gateway.__main__ import build_parser, setup_from_args
-
-        _scenario, setup, seed = setup_from_args(build_parser().parse_args(flags))
-        return setup, seed
-    else:
-        raise AssertionError(f"unexpected module {module}")
-    return node_from_args(build_parser().parse_args(flags))
-
-
-def _fingerprint(name: str, built: object) -> object:
-    """A node's complete parameters and initial state: its pickle, or for the estimator
-    (whose per-axle factory is a closure) what the factory made, compared by value."""
-    if name == "estimator":
-        bank = built.bank
-        # the brake-force and resistance laws are bound methods: compare what they are bound to
-        a = bank.assumptions
-        assumptions = replace(
-            a,
-            brake_force=a.brake_force.__self__,
-            running_resistance=a.running_resistance.__self__,
-        )
-        return (built.method, assumptions, bank.fixed_delay, [vars(e) for e in bank.estimators])
-    return pickle.dumps(built)
-
-
-@pytest.mark.parametrize("path", builtin_scenarios(), ids=lambda p: p.stem)
 @pytest.mark.parametrize("secoc", [False, True], ids=["plain", "secoc"])
-def test_both_renderings_build_the_same_nodes(
-    catalogue: Catalogue, tmp_path: Path, path: Path, secoc: bool
+def test_every_node_process_builds_from_the_plan_file(
+    catalogue: Catalogue, tmp_path: Path, secoc: bool
 ) -> None:
-    scenario = load_scenario(path.stem)
-    plan = make_plan(scenario, path.stem, scenario.gateway, catalogue, secoc=secoc)
+    scenario = load_scenario("C1")
+    plan = make_plan(scenario, "C1", scenario.gateway, catalogue, secoc=secoc)
     key = tmp_path / "secoc.key" if secoc else None
     specs = {s.name: s for s in child_specs(plan, tmp_path, BUS, secoc_key=key)}
     assert list(specs) == list(plan.names)
+    assert load_plan(write_plan(plan, tmp_path)) == plan
     for node in plan.nodes:
-        if node.name == "recorder":
-            continue
         argv = specs[node.name].argv
+        if node.name == "recorder":
+            assert argv[2] == "bench.recorder"
+        else:
+            assert argv[2:5] == ["bench.rig.node_process", str(tmp_path / PLAN_FILE), node.name]
         assert ("--secoc-key" in argv) == (secoc and node.secured), node.name
         assert ("--checkpoint" in argv) == node.resumable, node.name
-        host = build_host(node, plan, catalogue, b"\x00" * 16 if secoc else None)
-        simulated = (host.setup, node.settings.seed) if node.name == "gateway" else host.node
-        built = _process_node(argv)
-        if node.name != "gateway":  # its process puts it behind a host, which binds its codes
-            built = NodeHost(built, catalogue).node
-        assert _fingerprint(node.name, built) == _fingerprint(node.name, simulated), node.name
 
 
 def test_the_sensor_window_comes_from_the_vehicle_file(catalogue: Catalogue) -> None:
@@ -98,13 +55,6 @@ def test_the_sensor_window_comes_from_the_vehicle_file(catalogue: Catalogue) -> 
     assert other.node("estimator").settings.pressure_delay_s == pytest.approx(delay + 0.02)
     unit = build_host(other.node("brake_unit"), other, catalogue).node
     assert unit.wsp.config.loop_delay_s == pytest.approx(delay + 0.02)
-
-
-def test_a_plan_for_processes_must_come_from_its_file(catalogue: Catalogue, tmp_path) -> None:
-    scenario = replace(load_scenario("C1"), seed=7)
-    plan = make_plan(scenario, "C1", scenario.gateway, catalogue)
-    with pytest.raises(ValueError, match="must come from its scenario file"):
-        child_specs(plan, tmp_path, BUS)
 
 
 # -- the run monitor ---------------------------------------------------------------------
