@@ -78,7 +78,10 @@ class ClosedLoop:
         for sensor, omega in zip(self.sensors, self.train.omega, strict=True):
             sensor.prime(omega)
         loop = latency if loop_latency is None else loop_latency
-        compensate = 2 * loop + 0.01 if wsp_delay_compensation and loop > 0 else 0.0
+        # as the rig plan: both paths of the loop plus the sensor window (what a sample's
+        # mean lags the wheel by)
+        window = vehicle.sensor.window_s
+        compensate = 2 * loop + window if wsp_delay_compensation and loop > 0 else 0.0
         self.unit = BrakeUnitNode.from_vehicle(vehicle, wsp=wsp, loop_delay_s=compensate)
         self.mass = vehicle.mass(self.scenario.train.load)
         self.latency = latency
