@@ -158,7 +158,11 @@ def prepare(args: argparse.Namespace) -> tuple[RigPlan, Catalogue]:
     scenario = load_scenario(args.scenario)
     catalogue = Catalogue.load(args.dbc)
     setup = apply_impairment_arguments(scenario.gateway, args)
-    plan = make_plan(scenario, args.scenario, setup, catalogue, secoc=args.secoc, wsp=args.wsp)
+    # in real time the driver starts last, once every node and its warm spare are up
+    startup = 0.0 if args.lockstep else args.startup_timeout
+    plan = make_plan(
+        scenario, args.scenario, setup, catalogue, secoc=args.secoc, wsp=args.wsp, startup_s=startup
+    )
     check_plan(plan, catalogue, noise_flag=bool(args.noise))
     return plan, catalogue
 

@@ -27,6 +27,7 @@ from bench.rig.plan import (
     RigPlan,
 )
 from bench.runtime.host import NodeHost
+from brake_unit_emulator.bcu import BcuConfig
 from brake_unit_emulator.node import WSP_KINDS, BrakeUnitNode
 from estimator_node.node import EstimatorNode, make_bank
 from plant.node import PlantNode
@@ -46,7 +47,12 @@ def build_host(
     if isinstance(s, PlantSettings):
         return NodeHost(PlantNode.from_scenario(plan.scenario, plan.vehicle), catalogue)
     if isinstance(s, BrakeUnitSettings):
-        unit = BrakeUnitNode.from_vehicle(plan.vehicle, wsp=s.wsp, loop_delay_s=s.loop_delay_s)
+        unit = BrakeUnitNode.from_vehicle(
+            plan.vehicle,
+            wsp=s.wsp,
+            loop_delay_s=s.loop_delay_s,
+            startup_timeout_s=BcuConfig.startup_timeout_s + s.extra_startup_s,
+        )
         return NodeHost(unit, catalogue, secoc_key=key)
     if isinstance(s, EstimatorSettings):
         lag = {} if s.lag_s is None else {"lag_s": s.lag_s}

@@ -28,6 +28,9 @@ class BrakeUnitSettings:
     wsp: str  # adaptive, classic or off
     #: delay of the WSP's loop to compensate: speeds in, pressures out, plus the sensor window
     loop_delay_s: float
+    #: how much longer than its own start-up timeout (5 s) the unit waits, brakes released,
+    #: for the first command before it brakes fail-safe: the rig's start-up
+    extra_startup_s: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -128,9 +131,12 @@ def make_plan(
     secoc: bool = False,
     vehicle: Vehicle | None = None,
     wsp: str | None = None,
+    startup_s: float = 0.0,
 ) -> RigPlan:
     """The rig for ``scenario`` with the gateway ``setup`` (the scenario's, or flags over it)
-    and the wheel-slide protection ``wsp`` (default: the scenario's)."""
+    and the wheel-slide protection ``wsp`` (default: the scenario's). ``startup_s``: how long
+    the rig may take to start before the driver's first command (a real-time run's start-up
+    timeout): the brake unit waits that long more before its fail-safe braking."""
     vehicle = vehicle or load_vehicle(scenario.vehicle)
     delay = loop_delay(catalogue, gateway, scenario.label)
     # a speed sample is the mean over its sensor window: it stands for the wheel that much
@@ -153,7 +159,7 @@ def make_plan(
         NodePlan("plant", PlantSettings(), "Plant", resumable=True),
         NodePlan(
             "brake_unit",
-            BrakeUnitSettings(wsp or scenario.wsp, compensation),
+            BrakeUnitSettings(wsp or scenario.wsp, compensation, startup_s),
             "BrakeUnit",
             resumable=True,
             secured=True,

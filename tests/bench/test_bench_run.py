@@ -45,6 +45,9 @@ def test_c1_completes_with_every_node_healthy(c1_run) -> None:
             assert policy == "SCHED_OTHER (auto: keeps no deadlines)"
         else:
             assert policy.startswith("SCHED_FIFO" if fifo else "SCHED_OTHER"), (node, policy)
+    # the brake unit waited for the driver (which starts last) without braking fail-safe
+    unit = json.loads((out / "nodes" / "brake_unit.json").read_text())["host"]["node_stats"]
+    assert unit["failsafe_events"] == 0
     # every heartbeat reached the recorder
     statuses = {0x701: 0, 0x702: 0, 0x703: 0, 0x704: 0, 0x705: 0}
     for segment in ("plant", "vehicle"):

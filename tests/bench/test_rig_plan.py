@@ -44,6 +44,16 @@ def test_every_node_process_builds_from_the_plan_file(
         assert ("--checkpoint" in argv) == node.resumable, node.name
 
 
+def test_in_real_time_the_brake_unit_waits_out_the_rig_s_start_up(catalogue: Catalogue) -> None:
+    """The driver starts last, once every node and its warm spare are up: a brake unit that
+    waited only its own 5 s braked fail-safe before the scenario (seen in CI: 5.2 s)."""
+    scenario = load_scenario("C1")
+    for startup, wait in ((0.0, 5.0), (60.0, 65.0)):
+        plan = make_plan(scenario, "C1", scenario.gateway, catalogue, startup_s=startup)
+        unit = build_host(plan.node("brake_unit"), plan, catalogue).node
+        assert unit.bcu.config.startup_timeout_s == wait
+
+
 def test_the_sensor_window_comes_from_the_vehicle_file(catalogue: Catalogue) -> None:
     scenario = load_scenario("C1")
     plan = make_plan(scenario, "C1", scenario.gateway, catalogue)
