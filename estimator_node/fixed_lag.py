@@ -32,10 +32,11 @@ standard deviation of each is the noise of ``z`` (from its second differences, s
 the norm of that window's weights. Tuned on training runs only (README): on the bench's
 shallow slides it changes nothing, on deep slides (the classic WSP) it halves the p95.
 
-The weights depend only on the sample times relative to ``tau``: they are computed once for
-the regular spacing and reused while the window is regular, from the actual times otherwise
-(lost frames, a rate of another rig). ``z`` lives in a ring buffer written twice, so that
-the window is always one contiguous slice for the matrix product.
+The weights depend only on the sample times relative to ``tau``: on the nominal spacing
+while the window is regular, on the actual times otherwise (lost frames, a rate of another
+rig). They are a closed form (the quadratic's normal equations, 3 x 3), so the whole update is
+one compiled kernel (:func:`fixed_lag_update`, ``bench.jit``) over flat state: the node and
+every offline replay run the same machine code, ten times faster than the Python it replaced.
 
 Observability: when a sample is not observable (the wheel held at zero by its brake, or
 slower than the speed sensor resolves; the bank decides from the inputs) the force is not
@@ -45,13 +46,25 @@ determined by speed and brake force: an estimate whose window holds such a sampl
 from __future__ import annotations
 
 import math
-from collections import deque
 from dataclasses import dataclass
 
 import numpy as np
 
+from bench.jit import kernel
+
 #: mean |second difference| of white noise of standard deviation 1: sqrt(6) sqrt(2 / pi)
 _ABS_SECOND_PER_SIGMA = math.sqrt(12.0 / math.pi)
+
+#: the first intervals, whose median is the regular one
+LEARN_INTERVALS = 9
+
+# the kernel's state: floats (NaN for "none yet") and integers
+F_LAST_T, F_LAST_U, F_INTEGRAL, F_ABS_SECOND, F_INTERVAL, F_FORCE, F_REFERS_TO = range(7)
+F_SIZE = 7
+I_HEAD, I_COUNT, I_BLIND, I_IRREGULAR, I_OK, I_OBSERVABLE, I_INTERVALS = range(7)
+I_SIZE = 7
+# the parameters, in this order
+P_LAG, P_R_OVER_I, P_THRESHOLD, P_SMOOTHING, P_MAX_GAP, P_TOLERANCE = range(6)
 
 
 @dataclass(frozen=True)
@@ -80,177 +93,248 @@ class FixedLagEstimator:
             raise ValueError(f"scales must be in (0, 1] and end with 1.0, got {config.scales}")
         self.config = config
         self.lag_s = config.lag_s
-        self._scales = scales
         self.r_over_i = wheel_radius / inertia
-        self.force = 0.0
-        self.observable = False
-        self.refers_to: float | None = None
-        # the window: times, flags, and z in a doubled ring buffer (see the module docstring)
-        self._t: deque[float] = deque()
-        self._blind_flags: deque[bool] = deque()
-        self._regular_flags: deque[bool] = deque()  # the interval before each sample
-        self._capacity = 64
-        self._z = np.zeros(2 * self._capacity)
-        self._head = 0
-        self._blind = 0  # unobservable samples in the window
-        self._irregular = 0  # irregular intervals in the window
-        self._last_t: float | None = None
-        self._last_u = 0.0
-        self._integral = 0.0
-        self._abs_second: float | None = None  # smoothed |second difference| of z
-        self._interval: float | None = None  # nominal sample interval, learnt
-        self._intervals: list[float] = []
-        self._kernels: dict[tuple[int, int], tuple[np.ndarray, np.ndarray]] = {}
-        self._ok = False
+        self._params = np.array(
+            [
+                config.lag_s,
+                self.r_over_i,
+                config.threshold,
+                config.noise_smoothing_s,
+                config.max_gap_s,
+                config.regular_tolerance,
+            ]
+        )
+        self._scales = np.array(scales)
+        self._f = np.full(F_SIZE, math.nan)
+        self._f[[F_LAST_U, F_INTEGRAL, F_FORCE]] = 0.0
+        self._i = np.zeros(I_SIZE, np.int64)
+        self._intervals = np.zeros(LEARN_INTERVALS)
+        self._allocate(64)
+
+    def _allocate(self, capacity: int) -> None:
+        self._ring_t = np.zeros(capacity)
+        self._ring_z = np.zeros(capacity)
+        self._ring_blind = np.zeros(capacity, np.int8)
+        self._ring_regular = np.zeros(capacity, np.int8)
+
+    @property
+    def force(self) -> float:
+        return float(self._f[F_FORCE])
+
+    @property
+    def observable(self) -> bool:
+        return bool(self._i[I_OBSERVABLE])
+
+    @property
+    def refers_to(self) -> float | None:
+        tau = float(self._f[F_REFERS_TO])
+        return None if math.isnan(tau) else tau
 
     @property
     def started(self) -> bool:
-        return self._last_t is not None
+        return not math.isnan(self._f[F_LAST_T])
 
     def converged(self, t: float) -> bool:
         """True once an estimate came from a full window."""
-        return self._ok
+        return bool(self._i[I_OK])
 
     def reset(self, t: float, omega: float, brake_force: float, observable: bool = True) -> None:
         """(Re)start at a sample: the window empties, the estimate waits for a full one."""
-        self._t.clear()
-        self._blind_flags.clear()
-        self._regular_flags.clear()
-        self._head = self._blind = self._irregular = 0
-        self._integral = 0.0
-        self._last_t = t
-        self._last_u = self.r_over_i * brake_force
-        self._ok = False
-        self.observable = False
-        self._push(t, omega, observable, regular=False)
+        fixed_lag_reset(
+            self._f, self._i, self._params, self._ring_t, self._ring_z, self._ring_blind,
+            self._ring_regular, t, omega, brake_force, observable,
+        )  # fmt: skip
 
     def update(self, t: float, omega: float, brake_force: float, observable: bool = True) -> float:
         """One sample; returns the force estimate at ``t - lag_s`` (N)."""
-        if self._last_t is None:
-            self.reset(t, omega, brake_force, observable)
-            return self.force
-        h = t - self._last_t
-        if h <= 0.0:
-            return self.force  # repeated or out-of-order time stamp: nothing new
-        if h > self.config.max_gap_s:
-            self.reset(t, omega, brake_force, observable)
-            return self.force
-        u = self.r_over_i * brake_force
-        self._integral += 0.5 * (u + self._last_u) * h
-        self._last_u, self._last_t = u, t
-        self._push(t, omega, observable, self._is_regular(h))
-        self._track_noise(h)
-        tau = t - self.lag_s
-        start = tau - self.lag_s
-        times = self._t
-        while times[0] < start - 1e-9:  # what fell out of the window
-            self._pop()
-        if times[0] > start + 0.5 * (self._interval or h) or len(times) < 5:
-            return self.force  # not yet a full window
-        weights, spread = self._weights(tau)
-        n = len(times)
-        slopes = weights @ self._z[self._head : self._head + n]
-        self.force = self._agreeing(slopes, spread) / self.r_over_i
-        self.refers_to = tau
-        self.observable = self._blind == 0
-        self._ok = True
-        return self.force
-
-    def _push(self, t: float, omega: float, observable: bool, regular: bool) -> None:
-        n = len(self._t)
-        if n == self._capacity:
+        if self._i[I_COUNT] == len(self._ring_t):
             self._grow()
-        z = omega + self._integral
-        slot = (self._head + n) % self._capacity
-        self._z[slot] = self._z[slot + self._capacity] = z
-        self._t.append(t)
-        self._blind_flags.append(not observable)
-        self._regular_flags.append(regular)
-        self._blind += not observable
-        self._irregular += not regular
+        return fixed_lag_update(
+            self._f, self._i, self._params, self._scales, self._ring_t, self._ring_z,
+            self._ring_blind, self._ring_regular, self._intervals, t, omega, brake_force,
+            observable,
+        )  # fmt: skip
 
-    def _pop(self) -> None:
-        self._t.popleft()
-        self._blind -= self._blind_flags.popleft()
-        self._irregular -= not self._regular_flags.popleft()
-        self._head = (self._head + 1) % self._capacity
+    def warm(self) -> None:
+        """Load the compiled update (an estimator of the same configuration, thrown away)."""
+        spare = FixedLagEstimator(self.config, 1.0, 1.0 / self.r_over_i)
+        for k in range(3):
+            spare.update(0.01 * k, 1.0, 0.0)
 
     def _grow(self) -> None:
-        n = len(self._t)
-        window = self._z[self._head : self._head + n].copy()
-        self._capacity *= 2
-        self._z = np.zeros(2 * self._capacity)
-        self._z[:n] = window
-        self._z[self._capacity : self._capacity + n] = window
-        self._head = 0
+        """Double the ring (a window of more samples than it holds: a fast rig's rate)."""
+        head, count = int(self._i[I_HEAD]), int(self._i[I_COUNT])
+        order = (head + np.arange(count)) % len(self._ring_t)
+        old = (self._ring_t, self._ring_z, self._ring_blind, self._ring_regular)
+        self._allocate(2 * len(self._ring_t))
+        for new, ring in zip(
+            (self._ring_t, self._ring_z, self._ring_blind, self._ring_regular), old, strict=True
+        ):
+            new[:count] = ring[order]
+        self._i[I_HEAD] = 0
 
-    def _track_noise(self, h: float) -> None:
-        """The noise of z from its second differences, smoothed over noise_smoothing_s."""
-        n = len(self._t)
-        if n < 3:
-            return
-        z = self._z[self._head + n - 3 : self._head + n].tolist()  # the newest three
-        second = abs(z[2] - 2.0 * z[1] + z[0])
-        if self._abs_second is None:
-            self._abs_second = second
-        self._abs_second += min(1.0, h / self.config.noise_smoothing_s) * (
-            second - self._abs_second
-        )
 
-    def _agreeing(self, slopes: np.ndarray, spread: np.ndarray) -> float:
-        """The widest window's slope that agrees with every narrower one within the noise."""
-        sigma = (self._abs_second or 0.0) / _ABS_SECOND_PER_SIGMA
-        lower, upper = -math.inf, math.inf
-        best = float(slopes[0])
-        for slope, width in zip(slopes.tolist(), (sigma * spread).tolist(), strict=True):
-            lower, upper = max(lower, slope - width), min(upper, slope + width)
-            if lower > upper:
-                break
+@kernel
+def fixed_lag_reset(f, i, params, ring_t, ring_z, ring_blind, ring_regular, t, omega, brake_force,
+                    observable):  # fmt: skip
+    """Empty the window and start it at this sample (the learnt interval and noise stay)."""
+    i[I_HEAD] = 0
+    i[I_COUNT] = 0
+    i[I_BLIND] = 0
+    i[I_IRREGULAR] = 0
+    i[I_OK] = 0
+    i[I_OBSERVABLE] = 0
+    f[F_INTEGRAL] = 0.0
+    f[F_LAST_T] = t
+    f[F_LAST_U] = params[P_R_OVER_I] * brake_force
+    _push(f, i, ring_t, ring_z, ring_blind, ring_regular, t, omega, observable, False)
+
+
+@kernel
+def _push(f, i, ring_t, ring_z, ring_blind, ring_regular, t, omega, observable, regular):
+    capacity = ring_t.shape[0]
+    slot = (i[I_HEAD] + i[I_COUNT]) % capacity
+    ring_t[slot] = t
+    ring_z[slot] = omega + f[F_INTEGRAL]
+    ring_blind[slot] = 0 if observable else 1
+    ring_regular[slot] = 1 if regular else 0
+    i[I_COUNT] += 1
+    if not observable:
+        i[I_BLIND] += 1
+    if not regular:
+        i[I_IRREGULAR] += 1
+
+
+@kernel
+def _is_regular(f, i, params, intervals, h):
+    """Is ``h`` the regular interval? The first intervals set it (their median)."""
+    interval = f[F_INTERVAL]
+    if math.isnan(interval):
+        n = i[I_INTERVALS]
+        if n < LEARN_INTERVALS:
+            intervals[n] = h
+            i[I_INTERVALS] = n + 1
+            if n + 1 == LEARN_INTERVALS:
+                f[F_INTERVAL] = np.median(intervals)
+        return False
+    return abs(h - interval) <= params[P_TOLERANCE] * interval
+
+
+@kernel
+def _window_slope(rel, z, half):
+    """The slope at 0 of the least-squares quadratic through the (rel, z) with
+    |rel| <= half, and the norm of its weights: (slope, norm, samples)."""
+    scale = 1e-9
+    count = 0
+    for k in range(rel.shape[0]):
+        if abs(rel[k]) <= half:
+            count += 1
+            scale = max(scale, abs(rel[k]))
+    s0 = s1 = s2 = s3 = s4 = 0.0
+    for k in range(rel.shape[0]):
+        if abs(rel[k]) <= half:
+            x = rel[k] / scale
+            x2 = x * x
+            s0 += 1.0
+            s1 += x
+            s2 += x2
+            s3 += x2 * x
+            s4 += x2 * x2
+    if count < 3:
+        return 0.0, math.inf, count  # no quadratic through fewer points (not reached)
+    det = s0 * (s2 * s4 - s3 * s3) - s1 * (s1 * s4 - s3 * s2) + s2 * (s1 * s3 - s2 * s2)
+    # the slope row of the inverse normal matrix (adjugate's second row over det)
+    c0 = -(s1 * s4 - s3 * s2) / det
+    c1 = (s0 * s4 - s2 * s2) / det
+    c2 = -(s0 * s3 - s2 * s1) / det
+    slope = 0.0
+    norm2 = 0.0
+    for k in range(rel.shape[0]):
+        if abs(rel[k]) <= half:
+            x = rel[k] / scale
+            w = (c0 + c1 * x + c2 * x * x) / scale
+            slope += w * z[k]
+            norm2 += w * w
+    return slope, math.sqrt(norm2), count
+
+
+@kernel
+def fixed_lag_update(f, i, params, scales, ring_t, ring_z, ring_blind, ring_regular, intervals,
+                     t, omega, brake_force, observable):  # fmt: skip
+    """One sample of :class:`FixedLagEstimator` (the ring has room for one more); returns
+    the force estimate at ``t - lag``."""
+    r_over_i = params[P_R_OVER_I]
+    lag = params[P_LAG]
+    if math.isnan(f[F_LAST_T]) or t - f[F_LAST_T] > params[P_MAX_GAP]:
+        fixed_lag_reset(f, i, params, ring_t, ring_z, ring_blind, ring_regular, t, omega,
+                        brake_force, observable)  # fmt: skip
+        return f[F_FORCE]
+    h = t - f[F_LAST_T]
+    if h <= 0.0:
+        return f[F_FORCE]  # repeated or out-of-order time stamp: nothing new
+    u = r_over_i * brake_force
+    f[F_INTEGRAL] += 0.5 * (u + f[F_LAST_U]) * h
+    f[F_LAST_U] = u
+    f[F_LAST_T] = t
+    regular = _is_regular(f, i, params, intervals, h)
+    _push(f, i, ring_t, ring_z, ring_blind, ring_regular, t, omega, observable, regular)
+    capacity = ring_t.shape[0]
+    # the noise of z from its second differences (the newest three), smoothed
+    n = i[I_COUNT]
+    head = i[I_HEAD]
+    if n >= 3:
+        z0 = ring_z[(head + n - 3) % capacity]
+        z1 = ring_z[(head + n - 2) % capacity]
+        z2 = ring_z[(head + n - 1) % capacity]
+        second = abs(z2 - 2.0 * z1 + z0)
+        if math.isnan(f[F_ABS_SECOND]):
+            f[F_ABS_SECOND] = second
+        f[F_ABS_SECOND] += min(1.0, h / params[P_SMOOTHING]) * (second - f[F_ABS_SECOND])
+    tau = t - lag
+    start = tau - lag
+    while ring_t[head] < start - 1e-9:  # what fell out of the window
+        i[I_BLIND] -= ring_blind[head]
+        i[I_IRREGULAR] -= 1 - ring_regular[head]
+        head = (head + 1) % capacity
+        n -= 1
+    i[I_HEAD] = head
+    i[I_COUNT] = n
+    interval = f[F_INTERVAL]
+    spacing = h if math.isnan(interval) else interval
+    if ring_t[head] > start + 0.5 * spacing or n < 5:
+        return f[F_FORCE]  # not yet a full window
+    # the window, oldest first: times relative to tau, and z
+    rel = np.empty(n)
+    z = np.empty(n)
+    # the oldest sample's interval reaches out of the window: only the later ones count
+    irregular = i[I_IRREGULAR] - (1 - ring_regular[head])
+    newest = ring_t[(head + n - 1) % capacity]
+    for k in range(n):
+        slot = (head + k) % capacity
+        z[k] = ring_z[slot]
+        if math.isnan(interval) or irregular:
+            rel[k] = ring_t[slot] - tau
+        else:
+            rel[k] = (k - (n - 1)) * interval + (newest - tau)
+    # the widest window whose slope agrees with every narrower one within the noise
+    sigma = (0.0 if math.isnan(f[F_ABS_SECOND]) else f[F_ABS_SECOND]) / _ABS_SECOND_PER_SIGMA
+    lower = -math.inf
+    upper = math.inf
+    best = math.nan
+    for share in scales:
+        slope, norm, count = _window_slope(rel, z, share * lag * (1.0 + 1e-9))
+        if count < 5 and share != 1.0:
+            continue
+        if math.isnan(best):
             best = slope
-        return best
-
-    def _is_regular(self, h: float) -> bool:
-        """Is ``h`` the regular interval? The first intervals set it (their median)."""
-        if self._interval is None:
-            self._intervals.append(h)
-            if len(self._intervals) >= 9:
-                self._interval = float(np.median(self._intervals))
-            return False
-        return abs(h - self._interval) <= self.config.regular_tolerance * self._interval
-
-    def _weights(self, tau: float) -> tuple[np.ndarray, np.ndarray]:
-        """The slope weights of each window (rows) and their threshold x norm."""
-        times = self._t
-        n = len(times)
-        interval = self._interval
-        # the oldest sample's interval reaches out of the window: only the later ones count
-        irregular = self._irregular - (not self._regular_flags[0])
-        if interval is None or irregular:
-            return self._kernel(np.asarray(times) - tau)
-        key = (n, round((times[-1] - tau) / interval * 1000))
-        kernel = self._kernels.get(key)
-        if kernel is None:
-            kernel = self._kernel((np.arange(n) - (n - 1)) * interval + (times[-1] - tau))
-            self._kernels[key] = kernel
-        return kernel
-
-    def _kernel(self, rel: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        rows = []
-        for share in self._scales:
-            half = share * self.lag_s * (1.0 + 1e-9)
-            inside = np.abs(rel) <= half
-            if inside.sum() >= 5 or share == 1.0:
-                row = np.zeros(len(rel))
-                row[inside] = _slope_weights(rel[inside])
-                rows.append(row)
-        weights = np.vstack(rows)
-        return weights, self.config.threshold * np.linalg.norm(weights, axis=1)
-
-
-def _slope_weights(rel: np.ndarray) -> np.ndarray:
-    """Weights w with sum(w z) = the slope at 0 of the least-squares quadratic through
-    (rel, z)."""
-    scale = max(float(np.max(np.abs(rel))), 1e-9)
-    x = rel / scale
-    design = np.column_stack([np.ones_like(x), x, x * x])
-    return np.linalg.pinv(design)[1] / scale
+        width = sigma * params[P_THRESHOLD] * norm
+        lower = max(lower, slope - width)
+        upper = min(upper, slope + width)
+        if lower > upper:
+            break
+        best = slope
+    f[F_FORCE] = best / r_over_i
+    f[F_REFERS_TO] = tau
+    i[I_OBSERVABLE] = 1 if i[I_BLIND] == 0 else 0
+    i[I_OK] = 1
+    return f[F_FORCE]

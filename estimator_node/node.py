@@ -164,6 +164,11 @@ class EstimatorNode(Node):
         assumptions.brake_force(1.0, 1.0, 1.0)
         if assumptions.running_resistance is not None:
             assumptions.running_resistance(1.0, 1.0)
+        for estimator in self.bank.estimators:
+            warm = getattr(estimator, "warm", None)
+            if warm is not None:  # a compiled method
+                warm()
+                break
 
     def step(self, now: float, inputs: Inputs) -> dict[str, dict[str, float]]:
         bank = self.bank
