@@ -1,7 +1,8 @@
 """Reading a run directory's logs back into arrays, decoded through the DBC.
 
-Every frame goes through the same supervised receiver as on the bus (one per segment), so
-what the analysis counts as a frame is what a node would have accepted. Time stamps are the
+Every frame is supervised as on the bus (bench.codec.batch gives a receiver's verdicts for a
+whole log at once), so what the analysis counts as a frame is what a node would have
+accepted. Time stamps are the
 recorder's, one clock for both segments.
 """
 
@@ -15,8 +16,8 @@ from pathlib import Path
 import can
 import numpy as np
 
-from bench.codec import Catalogue, Receiver
-from bench.codec.busload import frame_bits_worst_case
+from bench.codec import Catalogue
+from bench.codec.batch import decode_log
 from bench.codec.catalogue import SEGMENTS
 from bench.errors import BenchError
 
@@ -100,39 +101,17 @@ def read_log(path: Path) -> list[tuple[float, int, bytes]]:
 def read_segment(
     name: str, frames: list[tuple[float, int, bytes]], catalogue: Catalogue
 ) -> Segment:
-    """Decode one segment's frames (from a log, or straight from the lock-step)."""
-    receiver = Receiver(catalogue)
-    columns: dict[str, tuple[list[float], dict[str, list[float]]]] = {}
-    raw: dict[str, tuple[list[float], list[int]]] = {}
-    bits = 0
-    by_id = catalogue.by_id
-    for ts, frame_id, data in frames:
-        bits += frame_bits_worst_case(min(8, len(data)))
-        spec = by_id.get(frame_id)
-        if spec is not None and len(data) == spec.length:
-            times, counters = raw.setdefault(spec.name, ([], []))
-            times.append(ts)
-            counters.append(data[1] & 0x0F)
-        frame = receiver.decode(frame_id, data, ts)
-        if frame is None:
-            continue
-        times, values = columns.setdefault(frame.name, ([], {}))
-        times.append(ts)
-        for key, value in frame.signals.items():
-            values.setdefault(key, []).append(value)
-    series = {
-        n: Series(np.asarray(t), {k: np.asarray(v) for k, v in vals.items()})
-        for n, (t, vals) in columns.items()
-    }
-    counts = {k: v for k, v in receiver.counts().items() if v and k.startswith("rejected")}
+    """Decode one segment's frames (from a log, or straight from the lock-step), each
+    supervised as a receiver of every message would (bench.codec.batch)."""
+    decoded = decode_log(frames, catalogue)
     return Segment(
         name=name,
-        series=series,
-        raw={n: (np.asarray(t), np.asarray(c)) for n, (t, c) in raw.items()},
+        series={n: Series(m.times, m.signals) for n, m in decoded.messages.items() if m.times.size},
+        raw={n: (m.all_times, m.all_counters) for n, m in decoded.messages.items()},
         frames=len(frames),
         span_s=(frames[-1][0] - frames[0][0]) if len(frames) > 1 else 0.0,
-        dlc_bits=bits,
-        rejections=counts,
+        dlc_bits=decoded.bits,
+        rejections={f"rejected_{r.value}": n for r, n in decoded.rejected.items() if n},
         items=frames,
         catalogue=catalogue,
     )

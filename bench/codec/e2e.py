@@ -21,12 +21,13 @@ def _make_table() -> tuple[int, ...]:
     return tuple(table)
 
 
-_TABLE = _make_table()
+#: CRC-8-H2F of every byte value
+CRC_TABLE = _make_table()
 
 
 def crc8_h2f(data: bytes | bytearray, start: int = 0) -> int:
     """CRC-8-H2F (poly 0x2F, init 0xFF, final xor 0xFF) of ``data[start:]``."""
-    table = _TABLE
+    table = CRC_TABLE
     crc = 0xFF
     for i in range(start, len(data)):
         crc = table[crc ^ data[i]]
@@ -35,7 +36,7 @@ def crc8_h2f(data: bytes | bytearray, start: int = 0) -> int:
 
 def profile2_crc(payload: bytes | bytearray, data_id: int) -> int:
     """The CRC to put in byte 0 of ``payload``: bytes 1.. followed by the data ID."""
-    table = _TABLE
+    table = CRC_TABLE
     crc = 0xFF
     for i in range(1, len(payload)):
         crc = table[crc ^ payload[i]]

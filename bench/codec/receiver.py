@@ -57,6 +57,11 @@ class _Track:
 
 DECODE_CACHE_SIZE = 4096
 
+#: a message is invalid once no good frame came for this many cycle times
+TIMEOUT_CYCLES = 3.0
+#: the largest counter step that only means lost frames (AUTOSAR E2E's MaxDeltaCounter)
+MAX_DELTA_COUNTER = 3
+
 
 #: Per signal: (name, lowest, highest accepted value, is a float); see :func:`value_limits`.
 Limits = tuple[tuple[str, float, float, bool], ...]
@@ -103,8 +108,8 @@ class Receiver:
         self,
         catalogue: Catalogue,
         subscribe: Iterable[str] | None = None,
-        timeout_cycles: float = 3.0,
-        max_delta_counter: int = 3,
+        timeout_cycles: float = TIMEOUT_CYCLES,
+        max_delta_counter: int = MAX_DELTA_COUNTER,
         verifier: Verifier | None = None,
     ) -> None:
         self.catalogue = catalogue
