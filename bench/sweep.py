@@ -108,6 +108,7 @@ def run_point(
     scenario, setup = plan.scenario, plan.gateway
     sim = Lockstep(plan, catalogue)
     result = sim.run()
+    analysis_started = time.perf_counter()
     segments = {s: read_segment(s, result.frames[s], catalogue) for s in SEGMENTS}
     estimator = sim.by_name["estimator"].host.node
     manifest = {"scenario": asdict(scenario), "gateway": asdict(setup)}
@@ -119,6 +120,7 @@ def run_point(
         **asdict(point),
         "simulated_s": result.simulated_s,
         "wall_s": result.wall_s,
+        "analysis_s": time.perf_counter() - analysis_started,
         "stopped": result.stopped,
         "stopping_distance_m": (metrics.get("stopping") or {}).get("stopping_distance_m"),
         "wsp_cycles": sum(metrics.get("wsp_cycles") or []) / 4,

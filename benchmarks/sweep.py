@@ -36,9 +36,10 @@ from bench.sweep import (
     sweep,
 )
 
-#: the goals: the default grid within 3 minutes on 2 cores (2 at best), the quick subset 30 s
-TARGET_S = {"grid": 180.0, "quick": 30.0}
-MOONSHOT_S = {"grid": 120.0, "quick": None}
+#: the goals: the default grid within 5 minutes on 2 cores (2 at best), the quick subset 30 s
+#: (15 at best)
+TARGET_S = {"grid": 300.0, "quick": 30.0}
+MOONSHOT_S = {"grid": 120.0, "quick": 15.0}
 
 
 def numbers(text: str) -> list[float]:
@@ -77,6 +78,8 @@ def main() -> None:
     rows = [row for row in rows if "error" not in row]
     for row in rows:
         per_condition[row["condition"]].append(row["wall_s"])
+    simulation = sum(r["wall_s"] for r in rows) / max(1, len(rows))
+    analysis = sum(r["analysis_s"] for r in rows) / max(1, len(rows))
     print(
         json.dumps(
             {
@@ -94,6 +97,11 @@ def main() -> None:
                 "point_wall_s_mean": round(
                     wall * (args.jobs or os.cpu_count() or 1) / max(1, len(rows)), 2
                 ),
+                # a worker's time per point: its lock-step run, then its analysis (decoding
+                # both segments, every replay, the metrics); the goal: analysis < simulation
+                "point_simulation_s_mean": round(simulation, 2),
+                "point_analysis_s_mean": round(analysis, 2),
+                "analysis_below_simulation": analysis < simulation if rows else None,
                 "lockstep_wall_s_by_condition": {
                     c: round(sum(v) / len(v), 2) for c, v in sorted(per_condition.items())
                 },

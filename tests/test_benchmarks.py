@@ -189,6 +189,9 @@ def test_sweep() -> None:
     assert figure(result["wall_s"]) > 0
     assert figure(result["simulated_s"]) > 0
     figure(result["speed_factor_aggregate"])
+    assert figure(result["point_simulation_s_mean"]) > 0
+    assert figure(result["point_analysis_s_mean"]) > 0
+    assert isinstance(result["analysis_below_simulation"], bool)
 
 
 def test_wsp() -> None:
@@ -202,3 +205,13 @@ def test_wsp() -> None:
         assert figure(row["stop_m"]) > 0
         assert figure(row["ideal_m"]) > 0
         assert len(row["vents"]) == len(row["utilisation_axles"]) == 4
+
+
+def test_run() -> None:
+    """One warm ``bench run --lockstep`` of the quick scenario, timed as a command."""
+    result = run_quick("run")
+    assert result["scenario"] == "quick"
+    (run,) = result["warm"]
+    assert figure(run["wall_s"]) > figure(run["simulation_s"]) > 0
+    assert figure(run["simulated_s"]) > 0
+    assert result["cold"] is None and result["meets_goal_warm"] is None

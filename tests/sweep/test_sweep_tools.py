@@ -19,12 +19,12 @@ SMOKE = (Point("smoke", 0, 0), Point("smoke", 100, 1))
 
 
 def _without_timing(row: dict) -> dict:
-    """The row without its wall time, NaN (a measure the point has none of) as None so that
+    """The row without its wall times, NaN (a measure the point has none of) as None so that
     two rows compare equal when their NaNs came from different processes."""
     return {
         k: None if isinstance(v, float) and math.isnan(v) else v
         for k, v in row.items()
-        if k != "wall_s"
+        if k not in ("wall_s", "analysis_s")
     }
 
 
