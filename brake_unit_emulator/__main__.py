@@ -8,6 +8,7 @@ import sys
 from collections.abc import Sequence
 
 from bench.argparsing import ArgumentParser
+from bench.codec import Catalogue
 from bench.errors import UsageError, entry_point
 from bench.runtime.process import (
     add_bus_arguments,
@@ -61,7 +62,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def node_from_args(args: argparse.Namespace) -> BrakeUnitNode:
-    """The brake unit the flags describe (a BenchError if they are bad)."""
+    """The brake unit the flags describe (a BenchError if they are bad), its WSP sampled at
+    the catalogue's AxleSpeed cycle time."""
     if not 0.0 <= args.wsp_loop_delay <= 2.0:
         raise UsageError("--wsp-loop-delay", f"must be 0..2 s, got {args.wsp_loop_delay}")
     if not 0.0 <= args.startup_timeout < math.inf:
@@ -71,6 +73,7 @@ def node_from_args(args: argparse.Namespace) -> BrakeUnitNode:
         wsp=args.wsp,
         loop_delay_s=args.wsp_loop_delay,
         startup_timeout_s=args.startup_timeout,
+        sample_s=Catalogue.load(args.dbc).period("AxleSpeed"),
     )
 
 

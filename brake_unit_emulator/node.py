@@ -23,6 +23,7 @@ from bench.vehicle import Vehicle
 from brake_unit_emulator.bcu import BcuConfig, BcuState, BrakeControlUnit, Command, Mode
 from brake_unit_emulator.calibration import calibrate
 from brake_unit_emulator.pneumatics import FILL, PneumaticConfig, Pneumatics, Valve
+from brake_unit_emulator.slide import SlideProtection
 from brake_unit_emulator.wsp import WheelSlideProtection, WspConfig
 from brake_unit_emulator.wsp_adaptive import AdaptiveConfig, AdaptiveSlideProtection
 
@@ -45,9 +46,8 @@ class BrakeUnitNode(Node):
         self,
         bcu: BrakeControlUnit,
         pneumatics: Pneumatics,
-        wsp: WheelSlideProtection | AdaptiveSlideProtection | None,
+        wsp: SlideProtection | None,
         axles: int = 4,
-        publish_every: int = round(0.010 / TICK),
     ) -> None:
         self.bcu = bcu
         self.pneumatics = pneumatics
@@ -57,7 +57,8 @@ class BrakeUnitNode(Node):
         self.subscribe = ("BrakeCommand", *self.speed_names)
         self._pressure_names = [f"BrakeCylinderPressure{i + 1}" for i in range(axles)]
         self._axle_of = {name: i for i, name in enumerate(self.speed_names)}
-        self.publish_every = publish_every
+        #: ticks per output update: the DBC's BrakeCylinderPressure cycle (bind)
+        self.publish_every = 1
         self._t: float | None = None
         self._ticks = 0
         self._fresh: list[float | None] = [None] * axles  # new speed frames since the last set
@@ -84,10 +85,13 @@ class BrakeUnitNode(Node):
         pneumatics: PneumaticConfig | None = None,
         loop_delay_s: float = 0.0,
         startup_timeout_s: float = 5.0,
+        sample_s: float | None = None,
     ) -> BrakeUnitNode:
         """``wsp``: one of :data:`WSP_KINDS`. ``loop_delay_s``: the delay of the WSP's loop
         (speed in, pressure out) to compensate; on the bench the gateway latencies of the speed
-        and the pressure path plus the sensor window."""
+        and the pressure path plus the sensor window. ``sample_s``: the axle speeds' period,
+        the DBC's ``AxleSpeed`` cycle time (default: the WSP configuration's)."""
+        period = {} if sample_s is None else {"sample_s": sample_s}
         if wsp not in WSP_KINDS:
             raise ValueError(f"wsp must be one of {', '.join(WSP_KINDS)}, got {wsp!r}")
         brake = vehicle.brake
@@ -103,7 +107,7 @@ class BrakeUnitNode(Node):
         )
 
         pn = Pneumatics(calibrate(pneumatics or PneumaticConfig()), axles=vehicle.axles)
-        protection: WheelSlideProtection | AdaptiveSlideProtection | None = None
+        protection: SlideProtection | None = None
         if wsp == "classic":
             protection = WheelSlideProtection(
                 WspConfig(
@@ -113,6 +117,7 @@ class BrakeUnitNode(Node):
                     inertia_kgm2=vehicle.wheelset_inertia_kgm2,
                     newton_per_kpa=brake.newton_per_kpa,
                     pad_friction=brake.nominal_pad_friction,
+                    **period,
                 )
             )
         elif wsp == "adaptive":
@@ -124,6 +129,7 @@ class BrakeUnitNode(Node):
                     inertia_kgm2=vehicle.wheelset_inertia_kgm2,
                     newton_per_kpa=brake.newton_per_kpa,
                     pad_friction=brake.nominal_pad_friction,
+                    **period,
                 )
             )
 
@@ -138,6 +144,7 @@ class BrakeUnitNode(Node):
 
     def bind(self, catalogue: Catalogue) -> None:
         self.warm()
+        self.publish_every = max(1, round(catalogue.period("BrakeCylinderPressure") / TICK))
         self._mode_of = catalogue.decode_map("BrakeCommand", "Mode", Mode)
         self._sensor_fault = catalogue.code("AxleSpeed", "SensorStatus", "FAULT")
         self._valve_code = catalogue.encode_map("BrakeCylinderPressure", "ValveState", Valve)

@@ -100,8 +100,8 @@ import math
 from collections import deque
 from dataclasses import dataclass
 
-from bench.jit import kernel
 from brake_unit_emulator.pneumatics import FILL, HOLD, VENT
+from brake_unit_emulator.slide import reference_speed, speed_outage, watchdog
 
 
 class AxleState(enum.IntEnum):
@@ -155,6 +155,8 @@ class WspConfig:
     inertia_kgm2: float = 140.0
     newton_per_kpa: float = 144.5  # pad clamping force per kPa, eq. (2) without phi
     pad_friction: float = 0.35
+    #: the axle speeds' period: the DBC's AxleSpeed cycle time (the rig's builder sets it)
+    sample_s: float = 0.010
 
 
 # -- per-axle decisions (pure) ----------------------------------------------------------
@@ -243,35 +245,6 @@ def recovery_wait(config: WspConfig) -> float:
     return max(config.recover_wait_s, config.loop_delay_s)
 
 
-@kernel
-def safety_timer(
-    safety_time_s: float, out_of_fill_since: float, now: float, filling: bool, at_reference: bool
-) -> tuple[float, bool]:
-    """:func:`watchdog` on plain numbers (NaN for None), for the compiled adaptive WSP."""
-    if filling or at_reference:
-        return math.nan, False
-    if math.isnan(out_of_fill_since):
-        return now, False
-    if now - out_of_fill_since > safety_time_s:
-        return math.nan, True
-    return out_of_fill_since, False
-
-
-def watchdog(
-    safety_time_s: float,
-    out_of_fill_since: float | None,
-    now: float,
-    filling: bool,
-    at_reference: bool,
-) -> tuple[float | None, bool]:
-    """The safety timer of one axle (both WSPs): (when its current time out of FILL below the
-    reference began, None if it is not; tripped). Trips after ``safety_time_s``, and
-    restarts."""
-    since = math.nan if out_of_fill_since is None else out_of_fill_since
-    since, tripped = safety_timer(safety_time_s, since, now, filling, at_reference)
-    return (None if math.isnan(since) else since), tripped
-
-
 @dataclass
 class _Axle:
     state: AxleState = AxleState.ADHESION
@@ -297,7 +270,7 @@ class WheelSlideProtection:
 
     def __init__(self, config: WspConfig) -> None:
         self.config = config
-        horizon = max(2, round(config.loop_delay_s / 0.010) + 2)
+        horizon = max(2, round(config.loop_delay_s / config.sample_s) + 2)
         self.axles = [
             _Axle(speeds=deque(maxlen=config.slope_samples), history=deque(maxlen=horizon))
             for _ in range(config.axles)
@@ -372,15 +345,16 @@ class WheelSlideProtection:
 
     def _update_reference(self, now: float, v_axle: list[float | None], dt: float) -> None:
         c = self.config
-        valid = [v for v in v_axle if v is not None]
-        if not valid:
-            return  # keep the last reference; nothing to learn from
-        fastest = max(valid)
-        if self.v_ref is None:
-            self.v_ref = fastest
-        else:
-            rate = min(c.max_decel, self.train_decel + c.decel_margin)
-            self.v_ref = max(fastest, self.v_ref - rate * dt)
+        fastest = max((v for v in v_axle if v is not None), default=-math.inf)
+        v_ref = reference_speed(
+            math.nan if self.v_ref is None else self.v_ref,
+            fastest,
+            self.train_decel,
+            c.max_decel,
+            c.decel_margin,
+            dt,
+        )
+        self.v_ref = None if math.isnan(v_ref) else v_ref
 
     # -- per axle -------------------------------------------------------------------------
 
@@ -415,12 +389,17 @@ class WheelSlideProtection:
 
     def _speed_lost(self, now: float, axle: _Axle) -> int:
         """An invalid speed: bridge a short outage of a slide under control, else FILL."""
-        if axle.valid:
-            self.invalid_events += 1
-            axle.invalid_since = now
+        began, axle.invalid_since, hold = speed_outage(
+            axle.valid,
+            axle.invalid_since,
+            now,
+            axle.state != AxleState.ADHESION,
+            self.config.bridge_s,
+        )
+        self.invalid_events += began
         axle.valid = False
         axle.speeds.clear()  # a slope across the gap would be made up
-        if axle.state != AxleState.ADHESION and now - axle.invalid_since <= self.config.bridge_s:
+        if hold:
             return HOLD  # keep the pressure, never vent blind
         return self._to_adhesion(axle, now)  # never release brakes on stale data
 

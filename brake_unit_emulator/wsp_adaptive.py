@@ -79,8 +79,10 @@ import numpy as np
 
 from bench.jit import kernel
 from brake_unit_emulator.pneumatics import FILL, HOLD, VENT, Valve
-from brake_unit_emulator.wsp import (  # the same safety timer as the classic WSP
+from brake_unit_emulator.slide import (  # the same rules as the classic WSP's
+    reference_speed,
     safety_timer,
+    speed_outage,
     watchdog,  # noqa: F401 (the adaptive WSP's own pieces include it)
 )
 
@@ -129,6 +131,8 @@ class AdaptiveConfig:
     inertia_kgm2: float = 140.0
     newton_per_kpa: float = 144.5
     pad_friction: float = 0.35
+    #: the axle speeds' period: the DBC's AxleSpeed cycle time (the rig's builder sets it)
+    sample_s: float = 0.010
 
     @property
     def brake_n_per_kpa(self) -> float:
@@ -153,14 +157,14 @@ _CONFIG_FIELDS = (
     "peak_window_s", "level_creep", "creep_ramp_s", "creep_min_speed", "release_s",
     "fill_band_kpa", "vent_band_kpa", "slope_samples", "force_samples", "max_decel",
     "decel_margin", "decel_filter_s", "observe_min_speed", "min_speed", "fill_offset",
-    "fill_ratio", "bridge_s", "safety_time_s", "inhibit_s", "loop_delay_s",
+    "fill_ratio", "bridge_s", "safety_time_s", "inhibit_s", "loop_delay_s", "sample_s",
 )  # fmt: skip
 (K_RADIUS, K_AXLES, K_SET_OFFSET, K_SET_RATIO, K_SET_MAX_CREEP, K_ONSET_DECEL,
  K_ONSET_SLIP_FRACTION, K_NOISE_SIGMAS, K_NOISE_FILTER, K_RECOVER_TIME, K_LEVEL_MARGIN,
  K_PEAK_WINDOW, K_LEVEL_CREEP, K_CREEP_RAMP, K_CREEP_MIN_SPEED, K_RELEASE, K_FILL_BAND,
  K_VENT_BAND, K_SLOPE_SAMPLES, K_FORCE_SAMPLES, K_MAX_DECEL, K_DECEL_MARGIN, K_DECEL_FILTER,
  K_OBSERVE_MIN_SPEED, K_MIN_SPEED, K_FILL_OFFSET, K_FILL_RATIO, K_BRIDGE, K_SAFETY_TIME,
- K_INHIBIT, K_LOOP_DELAY, K_BRAKE_N_PER_KPA, K_WHEEL_MASS) = range(33)  # fmt: skip
+ K_INHIBIT, K_LOOP_DELAY, K_SAMPLE, K_BRAKE_N_PER_KPA, K_WHEEL_MASS) = range(34)  # fmt: skip
 
 
 # -- pure pieces (compiled; the config as ``AdaptiveConfig.numbers``) ------------------------
@@ -242,13 +246,13 @@ def _slope_sigma(cfg: np.ndarray, speed_sigma: float) -> float:
     n = int(cfg[K_SLOPE_SAMPLES])
     spread = 0.0
     for i in range(n):
-        spread += (0.010 * (i - 0.5 * (n - 1))) ** 2
+        spread += (cfg[K_SAMPLE] * (i - 0.5 * (n - 1))) ** 2
     return speed_sigma / spread**0.5
 
 
 def slope_sigma(config: AdaptiveConfig, speed_sigma: float) -> float:
     """Standard deviation (m/s^2) of the least-squares slope of ``slope_samples`` speeds
-    10 ms apart, each with noise ``speed_sigma``."""
+    ``sample_s`` apart, each with noise ``speed_sigma``."""
     return _slope_sigma(config.numbers, speed_sigma)
 
 
@@ -568,9 +572,9 @@ def _observe(cfg, g, ax, sp_t, sp_v, f_t, f_v, h_t, h_p, i, now, v) -> float:
     accel, residual = _line_fit(sp_t[i], sp_v[i], n)
     ax[A_ACCEL, i] = accel
     if not math.isnan(residual):
-        gain = min(1.0, 0.010 / cfg[K_NOISE_FILTER])
+        gain = min(1.0, cfg[K_SAMPLE] / cfg[K_NOISE_FILTER])
         ax[A_NOISE, i] += gain * (residual - ax[A_NOISE, i])
-    lag = 0.5 * (n - 1) * 0.010  # the slope's centre
+    lag = 0.5 * (n - 1) * cfg[K_SAMPLE]  # the slope's centre
     behind = now - cfg[K_LOOP_DELAY] - lag
     nh = int(ax[A_N_HISTORY, i])
     nf = int(ax[A_N_FORCES, i])
@@ -627,12 +631,16 @@ def _peak_force(cfg: np.ndarray, ax: np.ndarray, f_v: np.ndarray, i: int) -> flo
 def _axle(cfg, g, ax, sp_t, sp_v, f_t, f_v, h_t, h_p, i, now, v, braking, dt) -> int:
     if math.isnan(v):
         # an invalid speed: bridge a short outage of an axle under control, else FILL
-        if ax[A_VALID, i] != 0.0:
+        began, since, hold = speed_outage(
+            ax[A_VALID, i] != 0.0, ax[A_INVALID_SINCE, i], now, ax[A_MODE, i] != _ROLLING,
+            cfg[K_BRIDGE],
+        )  # fmt: skip
+        if began:
             g[G_INVALID_EVENTS] += 1.0
-            ax[A_INVALID_SINCE, i] = now
+        ax[A_INVALID_SINCE, i] = since
         ax[A_VALID, i] = 0.0
         ax[A_N_SPEEDS, i] = 0.0
-        if ax[A_MODE, i] != _ROLLING and now - ax[A_INVALID_SINCE, i] <= cfg[K_BRIDGE]:
+        if hold:
             return _HOLD  # keep the pressure, never vent blind
         return _to_rolling(ax, i, now)
     v_ref = _observe(cfg, g, ax, sp_t, sp_v, f_t, f_v, h_t, h_p, i, now, v)
@@ -710,12 +718,9 @@ def adaptive_update(
         v_axle[i] = omegas[i] * cfg[K_RADIUS]  # NaN stays NaN
         if not math.isnan(v_axle[i]) and v_axle[i] > fastest:
             fastest = v_axle[i]
-    if fastest > -math.inf:  # the reference speed, from the valid axles
-        if math.isnan(g[G_V_REF]):
-            g[G_V_REF] = fastest
-        else:
-            rate = min(cfg[K_MAX_DECEL], g[G_TRAIN_DECEL] + cfg[K_DECEL_MARGIN])
-            g[G_V_REF] = max(fastest, g[G_V_REF] - rate * dt)
+    g[G_V_REF] = reference_speed(
+        g[G_V_REF], fastest, g[G_TRAIN_DECEL], cfg[K_MAX_DECEL], cfg[K_DECEL_MARGIN], dt
+    )
     for i in range(n):
         p = pressures[i]
         acting = ax[A_VALVE_OLD, i]  # the valve opens a sample after its command
@@ -766,7 +771,7 @@ class AdaptiveSlideProtection:
         self.config = c = config
         self.cfg = config.numbers
         n = c.axles
-        self.span = c.loop_delay_s + c.slope_samples * 0.010 + 0.05
+        self.span = c.loop_delay_s + c.slope_samples * c.sample_s + 0.05
         self.g = np.array([math.nan, 0.0, math.nan, 0.0, 0.0])
         self.ax = np.zeros((A_ROWS, n))
         self.ax[A_LEVEL] = math.inf

@@ -95,7 +95,7 @@ _POSITIVE = (
 )
 
 
-def bank_from_args(args: argparse.Namespace) -> EstimatorBank:
+def bank_from_args(args: argparse.Namespace, sample_s: float | None = None) -> EstimatorBank:
     """The bank the estimator flags describe (a ValueError naming the flag if one is bad)."""
     for name in _POSITIVE:
         value = getattr(args, name)
@@ -130,13 +130,15 @@ def bank_from_args(args: argparse.Namespace) -> EstimatorBank:
         args.wheel_radius,
         inertia_kgm2=args.inertia,
         mass_kg=args.mass,
+        sample_s=sample_s,
         **overrides,
     )
 
 
-def node_from_args(args: argparse.Namespace) -> EstimatorNode:
-    """The estimator node the flags describe (a ValueError naming the flag if one is bad)."""
-    return EstimatorNode(bank_from_args(args), args.method)
+def node_from_args(args: argparse.Namespace, sample_s: float | None = None) -> EstimatorNode:
+    """The estimator node the flags describe (a ValueError naming the flag if one is bad);
+    ``sample_s``: the axle speeds' period, the DBC's AxleSpeed cycle time."""
+    return EstimatorNode(bank_from_args(args, sample_s), args.method)
 
 
 def build_run_parser() -> argparse.ArgumentParser:
@@ -161,12 +163,13 @@ def build_run_parser() -> argparse.ArgumentParser:
 def run(argv: Sequence[str]) -> int:
     args = build_run_parser().parse_args(argv)
     single = single_interface(args, "vehicle")
-    node = node_from_args(args)
+    node_from_args(args)  # a bad flag is an error before any bus opens
 
     def make(catalogue: Catalogue):
+        node = node_from_args(args, catalogue.period("AxleSpeed"))
         return NodeHost(node, catalogue, secoc_key=secoc_key_from_args(args)), ("vehicle",)
 
-    return run_host_process(args, make, node.name, transport=single)
+    return run_host_process(args, make, EstimatorNode.name, transport=single)
 
 
 def build_replay_parser() -> argparse.ArgumentParser:
@@ -187,7 +190,7 @@ def build_replay_parser() -> argparse.ArgumentParser:
 def replay(argv: Sequence[str]) -> int:
     args = build_replay_parser().parse_args(argv)
     catalogue = Catalogue.load(args.dbc)
-    bank = bank_from_args(args)
+    bank = bank_from_args(args, catalogue.period("AxleSpeed"))
     report = Report()
     rows, receiver = replay_log(args.log, catalogue, bank, args.channel, report)
     count = write_rows(args.out, rows)
@@ -225,9 +228,10 @@ def build_offline_parser() -> argparse.ArgumentParser:
 
 def offline(argv: Sequence[str]) -> int:
     args = build_offline_parser().parse_args(argv)
-    bank = bank_from_args(args)
+    catalogue = Catalogue.load(args.dbc)
+    bank = bank_from_args(args, catalogue.period("AxleSpeed"))
     report = Report()
-    count = write_rows(args.out, offline_csv(args.csv, bank, Catalogue.load(args.dbc), report))
+    count = write_rows(args.out, offline_csv(args.csv, bank, catalogue, report))
     accepted = report.read - sum(report.rejected.values())
     print(
         f"{count} estimates from {report.read} rows ({accepted} accepted, "

@@ -49,6 +49,8 @@ class Assumptions:
     #: running resistance (mass kg, speed m/s) -> N: with mu_hat, the train's deceleration
     #: for the speed reference of the available adhesion
     running_resistance: Callable[[float, float], float] | None = None
+    #: the axle speeds' period (s): the DBC's AxleSpeed cycle time where there is a bus
+    sample_s: float = 0.010
 
 
 @dataclass(frozen=True)
@@ -151,7 +153,9 @@ class EstimatorBank:
         self.history = [PressureHistory(horizon) for _ in range(n)]
         self.fixed_delay = pressure_delay_s
         self.delay_estimator = (
-            DelayEstimator(assumptions.wheel_radius_m, assumptions.inertia_kgm2)
+            DelayEstimator(
+                assumptions.wheel_radius_m, assumptions.inertia_kgm2, sample_s=assumptions.sample_s
+            )
             if pressure_delay_s is None
             else None
         )

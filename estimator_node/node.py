@@ -26,8 +26,10 @@ def assumptions_from_vehicle(
     wheel_radius_m: float | None = None,
     inertia_kgm2: float | None = None,
     mass_kg: float | None = None,
+    sample_s: float | None = None,
 ) -> Assumptions:
-    """What the estimator assumes: the vehicle file, with optional overrides."""
+    """What the estimator assumes: the vehicle file, with optional overrides. ``sample_s``:
+    the axle speeds' period, the DBC's AxleSpeed cycle time (default: the sensor window)."""
     return Assumptions(
         wheel_radius_m=wheel_radius_m or vehicle.wheel_radius_m,
         inertia_kgm2=inertia_kgm2 or vehicle.wheelset_inertia_kgm2,
@@ -38,6 +40,7 @@ def assumptions_from_vehicle(
         sensor_window_s=vehicle.sensor.window_s,
         min_observable_omega=0.5 * (2.0 * math.pi / vehicle.sensor.teeth) / vehicle.sensor.window_s,
         running_resistance=vehicle.resistance.force,
+        sample_s=sample_s or vehicle.sensor.window_s,
     )
 
 
@@ -47,7 +50,7 @@ def make_estimator_factory(
     """A zero-argument constructor of one axle's estimator of ``method``."""
     r, i = assumptions.wheel_radius_m, assumptions.inertia_kgm2
     if method == "paper":
-        config = PaperConfig(**overrides)
+        config = PaperConfig(**{"nominal_interval_s": assumptions.sample_s, **overrides})
         return lambda: ParameterEstimator(config, r, i)
     if method == "kalman":
         kconfig = KalmanConfig(**overrides)
@@ -67,12 +70,15 @@ def make_bank(
     inertia_kgm2: float | None = None,
     mass_kg: float | None = None,
     available: bool = True,
+    sample_s: float | None = None,
     **overrides: float,
 ) -> EstimatorBank:
     """The estimators of every axle as ``vehicle`` and the overrides describe them
     (``pressure_delay_s`` None: found from the data; ``available`` False: no
-    available-adhesion estimate)."""
-    assumptions = assumptions_from_vehicle(vehicle, wheel_radius_m, inertia_kgm2, mass_kg)
+    available-adhesion estimate; ``sample_s``: the DBC's AxleSpeed cycle time)."""
+    assumptions = assumptions_from_vehicle(
+        vehicle, wheel_radius_m, inertia_kgm2, mass_kg, sample_s=sample_s
+    )
     factory = make_estimator_factory(method, assumptions, **overrides)
     return EstimatorBank(
         factory, assumptions, pressure_delay_s=pressure_delay_s, available=available

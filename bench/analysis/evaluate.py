@@ -134,7 +134,15 @@ def replay_methods(
     vehicle = load_vehicle(scenario.get("vehicle", "emu_car"))
     radius = (scenario.get("estimator") or {}).get("wheel_radius_m")
     (first, first_overrides), *others = methods
-    bank = make_bank(vehicle, first, pressure_delay, radius, available=False, **first_overrides)
+    bank = make_bank(
+        vehicle,
+        first,
+        pressure_delay,
+        radius,
+        available=False,
+        sample_s=catalogue.period("AxleSpeed"),
+        **first_overrides,
+    )
     for method, overrides in others:
         bank.follow(make_estimator_factory(method, bank.assumptions, **overrides))
     if frames is None:

@@ -188,6 +188,17 @@ class Catalogue:
         """Messages that appear on ``segment`` (sent there or forwarded there)."""
         return [m for m in self.messages.values() if segment in m.segments]
 
+    def period(self, family: str) -> float:
+        """The cycle time (s) the messages of ``family`` share (``AxleSpeed``: AxleSpeed1..n,
+        or a message's own name): the sample period of the signals they carry."""
+        cycles = {m.cycle_time for m in self.messages.values() if family_of(m.name) == family}
+        if not cycles and family in self.messages:
+            cycles = {self.messages[family].cycle_time}
+        if len(cycles) != 1:
+            problem = "no such message" if not cycles else f"cycle times differ: {sorted(cycles)}"
+            raise CatalogueError(f"{family}: {problem}")
+        return cycles.pop()
+
     def status_message(self, node: str) -> MessageSpec | None:
         """The heartbeat message of ``node`` (named ``<Node>Status`` by convention)."""
         spec = self.messages.get(f"{node}Status")

@@ -52,11 +52,19 @@ def build_host(
             wsp=s.wsp,
             loop_delay_s=s.loop_delay_s,
             startup_timeout_s=BcuConfig.startup_timeout_s + s.extra_startup_s,
+            sample_s=catalogue.period("AxleSpeed"),
         )
         return NodeHost(unit, catalogue, secoc_key=key)
     if isinstance(s, EstimatorSettings):
         lag = {} if s.lag_s is None else {"lag_s": s.lag_s}
-        bank = make_bank(plan.vehicle, s.method, s.pressure_delay_s, s.wheel_radius_m, **lag)
+        bank = make_bank(
+            plan.vehicle,
+            s.method,
+            s.pressure_delay_s,
+            s.wheel_radius_m,
+            sample_s=catalogue.period("AxleSpeed"),
+            **lag,
+        )
         return NodeHost(EstimatorNode(bank, s.method), catalogue, secoc_key=key)
     if isinstance(s, DriverSettings):
         driver = DriverNode(plan.scenario, plan.vehicle.mass(plan.scenario.train.load))
@@ -68,6 +76,15 @@ def check_plan(plan: RigPlan, catalogue: Catalogue, noise_flag: bool = False) ->
     """What the nodes will find wrong with ``plan``, found before any of them starts: a
     ConfigError naming the file and field (``noise_flag``: the noise came from --noise)."""
     check_gateway(catalogue, plan.gateway, plan.scenario.label, noise_flag)
+    window, period = plan.vehicle.sensor.window_s, catalogue.period("AxleSpeed")
+    if abs(window - period) > 1e-9:
+        # the plant closes a sensor window per frame: another period would send each
+        # window's speed more or less than once
+        raise ConfigError(
+            f"is {window * 1e3:g} ms, but the DBC sends AxleSpeed every {period * 1e3:g} ms",
+            f"vehicle {plan.vehicle.name}",
+            "sensor.window_s",
+        )
     unit = plan.node("brake_unit").settings
     if unit.wsp not in WSP_KINDS:
         problem = f"must be one of {', '.join(WSP_KINDS)}; got {unit.wsp!r}"

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import pytest
 
+from brake_unit_emulator.slide import watchdog
 from brake_unit_emulator.wsp import (
     AxleState,
     Demand,
@@ -17,7 +18,6 @@ from brake_unit_emulator.wsp import (
     recovery_wait,
     slip_demand,
     vent_threshold,
-    watchdog,
 )
 
 CONFIG = WspConfig(wheel_radius_m=0.42)
