@@ -26,6 +26,7 @@ def base_manifest(plan: RigPlan, transport: dict, started: datetime) -> dict:
         "scenario": {"ref": plan.scenario_ref, **asdict(plan.scenario)},
         "gateway": asdict(plan.gateway),
         "loop_delay_s": plan.loop_delay_s,
+        "axles": plan.vehicle.axles,
         "nodes_plan": {n.name: asdict(n) for n in plan.nodes},
         "transport": transport,
         "seed": plan.scenario.seed,

@@ -111,7 +111,11 @@ def run_point(
     analysis_started = time.perf_counter()
     segments = {s: read_segment(s, result.frames[s], catalogue) for s in SEGMENTS}
     estimator = sim.by_name["estimator"].host.node
-    manifest = {"scenario": asdict(scenario), "gateway": asdict(setup)}
+    manifest = {
+        "scenario": asdict(scenario),
+        "gateway": asdict(setup),
+        "axles": plan.vehicle.axles,
+    }
     nodes = {"estimator": {"host": {"node_stats": {"pressure_delay_s": estimator.bank.delay_s}}}}
     metrics = evaluate(
         RunData(None, manifest, segments, nodes), catalogue, methods, tradeoff_lags_s=lags

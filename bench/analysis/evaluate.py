@@ -40,8 +40,6 @@ from estimator_node.fixed_lag import FixedLagConfig
 from estimator_node.node import METHODS, make_bank, make_estimator_factory, sensor_codes
 from estimator_node.replay import Row, run_bank_methods, supervise
 
-AXLES = 4
-
 
 def brake_application(run: RunData) -> float | None:
     """Time of the first brake command that is not a release."""
@@ -54,8 +52,8 @@ def brake_application(run: RunData) -> float | None:
 
 
 def truth(run: RunData) -> tuple[np.ndarray, list[np.ndarray]] | None:
-    series = [run.series("plant", f"GroundTruthAxle{i + 1}") for i in range(AXLES)]
-    if any(s is None or len(s) < 10 for s in series):
+    series = [run.series("plant", f"GroundTruthAxle{i + 1}") for i in range(run.axles)]
+    if not series or any(s is None or len(s) < 10 for s in series):
         return None
     t = series[0].t
     return t, [np.interp(t, s.t, s["Mu"]) for s in series]
@@ -82,7 +80,7 @@ def method_name(catalogue: Catalogue, code: int) -> str:
 
 def online_estimates(run: RunData) -> Estimates | None:
     """What the estimator node sent on the vehicle segment (None: it sent nothing)."""
-    series = [run.series("vehicle", f"AdhesionEstimate{i + 1}") for i in range(AXLES)]
+    series = [run.series("vehicle", f"AdhesionEstimate{i + 1}") for i in range(run.axles)]
     if any(s is None or len(s) == 0 for s in series):
         return None
     first = series[0].signals
@@ -103,7 +101,7 @@ def online_estimates(run: RunData) -> Estimates | None:
 def supervised_vehicle_frames(run: RunData, catalogue: Catalogue) -> list[Frame]:
     """The recorded vehicle segment as the estimator accepts it (decoded once, replayed by
     any number of methods)."""
-    return supervise(run.segments["vehicle"].items, catalogue, AXLES)[0]
+    return supervise(run.segments["vehicle"].items, catalogue, run.axles)[0]
 
 
 def replayed_estimates(
@@ -150,15 +148,15 @@ def replay_methods(
     per_method = run_bank_methods(frames, bank, sensor_codes(catalogue))
     sets = [bank.estimators, *(f.estimators for f in bank.followers)]
     return [
-        _estimates(method, rows, estimators[0].lag_s)
+        _estimates(method, rows, estimators[0].lag_s, run.axles)
         for (method, _), rows, estimators in zip(methods, per_method, sets, strict=True)
     ]
 
 
-def _estimates(method: str, rows: list[Row], lag_s: float) -> Estimates:
-    times: list[list[float]] = [[] for _ in range(AXLES)]
-    values: list[list[float]] = [[] for _ in range(AXLES)]
-    valid: list[list[bool]] = [[] for _ in range(AXLES)]
+def _estimates(method: str, rows: list[Row], lag_s: float, axles: int) -> Estimates:
+    times: list[list[float]] = [[] for _ in range(axles)]
+    values: list[list[float]] = [[] for _ in range(axles)]
+    valid: list[list[bool]] = [[] for _ in range(axles)]
     for row in rows:
         times[row.axle - 1].append(row.refers_to)
         values[row.axle - 1].append(row.mu_hat if row.produced else np.nan)
@@ -193,7 +191,7 @@ def wsp_test(run: RunData, t_apply: float | None) -> dict | None:
     """The WSP-test measures of the run (bench.analysis.utilisation), or None without the
     ground truth they need (a run recorded before the plant published the available
     adhesion, or one that never braked)."""
-    axles = [run.series("plant", f"GroundTruthAxle{i + 1}") for i in range(AXLES)]
+    axles = [run.series("plant", f"GroundTruthAxle{i + 1}") for i in range(run.axles)]
     available = run.series("plant", "GroundTruthAvailable")
     train = run.series("plant", "GroundTruthTrain")
     command = run.series("vehicle", "BrakeCommand")
@@ -202,7 +200,7 @@ def wsp_test(run: RunData, t_apply: float | None) -> dict | None:
     t = available.t
     speed = np.interp(t, train.t, train["Speed"])
     mu_used = [np.interp(t, a.t, a["Mu"]) for a in axles]
-    mu_avail = [available[f"MuAvailable{i + 1}"] for i in range(AXLES)]
+    mu_avail = [available[f"MuAvailable{i + 1}"] for i in range(run.axles)]
     window = braking_window(train.t, train["Speed"], t_apply)
     if window[1] <= window[0]:
         return None
@@ -234,7 +232,7 @@ def wsp_cycles(run: RunData) -> list[int]:
     """Vents per axle: how often its anti-slip valve went to VENT."""
     vent = run.catalogue.code("BrakeCylinderPressure", "ValveState", "VENT")
     cycles = []
-    for i in range(AXLES):
+    for i in range(run.axles):
         s = run.series("vehicle", f"BrakeCylinderPressure{i + 1}")
         if s is None:
             cycles.append(0)
@@ -268,7 +266,7 @@ def gateway_latency(run: RunData, configured: dict[str, float]) -> dict:
     ):
         latencies: list[float] = []
         expected = configured.get(family, 0.1)
-        for i in range(AXLES):
+        for i in range(run.axles):
             name = f"{family}{i + 1}"
             src, dst = run.segments[origin].raw.get(name), run.segments[target].raw.get(name)
             if src is None or dst is None:
@@ -474,7 +472,7 @@ def available_accuracy(run: RunData, window: tuple[float, float], lag_s: float) 
         return None
     grid = np.arange(window[0], window[1], 0.01)
     errors, covered, scored, first = [], 0, 0, []
-    for i in range(AXLES):
+    for i in range(run.axles):
         valid = np.interp(grid + lag_s, estimate.t, estimate[f"Valid{i + 1}"].astype(float))
         mu = np.interp(grid + lag_s, estimate.t, estimate[f"MuAvailable{i + 1}"])
         true = np.interp(grid, truth_series.t, truth_series[f"MuAvailable{i + 1}"])
@@ -498,6 +496,7 @@ def available_accuracy(run: RunData, window: tuple[float, float], lag_s: float) 
         "samples": int(pct.size),
         "coverage_after_first": covered / scored,
         "axles_with_an_estimate": len(errors),
+        "axles": run.axles,
         "first_valid_after_window_start_s": min(first) - window[0],
         "lag_s": lag_s,
     }

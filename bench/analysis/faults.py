@@ -10,7 +10,6 @@ import numpy as np
 
 from bench.analysis.logs import RunData
 
-AXLES = 4
 #: The estimator counts as re-converged once, on every axle, the median of its percentage
 #: error over the next 0.5 s is within 5 % (lag removed): the section 5 bound, on the median
 #: (the p95 of a whole C1 run is above 5 % even without a restart: WSP transients).
@@ -80,8 +79,8 @@ def estimator_reconvergence(run: RunData, event: dict, lag_s: float) -> dict:
     died = event.get("detected_epoch")
     if died is None:
         return {"reconverged_after_s": None, "why": "no time of detection"}
-    truth = [run.series("plant", f"GroundTruthAxle{i + 1}") for i in range(AXLES)]
-    estimates = [run.series("vehicle", f"AdhesionEstimate{i + 1}") for i in range(AXLES)]
+    truth = [run.series("plant", f"GroundTruthAxle{i + 1}") for i in range(run.axles)]
+    estimates = [run.series("vehicle", f"AdhesionEstimate{i + 1}") for i in range(run.axles)]
     if any(s is None for s in (*truth, *estimates)):
         return {"reconverged_after_s": None, "why": "no estimates or ground truth"}
     first = [s.t[s.t > died] for s in estimates]

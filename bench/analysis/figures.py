@@ -22,7 +22,7 @@ import numpy as np
 from matplotlib.axes import Axes
 from matplotlib.figure import Figure
 
-from bench.analysis.evaluate import AXLES, Estimates, MethodEstimates, estimate_methods, truth
+from bench.analysis.evaluate import Estimates, MethodEstimates, estimate_methods, truth
 from bench.analysis.formatting import fmt
 from bench.analysis.logs import RunData
 from bench.analysis.plotting import plt, save_figure
@@ -86,7 +86,7 @@ def adhesion_figure(
     """Truth and each method's estimate per axle (each on the time it is of): do they
     track? ``online``: the method the node ran (the others were replayed)."""
     t_truth, mu_truth = gt
-    fig, axes = plt.subplots(AXLES, 1, figsize=(10, 9), sharex=True)
+    fig, axes = _axle_rows(len(mu_truth), 9)
     for i, ax in enumerate(axes):
         ax.plot(t_truth - t0, mu_truth[i], color="black", lw=1.0, label="theoretical (plant)")
         for method, est in methods.items():
@@ -114,7 +114,7 @@ def error_figure(gt: Truth, estimates: Estimates, accuracy: dict, t0: float) -> 
     lag = accuracy["lag_s"]
     start, end = accuracy["window_s"]
     grid = np.arange(start, end, 0.01)
-    fig, axes = plt.subplots(AXLES, 1, figsize=(10, 8), sharex=True)
+    fig, axes = _axle_rows(len(mu_truth), 8)
     for i, ax in enumerate(axes):
         true = np.interp(grid, t_truth, mu_truth[i])
         est = np.interp(grid + lag, t_est[i], mu_est[i])
@@ -187,7 +187,7 @@ def speeds_figure(run: RunData, t0: float) -> Figure | None:
     radius = estimator.get("wheel_radius_m") or DEFAULT_WHEEL_RADIUS_M
     fig, ax = plt.subplots(figsize=(10, 4.5))
     ax.plot(train.t - t0, 3.6 * train["Speed"], color="black", lw=1.4, label="train (plant)")
-    for i in range(AXLES):
+    for i in range(run.axles):
         s = run.series("vehicle", f"AxleSpeed{i + 1}")
         if s is not None:
             ax.plot(s.t - t0, 3.6 * radius * s["Omega"], lw=0.6, label=f"axle {i + 1}")
@@ -207,7 +207,7 @@ def utilisation_figure(run: RunData, result: dict, t0: float) -> Figure | None:
     if wsp is None or available is None:
         return None
     start, end = wsp["window_s"]
-    fig, axes = plt.subplots(AXLES, 1, figsize=(10, 9), sharex=True)
+    fig, axes = _axle_rows(run.axles, 9)
     for i, ax in enumerate(axes):
         used = run.series("plant", f"GroundTruthAxle{i + 1}")
         ax.plot(
@@ -238,7 +238,7 @@ def pressures_figure(run: RunData, t0: float) -> Figure:
     # anti-slip valve positions, each shaded: (VAL_ entry, colour, opacity, legend)
     valve = run.catalogue.choices("BrakeCylinderPressure", "ValveState")
     shading = ((valve.VENT, "tab:red", 0.25, "vent"), (valve.HOLD, "tab:orange", 0.2, "hold"))
-    fig, axes = plt.subplots(AXLES, 1, figsize=(10, 8), sharex=True)
+    fig, axes = _axle_rows(run.axles, 8)
     for i, ax in enumerate(axes):
         s = run.series("vehicle", f"BrakeCylinderPressure{i + 1}")
         if s is None:
@@ -271,7 +271,7 @@ def restart_figure(gt: Truth, estimates: Estimates, event: dict, t0: float) -> F
     t_est, mu_est = estimates.times, estimates.mu
     died, back = event["detected_epoch"], event["back_epoch"]
     per_axle = event.get("reconverged_per_axle_s") or []
-    fig, axes = plt.subplots(AXLES, 1, figsize=(10, 8), sharex=True)
+    fig, axes = _axle_rows(len(mu_truth), 8)
     for i, ax in enumerate(axes):
         near = (t_truth > died - 3) & (t_truth < back + 5)
         ax.plot(t_truth[near] - t0, mu_truth[i][near], color="black", lw=1.0, label="truth")
@@ -300,6 +300,12 @@ def _estimator_restarts(result: dict) -> Iterator[dict]:
     for event in (result.get("faults") or {}).get("events") or []:
         if event.get("back_epoch") and event.get("node") == "estimator":
             yield event
+
+
+def _axle_rows(axles: int, height: float) -> tuple[Figure, list[Axes]]:
+    """A figure of one row per axle, sharing the time axis (a list even for one axle)."""
+    fig, grid = plt.subplots(axles, 1, figsize=(10, height), sharex=True, squeeze=False)
+    return fig, list(grid[:, 0])
 
 
 def _save(fig: Figure, path: Path) -> str:

@@ -24,6 +24,10 @@ from bench.errors import BenchError
 log = logging.getLogger(__name__)
 
 
+#: the per-axle messages that tell a run's axle count where its manifest does not
+AXLE_FAMILIES = ("AxleSpeed", "BrakeCylinderPressure", "AdhesionEstimate", "GroundTruthAxle")
+
+
 class RunError(BenchError, ValueError):
     """A run directory is missing or unreadable."""
 
@@ -68,6 +72,23 @@ class RunData:
 
     def series(self, segment: str, name: str) -> Series | None:
         return self.segments[segment].get(name)
+
+    @property
+    def axles(self) -> int:
+        """The run's axle count: its manifest's (the plan's vehicle), else, for a run
+        recorded before the manifest said, the most axles its logs carry one of the
+        per-axle messages for (:data:`AXLE_FAMILIES`)."""
+        axles = self.manifest.get("axles")
+        if isinstance(axles, int) and not isinstance(axles, bool) and axles > 0:
+            return axles
+        counts = [0]
+        for segment in self.segments.values():
+            for family in AXLE_FAMILIES:
+                n = 0
+                while segment.get(f"{family}{n + 1}") is not None:
+                    n += 1
+                counts.append(n)
+        return max(counts)
 
     @property
     def catalogue(self) -> Catalogue:

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from bench.analysis.evaluate import AXLES, brake_application, estimate_methods, evaluate
+from bench.analysis.evaluate import brake_application, estimate_methods, evaluate
 from bench.analysis.formatting import fmt, markdown_table
 from bench.analysis.logs import RunData, load_run
 from bench.codec import Catalogue
@@ -124,8 +124,9 @@ def _accuracy_section(result: dict) -> list[str]:
     ]
     lines += markdown_table(header, rows)
     lines += ["", "Per axle, lag removed (median / p95 %):", ""]
+    axles = max(len(a["per_axle"]) for a in acc.values())
     lines += markdown_table(
-        ["method", *(f"axle {i + 1}" for i in range(AXLES))],
+        ["method", *(f"axle {i + 1}" for i in range(axles))],
         (
             [method, *(f"{fmt(x['median'])} / {fmt(x['p95'])}" for x in a["per_axle"])]
             for method, a in acc.items()
@@ -163,7 +164,7 @@ def _available_lines(available: dict | None) -> list[str]:
         f"{fmt(available['max'], 1)} %; valid {fmt(100 * available['coverage_after_first'], 1)}"
         f" % of the time after the first; first valid "
         f"{fmt(available['first_valid_after_window_start_s'], 1, ' s')} into the window; "
-        f"{available['axles_with_an_estimate']} of 4 axles.",
+        f"{available['axles_with_an_estimate']} of {available['axles']} axles.",
     ]
 
 

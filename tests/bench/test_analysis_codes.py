@@ -42,7 +42,7 @@ def _frames(catalogue: Catalogue) -> dict[str, list[tuple[float, int, bytes]]]:
 def test_brake_application_vents_and_degraded_time_from_the_codes(catalogue: Catalogue) -> None:
     frames = _frames(catalogue)
     segments = {name: read_segment(name, f, catalogue) for name, f in frames.items()}
-    run = RunData(None, {}, segments, {})
+    run = RunData(None, {"axles": 4}, segments, {})  # a run's manifest states its axles
     assert run.catalogue is catalogue
     assert brake_application(run) == 0.5
     assert wsp_cycles(run) == [2, 0, 0, 0]
