@@ -175,7 +175,9 @@ def test_sigint_leaves_no_process_and_a_readable_log(tmp_path: Path, udp_port: i
 @pytest.mark.timeout(900)
 def test_smoke_run_over_socketcan(tmp_path: Path) -> None:
     """The whole rig over vcan. The VM's CPU is ~15x slower, so the rig runs at a tenth of
-    real time there, from 30 km/h; deadlines are not judged."""
+    real time there, from 30 km/h; deadlines are not judged. Its node processes take 15-20 s
+    each to start there, five at once on two emulated cores (one CI run saw no heartbeat
+    within the default 60 s while the host was busy): they get 180 s."""
     scenario = tmp_path / "slow.toml"
     smoke = (REPO / "bench" / "scenarios" / "smoke.toml").read_text()
     scenario.write_text(smoke.replace("initial_speed_kmh = 60", "initial_speed_kmh = 30"))
@@ -192,6 +194,8 @@ def test_smoke_run_over_socketcan(tmp_path: Path) -> None:
         "0.1",
         "--max-overruns",
         "1.0",
+        "--startup-timeout",
+        "180",
     )
     assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-2000:]
     manifest = json.loads((out / "manifest.json").read_text())
