@@ -27,9 +27,10 @@ RUN if ls /wheelhouse/*.whl > /dev/null 2>&1; then \
         pip install --no-cache-dir -e . ; \
     fi \
     && rm -rf /wheelhouse
-# compile the node kernels into the image (numba's cache beside the sources): a short
-# lock-step run calls every kernel a run calls, so no container compiles at start
-RUN bench run --lockstep --scenario smoke --no-report --out /tmp/warm > /dev/null \
+# compile the kernels into the image (numba's cache beside the sources): a short
+# lock-step run and its report call every kernel a run and a report call (the nodes', the
+# log decode's, the replayed estimators'), so no container compiles at start or at the end
+RUN MPLBACKEND=Agg bench run --lockstep --scenario smoke --out /tmp/warm > /dev/null \
     && rm -rf /tmp/warm
 
 ENV PYTHONUNBUFFERED=1 \

@@ -18,6 +18,9 @@ from pathlib import Path
 import can
 import pytest
 
+from bench.codec import Catalogue
+from bench.codec.receiver import TIMEOUT_CYCLES
+
 from ..conftest import REPO
 
 #: wall-clock rigs: real node processes on a real bus (pytest -m realtime)
@@ -197,13 +200,36 @@ def test_metrics_say_degraded_and_the_estimator_reconverged(crashed_run: dict) -
     faults = metrics["faults"]
     reactions = faults["reactions"]
     assert reactions["brake_unit"]["speed_invalid_events"] >= 1  # the plant was down
-    assert reactions["brake_unit"]["command_invalid_events"] >= 1  # the driver was down
+    # the driver was down, but its warm spare may be back on the bus before the brake
+    # unit's command timeout: the unit must call the command invalid exactly when the bus
+    # was silent for longer (one CI run: a 46 ms gap against the 60 ms timeout)
+    gap, timeout = _command_outage(crashed_run["out"], metrics["faults"]["events"])
+    invalid = reactions["brake_unit"]["command_invalid_events"]
+    if gap > timeout + 0.02:  # past the timeout by more than the unit's checking period
+        assert invalid >= 1, (gap, timeout)
+    elif gap < timeout:
+        assert invalid == 0, (gap, timeout)
     assert reactions["plant"]["pressure_hold_events"] >= 1  # the brake unit was down
     assert min(reactions["estimator"]["held_events"]) >= 1  # its inputs were down
     for node in ("brake_unit", "plant", "estimator"):
         assert faults["timeouts"][node] >= 1, faults["timeouts"]
     for node in ("Plant", "BrakeUnit", "Estimator"):  # said so in its heartbeat
         assert faults["degraded_heartbeat_s"][node] > 0.0, faults["degraded_heartbeat_s"]
+
+
+def _command_outage(out: Path, events: list[dict]) -> tuple[float, float]:
+    """The longest silence of BrakeCommand on the vehicle bus around the driver's kill, and
+    the receivers' timeout for it (3 cycles), from the recorded log and the DBC."""
+    catalogue = Catalogue.load()
+    spec = catalogue["BrakeCommand"]
+    killed = next(e for e in events if e["node"] == "driver")["detected_epoch"]
+    stamps = [
+        m.timestamp
+        for m in can.LogReader(str(out / "vehicle.log"))
+        if m.arbitration_id == spec.frame_id and killed - 1.0 < m.timestamp < killed + 2.0
+    ]
+    gap = max(b - a for a, b in itertools.pairwise(stamps))
+    return gap, TIMEOUT_CYCLES * spec.cycle_time
 
 
 @pytest.mark.timeout(300)
