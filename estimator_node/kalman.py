@@ -11,12 +11,25 @@ do for the paper's method; both were tuned on the same training run to minimise 
 percentile of the percentage error (see the README). A small ``q_omega`` covers the model's
 own error (the brake force it assumes is not exactly the one that acted).
 
-Written out for the 2x2 case: a few dozen float operations per sample, no matrix library.
+Written out for the 2x2 case: a few dozen float operations per sample, no matrix library,
+as one compiled kernel (:func:`kalman_update`, ``bench.jit``) over flat state.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
+
+import numpy as np
+
+from bench.jit import kernel
+
+# the kernel's state (NaN time: not started); P00, P01, P11 the covariance
+S_T, S_STARTED, S_OMEGA, S_FB, S_FORCE, S_P00, S_P01, S_P11 = range(8)
+S_SIZE = 8
+# its parameters, in this order
+# (the variances squared in Python, as the filter always has)
+P_FORCE_NOISE, P_SPEED_NOISE, P_MEASUREMENT_VAR, P_INITIAL_VAR, P_MAX_GAP, P_R_OVER_I = range(6)
 
 
 @dataclass(frozen=True)
@@ -28,6 +41,56 @@ class KalmanConfig:
     initial_force_sigma: float = 2.0e4  # N
     max_gap_s: float = 0.25
     settle_time_s: float = 0.3
+
+
+@kernel
+def kalman_reset(s: np.ndarray, p: np.ndarray, t: float, omega: float, brake_force: float) -> None:
+    """(Re)start at a sample: the speed as measured, the force as it was, uncertain."""
+    s[S_T] = t
+    s[S_STARTED] = t
+    s[S_OMEGA] = omega
+    s[S_FB] = brake_force
+    s[S_P00] = p[P_MEASUREMENT_VAR]
+    s[S_P01] = 0.0
+    s[S_P11] = p[P_INITIAL_VAR]
+
+
+@kernel
+def kalman_update(
+    s: np.ndarray, p: np.ndarray, t: float, omega: float, brake_force: float
+) -> float:
+    """One sample into state ``s`` with parameters ``p``; returns F_hat (N)."""
+    if math.isnan(s[S_T]):
+        kalman_reset(s, p, t, omega, brake_force)
+        return s[S_FORCE]
+    h = t - s[S_T]
+    if h <= 0.0:
+        return s[S_FORCE]
+    if h > p[P_MAX_GAP]:
+        kalman_reset(s, p, t, omega, brake_force)
+        return s[S_FORCE]
+    k = h * p[P_R_OVER_I]
+    # predict with the mean brake force of the interval (the paper's filter holds the
+    # input linear between samples: same information)
+    f_pred = s[S_FORCE]
+    w_pred = s[S_OMEGA] + k * (f_pred - 0.5 * (s[S_FB] + brake_force))
+    p00 = s[S_P00] + 2.0 * k * s[S_P01] + k * k * s[S_P11] + p[P_SPEED_NOISE] * h
+    p01 = s[S_P01] + k * s[S_P11]
+    p11 = s[S_P11] + p[P_FORCE_NOISE] * h
+    # update with the measured speed
+    innovation_var = p00 + p[P_MEASUREMENT_VAR]
+    k0 = p00 / innovation_var
+    k1 = p01 / innovation_var
+    innovation = omega - w_pred
+    s[S_OMEGA] = w_pred + k0 * innovation
+    force = f_pred + k1 * innovation
+    s[S_FORCE] = force
+    s[S_P00] = (1.0 - k0) * p00
+    s[S_P01] = (1.0 - k0) * p01
+    s[S_P11] = p11 - k1 * p01
+    s[S_T] = t
+    s[S_FB] = brake_force
+    return force
 
 
 class KalmanEstimator:
@@ -42,57 +105,42 @@ class KalmanEstimator:
     def __init__(self, config: KalmanConfig, wheel_radius: float, inertia: float) -> None:
         self.config = config
         self.r_over_i = wheel_radius / inertia
-        self.force = 0.0
-        self._t: float | None = None
-        self._started = 0.0
+        self._p = np.array(
+            [
+                config.force_noise,
+                config.speed_noise,
+                config.measurement_sigma**2,
+                config.initial_force_sigma**2,
+                config.max_gap_s,
+                self.r_over_i,
+            ]
+        )
+        self._s = np.zeros(S_SIZE)
+        self._s[S_T] = math.nan
         self.observable = False
 
     @property
+    def force(self) -> float:
+        """F_hat, N."""
+        return float(self._s[S_FORCE])
+
+    @property
     def started(self) -> bool:
-        return self._t is not None
+        return not math.isnan(self._s[S_T])
 
     def converged(self, t: float) -> bool:
-        return self._t is not None and t - self._started >= self.config.settle_time_s
+        return self.started and t - self._s[S_STARTED] >= self.config.settle_time_s
 
     def reset(self, t: float, omega: float, brake_force: float) -> None:
-        c = self.config
-        self._t = t
-        self._started = t
-        self._omega = omega
-        self._fb = brake_force
-        r = c.measurement_sigma**2
-        self._p = [r, 0.0, c.initial_force_sigma**2]  # P00, P01, P11
+        kalman_reset(self._s, self._p, t, omega, brake_force)
 
     def update(self, t: float, omega: float, brake_force: float, observable: bool = True) -> float:
-        c = self.config
+        """One sample; returns F_hat (N)."""
         self.observable = observable  # causal: the estimate rests on this sample
-        if self._t is None:
-            self.reset(t, omega, brake_force)
-            return self.force
-        h = t - self._t
-        if h <= 0.0:
-            return self.force
-        if h > c.max_gap_s:
-            self.reset(t, omega, brake_force)
-            return self.force
-        k = h * self.r_over_i
-        # predict with the mean brake force of the interval (the paper's filter holds the
-        # input linear between samples: same information)
-        w_pred = self._omega + k * (self.force - 0.5 * (self._fb + brake_force))
-        f_pred = self.force
-        p00, p01, p11 = self._p
-        p00, p01, p11 = (
-            p00 + 2.0 * k * p01 + k * k * p11 + c.speed_noise * h,
-            p01 + k * p11,
-            p11 + c.force_noise * h,
-        )
-        # update with the measured speed
-        s = p00 + c.measurement_sigma**2
-        k0, k1 = p00 / s, p01 / s
-        innovation = omega - w_pred
-        self._omega = w_pred + k0 * innovation
-        self.force = f_pred + k1 * innovation
-        self._p = [(1.0 - k0) * p00, (1.0 - k0) * p01, p11 - k1 * p01]
-        self._t = t
-        self._fb = brake_force
-        return self.force
+        return kalman_update(self._s, self._p, t, omega, brake_force)
+
+    def warm(self) -> None:
+        """Load the compiled update (an estimator of the same configuration, thrown away)."""
+        spare = KalmanEstimator(self.config, 1.0, 1.0 / self.r_over_i)
+        for k in range(2):
+            spare.update(0.01 * k, 1.0, 0.0)

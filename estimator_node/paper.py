@@ -50,12 +50,37 @@ Implementation choices (all documented defaults in :class:`PaperConfig`):
   noise of 0.05 rad/s, differentiated, sets the floor for the bandwidth; the WSP's fast slide
   transients set its ceiling: the error-driven forgetting is what lets one setting serve both.
 
+The update is one compiled kernel (:func:`paper_update`, ``bench.jit``) over flat state, which
+the node and every replay call.
+
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+
+import numpy as np
+
+from bench.jit import kernel
+
+# the kernel's state (NaN time: not started)
+S_T, S_STARTED, S_OMEGA, S_U, S_OMEGA_F, S_U_F, S_E0, S_W, S_FORCE, S_GAIN, S_ERROR_VAR = range(11)
+S_SIZE = 11
+# its parameters, in this order (slow forgetting NaN: always the fastest)
+(
+    P_LAMBDA,
+    P_FORGETTING,
+    P_SLOW,
+    P_NOISE_VAR,
+    P_RATIO,
+    P_SMOOTHING,
+    P_BOUND,
+    P_NOMINAL,
+    P_MAX_GAP,
+    P_R_OVER_I,
+    P_W_INF,
+) = range(11)
 
 
 @dataclass(frozen=True)
@@ -72,6 +97,76 @@ class PaperConfig:
     settle_time_s: float = 0.3  # after a (re)start the estimate is not yet converged
 
 
+@kernel
+def paper_reset(s: np.ndarray, p: np.ndarray, t: float, omega: float, brake_force: float) -> None:
+    """(Re)start the filters at a sample; the estimate is kept as the starting guess."""
+    s[S_T] = t
+    s[S_STARTED] = t
+    s[S_OMEGA] = omega
+    s[S_U] = p[P_R_OVER_I] * brake_force
+    s[S_OMEGA_F] = 0.0
+    s[S_U_F] = 0.0
+    s[S_E0] = omega  # omega(0) e^(-lambda t)
+    s[S_W] = 0.0  # normalised regressor 1 - e^(-lambda t)
+    s[S_GAIN] = p[P_BOUND]
+
+
+@kernel
+def paper_update(
+    s: np.ndarray, p: np.ndarray, t: float, omega: float, brake_force: float
+) -> float:
+    """One sample into state ``s`` with parameters ``p``; returns F_hat (N)."""
+    if math.isnan(s[S_T]):
+        paper_reset(s, p, t, omega, brake_force)
+        return s[S_FORCE]
+    h = t - s[S_T]
+    if h <= 0.0:
+        return s[S_FORCE]  # repeated or out-of-order time stamp: nothing new
+    if h > p[P_MAX_GAP]:
+        paper_reset(s, p, t, omega, brake_force)
+        return s[S_FORCE]
+    lam = p[P_LAMBDA]
+    a = math.exp(-lam * h)
+    g0 = (1.0 - a) / lam
+    g1 = (h / lam - g0 / lam) / h
+    u = p[P_R_OVER_I] * brake_force
+    omega_prev = s[S_OMEGA]
+    u_prev = s[S_U]
+    omega_f = a * s[S_OMEGA_F] + g0 * omega_prev + g1 * (omega - omega_prev)
+    u_f = a * s[S_U_F] + g0 * u_prev + g1 * (u - u_prev)
+    e0 = s[S_E0] * a
+    w = a * s[S_W] + (1.0 - a)
+    s[S_OMEGA_F] = omega_f
+    s[S_U_F] = u_f
+    s[S_E0] = e0
+    s[S_W] = w
+    s[S_OMEGA] = omega
+    s[S_U] = u
+    s[S_T] = t
+    y = (omega - lam * omega_f - e0 + u_f) / p[P_W_INF]
+    # least squares with a time-varying forgetting factor: fast while the prediction
+    # error is well above the noise, slow while it is not; bounded gain on top
+    force = s[S_FORCE]
+    error = y - w * force
+    gain = s[S_GAIN]
+    beta = p[P_FORGETTING]
+    if not math.isnan(p[P_SLOW]):
+        k = p[P_SMOOTHING]
+        error_var = (1.0 - k) * s[S_ERROR_VAR] + k * error * error
+        s[S_ERROR_VAR] = error_var
+        excess = (error_var / p[P_NOISE_VAR] - 1.0) / (p[P_RATIO] - 1.0)
+        share = min(1.0, max(0.0, excess))
+        beta = p[P_SLOW] + (p[P_FORGETTING] - p[P_SLOW]) * share
+    beta *= max(0.0, 1.0 - gain / p[P_BOUND])
+    rho = h / p[P_NOMINAL]
+    p_inv = math.exp(-beta * h) / gain + rho * w * w
+    gain = 1.0 / p_inv
+    s[S_GAIN] = gain
+    force += gain * rho * w * error
+    s[S_FORCE] = force
+    return force
+
+
 class ParameterEstimator:
     """One axle. Pure: feed samples (time, measured speed, brake force), read ``force``."""
 
@@ -86,74 +181,58 @@ class ParameterEstimator:
         self.r_over_i = wheel_radius / inertia
         lam = config.filter_bandwidth
         self.w_inf = self.r_over_i / lam  # the regressor's final value W(inf), eq. 22
-        self.force = 0.0  # F_hat, N
-        self.gain = config.gain_bound  # P, normalised
         # noise variance of y_n: white speed noise through s/(s + lambda), over W_inf
-        self._noise_var = (config.speed_sigma / self.w_inf) ** 2
-        self._error_var = self._noise_var
-        self._t: float | None = None
-        self._started = 0.0
+        noise_var = (config.speed_sigma / self.w_inf) ** 2
+        slow = config.slow_forgetting
+        self._p = np.array(
+            [
+                lam,
+                config.forgetting,
+                math.nan if slow is None else slow,
+                noise_var,
+                config.error_ratio,
+                config.error_smoothing,
+                config.gain_bound,
+                config.nominal_interval_s,
+                config.max_gap_s,
+                self.r_over_i,
+                self.w_inf,
+            ]
+        )
+        self._s = np.zeros(S_SIZE)
+        self._s[S_T] = math.nan
+        self._s[S_GAIN] = config.gain_bound  # P, normalised
+        self._s[S_ERROR_VAR] = noise_var
         self.observable = False
 
     @property
+    def force(self) -> float:
+        """F_hat, N."""
+        return float(self._s[S_FORCE])
+
+    @property
+    def gain(self) -> float:
+        """P, normalised."""
+        return float(self._s[S_GAIN])
+
+    @property
     def started(self) -> bool:
-        return self._t is not None
+        return not math.isnan(self._s[S_T])
 
     def converged(self, t: float) -> bool:
-        return self._t is not None and t - self._started >= self.config.settle_time_s
+        return self.started and t - self._s[S_STARTED] >= self.config.settle_time_s
 
     def reset(self, t: float, omega: float, brake_force: float) -> None:
         """(Re)start the filters at a sample; the estimate is kept as the starting guess."""
-        self._t = t
-        self._started = t
-        self._omega = omega
-        self._u = self.r_over_i * brake_force
-        self._omega_f = 0.0
-        self._u_f = 0.0
-        self._e0 = omega  # omega(0) e^(-lambda t)
-        self._w = 0.0  # normalised regressor 1 - e^(-lambda t)
-        self.gain = self.config.gain_bound
+        paper_reset(self._s, self._p, t, omega, brake_force)
 
     def update(self, t: float, omega: float, brake_force: float, observable: bool = True) -> float:
         """One sample; returns F_hat (N)."""
-        c = self.config
         self.observable = observable  # causal: the estimate rests on this sample
-        if self._t is None:
-            self.reset(t, omega, brake_force)
-            return self.force
-        h = t - self._t
-        if h <= 0.0:
-            return self.force  # repeated or out-of-order time stamp: nothing new
-        if h > c.max_gap_s:
-            self.reset(t, omega, brake_force)
-            return self.force
-        lam = c.filter_bandwidth
-        a = math.exp(-lam * h)
-        g0 = (1.0 - a) / lam
-        g1 = (h / lam - g0 / lam) / h
-        u = self.r_over_i * brake_force
-        self._omega_f = a * self._omega_f + g0 * self._omega + g1 * (omega - self._omega)
-        self._u_f = a * self._u_f + g0 * self._u + g1 * (u - self._u)
-        self._e0 *= a
-        w = a * self._w + (1.0 - a)
-        self._w = w
-        self._omega, self._u, self._t = omega, u, t
-        y = (omega - lam * self._omega_f - self._e0 + self._u_f) / self.w_inf
-        # least squares with a time-varying forgetting factor: fast while the prediction
-        # error is well above the noise, slow while it is not; bounded gain on top
-        error = y - w * self.force
-        p = self.gain
-        beta = c.forgetting
-        if c.slow_forgetting is not None:
-            s = c.error_smoothing
-            self._error_var = (1.0 - s) * self._error_var + s * error * error
-            excess = (self._error_var / self._noise_var - 1.0) / (c.error_ratio - 1.0)
-            share = min(1.0, max(0.0, excess))
-            beta = c.slow_forgetting + (c.forgetting - c.slow_forgetting) * share
-        beta *= max(0.0, 1.0 - p / c.gain_bound)
-        rho = h / c.nominal_interval_s
-        p_inv = math.exp(-beta * h) / p + rho * w * w
-        p = 1.0 / p_inv
-        self.gain = p
-        self.force += p * rho * w * error
-        return self.force
+        return paper_update(self._s, self._p, t, omega, brake_force)
+
+    def warm(self) -> None:
+        """Load the compiled update (an estimator of the same configuration, thrown away)."""
+        spare = ParameterEstimator(self.config, 1.0, 1.0 / self.r_over_i)
+        for k in range(2):
+            spare.update(0.01 * k, 1.0, 0.0)
