@@ -112,9 +112,7 @@ def paper_reset(s: np.ndarray, p: np.ndarray, t: float, omega: float, brake_forc
 
 
 @kernel
-def paper_update(
-    s: np.ndarray, p: np.ndarray, t: float, omega: float, brake_force: float
-) -> float:
+def paper_update(s: np.ndarray, p: np.ndarray, t: float, omega: float, brake_force: float) -> float:
     """One sample into state ``s`` with parameters ``p``; returns F_hat (N)."""
     if math.isnan(s[S_T]):
         paper_reset(s, p, t, omega, brake_force)
