@@ -12,7 +12,8 @@ from hypothesis import strategies as st
 
 from bench.codec import Catalogue, EncodeError, Encoder, Receiver, Rejection
 from bench.codec.e2e import crc8_h2f, profile2_crc
-from bench.codec.encoder import packer_for
+from bench.codec.encoder import encode_payload
+from bench.codec.kernels import LayoutError
 
 
 def axle(catalogue: Catalogue, omega: float = 123.45) -> dict[str, float]:
@@ -242,27 +243,29 @@ def test_decode_encode_round_trip_within_one_step(catalogue: Catalogue, data) ->
 @settings(max_examples=600, deadline=None)
 @given(data=st.data())
 def test_compiled_packer_packs_the_bytes_cantools_packs(catalogue: Catalogue, data) -> None:
-    """The generated encode of every message against cantools' own encoder (the CRC byte
-    left at 0, as the packer leaves it for the CRC to go in)."""
+    """The codec's pack kernel of every message against cantools' own encoder, and the
+    CRC against cantools' AUTOSAR profile 2."""
     spec, values = data.draw(_message_values(catalogue))
     counter = data.draw(st.integers(0, 15))
-    auth = data.draw(st.integers(0, (1 << 24) - 1)) if spec.auth_byte is not None else 0
-    ours = packer_for(spec)(values, counter, None, auth)
+    auth = data.draw(st.integers(0, (1 << 24) - 1)) if spec.auth_byte is not None else None
+    given = values if auth is None else values | {"Authenticator": auth}
+    ours = encode_payload(spec, given, counter)
     extra = {"CRC": 0, "Counter": counter}
-    if spec.auth_byte is not None:
+    if auth is not None:
         extra["Authenticator"] = auth
     theirs = spec.dbc.encode(values | extra, scaling=True, padding=False, strict=False)
-    assert ours == theirs, (spec.name, values)
+    assert ours[1:] == theirs[1:], (spec.name, values)
+    assert ours[0] == cantools_e2e.compute_profile2_crc(ours, spec.data_id)
 
 
 @settings(max_examples=600, deadline=None)
 @given(data=st.data())
-def test_layout_unpacks_what_cantools_unpacks(catalogue: Catalogue, data) -> None:
+def test_codec_unpacks_what_cantools_unpacks(catalogue: Catalogue, data) -> None:
     """Any payload of the right length, random bits included (NaN floats, raw values out
     of the DBC range): the same physical values as cantools' decoder."""
     spec = data.draw(st.sampled_from(list(catalogue)))
     payload = data.draw(st.binary(min_size=spec.length, max_size=spec.length))
-    ours = spec.layout.unpack(payload)
+    ours = spec.codec.unpack(payload)
     theirs = spec.dbc.decode(payload, decode_choices=False, scaling=True)
     assert ours.keys() == theirs.keys()
     for name, value in theirs.items():
@@ -276,15 +279,16 @@ def test_packer_refuses_a_raw_value_beyond_its_field() -> None:
     from cantools.database.can import Message, Signal
     from cantools.database.conversion import BaseConversion
 
-    from bench.codec.layout import Layout, LayoutError, compile_packer
+    from bench.codec.catalogue import SignalSpec
+    from bench.codec.kernels import message_codec
 
     wide = Signal("Wide", 8, 4, conversion=BaseConversion.factory(1, 0), minimum=0, maximum=100)
     crc = Signal("CRC", 0, 8)
     message = Message(0x10, "Test", 2, [crc, wide], strict=False)
-    signal = type("Spec", (), {"name": "Wide", "minimum": 0.0, "maximum": 100.0})
-    pack = compile_packer(
-        Layout(message), (signal,), crc="CRC", counter="Counter", auth="Auth", error=ValueError
-    )
-    assert pack({"Wide": 15.0}, 0, None, 0) == bytes([0, 15])
-    with pytest.raises(LayoutError, match=r"Test\.Wide: raw value 16 does not fit"):
-        pack({"Wide": 16.0}, 0, None, 0)
+    signal = SignalSpec("Wide", 0.0, 100.0, 1.0, 0.0, False, "")
+    codec = message_codec(message, (signal,), 7, crc="CRC", counter="Counter", auth="Auth")
+    spec = type("Spec", (), {"name": "Test", "codec": codec, "auth_byte": None, "data_id": 7})
+    payload = encode_payload(spec, {"Wide": 15.0}, 0)
+    assert payload[1] == 15 and payload[0] == profile2_crc(payload, 7)
+    with pytest.raises(LayoutError, match=r"Test\.Wide: raw value does not fit"):
+        encode_payload(spec, {"Wide": 16.0}, 0)

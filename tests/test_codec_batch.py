@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from bench.codec import Catalogue, Encoder, Receiver, Rejection
-from bench.codec.batch import decode_log, unpack_rows
+from bench.codec.batch import decode_log
 from bench.codec.e2e import profile2_crc
 
 Frames = list[tuple[float, int, bytes]]
@@ -59,7 +59,8 @@ def faulty_stream(catalogue: Catalogue, seed: int, n: int = 6000) -> Frames:
 
 def _with_nan(spec, data: bytearray) -> bytes:
     """The payload with its first float signal NaN, CRC right (unchanged if it has none)."""
-    for name, start, _mask, bits, *_rest in spec.layout._fields:
+    codec = spec.codec
+    for name, (start, bits, *_rest) in zip(codec.field_names, codec.fields_i.tolist(), strict=True):
         if spec.signal(name).is_float if name in {s.name for s in spec.signals} else False:
             word = int.from_bytes(data, "little")
             nan = int.from_bytes(struct.pack("<f", float("nan")), "little")
@@ -114,18 +115,6 @@ def test_a_faulty_log_decodes_as_a_receiver_decodes_it(catalogue: Catalogue, see
             expected = np.asarray(column)
             assert message.signals[signal].dtype.kind == expected.dtype.kind, signal
             np.testing.assert_array_equal(message.signals[signal], expected, err_msg=signal)
-
-
-def test_the_frame_by_frame_unpacking_gives_the_arrays_values(catalogue: Catalogue) -> None:
-    """Messages the arrays cannot do (longer than 8 bytes, unknown conversions) go through
-    the unpacker one frame at a time: both ways agree on every message of the catalogue."""
-    rng = np.random.default_rng(5)
-    for spec in catalogue:
-        data = rng.integers(0, 256, (200, spec.length), dtype=np.uint8)
-        fast, slow = unpack_rows(spec, data), unpack_rows(spec, data, frame_by_frame=True)
-        assert set(fast) == set(slow)
-        for name in fast:
-            np.testing.assert_array_equal(fast[name], slow[name], err_msg=f"{spec.name}.{name}")
 
 
 def test_an_empty_log_decodes_to_nothing(catalogue: Catalogue) -> None:

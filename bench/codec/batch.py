@@ -3,13 +3,11 @@ message would give frame by frame.
 
 The analysis decodes both segments of every run and every sweep point, about 5,000 frames
 per simulated second; frame by frame through the receiver that was 1.5 s of a 90 s stop.
-Here the payloads of a message are one byte matrix: the CRC is eight table look-ups over
-its columns, each signal a shift and mask of one 64-bit word per frame, scaled as
-cantools scales it (the same expressions as bench.codec.layout), the ranges one comparison
-per signal. Only the alive counter is sequential (its verdict depends on the frames before):
-one compiled pass per message. Messages longer than 8 bytes, or with a conversion the
-layout does not know, go through the message's own unpacker, frame by frame.
-tests/test_codec_batch.py holds the result to a receiver's on frames with every fault.
+Here the payloads of a message are one byte matrix, checked row by row in one compiled pass
+by the receivers' own kernel (bench.codec.kernels.check_payload: CRC, values, ranges), and
+the alive counter by a second pass over the frames whose CRC holds (its verdict depends on
+the frames before). tests/test_codec_batch.py holds the result to a receiver's on frames
+with every fault.
 """
 
 from __future__ import annotations
@@ -18,20 +16,19 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
-from cantools.database.conversion import (
-    IdentityConversion,
-    LinearConversion,
-    LinearIntegerConversion,
-    NamedSignalConversion,
-)
 
 from bench.codec.busload import frame_bits_worst_case
 from bench.codec.catalogue import Catalogue, MessageSpec
-from bench.codec.e2e import COUNTER_MODULO, CRC_TABLE
-from bench.codec.receiver import MAX_DELTA_COUNTER, TIMEOUT_CYCLES, Rejection, value_limits
+from bench.codec.e2e import COUNTER_MODULO
+from bench.codec.kernels import (
+    PAYLOAD_CRC_FAILURE,
+    PAYLOAD_NON_FINITE,
+    PAYLOAD_OK,
+    PAYLOAD_OUT_OF_RANGE,
+    check_payload,
+)
+from bench.codec.receiver import MAX_DELTA_COUNTER, TIMEOUT_CYCLES, Rejection
 from bench.jit import kernel
-
-_CRC_BYTES = np.array(CRC_TABLE, dtype=np.uint8)
 
 # the counter pass's verdicts (besides a range problem, which it passes through)
 _ACCEPTED, _REPEAT, _JUMP = 0, 1, 2
@@ -102,116 +99,51 @@ def _decode_message(
     timeout_cycles: float,
     max_delta_counter: int,
 ) -> tuple[MessageFrames, dict[Rejection, int]]:
+    codec = spec.codec
     counters = (data[:, 1] & 0x0F).astype(np.int64)
-    crc_ok = data[:, 0] == _crc(data, spec.data_id)
-    good = np.flatnonzero(crc_ok)
-    values = unpack_rows(spec, data[good])
-    problem = _range_problems(spec, values, good.size)
+    values = np.zeros((data.shape[0], len(codec.field_names)))
+    payload = _check_rows(
+        codec.fields_i, codec.fields_f, codec.signals, codec.data_id, data, values
+    )
+    good = np.flatnonzero(payload != PAYLOAD_CRC_FAILURE)
     verdict = _counter_pass(
         times[good],
         counters[good],
-        problem,
+        payload[good],
         timeout_cycles * spec.cycle_time,
         max_delta_counter,
     )
-    accepted = verdict == _ACCEPTED
+    accepted = good[verdict == _ACCEPTED]
     counts = {
         Rejection.CRC_FAILURE: int(times.size - good.size),
         Rejection.COUNTER_REPEAT: int((verdict == _REPEAT).sum()),
         Rejection.COUNTER_JUMP: int((verdict == _JUMP).sum()),
-        Rejection.NON_FINITE: int((verdict == -_NON_FINITE).sum()),
-        Rejection.OUT_OF_RANGE: int((verdict == -_OUT_OF_RANGE).sum()),
+        Rejection.NON_FINITE: int((verdict == -PAYLOAD_NON_FINITE).sum()),
+        Rejection.OUT_OF_RANGE: int((verdict == -PAYLOAD_OUT_OF_RANGE).sum()),
     }
+    signals = {}
+    for j, (name, integer) in enumerate(zip(codec.field_names, codec.integer_fields, strict=True)):
+        column = values[accepted, j]
+        signals[name] = column.astype(np.int64) if integer else column
     frames = MessageFrames(
-        times=times[good][accepted],
-        signals={name: column[accepted] for name, column in values.items()},
-        all_times=times,
-        all_counters=counters,
+        times=times[accepted], signals=signals, all_times=times, all_counters=counters
     )
     return frames, counts
 
 
-def _crc(data: np.ndarray, data_id: int) -> np.ndarray:
-    """bench.codec.e2e.profile2_crc of every row of ``data``."""
-    crc = np.full(data.shape[0], 0xFF, np.uint8)
-    for column in range(1, data.shape[1]):
-        crc = _CRC_BYTES[crc ^ data[:, column]]
-    crc = _CRC_BYTES[crc ^ np.uint8(data_id & 0xFF)]
-    return crc ^ np.uint8(0xFF)
-
-
-def unpack_rows(
-    spec: MessageSpec, data: np.ndarray, frame_by_frame: bool = False
-) -> dict[str, np.ndarray]:
-    """Every field of every row of ``data`` (payloads of ``spec``), as the message's unpacker
-    gives it: the same values, and an integer column where it gives integers.
-    ``frame_by_frame``: through the unpacker itself, as for a message the arrays cannot do."""
-    layout = spec.layout
-    conversions = {sig.name: sig.conversion for sig in layout._message.signals}
-    columns: dict[str, np.ndarray] = {}
-    if (
-        frame_by_frame
-        or data.shape[1] > 8
-        or not all(_vectorised(conversions[f[0]], f) for f in layout._fields)
-    ):
-        rows = [layout.unpack(bytes(row)) for row in data]
-        for name, *_ in layout._fields:
-            columns[name] = np.asarray([row[name] for row in rows])
-        return columns
-    padded = np.zeros((data.shape[0], 8), np.uint8)
-    padded[:, : data.shape[1]] = data
-    word = padded.view("<u8")[:, 0]
-    for name, start, mask, bits, signed, _lo, _hi, float_format, _, _ in layout._fields:
-        raw = (word >> np.uint64(start)) & np.uint64(mask)
-        if float_format is not None:
-            column = raw.astype(np.uint32).view(np.float32).astype(float)
-        else:
-            column = raw.astype(np.int64)
-            if signed:
-                column = np.where(column >> (bits - 1), column - (1 << bits), column)
-        conversion = conversions[name]
-        if isinstance(conversion, NamedSignalConversion):
-            conversion = conversion._conversion
-        if type(conversion) is not IdentityConversion:
-            column = column * conversion.scale + conversion.offset
-        columns[name] = column
-    return columns
-
-
-def _vectorised(conversion: object, field: tuple) -> bool:
-    """Can :func:`unpack_rows` compute this field as the unpacker does?"""
-    bits, float_format = field[3], field[7]
-    if isinstance(conversion, NamedSignalConversion):
-        conversion = conversion._conversion
-    if float_format is not None:
-        return bits == 32 and type(conversion) is IdentityConversion
-    return bits <= 62 and type(conversion) in (
-        IdentityConversion,
-        LinearConversion,
-        LinearIntegerConversion,
-    )
-
-
-_NON_FINITE, _OUT_OF_RANGE = 1, 2
-
-
-def _range_problems(spec: MessageSpec, values: dict[str, np.ndarray], n: int) -> np.ndarray:
-    """Per frame, the receiver's range verdict: 0, or the first failing signal's problem."""
-    problem = np.zeros(n, np.int64)
-    for name, low, high, is_float in value_limits(spec):
-        column = values[name]
-        non_finite = ~np.isfinite(column) if is_float else np.zeros(n, bool)
-        outside = ~((low <= column) & (column <= high))
-        first = problem == 0
-        problem[first & non_finite] = _NON_FINITE
-        problem[first & ~non_finite & outside] = _OUT_OF_RANGE
-    return problem
+@kernel
+def _check_rows(fields_i, fields_f, signals, data_id, data, values):
+    """check_payload of every row of ``data``: the verdicts, the values into ``values``."""
+    verdicts = np.zeros(data.shape[0], np.int64)
+    for k in range(data.shape[0]):
+        verdicts[k] = check_payload(fields_i, fields_f, signals, data_id, data[k], values[k])
+    return verdicts
 
 
 @kernel
 def _counter_pass(times, counters, problem, timeout, max_delta):
     """The receiver's alive-counter supervision over one message's frames whose CRC holds,
-    in order: per frame 0 (accepted), 1 (repeat), 2 (jump) or minus its range problem."""
+    in order: per frame 0 (accepted), 1 (repeat), 2 (jump) or minus its payload problem."""
     n = times.shape[0]
     verdict = np.zeros(n, np.int64)
     previous = -1
@@ -230,7 +162,7 @@ def _counter_pass(times, counters, problem, timeout, max_delta):
             if delta > max_delta:
                 verdict[k] = _JUMP
                 continue
-        if problem[k] != 0:
+        if problem[k] != PAYLOAD_OK:
             verdict[k] = -problem[k]
             continue
         last = times[k]

@@ -16,7 +16,7 @@ from pathlib import Path
 import cantools
 import cantools.database
 
-from bench.codec.layout import Layout, LayoutError
+from bench.codec.kernels import LayoutError, MessageCodec, message_codec
 from bench.errors import BenchError
 from bench.paths import default_dbc_path
 
@@ -78,7 +78,7 @@ class MessageSpec:
     origin: str  # segment the sender sits on ("both" for the gateway's own messages)
     forwarded_to: str | None  # segment the gateway carries it to, if any
     dbc: cantools.database.can.Message
-    layout: Layout  # the bit fields of ``dbc``, for the hot path (bench.codec.layout)
+    codec: MessageCodec  # its fields and ranges as tables for the codec's kernels
     auth_byte: int | None = None  # first byte of the SecOC MAC, if the message is secured
 
     def signal(self, name: str) -> SignalSpec:
@@ -350,28 +350,28 @@ def _message_spec(msg: cantools.database.can.Message, node_segments: dict[str, s
         )
         for s in application
     )
+    data_id = int(data_id_attr.value)
+    try:
+        codec = message_codec(
+            msg, signals, data_id, crc=CRC_SIGNAL, counter=COUNTER_SIGNAL, auth=AUTH_SIGNAL
+        )
+    except LayoutError as exc:
+        raise CatalogueError(str(exc)) from None
     return MessageSpec(
         name=msg.name,
         frame_id=msg.frame_id,
         length=msg.length,
         cycle_time=msg.cycle_time / 1000.0,
-        data_id=int(data_id_attr.value),
+        data_id=data_id,
         sender=sender,
         receivers=receivers,
         signals=signals,
         origin=origin,
         forwarded_to=forwarded,
         dbc=msg,
-        layout=_layout(msg),
+        codec=codec,
         auth_byte=auth_byte,
     )
-
-
-def _layout(msg: cantools.database.can.Message) -> Layout:
-    try:
-        return Layout(msg)
-    except LayoutError as exc:
-        raise CatalogueError(str(exc)) from None
 
 
 # -- a core's own enums against the VAL_ tables ---------------------------------------------

@@ -4,9 +4,11 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 
+import numpy as np
+
 from bench.codec.catalogue import AUTH_SIGNAL, COUNTER_SIGNAL, CRC_SIGNAL, Catalogue, MessageSpec
 from bench.codec.e2e import COUNTER_MODULO, profile2_crc
-from bench.codec.layout import Packer, compile_packer
+from bench.codec.kernels import PACK_DOES_NOT_FIT, PACK_NON_FINITE, LayoutError, pack_payload
 from bench.codec.secoc import Signer
 from bench.errors import BenchError
 
@@ -46,25 +48,7 @@ class Encoder:
         return spec.frame_id, encode_payload(spec, values, counter, self.saturated)
 
 
-#: message name -> (its spec, its compiled packer): built on first use, per catalogue spec
-_PACKERS: dict[str, tuple[MessageSpec, Packer]] = {}
-
-
-def packer_for(spec: MessageSpec) -> Packer:
-    """The compiled encode of ``spec`` (bench.codec.layout.compile_packer), built once."""
-    known = _PACKERS.get(spec.name)
-    if known is not None and known[0] is spec:
-        return known[1]
-    packer = compile_packer(
-        spec.layout,
-        spec.signals,
-        crc=CRC_SIGNAL,
-        counter=COUNTER_SIGNAL,
-        auth=AUTH_SIGNAL,
-        error=EncodeError,
-    )
-    _PACKERS[spec.name] = (spec, packer)
-    return packer
+_E2E_FIELDS = (CRC_SIGNAL, COUNTER_SIGNAL, AUTH_SIGNAL)
 
 
 def encode_payload(
@@ -75,10 +59,47 @@ def encode_payload(
     signer: Signer | None = None,
 ) -> bytes:
     """Pack ``values`` into ``spec``'s payload with ``counter`` and a valid CRC (and, with a
-    ``signer``, the MAC of freshness value ``counter``)."""
-    auth = values.get(AUTH_SIGNAL, 0) if spec.auth_byte is not None else 0  # kept on re-encode
-    payload = bytearray(packer_for(spec)(values, counter, saturated, auth))
-    if signer is not None and spec.auth_byte is not None:
-        signer.sign(payload, spec.data_id, spec.auth_byte, counter)
+    ``signer``, the MAC of freshness value ``counter``), by the codec's kernel
+    (bench.codec.kernels.pack_payload)."""
+    codec = spec.codec
+    names = codec.signal_names
+    try:
+        row = np.array([float(values[name]) for name in names])
+    except KeyError as exc:
+        raise EncodeError(f"{spec.name}: signal {exc.args[0]} missing") from None
+    if len(values) > len(names):
+        unknown = set(values) - set(names) - set(_E2E_FIELDS)
+        if unknown:
+            raise EncodeError(f"{spec.name}: unknown signals {sorted(unknown)}")
+    secured = spec.auth_byte is not None
+    auth = int(values.get(AUTH_SIGNAL, 0)) if secured else 0  # kept on re-encode
+    signed = signer is not None and secured
+    out = np.empty(codec.length, np.uint8)
+    status, where, mask = pack_payload(
+        codec.fields_i,
+        codec.fields_f,
+        codec.signals,
+        codec.data_id,
+        row,
+        counter,
+        auth,
+        not signed,
+        out,
+    )
+    if status == PACK_NON_FINITE:
+        raise EncodeError(f"{spec.name}.{names[where]}: non-finite value {row[where]}")
+    if status == PACK_DOES_NOT_FIT:
+        raise LayoutError(
+            f"{spec.name}.{codec.field_names[where]}: raw value does not fit the field"
+        )
+    if mask and saturated is not None:
+        for g, name in enumerate(names):
+            if mask >> g & 1:
+                key = f"{spec.name}.{name}"
+                saturated[key] = saturated.get(key, 0) + 1
+    if not signed:
+        return out.tobytes()
+    payload = bytearray(out.tobytes())
+    signer.sign(payload, spec.data_id, spec.auth_byte, counter)
     payload[0] = profile2_crc(payload, spec.data_id)
     return bytes(payload)

@@ -14,8 +14,16 @@ import math
 from collections.abc import Iterable
 from dataclasses import dataclass
 
+import numpy as np
+
 from bench.codec.catalogue import Catalogue, MessageSpec
-from bench.codec.e2e import COUNTER_MODULO, profile2_crc
+from bench.codec.e2e import COUNTER_MODULO
+from bench.codec.kernels import (
+    PAYLOAD_CRC_FAILURE,
+    PAYLOAD_NON_FINITE,
+    PAYLOAD_OUT_OF_RANGE,
+    check_payload,
+)
 from bench.codec.secoc import Verifier
 
 
@@ -48,7 +56,6 @@ class Frame:
 class _Track:
     spec: MessageSpec
     timeout: float
-    limits: Limits
     last: Frame | None = None
     counter: int | None = None
     timed_out: bool = False
@@ -63,34 +70,22 @@ TIMEOUT_CYCLES = 3.0
 MAX_DELTA_COUNTER = 3
 
 
-#: Per signal: (name, lowest, highest accepted value, is a float); see :func:`value_limits`.
-Limits = tuple[tuple[str, float, float, bool], ...]
-
-
-def value_limits(spec: MessageSpec) -> Limits:
-    """The accepted range of each signal: its DBC range widened by half a resolution step
-    (the raw value next to a limit still rounds onto it)."""
-    return tuple(
-        (s.name, s.minimum - 0.5 * s.scale, s.maximum + 0.5 * s.scale, s.is_float)
-        for s in spec.signals
-    )
-
-
 def payload_verdict(
-    spec: MessageSpec, limits: Limits, data: bytes
+    spec: MessageSpec, data: bytes
 ) -> tuple[dict[str, float] | None, Rejection | None]:
-    """CRC, decoding and range checks of a frame of the right length: (values, problem).
+    """CRC, decoding and range checks of a frame of the right length: (values, problem), by
+    the codec's kernel (bench.codec.kernels.check_payload: each signal's DBC range widened by
+    half a resolution step, so the raw value next to a limit still rounds onto it).
     Stateless: the same for every receiver of these bytes."""
-    if data[0] != profile2_crc(data, spec.data_id):
+    codec = spec.codec
+    out = np.empty(len(codec.field_names))
+    verdict = check_payload(codec.fields_i, codec.fields_f, codec.signals, codec.data_id, data, out)
+    if verdict == PAYLOAD_CRC_FAILURE:
         return None, Rejection.CRC_FAILURE
-    values = spec.layout.unpack(data)
-    for name, low, high, is_float in limits:
-        value = values[name]
-        if is_float and not math.isfinite(value):
-            return values, Rejection.NON_FINITE
-        if not low <= value <= high:
-            return values, Rejection.OUT_OF_RANGE
-    return values, None
+    return codec.as_dict(out), _PROBLEMS.get(verdict)
+
+
+_PROBLEMS = {PAYLOAD_NON_FINITE: Rejection.NON_FINITE, PAYLOAD_OUT_OF_RANGE: Rejection.OUT_OF_RANGE}
 
 
 class Receiver:
@@ -122,7 +117,6 @@ class Receiver:
             track = _Track(
                 spec=spec,
                 timeout=timeout_cycles * spec.cycle_time,
-                limits=value_limits(spec),
             )
             self._tracks[spec.frame_id] = track
             self._by_name[name] = track
@@ -154,7 +148,7 @@ class Receiver:
         key = (frame_id, data)
         verdict = cache.get(key)
         if verdict is None:
-            verdict = payload_verdict(spec, track.limits, data)
+            verdict = payload_verdict(spec, data)
             if len(cache) >= DECODE_CACHE_SIZE:
                 cache.clear()
             cache[key] = verdict

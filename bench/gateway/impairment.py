@@ -34,7 +34,7 @@ from dataclasses import dataclass, field, replace
 
 from bench.codec import Catalogue, MessageSpec
 from bench.codec.encoder import encode_payload
-from bench.codec.receiver import Limits, Rejection, payload_verdict, value_limits
+from bench.codec.receiver import Rejection, payload_verdict
 from bench.errors import BenchError, ConfigError, UsageError
 from bench.gateway.setup import GatewaySetup, Impairment, knobs_of
 
@@ -63,7 +63,6 @@ class _Stream:
     spec: MessageSpec
     impairment: Impairment
     target: str
-    limits: Limits = ()
     burst_left: int = 0
     last_release: float = -math.inf
     counters: Counters = field(default_factory=Counters)
@@ -90,7 +89,7 @@ class ImpairmentModel:
             )
             impairment = replace(impairment, noise=sigmas)
             self.streams[(spec.origin, spec.frame_id)] = _Stream(
-                spec, impairment, spec.forwarded_to, value_limits(spec)
+                spec, impairment, spec.forwarded_to
             )
 
     def impairment(self, name: str) -> Impairment:
@@ -149,9 +148,7 @@ class ImpairmentModel:
     def _add_noise(self, stream: _Stream, data: bytes) -> bytes:
         spec = stream.spec
         values, problem = (
-            payload_verdict(spec, stream.limits, data)
-            if len(data) == spec.length
-            else (None, Rejection.WRONG_DLC)
+            payload_verdict(spec, data) if len(data) == spec.length else (None, Rejection.WRONG_DLC)
         )
         if problem is not None:
             # not ours to repair: passed on as it came, the receivers reject it (re-encoding

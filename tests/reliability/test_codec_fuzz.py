@@ -76,7 +76,7 @@ def test_valid_crc_random_payload_is_in_range_or_rejected_for_it(name, data) -> 
     payload = _with_crc(spec, data.draw(st.binary(min_size=spec.length, max_size=spec.length)))
     receiver = Receiver(CATALOGUE, [name])  # fresh: no counter to repeat or jump
     frame = receiver.decode(spec.frame_id, payload, 0.0)
-    values = spec.layout.unpack(payload)
+    values = spec.codec.unpack(payload)
     non_finite = [s.name for s in spec.signals if s.is_float and not math.isfinite(values[s.name])]
     beyond = [
         s.name

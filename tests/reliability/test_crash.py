@@ -247,7 +247,7 @@ def test_resumed_nodes_carried_on_from_their_checkpoints(crashed_run: dict) -> N
     from bench.codec import Catalogue
 
     spec = Catalogue.load()["GroundTruthTrain"]
-    values = [spec.layout.unpack(bytes(d)) for _, d in frames]
+    values = [spec.codec.unpack(bytes(d)) for _, d in frames]
     speed = [v["Speed"] for v in values]
     distance = [v["Distance"] for v in values]
     assert all(b >= a - 0.05 for a, b in itertools.pairwise(distance))
