@@ -9,7 +9,8 @@ values to cantools' own.
 
 Conversions: cantools' identity, linear and linear-integer conversions (choices are numbers
 here), and IEEE floats of 32 and 64 bits; little-endian fields of at most 63 bits (64 for a
-double). The payload is addressed bit by bit, so any length works (CAN FD too).
+double). Fields are addressed byte by byte from their first bit, so any payload length works (CAN FD
+too).
 """
 
 from __future__ import annotations
@@ -195,10 +196,15 @@ def profile2_crc_of(data, length: int, data_id: int) -> int:
 
 @kernel
 def _raw_of(data, start: int, bits: int) -> int:
+    """The ``bits`` bits of ``data`` from bit ``start`` (little-endian), a byte at a time."""
     raw = 0
-    for i in range(bits):
-        position = start + i
-        raw |= ((data[position >> 3] >> (position & 7)) & 1) << i
+    done = 0
+    while done < bits:
+        position = start + done
+        shift = position & 7
+        take = min(8 - shift, bits - done)
+        raw |= ((data[position >> 3] >> shift) & ((1 << take) - 1)) << done
+        done += take
     return raw
 
 
@@ -226,9 +232,14 @@ def field_value(fields_i, fields_f, data, j: int) -> float:
 
 @kernel
 def _put(out, start: int, bits: int, raw: int) -> None:
-    for i in range(bits):
-        position = start + i
-        out[position >> 3] |= ((raw >> i) & 1) << (position & 7)
+    """OR the low ``bits`` bits of ``raw`` into ``out`` from bit ``start``, a byte at a time."""
+    done = 0
+    while done < bits:
+        position = start + done
+        shift = position & 7
+        take = min(8 - shift, bits - done)
+        out[position >> 3] |= ((raw >> done) & ((1 << take) - 1)) << shift
+        done += take
 
 
 @kernel
