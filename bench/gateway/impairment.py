@@ -22,7 +22,10 @@ vehicle -> plant, as the DBC's receivers say), in this order:
    it;
 7. **duplication**: with ``duplicate`` a second copy follows 0.1 ms later.
 
-Everything random comes from one seeded generator: a run is reproducible.
+Everything random comes from one seeded generator: a run is reproducible. A frame's way
+across is one compiled kernel (:func:`impair`) over the stream's row of flat state, with the
+codec's kernels for the noise's decode and re-encode and the generator's own draws
+(bench.gateway.draws).
 """
 
 from __future__ import annotations
@@ -32,30 +35,74 @@ import random
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 
+import numpy as np
+
 from bench.codec import Catalogue, MessageSpec
-from bench.codec.encoder import encode_payload
-from bench.codec.receiver import Rejection, payload_verdict
+from bench.codec.kernels import (
+    PACKED,
+    PAYLOAD_OK,
+    SG_FIELD,
+    SG_MAX,
+    SG_MIN,
+    check_payload,
+    pack_payload,
+)
 from bench.errors import BenchError, ConfigError, UsageError
+from bench.gateway.draws import WordStream, draw_below, draw_gauss, draw_random
 from bench.gateway.setup import GatewaySetup, Impairment, knobs_of
+from bench.jit import kernel
 
 DUPLICATE_GAP_S = 0.0001
+#: the longest payload a frame may have (CAN FD)
+MAX_PAYLOAD = 64
+
+# a stream's row of the kernel's state: its knobs, then its own state, then its counts
+(
+    R_LATENCY,
+    R_JITTER,
+    R_DROP,
+    R_BURST_PROBABILITY,
+    R_BURST_LENGTH,
+    R_DUPLICATE,
+    R_REORDER,
+    R_CORRUPT,
+    R_CYCLE,
+    R_BURST_LEFT,
+    R_LAST_RELEASE,
+) = range(11)
+COUNTS = (
+    "received",
+    "forwarded",
+    "dropped",
+    "burst_dropped",
+    "noised",
+    "corrupted",
+    "duplicated",
+    "reordered",
+    "bad_crc_passed",
+)
+R_RECEIVED, R_FORWARDED, R_DROPPED, R_BURST_DROPPED, R_NOISED = range(11, 16)
+R_CORRUPTED, R_DUPLICATED, R_REORDERED, R_BAD_CRC_PASSED = range(16, 20)
+R_SIZE = 20
 
 #: The error for a bad key of the noise table: ``fault(key, problem)``.
 NoiseFault = Callable[[str, str], BenchError]
 
 
-@dataclass
 class Counters:
-    received: int = 0
-    forwarded: int = 0
-    dropped: int = 0
-    burst_dropped: int = 0
-    noised: int = 0
-    corrupted: int = 0
-    duplicated: int = 0
-    reordered: int = 0
-    bad_crc_passed: int = 0
-    delays: list[float] = field(default_factory=list)
+    """A stream's counts (a view of its row of the kernel's state) and its frames' delays."""
+
+    __slots__ = ("_row", "delays")
+
+    def __init__(self, row: np.ndarray) -> None:
+        self._row = row
+        self.delays: list[float] = []
+
+    def __getattr__(self, name: str) -> int:
+        try:
+            return int(self._row[R_RECEIVED + COUNTS.index(name)])
+        except ValueError:
+            raise AttributeError(name) from None
 
 
 @dataclass
@@ -63,9 +110,28 @@ class _Stream:
     spec: MessageSpec
     impairment: Impairment
     target: str
-    burst_left: int = 0
-    last_release: float = -math.inf
-    counters: Counters = field(default_factory=Counters)
+    row: np.ndarray  # its knobs, state and counts (R_*)
+    noise_signals: np.ndarray  # the noised signals' indices in the message's signals
+    noise_sigmas: np.ndarray
+    counters: Counters = field(init=False)
+
+    def __post_init__(self) -> None:
+        self.counters = Counters(self.row)
+
+
+def _row(imp: Impairment, cycle_time: float) -> np.ndarray:
+    row = np.zeros(R_SIZE)
+    row[R_LATENCY] = imp.latency_s
+    row[R_JITTER] = imp.jitter_s
+    row[R_DROP] = imp.drop
+    row[R_BURST_PROBABILITY] = imp.burst_probability
+    row[R_BURST_LENGTH] = imp.burst_length
+    row[R_DUPLICATE] = imp.duplicate
+    row[R_REORDER] = imp.reorder
+    row[R_CORRUPT] = imp.corrupt
+    row[R_CYCLE] = cycle_time
+    row[R_LAST_RELEASE] = -math.inf
+    return row
 
 
 class ImpairmentModel:
@@ -74,6 +140,7 @@ class ImpairmentModel:
     def __init__(self, catalogue: Catalogue, setup: GatewaySetup, seed: int = 0) -> None:
         self.catalogue = catalogue
         self.rng = random.Random(seed)
+        self.draws = WordStream(self.rng)
         self.streams: dict[tuple[str, int], _Stream] = {}
         noise = _noise_rules(catalogue, setup, _noise_in_file(""))
         rule_names = _rule_messages(catalogue, setup, "")
@@ -88,9 +155,22 @@ class ImpairmentModel:
                 if name == spec.name and s * setup.noise_scale > 0.0
             )
             impairment = replace(impairment, noise=sigmas)
+            names = [s.name for s in spec.signals]
             self.streams[(spec.origin, spec.frame_id)] = _Stream(
-                spec, impairment, spec.forwarded_to
+                spec,
+                impairment,
+                spec.forwarded_to,
+                _row(impairment, spec.cycle_time),
+                np.array([names.index(sig) for sig, _ in sigmas], np.int64),
+                np.array([sigma for _, sigma in sigmas], np.float64),
             )
+        # the kernel's scratch: decoded fields, the signals to re-encode, the payload out,
+        # the release times of the copies
+        width = max((len(s.spec.codec.field_names) for s in self.streams.values()), default=1)
+        self._values = np.zeros(width)
+        self._signals = np.zeros(width)
+        self._out = np.zeros(MAX_PAYLOAD, np.uint8)
+        self._times = np.zeros(2)
 
     def impairment(self, name: str) -> Impairment:
         for stream in self.streams.values():
@@ -105,61 +185,41 @@ class ImpairmentModel:
         stream = self.streams.get((segment, frame_id))
         if stream is None:
             return []
-        imp, counters, rng = stream.impairment, stream.counters, self.rng
-        counters.received += 1
-        if stream.burst_left > 0:
-            stream.burst_left -= 1
-            counters.burst_dropped += 1
-            return []
-        if imp.burst_probability and rng.random() < imp.burst_probability:
-            stream.burst_left = imp.burst_length - 1
-            counters.burst_dropped += 1
-            return []
-        if imp.drop and rng.random() < imp.drop:
-            counters.dropped += 1
-            return []
-        if imp.noise:
-            data = self._add_noise(stream, data)
-        if imp.corrupt and rng.random() < imp.corrupt:
-            bit = rng.randrange(8 * len(data))
-            raw = bytearray(data)
-            raw[bit // 8] ^= 1 << (bit % 8)
-            data = bytes(raw)
-            counters.corrupted += 1
-        delay = imp.latency_s
-        if imp.jitter_s:
-            delay += max(-3.0, min(3.0, rng.gauss(0.0, 1.0))) * imp.jitter_s
-            delay = max(0.0, delay)
-        release = t + delay
-        if imp.reorder and rng.random() < imp.reorder:
-            release += 1.5 * stream.spec.cycle_time  # the next frame overtakes this one
-            counters.reordered += 1
-        else:
-            release = max(release, stream.last_release)
-            stream.last_release = release
-        out = [(release, stream.target, frame_id, data)]
-        if imp.duplicate and rng.random() < imp.duplicate:
-            out.append((release + DUPLICATE_GAP_S, stream.target, frame_id, data))
-            counters.duplicated += 1
-        counters.forwarded += len(out)
-        counters.delays.append(release - t)
-        return out
-
-    def _add_noise(self, stream: _Stream, data: bytes) -> bytes:
-        spec = stream.spec
-        values, problem = (
-            payload_verdict(spec, data) if len(data) == spec.length else (None, Rejection.WRONG_DLC)
+        if len(data) > MAX_PAYLOAD:
+            raise ValueError(f"a frame of {len(data)} bytes (at most {MAX_PAYLOAD})")
+        draws = self.draws
+        draws.reserve()
+        codec = stream.spec.codec
+        copies, changed = impair(
+            stream.row,
+            stream.noise_signals,
+            stream.noise_sigmas,
+            codec.fields_i,
+            codec.fields_f,
+            codec.signals,
+            codec.data_id,
+            codec.length,
+            codec.auth_field,
+            draws.words,
+            draws.cursor,
+            draws.spare,
+            data,
+            t,
+            self._values,
+            self._signals,
+            self._out,
+            self._times,
         )
-        if problem is not None:
-            # not ours to repair: passed on as it came, the receivers reject it (re-encoding
-            # would saturate a value out of range into a plausible one)
-            stream.counters.bad_crc_passed += 1
-            return data
-        gauss = self.rng.gauss
-        for signal, sigma in stream.impairment.noise:
-            values[signal] = spec.signal(signal).clamp(values[signal] + gauss(0.0, sigma))
-        stream.counters.noised += 1
-        return encode_payload(spec, values, data[1] & 0x0F)
+        if not copies:
+            return []
+        if changed:
+            data = self._out[: len(data)].tobytes()
+        release = float(self._times[0])
+        stream.counters.delays.append(release - t)
+        out = [(release, stream.target, frame_id, data)]
+        if copies == 2:
+            out.append((float(self._times[1]), stream.target, frame_id, data))
+        return out
 
     def stats(self) -> dict[str, dict[str, object]]:
         out = {}
@@ -180,6 +240,106 @@ class ImpairmentModel:
                 "delay_median_ms": 1e3 * delays[len(delays) // 2] if delays else None,
             }
         return out
+
+
+@kernel
+def impair(
+    row,
+    noise_signals,
+    noise_sigmas,
+    fields_i,
+    fields_f,
+    signals,
+    data_id,
+    length,
+    auth_field,
+    words,
+    cursor,
+    spare,
+    data,
+    t,
+    values,
+    resend,
+    out,
+    times,
+):
+    """One frame of a stream across the gateway (the module's steps 1-7), its state and
+    counts in ``row``. Returns (copies to release: 0, 1 or 2, whether the payload changed);
+    the payload is then ``out[:len(data)]``, the copies' release times ``times``."""
+    row[R_RECEIVED] += 1
+    if row[R_BURST_LEFT] > 0:
+        row[R_BURST_LEFT] -= 1
+        row[R_BURST_DROPPED] += 1
+        return 0, False
+    if row[R_BURST_PROBABILITY] and draw_random(words, cursor) < row[R_BURST_PROBABILITY]:
+        row[R_BURST_LEFT] = row[R_BURST_LENGTH] - 1
+        row[R_BURST_DROPPED] += 1
+        return 0, False
+    if row[R_DROP] and draw_random(words, cursor) < row[R_DROP]:
+        row[R_DROPPED] += 1
+        return 0, False
+    n = len(data)
+    for i in range(n):
+        out[i] = data[i]
+    changed = False
+    if noise_signals.shape[0] > 0:
+        if n != length or check_payload(fields_i, fields_f, signals, data_id, data, values) != (
+            PAYLOAD_OK
+        ):
+            # not ours to repair: passed on as it came, the receivers reject it
+            # (re-encoding would saturate a value out of range into a plausible one)
+            row[R_BAD_CRC_PASSED] += 1
+        else:
+            for k in range(noise_signals.shape[0]):
+                g = noise_signals[k]
+                j = int(signals[g, SG_FIELD])
+                noised = values[j] + draw_gauss(words, cursor, spare, 0.0, noise_sigmas[k])
+                if noised < signals[g, SG_MIN]:  # saturated to the DBC range
+                    noised = signals[g, SG_MIN]
+                elif noised > signals[g, SG_MAX]:
+                    noised = signals[g, SG_MAX]
+                values[j] = noised
+            for g in range(signals.shape[0]):
+                resend[g] = values[int(signals[g, SG_FIELD])]
+            auth = int(values[auth_field]) if auth_field >= 0 else 0
+            status, _, _ = pack_payload(
+                fields_i,
+                fields_f,
+                signals,
+                data_id,
+                resend[: signals.shape[0]],
+                data[1] & 0x0F,
+                auth,
+                True,
+                out[:length],
+            )
+            if status == PACKED:
+                row[R_NOISED] += 1
+                changed = True
+    if row[R_CORRUPT] and draw_random(words, cursor) < row[R_CORRUPT]:
+        bit = draw_below(words, cursor, 8 * n)
+        out[bit // 8] ^= 1 << (bit % 8)
+        row[R_CORRUPTED] += 1
+        changed = True
+    delay = row[R_LATENCY]
+    if row[R_JITTER]:
+        delay += max(-3.0, min(3.0, draw_gauss(words, cursor, spare, 0.0, 1.0))) * row[R_JITTER]
+        delay = max(0.0, delay)
+    release = t + delay
+    if row[R_REORDER] and draw_random(words, cursor) < row[R_REORDER]:
+        release += 1.5 * row[R_CYCLE]  # the next frame overtakes this one
+        row[R_REORDERED] += 1
+    else:
+        release = max(release, row[R_LAST_RELEASE])
+        row[R_LAST_RELEASE] = release
+    times[0] = release
+    copies = 1
+    if row[R_DUPLICATE] and draw_random(words, cursor) < row[R_DUPLICATE]:
+        times[1] = release + DUPLICATE_GAP_S
+        row[R_DUPLICATED] += 1
+        copies = 2
+    row[R_FORWARDED] += copies
+    return copies, changed
 
 
 def check_gateway(
