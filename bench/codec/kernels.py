@@ -75,8 +75,25 @@ class MessageCodec:
     def unpack(self, data: bytes) -> dict[str, float]:
         """Every field of ``data`` as cantools decodes it (choices as numbers)."""
         out = np.empty(len(self.field_names))
-        unpack_fields(self.fields_i, self.fields_f, data, out)
+        unpack_fields(self.fields_i, self.fields_f, bytes(data), out)
         return self.as_dict(out)
+
+    def warm(self) -> None:
+        """Load the kernels, as the encoders and receivers call them, from numba's cache now
+        (a node process calls this before its first tick, where each load would cost a
+        deadline): a payload of this message packed both ways, checked and unpacked."""
+        out = np.zeros(self.length, np.uint8)
+        values = np.zeros(self.signals.shape[0])
+        for with_crc in (True, False):
+            pack_payload(
+                self.fields_i, self.fields_f, self.signals, self.data_id, values, 0, 0,
+                with_crc, out,
+            )  # fmt: skip
+        scratch = np.empty(len(self.field_names))
+        check_payload(
+            self.fields_i, self.fields_f, self.signals, self.data_id, out.tobytes(), scratch
+        )
+        unpack_fields(self.fields_i, self.fields_f, out.tobytes(), scratch)
 
     def as_dict(self, values: np.ndarray) -> dict[str, float]:
         """Decoded field values as a dict, integers where cantools gives integers."""

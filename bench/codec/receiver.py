@@ -79,6 +79,8 @@ def payload_verdict(
     Stateless: the same for every receiver of these bytes."""
     codec = spec.codec
     out = np.empty(len(codec.field_names))
+    if type(data) is not bytes:  # one compiled signature (a bytearray would be another)
+        data = bytes(data)
     verdict = check_payload(codec.fields_i, codec.fields_f, codec.signals, codec.data_id, data, out)
     if verdict == PAYLOAD_CRC_FAILURE:
         return None, Rejection.CRC_FAILURE

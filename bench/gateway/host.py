@@ -32,6 +32,8 @@ class GatewayHost:
     def __init__(self, catalogue: Catalogue, setup: GatewaySetup, seed: int = 0) -> None:
         self.catalogue = catalogue
         self.model = ImpairmentModel(catalogue, setup, seed)
+        self.model.warm()  # its kernels loaded now, not on the first frame
+        next(iter(catalogue)).codec.warm()
         self.setup = setup
         self.encoder = Encoder(catalogue)
         # only to count what is unknown or malformed on either side (nothing is consumed)

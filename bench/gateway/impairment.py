@@ -38,6 +38,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from bench.codec import Catalogue, MessageSpec
+from bench.codec.encoder import encode_payload
 from bench.codec.kernels import (
     PACKED,
     PAYLOAD_OK,
@@ -172,6 +173,27 @@ class ImpairmentModel:
         self._out = np.zeros(MAX_PAYLOAD, np.uint8)
         self._times = np.zeros(2)
 
+    def warm(self) -> None:
+        """Load the compiled kernel now, not on the first frame: one frame of the first
+        stream through copies of its state and of the draws, which are left as they were."""
+        for stream in self.streams.values():
+            spare = ImpairmentModel.__new__(ImpairmentModel)
+            spare.__dict__.update(self.__dict__)
+            spare.draws = WordStream(random.Random(0))
+            copy = _Stream(
+                stream.spec,
+                stream.impairment,
+                stream.target,
+                stream.row.copy(),
+                stream.noise_signals,
+                stream.noise_sigmas,
+            )
+            key = (stream.spec.origin, stream.spec.frame_id)
+            spare.streams = {key: copy}
+            values = {s.name: s.minimum for s in stream.spec.signals}
+            spare.process(key[0], key[1], encode_payload(stream.spec, values, 0), 0.0)
+            return
+
     def impairment(self, name: str) -> Impairment:
         for stream in self.streams.values():
             if stream.spec.name == name:
@@ -187,6 +209,8 @@ class ImpairmentModel:
             return []
         if len(data) > MAX_PAYLOAD:
             raise ValueError(f"a frame of {len(data)} bytes (at most {MAX_PAYLOAD})")
+        if type(data) is not bytes:  # one compiled signature (a bytearray would be another)
+            data = bytes(data)
         draws = self.draws
         draws.reserve()
         codec = stream.spec.codec

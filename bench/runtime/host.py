@@ -59,6 +59,7 @@ class NodeHost:
             catalogue.encode_map(self.status_name, "State", NodeState) if self.status_name else {}
         )
         node.bind(catalogue)
+        next(iter(catalogue)).codec.warm()  # every message's codec runs the same kernels
         overrides = dict(period_overrides or {})
         tx = catalogue.sent_by(node.name)
         self.schedule = TxSchedule(
