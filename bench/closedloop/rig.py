@@ -3,7 +3,8 @@
 The crossing signals are impaired the way the bench's gateway impairs them: axle speeds
 reach the brake unit (and an estimator) ``latency`` late with Gaussian noise
 ``speed_noise``; cylinder pressures reach the plant ``latency`` late with noise
-``pressure_noise``. Everything is sampled every 10 ms, as on the bus.
+``pressure_noise``. Everything is sampled at the DBC's ``AxleSpeed`` cycle time, as on the
+bus, and the plant steps at its node's tick.
 """
 
 from __future__ import annotations
@@ -12,22 +13,23 @@ import random
 from collections import deque
 from dataclasses import dataclass, field
 
+from bench.codec import Catalogue
 from bench.scenario import load_scenario
 from bench.vehicle import load_vehicle
 from brake_unit_emulator.bcu import Command, Mode
 from brake_unit_emulator.node import BrakeUnitNode
 from brake_unit_emulator.pneumatics import Valve
+from plant.node import STEP as PLANT_TICK
 from plant.node import build_train, resolve_condition
 from plant.polach import peak_adhesion
 from plant.sensor import ToothedWheelSensor
 
-SAMPLE = 0.010
-DT = 0.001
+DT = PLANT_TICK
 
 
 @dataclass
 class Trace:
-    """Samples every 10 ms. Per-axle fields are lists of 4-lists."""
+    """One sample per sample period. Per-axle fields are lists of one value per axle."""
 
     t: list[float] = field(default_factory=list)
     v: list[float] = field(default_factory=list)
@@ -62,12 +64,15 @@ class ClosedLoop:
         seed: int = 1,
         loop_latency: float | None = None,
         wsp_delay_compensation: bool = False,
+        catalogue: Catalogue | None = None,
     ) -> None:
         """``wsp``: the brake unit's WSP, a name of ``brake_unit_emulator.node.WSP_KINDS``;
         True is "classic" here (what the loop's callers and the estimator's pinned numbers
         were measured with), False "off". ``loop_latency``: delay of the WSP's loop (speeds
         to the brake unit and pressures to the plant) when it should differ from ``latency``
-        (what an estimator sees)."""
+        (what an estimator sees). ``catalogue``: the DBC whose ``AxleSpeed`` period is the
+        sample period (default the bench's)."""
+        self.sample_s = (catalogue or Catalogue.load()).period("AxleSpeed")
         self.scenario = load_scenario(scenario)
         self.vehicle = vehicle = load_vehicle(self.scenario.vehicle)
         self.train = build_train(self.scenario, vehicle)
@@ -127,7 +132,7 @@ class ClosedLoop:
         plant_pressure = [0.0] * n
         rx_speeds: list[float | None] = list(train.omega)
         sums = {"mu": [0.0] * n, "creep": [0.0] * n, "omega": [0.0] * n}
-        steps_per_sample = round(SAMPLE / DT)
+        steps_per_sample = round(self.sample_s / DT)
         k = 0
         t = 0.0
         while t < limit and not train.stopped and not (train.applied and train.v < stop_below):
