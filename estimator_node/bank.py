@@ -22,6 +22,8 @@ from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass
 
+import numpy as np
+
 from estimator_node.alignment import DelayEstimator, PressureHistory
 from estimator_node.available import AvailableTracker
 from estimator_node.reference import SpeedReference
@@ -78,39 +80,43 @@ class Estimate:
 class Follower:
     """Another method's estimators on a bank's pairing: the same inputs at the same
     moments as the bank's own (the pairing does not depend on the method), so a replay of
-    several methods aligns its inputs once. Every estimate goes to ``on_estimate``."""
+    several methods aligns its inputs once. The bank hands it every paired input and every
+    hold as they come; :meth:`estimates` runs the method over them afterwards, one compiled
+    loop per axle, with the values and flags the bank's own estimates would have."""
 
     def __init__(self, make_estimator: Callable[[], object], axles: int) -> None:
         self.estimators = [make_estimator() for _ in range(axles)]
-        self.latest: list[Estimate | None] = [None] * axles
-        self.on_estimate: Callable[[Estimate], None] | None = None
+        # per axle: (t, omega, brake force, observable, q); a hold has q NaN
+        self._inputs: list[list[tuple[float, float, float, bool, float]]] = [
+            [] for _ in range(axles)
+        ]
 
     def update(
         self, axle: int, t: float, omega: float, brake_force: float, observable: bool, q: float
     ) -> None:
-        estimator = self.estimators[axle]
-        force = estimator.update(t, omega, brake_force, observable)
-        estimate = Estimate(
-            axle,
-            t,
-            force / q,
-            force,
-            estimator.converged(t),
-            False,
-            estimator.observable,
-            estimator.lag_s,
-        )
-        self._made(axle, estimate)
+        self._inputs[axle].append((t, omega, brake_force, observable, q))
 
     def hold(self, axle: int, t: float) -> None:
-        held = _held(self.latest[axle], t)
-        if held is not None:
-            self._made(axle, held)
+        self._inputs[axle].append((t, math.nan, math.nan, False, math.nan))
 
-    def _made(self, axle: int, estimate: Estimate) -> None:
-        self.latest[axle] = estimate
-        if self.on_estimate is not None:
-            self.on_estimate(estimate)
+    def estimates(self, axle: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """The axle's estimates, one per input since the first update: the time each is of
+        (``refers_to``), mu, whether it is valid and whether it was produced (converged on
+        fresh inputs; a hold keeps the last estimate flagged stale, so neither)."""
+        rows = self._inputs[axle]
+        self._inputs[axle] = []
+        columns = np.array(rows, np.float64).reshape(-1, 5)
+        t, omega, force, observable, q = columns.T
+        estimator = self.estimators[axle]
+        mu, converged, seen = estimator.replay(
+            t.copy(), omega.copy(), force.copy(), observable.astype(np.bool_), q.copy()
+        )
+        fresh = ~np.isnan(q)
+        made = np.cumsum(fresh) > 0  # a hold before any estimate holds nothing
+        produced = converged & fresh
+        valid = produced & seen
+        lag = estimator.lag_s
+        return t[made] - lag, mu[made], valid[made], produced[made]
 
 
 def _held(last: Estimate | None, t: float) -> Estimate | None:

@@ -155,6 +155,24 @@ class FixedLagEstimator:
             observable,
         )  # fmt: skip
 
+    def replay(self, t, omega, brake_force, observable, q):
+        """The estimator over a recorded sequence of inputs (see :func:`fixed_lag_replay`):
+        arrays of mu, converged and observable per entry."""
+        n = t.shape[0]
+        mu = np.full(n, math.nan)
+        converged = np.zeros(n, np.bool_)
+        seen = np.zeros(n, np.bool_)
+        done = 0
+        while done < n:
+            done = fixed_lag_replay(
+                self._f, self._i, self._params, self._scales, self._ring_t, self._ring_z,
+                self._ring_blind, self._ring_regular, self._intervals, t, omega, brake_force,
+                observable, q, mu, converged, seen, done,
+            )  # fmt: skip
+            if done < n:
+                self._grow()  # the ring was full: room for one more, and on
+        return mu, converged, seen
+
     def warm(self) -> None:
         """Load the compiled update (an estimator of the same configuration, thrown away)."""
         spare = FixedLagEstimator(self.config, 1.0, 1.0 / self.r_over_i)
@@ -172,6 +190,28 @@ class FixedLagEstimator:
         ):
             new[:count] = ring[order]
         self._i[I_HEAD] = 0
+
+
+@kernel
+def fixed_lag_replay(f, i, params, scales, ring_t, ring_z, ring_blind, ring_regular, intervals,
+                     t, omega, brake_force, observable, q, mu, converged, seen, start):  # fmt: skip
+    """:func:`fixed_lag_update` over a recorded sequence of one axle's inputs from entry
+    ``start`` (a NaN ``q`` marks a hold: nothing is updated): mu (F_hat / q), converged
+    and observable (``seen``) per entry. Returns the entry it stopped at: the end, or one
+    the ring has no room for (the caller grows it and goes on from there)."""
+    for k in range(start, t.shape[0]):
+        if math.isnan(q[k]):
+            continue
+        if i[I_COUNT] == ring_t.shape[0]:
+            return k
+        force = fixed_lag_update(
+            f, i, params, scales, ring_t, ring_z, ring_blind, ring_regular, intervals, t[k],
+            omega[k], brake_force[k], observable[k],
+        )  # fmt: skip
+        mu[k] = force / q[k]
+        converged[k] = i[I_OK] == 1
+        seen[k] = i[I_OBSERVABLE] == 1
+    return t.shape[0]
 
 
 @kernel

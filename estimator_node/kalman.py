@@ -93,6 +93,19 @@ def kalman_update(
     return force
 
 
+@kernel
+def kalman_replay(s, p, settle_s, t, omega, brake_force, observable, q, mu, converged):
+    """:func:`kalman_update` over a recorded sequence of one axle's inputs (a NaN ``q``
+    marks a hold: nothing is updated): mu (F_hat / q) and converged per entry."""
+    for k in range(t.shape[0]):
+        if math.isnan(q[k]):
+            continue
+        force = kalman_update(s, p, t[k], omega[k], brake_force[k])
+        mu[k] = force / q[k]
+        converged[k] = not math.isnan(s[S_T]) and t[k] - s[S_STARTED] >= settle_s
+    return t.shape[0]
+
+
 class KalmanEstimator:
     """One axle. Pure: feed samples (time, measured speed, brake force), read ``force``."""
 
@@ -138,6 +151,19 @@ class KalmanEstimator:
         """One sample; returns F_hat (N)."""
         self.observable = observable  # causal: the estimate rests on this sample
         return kalman_update(self._s, self._p, t, omega, brake_force)
+
+    def replay(self, t, omega, brake_force, observable, q):
+        """The estimator over a recorded sequence of inputs (see :func:`kalman_replay`):
+        arrays of mu, converged and observable per entry."""
+        mu = np.full(t.shape[0], math.nan)
+        converged = np.zeros(t.shape[0], np.bool_)
+        kalman_replay(
+            self._s, self._p, self.config.settle_time_s, t, omega, brake_force, observable, q,
+            mu, converged,
+        )  # fmt: skip
+        if t.shape[0]:
+            self.observable = bool(observable[-1])
+        return mu, converged, observable.copy()
 
     def warm(self) -> None:
         """Load the compiled update (an estimator of the same configuration, thrown away)."""

@@ -165,6 +165,20 @@ def paper_update(s: np.ndarray, p: np.ndarray, t: float, omega: float, brake_for
     return force
 
 
+@kernel
+def paper_replay(s, p, settle_s, t, omega, brake_force, observable, q, mu, converged):
+    """:func:`paper_update` over a recorded sequence of one axle's inputs (a NaN ``q`` marks
+    a hold: the input went stale, nothing is updated): mu (F_hat / q) and converged per
+    entry, as the estimator gives them sample by sample."""
+    for k in range(t.shape[0]):
+        if math.isnan(q[k]):
+            continue
+        force = paper_update(s, p, t[k], omega[k], brake_force[k])
+        mu[k] = force / q[k]
+        converged[k] = not math.isnan(s[S_T]) and t[k] - s[S_STARTED] >= settle_s
+    return t.shape[0]
+
+
 class ParameterEstimator:
     """One axle. Pure: feed samples (time, measured speed, brake force), read ``force``."""
 
@@ -228,6 +242,19 @@ class ParameterEstimator:
         """One sample; returns F_hat (N)."""
         self.observable = observable  # causal: the estimate rests on this sample
         return paper_update(self._s, self._p, t, omega, brake_force)
+
+    def replay(self, t, omega, brake_force, observable, q):
+        """The estimator over a recorded sequence of inputs (see :func:`paper_replay`):
+        arrays of mu, converged and observable per entry."""
+        mu = np.full(t.shape[0], math.nan)
+        converged = np.zeros(t.shape[0], np.bool_)
+        paper_replay(
+            self._s, self._p, self.config.settle_time_s, t, omega, brake_force, observable, q,
+            mu, converged,
+        )  # fmt: skip
+        if t.shape[0]:
+            self.observable = bool(observable[-1])
+        return mu, converged, observable.copy()
 
     def warm(self) -> None:
         """Load the compiled update (an estimator of the same configuration, thrown away)."""

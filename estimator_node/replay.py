@@ -331,26 +331,16 @@ def supervise(
 
 def run_bank(frames: Iterable[Frame], bank: EstimatorBank, sensor: SensorCodes) -> list[Row]:
     """The bank over accepted frames: a row per speed sample (a sample waiting for its
-    pressure is answered when the pressure comes, or held at the end)."""
-    return run_bank_methods(frames, bank, sensor)[0]
-
-
-def run_bank_methods(
-    frames: Iterable[Frame], bank: EstimatorBank, sensor: SensorCodes
-) -> list[list[Row]]:
-    """:func:`run_bank` for the bank's own method and each of its followers
-    (``bank.follow``), in that order: several methods on one pairing of the inputs."""
-    sinks = [bank, *bank.followers]
-    rows: list[list[Row]] = [[] for _ in sinks]
-    for sink, out in zip(sinks, rows, strict=True):
-        sink.on_estimate = lambda estimate, out=out: out.append(Row.of(estimate))
+    pressure is answered when the pressure comes, or held at the end). Its followers
+    (``bank.follow``) are handed the same inputs: ``Follower.estimates`` afterwards."""
+    rows: list[Row] = []
+    bank.on_estimate = lambda estimate: rows.append(Row.of(estimate))
     try:
         for frame in frames:
             apply_frame(bank, frame, sensor)
         bank.finish()
     finally:
-        for sink in sinks:
-            sink.on_estimate = None
+        bank.on_estimate = None
     return rows
 
 

@@ -36,9 +36,10 @@ from bench.analysis.utilisation import (
 from bench.codec import Catalogue, Frame
 from bench.codec.busload import segment_load
 from bench.vehicle import load_vehicle
+from estimator_node.bank import Follower
 from estimator_node.fixed_lag import FixedLagConfig
 from estimator_node.node import METHODS, make_bank, make_estimator_factory, sensor_codes
-from estimator_node.replay import Row, run_bank_methods, supervise
+from estimator_node.replay import Row, run_bank, supervise
 
 
 def brake_application(run: RunData) -> float | None:
@@ -145,12 +146,22 @@ def replay_methods(
         bank.follow(make_estimator_factory(method, bank.assumptions, **overrides))
     if frames is None:
         frames = supervised_vehicle_frames(run, catalogue)
-    per_method = run_bank_methods(frames, bank, sensor_codes(catalogue))
-    sets = [bank.estimators, *(f.estimators for f in bank.followers)]
-    return [
-        _estimates(method, rows, estimators[0].lag_s, run.axles)
-        for (method, _), rows, estimators in zip(methods, per_method, sets, strict=True)
-    ]
+    rows = run_bank(frames, bank, sensor_codes(catalogue))
+    out = [_estimates(first, rows, bank.estimators[0].lag_s, run.axles)]
+    for (method, _), follower in zip(others, bank.followers, strict=True):
+        out.append(_followed(method, follower, run.axles))
+    return out
+
+
+def _followed(method: str, follower: Follower, axles: int) -> Estimates:
+    """A follower's estimates as the bank's own rows would give them (not produced: NaN)."""
+    times, values, valid = [], [], []
+    for axle in range(axles):
+        refers_to, mu, ok, produced = follower.estimates(axle)
+        times.append(refers_to)
+        values.append(np.where(produced, mu, np.nan))
+        valid.append(ok)
+    return Estimates(method, times, values, valid, follower.estimators[0].lag_s)
 
 
 def _estimates(method: str, rows: list[Row], lag_s: float, axles: int) -> Estimates:
