@@ -138,7 +138,13 @@ def read_segment(
     )
 
 
-def load_run(run_dir: str | Path, catalogue: Catalogue | None = None) -> RunData:
+def load_run(
+    run_dir: str | Path,
+    catalogue: Catalogue | None = None,
+    frames: dict[str, list[tuple[float, int, bytes]]] | None = None,
+) -> RunData:
+    """A run directory, its logs decoded (``frames``: each segment's frames as its log
+    reads back, already in memory: a report made right after the run was written)."""
     run_dir = Path(run_dir)
     if not run_dir.is_dir():
         raise RunError(f"no run directory {run_dir}")
@@ -157,7 +163,8 @@ def load_run(run_dir: str | Path, catalogue: Catalogue | None = None) -> RunData
         path = run_dir / f"{segment}.log"
         if not path.exists():
             raise RunError(f"{run_dir} has no {segment}.log")
-        segments[segment] = read_segment(segment, read_log(path), catalogue)
+        items = frames[segment] if frames is not None else read_log(path)
+        segments[segment] = read_segment(segment, items, catalogue)
     nodes = {}
     for report in sorted((run_dir / "nodes").glob("*.json")):
         try:

@@ -11,10 +11,15 @@ from bench.codec import Catalogue
 from bench.runtime.report import write_json
 
 
-def make_report(run_dir: str | Path, catalogue: Catalogue | None = None) -> dict:
-    """Analyse a run directory; write metrics.json, figures/*.png and report.md."""
+def make_report(
+    run_dir: str | Path,
+    catalogue: Catalogue | None = None,
+    frames: dict[str, list[tuple[float, int, bytes]]] | None = None,
+) -> dict:
+    """Analyse a run directory; write metrics.json, figures/*.png and report.md
+    (``frames``: its logs' frames as they read back, when the caller has them)."""
     catalogue = catalogue or Catalogue.load()
-    run = load_run(run_dir, catalogue)
+    run = load_run(run_dir, catalogue, frames)
     estimates = estimate_methods(run, catalogue)
     result = evaluate(run, catalogue, estimates=estimates)
     figures = run.run_dir / "figures"

@@ -191,7 +191,7 @@ def _run_lockstep(args: argparse.Namespace, plan: RigPlan, catalogue: Catalogue,
         f"({result.speed_factor:.1f} x real time)"
     )
     if not args.no_report:
-        _summarise(make_report(out, catalogue), out)
+        _summarise(make_report(out, catalogue, result.logged), out)
     return 0 if result.verdict.ok else 1
 
 

@@ -79,6 +79,8 @@ class LockstepResult:
     wall_s: float
     verdict: Verdict
     stats: dict[str, dict] = field(default_factory=dict)
+    #: the frames as the run directory's logs read back (:func:`run_to_directory`)
+    logged: Frames | None = None
 
     @property
     def stopped(self) -> bool:
@@ -215,9 +217,12 @@ class Lockstep:
         }
 
 
-def write_frames(run_dir: Path, frames: Frames, blf: bool = True) -> RecorderHost:
-    """The recorder's files from simulated frames, written by the recorder's own host."""
-    recorder = RecorderHost(lambda: SegmentWriters(run_dir, blf=blf), offset=0.0)
+def write_frames(
+    run_dir: Path, frames: Frames, blf: bool = True, keep: bool = False
+) -> RecorderHost:
+    """The recorder's files from simulated frames, written by the recorder's own host
+    (``keep``: the frames as the logs read back, ``recorder.writers.kept``)."""
+    recorder = RecorderHost(lambda: SegmentWriters(run_dir, blf=blf, keep=keep), offset=0.0)
     try:
         for segment, items in frames.items():
             for ts, fid, data in items:
@@ -237,7 +242,8 @@ def run_to_directory(
 ) -> LockstepResult:
     """A lock-step run that leaves the same run directory as ``bench run``: manifest,
     candump and BLF logs of both segments, and a report per node (with the plan's
-    ``secoc``: a key made for the run, ``secoc.key``, as ``bench run --secoc``)."""
+    ``secoc``: a key made for the run, ``secoc.key``, as ``bench run --secoc``). The
+    result's ``logged`` holds the frames as the logs read back, for a report made at once."""
     run_dir.mkdir(parents=True, exist_ok=True)
     started = datetime.now(UTC)
     manifest = base_manifest(
@@ -254,7 +260,8 @@ def run_to_directory(
     key = write_key(run_dir / "secoc.key") if plan.secoc else None
     sim = Lockstep(plan, catalogue, secoc_key=key)
     result = sim.run(progress)
-    recorder = write_frames(run_dir, result.frames, blf=blf)
+    recorder = write_frames(run_dir, result.frames, blf=blf, keep=True)
+    result.logged = recorder.writers.kept
     reports = sim.reports(result)
     reports["recorder"] = RunnerReport(
         host=recorder.stats(),

@@ -213,3 +213,20 @@ def test_c1_on_the_bench_estimates_the_available_adhesion(c1_lockstep) -> None:
     fixed = metrics["accuracy"]["fixed-lag"]
     assert fixed["published_lag_s"] == pytest.approx(0.1)
     assert fixed["lag_removed"]["p95"] <= 3.0, fixed
+
+
+def test_the_frames_kept_for_the_report_are_the_logs_as_they_read_back(
+    catalogue: Catalogue, tmp_path: Path
+) -> None:
+    """``bench run --lockstep`` reports on the frames it kept while writing the logs instead
+    of reading them again: stamp for stamp (to the microsecond) and in the order written."""
+    from bench.rig.lockstep import run_to_directory
+
+    scenario = load_scenario("smoke")
+    plan = make_plan(scenario, "smoke", scenario.gateway, catalogue)
+    result = run_to_directory(plan, catalogue, tmp_path / "run", blf=False)
+    assert result.logged is not None
+    for segment, kept in result.logged.items():
+        on_disk = read_log(tmp_path / "run" / f"{segment}.log")
+        assert len(kept) == len(on_disk) > 1000
+        assert kept == on_disk, segment
