@@ -159,17 +159,10 @@ class TimeOrder:
 class SegmentWriters:
     """candump and BLF writers of both segments; pure file I/O, no bus: frames are written
     as given (the caller orders them). ``resumed_at``: per segment, the last stamp of the
-    log appended to (-inf for a new one). ``keep``: also keep every frame as the candump log
-    reads back (``kept``: its stamp to the microsecond, in the order written), so a report
-    made at once need not read the files again."""
+    log appended to (-inf for a new one)."""
 
-    def __init__(
-        self, run_dir: Path, blf: bool = True, append: bool = False, keep: bool = False
-    ) -> None:
+    def __init__(self, run_dir: Path, blf: bool = True, append: bool = False) -> None:
         run_dir.mkdir(parents=True, exist_ok=True)
-        self.kept: dict[str, list[tuple[float, int, bytes]]] | None = (
-            {s: [] for s in SEGMENTS} if keep else None
-        )
         self.resumed_at = dict.fromkeys(SEGMENTS, -math.inf)
         if append:
             for s in SEGMENTS:
@@ -200,8 +193,6 @@ class SegmentWriters:
             channel=segment,
         )
         self.text[segment].on_message_received(msg)
-        if self.kept is not None:
-            self.kept[segment].append((float(f"{epoch_time:f}"), frame_id, bytes(data)))
         writer = self.blf.get(segment)
         if writer is not None:
             writer.on_message_received(msg)

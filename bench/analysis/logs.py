@@ -144,7 +144,7 @@ def load_run(
     frames: dict[str, list[tuple[float, int, bytes]]] | None = None,
 ) -> RunData:
     """A run directory, its logs decoded (``frames``: each segment's frames as its log
-    reads back, already in memory: a report made right after the run was written)."""
+    reads back, already in memory: a report made while the logs are still being written)."""
     run_dir = Path(run_dir)
     if not run_dir.is_dir():
         raise RunError(f"no run directory {run_dir}")
@@ -160,11 +160,13 @@ def load_run(
     catalogue = catalogue or Catalogue.load()
     segments = {}
     for segment in SEGMENTS:
+        if frames is not None:
+            segments[segment] = read_segment(segment, frames[segment], catalogue)
+            continue
         path = run_dir / f"{segment}.log"
         if not path.exists():
             raise RunError(f"{run_dir} has no {segment}.log")
-        items = frames[segment] if frames is not None else read_log(path)
-        segments[segment] = read_segment(segment, items, catalogue)
+        segments[segment] = read_segment(segment, read_log(path), catalogue)
     nodes = {}
     for report in sorted((run_dir / "nodes").glob("*.json")):
         try:

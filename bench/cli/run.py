@@ -182,16 +182,21 @@ def _run_lockstep(args: argparse.Namespace, plan: RigPlan, catalogue: Catalogue,
         elif round(t) % 10 == 0:
             print(line, flush=True)
 
-    result = run_to_directory(plan, catalogue, out, progress=progress)
-    if interactive:
-        print()
-    print(
-        f"{'completed' if result.verdict.ok else 'FAILED'}: {result.reason}; "
-        f"{result.simulated_s:.1f} s simulated in {result.wall_s:.1f} s "
-        f"({result.speed_factor:.1f} x real time)"
-    )
-    if not args.no_report:
-        _summarise(make_report(out, catalogue, result.logged), out)
+    # the logs are written by a second process while this one makes the report
+    result = run_to_directory(plan, catalogue, out, progress=progress, logs_aside=True)
+    try:
+        if interactive:
+            print()
+        print(
+            f"{'completed' if result.verdict.ok else 'FAILED'}: {result.reason}; "
+            f"{result.simulated_s:.1f} s simulated in {result.wall_s:.1f} s "
+            f"({result.speed_factor:.1f} x real time)"
+        )
+        metrics = None if args.no_report else make_report(out, catalogue, result.logged)
+    finally:
+        result.logs.wait()
+    if metrics is not None:
+        _summarise(metrics, out)
     return 0 if result.verdict.ok else 1
 
 

@@ -26,7 +26,11 @@ comes from a seeded generator. As fast as the CPU allows.
 
 from __future__ import annotations
 
+import math
+import os
+import sys
 import time
+import traceback
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
@@ -35,6 +39,7 @@ from pathlib import Path
 from bench.codec import Catalogue
 from bench.codec.catalogue import SEGMENTS
 from bench.codec.secoc import write_key
+from bench.errors import OutputError
 from bench.manifest import base_manifest
 from bench.recorder import RecorderHost, SegmentWriters
 from bench.rig.hosts import build_host
@@ -81,6 +86,8 @@ class LockstepResult:
     stats: dict[str, dict] = field(default_factory=dict)
     #: the frames as the run directory's logs read back (:func:`run_to_directory`)
     logged: Frames | None = None
+    #: the logs being written (:func:`run_to_directory`)
+    logs: LogWriting = field(default_factory=lambda: LogWriting())
 
     @property
     def stopped(self) -> bool:
@@ -217,19 +224,88 @@ class Lockstep:
         }
 
 
-def write_frames(
-    run_dir: Path, frames: Frames, blf: bool = True, keep: bool = False
-) -> RecorderHost:
-    """The recorder's files from simulated frames, written by the recorder's own host
-    (``keep``: the frames as the logs read back, ``recorder.writers.kept``)."""
-    recorder = RecorderHost(lambda: SegmentWriters(run_dir, blf=blf, keep=keep), offset=0.0)
+class _InMemory:
+    """The recorder's writers' interface, kept in memory: each segment's frames in the
+    order the recorder writes them."""
+
+    def __init__(self) -> None:
+        self.resumed_at = dict.fromkeys(SEGMENTS, -math.inf)
+        self.frames: Frames = {s: [] for s in SEGMENTS}
+
+    def write(self, segment: str, stamp: float, frame_id: int, data: bytes) -> None:
+        self.frames[segment].append((stamp, frame_id, data))
+
+    def flush(self) -> None:
+        pass
+
+    def close(self) -> None:
+        pass
+
+
+def recorded(frames: Frames) -> tuple[RecorderHost, Frames]:
+    """Simulated frames through the recorder's own host: the host (its stats) and each
+    segment's frames in the order it writes them."""
+    memory = _InMemory()
+    recorder = RecorderHost(lambda: memory, offset=0.0)
+    for segment, items in frames.items():
+        for ts, fid, data in items:
+            recorder.receive(segment, fid, data, ts)
+    recorder.close()
+    return recorder, memory.frames
+
+
+def write_logs(run_dir: Path, ordered: Frames, blf: bool = True) -> None:
+    """The recorder's files (candump, and BLF unless ``blf`` is False) of frames it ordered."""
+    writers = SegmentWriters(run_dir, blf=blf)
     try:
-        for segment, items in frames.items():
-            for ts, fid, data in items:
-                recorder.receive(segment, fid, data, ts)
+        for segment, items in ordered.items():
+            for stamp, fid, data in items:
+                writers.write(segment, stamp, fid, data)
     finally:
-        recorder.close()
-    return recorder
+        writers.close()
+
+
+def as_read_back(ordered: Frames) -> Frames:
+    """The frames as the candump logs read back: each stamp to the microsecond."""
+    return {
+        s: [(float(f"{t:f}"), fid, data) for t, fid, data in items] for s, items in ordered.items()
+    }
+
+
+class LogWriting:
+    """The run's logs, written here or by a child process (``pid``) while this one goes on
+    with the report: :meth:`wait` returns once they are complete, and raises if the child
+    failed."""
+
+    def __init__(self, pid: int | None = None) -> None:
+        self.pid = pid
+
+    def wait(self) -> None:
+        if self.pid is None:
+            return
+        pid, self.pid = self.pid, None
+        _, status = os.waitpid(pid, 0)
+        code = os.waitstatus_to_exitcode(status)
+        if code != 0:
+            raise OutputError(f"writing the run's logs failed (its process exited with {code})")
+
+
+def _write_logs_aside(run_dir: Path, ordered: Frames, blf: bool) -> LogWriting:
+    """:func:`write_logs` in a forked child: both logs are written while the parent goes on
+    (on two cores that is the report's time, not added to it)."""
+    sys.stdout.flush()
+    sys.stderr.flush()
+    pid = os.fork()
+    if pid:
+        return LogWriting(pid)
+    code = 1
+    try:
+        write_logs(run_dir, ordered, blf)
+        code = 0
+    except BaseException:  # the parent reports it; the child only says what happened
+        traceback.print_exc()
+    finally:
+        os._exit(code)
 
 
 def run_to_directory(
@@ -239,11 +315,14 @@ def run_to_directory(
     *,
     blf: bool = True,
     progress: Callable[[float, float], None] | None = None,
+    logs_aside: bool = False,
 ) -> LockstepResult:
     """A lock-step run that leaves the same run directory as ``bench run``: manifest,
     candump and BLF logs of both segments, and a report per node (with the plan's
     ``secoc``: a key made for the run, ``secoc.key``, as ``bench run --secoc``). The
-    result's ``logged`` holds the frames as the logs read back, for a report made at once."""
+    result's ``logged`` holds the frames as the logs read back, for a report made at once.
+    ``logs_aside``: the logs are written by a child process (where the system forks) while
+    the caller goes on; ``result.logs.wait()`` before the directory is complete."""
     run_dir.mkdir(parents=True, exist_ok=True)
     started = datetime.now(UTC)
     manifest = base_manifest(
@@ -260,8 +339,12 @@ def run_to_directory(
     key = write_key(run_dir / "secoc.key") if plan.secoc else None
     sim = Lockstep(plan, catalogue, secoc_key=key)
     result = sim.run(progress)
-    recorder = write_frames(run_dir, result.frames, blf=blf, keep=True)
-    result.logged = recorder.writers.kept
+    recorder, ordered = recorded(result.frames)
+    result.logged = as_read_back(ordered)
+    if logs_aside and hasattr(os, "fork"):
+        result.logs = _write_logs_aside(run_dir, ordered, blf)
+    else:
+        write_logs(run_dir, ordered, blf)
     reports = sim.reports(result)
     reports["recorder"] = RunnerReport(
         host=recorder.stats(),

@@ -218,13 +218,15 @@ def test_c1_on_the_bench_estimates_the_available_adhesion(c1_lockstep) -> None:
 def test_the_frames_kept_for_the_report_are_the_logs_as_they_read_back(
     catalogue: Catalogue, tmp_path: Path
 ) -> None:
-    """``bench run --lockstep`` reports on the frames it kept while writing the logs instead
-    of reading them again: stamp for stamp (to the microsecond) and in the order written."""
+    """``bench run --lockstep`` reports on the frames as its logs will read back (stamp for
+    stamp, to the microsecond, in the order written) while a child process writes them."""
     from bench.rig.lockstep import run_to_directory
 
     scenario = load_scenario("smoke")
     plan = make_plan(scenario, "smoke", scenario.gateway, catalogue)
-    result = run_to_directory(plan, catalogue, tmp_path / "run", blf=False)
+    result = run_to_directory(plan, catalogue, tmp_path / "run", blf=False, logs_aside=True)
+    assert result.logs.pid is not None  # being written by another process
+    result.logs.wait()
     assert result.logged is not None
     for segment, kept in result.logged.items():
         on_disk = read_log(tmp_path / "run" / f"{segment}.log")
