@@ -35,6 +35,7 @@ from bench.analysis.utilisation import (
 )
 from bench.codec import Catalogue, Frame
 from bench.codec.busload import segment_load
+from bench.jit import kernel
 from bench.vehicle import load_vehicle
 from estimator_node.bank import Follower
 from estimator_node.fixed_lag import FixedLagConfig
@@ -101,8 +102,35 @@ def online_estimates(run: RunData) -> Estimates | None:
 
 def supervised_vehicle_frames(run: RunData, catalogue: Catalogue) -> list[Frame]:
     """The recorded vehicle segment as the estimator accepts it (decoded once, replayed by
-    any number of methods)."""
-    return supervise(run.segments["vehicle"].items, catalogue, run.axles)[0]
+    any number of methods): the frames the segment's decode accepted, of the messages the
+    estimator receives, in the log's order. A receiver's verdicts on a message depend on
+    that message's frames alone, so they are the estimator's own; only a log whose stamps
+    go back within a message (which the estimator's receiver would skip) is supervised
+    again frame by frame."""
+    segment = run.segments["vehicle"]
+    names = [
+        *(f"{family}{i + 1}" for family in ("AxleSpeed", "BrakeCylinderPressure")
+          for i in range(run.axles)),
+        "BrakeCommand",
+    ]  # fmt: skip
+    monotonic = all(
+        raw is None or bool(np.all(np.diff(raw[0]) >= 0.0))
+        for raw in (segment.raw.get(name) for name in names)
+    )
+    series = [(name, segment.get(name)) for name in names]
+    if not monotonic or any(s is not None and s.order is None for _, s in series):
+        return supervise(segment.items, catalogue, run.axles)[0]
+    placed: list[tuple[int, Frame]] = []
+    for name, s in series:
+        if s is None:
+            continue
+        fields = list(s.signals)
+        rows = zip(*(s.signals[f].tolist() for f in fields), strict=True)
+        for index, t, values in zip(s.order.tolist(), s.t.tolist(), rows, strict=True):
+            signals = dict(zip(fields, values, strict=True))
+            placed.append((index, Frame(name, signals, t, signals["Counter"])))
+    placed.sort(key=lambda item: item[0])
+    return [frame for _, frame in placed]
 
 
 def replayed_estimates(
@@ -300,15 +328,34 @@ def _match(
     expected: float,
     window: float = 0.07,
 ) -> list[float]:
-    src_t, src_c = src
-    out = []
-    for t, c in zip(*dst, strict=True):
-        lo, hi = np.searchsorted(src_t, [t - expected - window, t - expected + window])
-        candidates = [j for j in range(lo, hi) if src_c[j] == c and src_t[j] <= t]
-        if candidates:
-            best = min(candidates, key=lambda j: abs(t - src_t[j] - expected))
-            out.append(float(t - src_t[best]))
-    return out
+    """The one-way latency of each destination frame: to the source frame of the same alive
+    counter, sent at most ``window`` from ``expected`` before it, nearest to ``expected``."""
+    latencies, n = _match_frames(
+        np.asarray(src[0], float), np.asarray(src[1], np.int64),
+        np.asarray(dst[0], float), np.asarray(dst[1], np.int64), expected, window,
+    )  # fmt: skip
+    return latencies[:n].tolist()
+
+
+@kernel
+def _match_frames(src_t, src_c, dst_t, dst_c, expected, window):
+    out = np.empty(dst_t.shape[0])
+    n = 0
+    for k in range(dst_t.shape[0]):
+        t = dst_t[k]
+        lo = np.searchsorted(src_t, t - expected - window)
+        hi = np.searchsorted(src_t, t - expected + window)
+        best = -1
+        distance = 0.0
+        for j in range(lo, hi):
+            if src_c[j] == dst_c[k] and src_t[j] <= t:
+                d = abs(t - src_t[j] - expected)
+                if best < 0 or d < distance:
+                    best, distance = j, d
+        if best >= 0:
+            out[n] = t - src_t[best]
+            n += 1
+    return out, n
 
 
 def node_health(run: RunData) -> dict:

@@ -38,6 +38,7 @@ class Series:
 
     t: np.ndarray
     signals: dict[str, np.ndarray]
+    order: np.ndarray | None = None  # each frame's index in the segment's log
 
     def __getitem__(self, signal: str) -> np.ndarray:
         return self.signals[signal]
@@ -127,7 +128,11 @@ def read_segment(
     decoded = decode_log(frames, catalogue)
     return Segment(
         name=name,
-        series={n: Series(m.times, m.signals) for n, m in decoded.messages.items() if m.times.size},
+        series={
+            n: Series(m.times, m.signals, m.order)
+            for n, m in decoded.messages.items()
+            if m.times.size
+        },
         raw={n: (m.all_times, m.all_counters) for n, m in decoded.messages.items()},
         frames=len(frames),
         span_s=(frames[-1][0] - frames[0][0]) if len(frames) > 1 else 0.0,

@@ -36,13 +36,14 @@ _ACCEPTED, _REPEAT, _JUMP = 0, 1, 2
 
 @dataclass
 class MessageFrames:
-    """One message in a log: the accepted frames' times and signals, and the time and alive
-    counter of every frame of the right length (accepted or not)."""
+    """One message in a log: the accepted frames' times, signals and places in the log, and
+    the time and alive counter of every frame of the right length (accepted or not)."""
 
     times: np.ndarray
     signals: dict[str, np.ndarray]
     all_times: np.ndarray
     all_counters: np.ndarray
+    order: np.ndarray  # the accepted frames' indices in the log
 
 
 @dataclass
@@ -86,6 +87,7 @@ def decode_log(
             continue
         data = blob[offsets[where][:, None] + np.arange(spec.length)]
         decoded = _decode_message(spec, ts[where], data, timeout_cycles, max_delta_counter)
+        decoded[0].order = where[decoded[0].order]
         messages[spec.name] = decoded[0]
         for reason, n in decoded[1].items():
             rejected[reason] += n
@@ -126,7 +128,11 @@ def _decode_message(
         column = values[accepted, j]
         signals[name] = column.astype(np.int64) if integer else column
     frames = MessageFrames(
-        times=times[accepted], signals=signals, all_times=times, all_counters=counters
+        times=times[accepted],
+        signals=signals,
+        all_times=times,
+        all_counters=counters,
+        order=accepted,  # within this message's frames (the caller maps it to the log's)
     )
     return frames, counts
 

@@ -28,7 +28,7 @@ from bench.rig.planfile import load_plan, write_plan
 from bench.scenario import load_scenario
 from bench.vehicle import load_vehicle
 from estimator_node.node import make_bank, sensor_codes
-from estimator_node.replay import run_bank
+from estimator_node.replay import run_bank, supervise
 
 SCENARIO = """
 name = "smoke-fixed-lag"
@@ -148,3 +148,14 @@ def test_methods_replayed_on_one_pairing_match_their_own_replays(rig, catalogue)
             assert np.array_equal(shared.times[axle], alone.times[axle])
             assert np.array_equal(shared.mu[axle], alone.mu[axle], equal_nan=True)
             assert np.array_equal(shared.valid[axle], alone.valid[axle])
+
+
+def test_the_replays_inputs_are_what_the_estimators_receiver_accepts(rig, catalogue) -> None:
+    """The replays take the vehicle segment's frames from its batch decode: the very frames,
+    values, stamps and counters a receiver of the estimator's messages accepts from the log,
+    in the log's order."""
+    _, run = rig
+    fast = supervised_vehicle_frames(run, catalogue)
+    slow = supervise(run.segments["vehicle"].items, catalogue, run.axles)[0]
+    assert len(fast) == len(slow) > 10_000
+    assert fast == slow
