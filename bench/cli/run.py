@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import math
 import sys
 from datetime import datetime
@@ -10,7 +11,7 @@ from pathlib import Path
 
 from bench.analysis.report import accuracy_summary, make_report
 from bench.codec import Catalogue
-from bench.errors import UsageError
+from bench.errors import OutputError, UsageError
 from bench.gateway.flags import add_impairment_arguments, apply_impairment_arguments
 from bench.live.launch import LiveMonitor
 from bench.live.server import DEFAULT_PORT
@@ -193,8 +194,11 @@ def _run_lockstep(args: argparse.Namespace, plan: RigPlan, catalogue: Catalogue,
             f"({result.speed_factor:.1f} x real time)"
         )
         metrics = None if args.no_report else make_report(out, catalogue, result.logged)
-    finally:
-        result.logs.wait()
+    except BaseException:
+        with contextlib.suppress(OutputError):  # what went wrong here is the news
+            result.logs.wait()
+        raise
+    result.logs.wait()
     if metrics is not None:
         _summarise(metrics, out)
     return 0 if result.verdict.ok else 1

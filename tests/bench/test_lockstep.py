@@ -232,3 +232,20 @@ def test_the_frames_kept_for_the_report_are_the_logs_as_they_read_back(
         on_disk = read_log(tmp_path / "run" / f"{segment}.log")
         assert len(kept) == len(on_disk) > 1000
         assert kept == on_disk, segment
+
+
+def test_a_log_writer_that_failed_is_an_error_not_a_silent_gap() -> None:
+    """The logs written aside: a child that did not finish them (here one that exits 3) is
+    an OutputError naming it once waited for; waiting again does not wait twice."""
+    import os
+
+    from bench.errors import OutputError
+    from bench.rig.lockstep import LogWriting
+
+    pid = os.fork()
+    if pid == 0:
+        os._exit(3)
+    writing = LogWriting(pid)
+    with pytest.raises(OutputError, match="exited with 3"):
+        writing.wait()
+    writing.wait()  # already reaped: nothing to wait for
