@@ -60,7 +60,9 @@ def faulty_stream(catalogue: Catalogue, seed: int, n: int = 6000) -> Frames:
 def _with_nan(spec, data: bytearray) -> bytes:
     """The payload with its first float signal NaN, CRC right (unchanged if it has none)."""
     codec = spec.codec
-    for name, (start, bits, *_rest) in zip(codec.field_names, codec.fields_i.tolist(), strict=True):
+    for name, (start, bits, *_rest) in zip(
+        codec.field_names, np.asarray(codec.fields_i).tolist(), strict=True
+    ):
         if spec.signal(name).is_float if name in {s.name for s in spec.signals} else False:
             word = int.from_bytes(data, "little")
             nan = int.from_bytes(struct.pack("<f", float("nan")), "little")

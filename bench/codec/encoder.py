@@ -11,6 +11,7 @@ from bench.codec.e2e import COUNTER_MODULO, profile2_crc
 from bench.codec.kernels import PACK_DOES_NOT_FIT, PACK_NON_FINITE, LayoutError, pack_payload
 from bench.codec.secoc import Signer
 from bench.errors import BenchError
+from bench.jit import COMPILED
 
 
 class EncodeError(BenchError, ValueError):
@@ -64,7 +65,7 @@ def encode_payload(
     codec = spec.codec
     names = codec.signal_names
     try:
-        row = np.array([float(values[name]) for name in names])
+        row = [float(values[name]) for name in names]
     except KeyError as exc:
         raise EncodeError(f"{spec.name}: signal {exc.args[0]} missing") from None
     if len(values) > len(names):
@@ -74,13 +75,14 @@ def encode_payload(
     secured = spec.auth_byte is not None
     auth = int(values.get(AUTH_SIGNAL, 0)) if secured else 0  # kept on re-encode
     signed = signer is not None and secured
-    out = np.empty(codec.length, np.uint8)
+    # arrays for the compiled kernel; plain Python objects for it run as Python (BENCH_JIT=off)
+    out = np.empty(codec.length, np.uint8) if COMPILED else bytearray(codec.length)
     status, where, mask = pack_payload(
         codec.fields_i,
         codec.fields_f,
         codec.signals,
         codec.data_id,
-        row,
+        np.array(row) if COMPILED else row,
         counter,
         auth,
         not signed,
@@ -98,8 +100,8 @@ def encode_payload(
                 key = f"{spec.name}.{name}"
                 saturated[key] = saturated.get(key, 0) + 1
     if not signed:
-        return out.tobytes()
-    payload = bytearray(out.tobytes())
+        return bytes(out)
+    payload = bytearray(out)
     signer.sign(payload, spec.data_id, spec.auth_byte, counter)
     payload[0] = profile2_crc(payload, spec.data_id)
     return bytes(payload)

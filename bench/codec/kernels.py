@@ -29,7 +29,7 @@ from cantools.database.conversion import (
 
 from bench.codec.e2e import CRC_TABLE
 from bench.errors import BenchError
-from bench.jit import kernel
+from bench.jit import COMPILED, kernel
 
 
 class LayoutError(BenchError, ValueError):
@@ -54,7 +54,16 @@ PAYLOAD_OK, PAYLOAD_CRC_FAILURE, PAYLOAD_NON_FINITE, PAYLOAD_OUT_OF_RANGE = rang
 # pack_payload's status: packed, a non-finite value, a raw value beyond its field
 PACKED, PACK_NON_FINITE, PACK_DOES_NOT_FIT = range(3)
 
-CRC_BYTES = np.array(CRC_TABLE, dtype=np.uint8)
+#: the CRC of every byte value: an array for the compiled kernels, Python ints for the
+#: kernels run as Python (BENCH_JIT=off), where numpy scalars would make each step slow
+CRC_BYTES = np.array(CRC_TABLE, dtype=np.uint8) if COMPILED else CRC_TABLE
+
+
+def _table(rows: np.ndarray) -> np.ndarray:
+    """A table as the kernels read it (``table[row][column]``): the array when compiled,
+    nested lists of Python numbers when they run as Python (the same code, at the speed of
+    plain Python)."""
+    return rows if COMPILED else rows.tolist()
 
 
 @dataclass(frozen=True, eq=False)
@@ -64,9 +73,9 @@ class MessageCodec:
     name: str
     length: int
     data_id: int
-    fields_i: np.ndarray  # int64 [fields, 5]
-    fields_f: np.ndarray  # float64 [fields, 4]
-    signals: np.ndarray  # float64 [application signals, 6]
+    fields_i: np.ndarray  # int64 [fields, 5] (nested lists under BENCH_JIT=off)
+    fields_f: np.ndarray  # float64 [fields, 4] (the same)
+    signals: np.ndarray  # float64 [application signals, 6] (the same)
     field_names: tuple[str, ...]
     integer_fields: tuple[bool, ...]  # decoded as a Python int (cantools gives an int)
     signal_names: tuple[str, ...]
@@ -83,7 +92,7 @@ class MessageCodec:
         (a node process calls this before its first tick, where each load would cost a
         deadline): a payload of this message packed both ways, checked and unpacked."""
         out = np.zeros(self.length, np.uint8)
-        values = np.zeros(self.signals.shape[0])
+        values = np.zeros(len(self.signals))
         for with_crc in (True, False):
             pack_payload(
                 self.fields_i, self.fields_f, self.signals, self.data_id, values, 0, 0,
@@ -174,9 +183,9 @@ def message_codec(
         name=message.name,
         length=message.length,
         data_id=data_id,
-        fields_i=np.array(fields_i, np.int64).reshape(-1, 5),
-        fields_f=np.array(fields_f, np.float64).reshape(-1, 4),
-        signals=np.array(rows, np.float64).reshape(-1, 6),
+        fields_i=_table(np.array(fields_i, np.int64).reshape(-1, 5)),
+        fields_f=_table(np.array(fields_f, np.float64).reshape(-1, 4)),
+        signals=_table(np.array(rows, np.float64).reshape(-1, 6)),
         field_names=tuple(names),
         integer_fields=tuple(integers),
         signal_names=tuple(s.name for s in signals),
@@ -206,7 +215,7 @@ def profile2_crc_of(data, length: int, data_id: int) -> int:
     """The E2E CRC of byte 0 (bench.codec.e2e.profile2_crc) of ``data[:length]``."""
     crc = 0xFF
     for i in range(1, length):
-        crc = CRC_BYTES[crc ^ data[i]]
+        crc = CRC_BYTES[crc ^ int(data[i])]
     crc = CRC_BYTES[crc ^ (data_id & 0xFF)]
     return crc ^ 0xFF
 
@@ -220,7 +229,8 @@ def _raw_of(data, start: int, bits: int) -> int:
         position = start + done
         shift = position & 7
         take = min(8 - shift, bits - done)
-        raw |= ((data[position >> 3] >> shift) & ((1 << take) - 1)) << done
+        byte = int(data[position >> 3])  # a byte array's uint8 would not widen as Python
+        raw |= ((byte >> shift) & ((1 << take) - 1)) << done
         done += take
     return raw
 
@@ -228,9 +238,9 @@ def _raw_of(data, start: int, bits: int) -> int:
 @kernel
 def field_value(fields_i, fields_f, data, j: int) -> float:
     """The physical value of field ``j`` of ``data``."""
-    start = fields_i[j, FI_START]
-    bits = fields_i[j, FI_BITS]
-    kind = fields_i[j, FI_KIND]
+    start = fields_i[j][FI_START]
+    bits = fields_i[j][FI_BITS]
+    kind = fields_i[j][FI_KIND]
     if kind in (KIND_FLOAT32, KIND_FLOAT64):
         # the IEEE bits as 32-bit words (a double's in two: plain Python ints as well)
         words = np.empty(bits // 32, np.uint32)
@@ -240,11 +250,11 @@ def field_value(fields_i, fields_f, data, j: int) -> float:
             return float(words.view(np.float32)[0])
         return words.view(np.float64)[0]
     raw = _raw_of(data, start, bits)
-    if fields_i[j, FI_SIGNED] and (raw >> (bits - 1)) & 1:
+    if fields_i[j][FI_SIGNED] and (raw >> (bits - 1)) & 1:
         raw -= 1 << bits
     if kind == KIND_INTEGER:
         return float(raw)
-    return raw * fields_f[j, FF_SCALE] + fields_f[j, FF_OFFSET]
+    return raw * fields_f[j][FF_SCALE] + fields_f[j][FF_OFFSET]
 
 
 @kernel
@@ -262,7 +272,7 @@ def _put(out, start: int, bits: int, raw: int) -> None:
 @kernel
 def unpack_fields(fields_i, fields_f, data, out) -> None:
     """Every field's physical value of ``data`` into ``out``."""
-    for j in range(fields_i.shape[0]):
+    for j in range(len(fields_i)):
         out[j] = field_value(fields_i, fields_f, data, j)
 
 
@@ -274,11 +284,11 @@ def check_payload(fields_i, fields_f, signals, data_id: int, data, out) -> int:
     if data[0] != profile2_crc_of(data, len(data), data_id):
         return PAYLOAD_CRC_FAILURE
     unpack_fields(fields_i, fields_f, data, out)
-    for g in range(signals.shape[0]):
-        value = out[int(signals[g, SG_FIELD])]
-        if signals[g, SG_IS_FLOAT] != 0.0 and not math.isfinite(value):
+    for g in range(len(signals)):
+        value = out[int(signals[g][SG_FIELD])]
+        if signals[g][SG_IS_FLOAT] != 0.0 and not math.isfinite(value):
             return PAYLOAD_NON_FINITE
-        if not signals[g, SG_LOW] <= value <= signals[g, SG_HIGH]:
+        if not signals[g][SG_LOW] <= value <= signals[g][SG_HIGH]:
             return PAYLOAD_OUT_OF_RANGE
     return PAYLOAD_OK
 
@@ -306,28 +316,28 @@ def pack_payload(
     """Saturate ``values`` (the application signals, in order) to their ranges and pack them
     with ``counter`` and ``auth`` into ``out`` (zeroed here), then the CRC if ``with_crc``.
     Returns (status, the signal or field it concerns, a bit mask of saturated signals)."""
-    length = out.shape[0]
+    length = len(out)
     for i in range(length):
         out[i] = 0
     saturated = 0
-    n = signals.shape[0]
+    n = len(signals)
     clamped = np.empty(n)
     for g in range(n):
         v = values[g]
         if not math.isfinite(v):
             return PACK_NON_FINITE, g, saturated
         c = v
-        if v < signals[g, SG_MIN]:
-            c = signals[g, SG_MIN]
-        elif v > signals[g, SG_MAX]:
-            c = signals[g, SG_MAX]
+        if v < signals[g][SG_MIN]:
+            c = signals[g][SG_MIN]
+        elif v > signals[g][SG_MAX]:
+            c = signals[g][SG_MAX]
         if c != v:
             saturated |= 1 << g
         clamped[g] = c
-    for j in range(fields_i.shape[0]):
-        source = fields_i[j, FI_SOURCE]
-        kind = fields_i[j, FI_KIND]
-        bits = fields_i[j, FI_BITS]
+    for j in range(len(fields_i)):
+        source = fields_i[j][FI_SOURCE]
+        kind = fields_i[j][FI_KIND]
+        bits = fields_i[j][FI_BITS]
         if source >= 0:
             value = clamped[source]
         elif source == SOURCE_COUNTER:
@@ -336,7 +346,7 @@ def pack_payload(
             value = float(auth)
         else:
             value = 0.0  # the CRC, filled in last
-        start = fields_i[j, FI_START]
+        start = fields_i[j][FI_START]
         if kind == KIND_FLOAT32:
             single = np.empty(1, np.float32)
             single[0] = value
@@ -352,11 +362,11 @@ def pack_payload(
         if kind == KIND_INTEGER:
             exact = value
         elif kind == KIND_LINEAR:
-            exact = (value - fields_f[j, FF_OFFSET]) / fields_f[j, FF_SCALE]
+            exact = (value - fields_f[j][FF_OFFSET]) / fields_f[j][FF_SCALE]
         else:
-            exact = _linear_integer(value, fields_f[j, FF_SCALE], fields_f[j, FF_OFFSET])
+            exact = _linear_integer(value, fields_f[j][FF_SCALE], fields_f[j][FF_OFFSET])
         rounded = round(exact)
-        if not fields_f[j, FF_RAW_LOW] <= rounded <= fields_f[j, FF_RAW_HIGH]:
+        if not fields_f[j][FF_RAW_LOW] <= rounded <= fields_f[j][FF_RAW_HIGH]:
             return PACK_DOES_NOT_FIT, j, saturated
         _put(out, start, bits, int(rounded))
     if with_crc:

@@ -316,22 +316,22 @@ def impair(
         else:
             for k in range(noise_signals.shape[0]):
                 g = noise_signals[k]
-                j = int(signals[g, SG_FIELD])
+                j = int(signals[g][SG_FIELD])
                 noised = values[j] + draw_gauss(words, cursor, spare, 0.0, noise_sigmas[k])
-                if noised < signals[g, SG_MIN]:  # saturated to the DBC range
-                    noised = signals[g, SG_MIN]
-                elif noised > signals[g, SG_MAX]:
-                    noised = signals[g, SG_MAX]
+                if noised < signals[g][SG_MIN]:  # saturated to the DBC range
+                    noised = signals[g][SG_MIN]
+                elif noised > signals[g][SG_MAX]:
+                    noised = signals[g][SG_MAX]
                 values[j] = noised
-            for g in range(signals.shape[0]):
-                resend[g] = values[int(signals[g, SG_FIELD])]
+            for g in range(len(signals)):
+                resend[g] = values[int(signals[g][SG_FIELD])]
             auth = int(values[auth_field]) if auth_field >= 0 else 0
             status, _, _ = pack_payload(
                 fields_i,
                 fields_f,
                 signals,
                 data_id,
-                resend[: signals.shape[0]],
+                resend[: len(signals)],
                 data[1] & 0x0F,
                 auth,
                 True,
