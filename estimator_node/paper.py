@@ -63,9 +63,11 @@ from dataclasses import dataclass
 import numpy as np
 
 from bench.jit import kernel
+from estimator_node.causal import S_STARTED, S_T, CausalEstimator
 
-# the kernel's state (NaN time: not started)
-S_T, S_STARTED, S_OMEGA, S_U, S_OMEGA_F, S_U_F, S_E0, S_W, S_FORCE, S_GAIN, S_ERROR_VAR = range(11)
+# the kernel's state (NaN time: not started), after the time and start every causal
+# estimator has first (estimator_node.causal)
+S_OMEGA, S_U, S_OMEGA_F, S_U_F, S_E0, S_W, S_FORCE, S_GAIN, S_ERROR_VAR = range(2, 11)
 S_SIZE = 11
 # its parameters, in this order (slow forgetting NaN: always the fastest)
 (
@@ -179,14 +181,13 @@ def paper_replay(s, p, settle_s, t, omega, brake_force, observable, q, mu, conve
     return t.shape[0]
 
 
-class ParameterEstimator:
+class ParameterEstimator(CausalEstimator):
     """One axle. Pure: feed samples (time, measured speed, brake force), read ``force``."""
 
     method = "paper"
-    lag_s = 0.0  # causal: each estimate is of its own sample time
-    #: how much older than its time the estimate is (its filter; measured on the bench:
-    #: the metric finds 40 ms beyond the rig's): pairs it with the creep of that instant
-    pairing_lag_s = 0.04
+    _update = staticmethod(paper_update)
+    _replay = staticmethod(paper_replay)
+    _force_slot = S_FORCE
 
     def __init__(self, config: PaperConfig, wheel_radius: float, inertia: float) -> None:
         self.config = config
@@ -218,46 +219,10 @@ class ParameterEstimator:
         self.observable = False
 
     @property
-    def force(self) -> float:
-        """F_hat, N."""
-        return float(self._s[S_FORCE])
-
-    @property
     def gain(self) -> float:
         """P, normalised."""
         return float(self._s[S_GAIN])
 
-    @property
-    def started(self) -> bool:
-        return not math.isnan(self._s[S_T])
-
-    def converged(self, t: float) -> bool:
-        return self.started and t - self._s[S_STARTED] >= self.config.settle_time_s
-
     def reset(self, t: float, omega: float, brake_force: float) -> None:
         """(Re)start the filters at a sample; the estimate is kept as the starting guess."""
         paper_reset(self._s, self._p, t, omega, brake_force)
-
-    def update(self, t: float, omega: float, brake_force: float, observable: bool = True) -> float:
-        """One sample; returns F_hat (N)."""
-        self.observable = observable  # causal: the estimate rests on this sample
-        return paper_update(self._s, self._p, t, omega, brake_force)
-
-    def replay(self, t, omega, brake_force, observable, q):
-        """The estimator over a recorded sequence of inputs (see :func:`paper_replay`):
-        arrays of mu, converged and observable per entry."""
-        mu = np.full(t.shape[0], math.nan)
-        converged = np.zeros(t.shape[0], np.bool_)
-        paper_replay(
-            self._s, self._p, self.config.settle_time_s, t, omega, brake_force, observable, q,
-            mu, converged,
-        )  # fmt: skip
-        if t.shape[0]:
-            self.observable = bool(observable[-1])
-        return mu, converged, observable.copy()
-
-    def warm(self) -> None:
-        """Load the compiled update (an estimator of the same configuration, thrown away)."""
-        spare = ParameterEstimator(self.config, 1.0, 1.0 / self.r_over_i)
-        for k in range(2):
-            spare.update(0.01 * k, 1.0, 0.0)

@@ -7,8 +7,14 @@ from collections.abc import Mapping
 import numpy as np
 
 from bench.codec.catalogue import AUTH_SIGNAL, COUNTER_SIGNAL, CRC_SIGNAL, Catalogue, MessageSpec
-from bench.codec.e2e import COUNTER_MODULO, profile2_crc
-from bench.codec.kernels import PACK_DOES_NOT_FIT, PACK_NON_FINITE, LayoutError, pack_payload
+from bench.codec.e2e import COUNTER_MODULO
+from bench.codec.kernels import (
+    PACK_DOES_NOT_FIT,
+    PACK_NON_FINITE,
+    LayoutError,
+    pack_payload,
+    profile2_crc_of,
+)
 from bench.codec.secoc import Signer
 from bench.errors import BenchError
 from bench.jit import COMPILED
@@ -103,5 +109,5 @@ def encode_payload(
         return bytes(out)
     payload = bytearray(out)
     signer.sign(payload, spec.data_id, spec.auth_byte, counter)
-    payload[0] = profile2_crc(payload, spec.data_id)
+    payload[0] = profile2_crc_of(bytes(payload), len(payload), spec.data_id)
     return bytes(payload)

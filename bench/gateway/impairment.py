@@ -175,23 +175,11 @@ class ImpairmentModel:
 
     def warm(self) -> None:
         """Load the compiled kernel now, not on the first frame: one frame of the first
-        stream through copies of its state and of the draws, which are left as they were."""
+        stream through a copy of its state and draws of their own (nothing changes)."""
         for stream in self.streams.values():
-            spare = ImpairmentModel.__new__(ImpairmentModel)
-            spare.__dict__.update(self.__dict__)
-            spare.draws = WordStream(random.Random(0))
-            copy = _Stream(
-                stream.spec,
-                stream.impairment,
-                stream.target,
-                stream.row.copy(),
-                stream.noise_signals,
-                stream.noise_sigmas,
-            )
-            key = (stream.spec.origin, stream.spec.frame_id)
-            spare.streams = {key: copy}
             values = {s.name: s.minimum for s in stream.spec.signals}
-            spare.process(key[0], key[1], encode_payload(stream.spec, values, 0), 0.0)
+            data = encode_payload(stream.spec, values, 0)
+            self._across(stream, stream.row.copy(), WordStream(random.Random(0)), data, 0.0)
             return
 
     def impairment(self, name: str) -> Impairment:
@@ -211,11 +199,27 @@ class ImpairmentModel:
             raise ValueError(f"a frame of {len(data)} bytes (at most {MAX_PAYLOAD})")
         if type(data) is not bytes:  # one compiled signature (a bytearray would be another)
             data = bytes(data)
-        draws = self.draws
+        copies, changed = self._across(stream, stream.row, self.draws, data, t)
+        if not copies:
+            return []
+        if changed:
+            data = self._out[: len(data)].tobytes()
+        release = float(self._times[0])
+        stream.counters.delays.append(release - t)
+        out = [(release, stream.target, frame_id, data)]
+        if copies == 2:
+            out.append((float(self._times[1]), stream.target, frame_id, data))
+        return out
+
+    def _across(
+        self, stream: _Stream, row: np.ndarray, draws: WordStream, data: bytes, t: float
+    ) -> tuple[int, bool]:
+        """:func:`impair` of one frame of ``stream`` on state ``row``, drawing from
+        ``draws``; the payload and release times land in the model's scratch."""
         draws.reserve()
         codec = stream.spec.codec
-        copies, changed = impair(
-            stream.row,
+        return impair(
+            row,
             stream.noise_signals,
             stream.noise_sigmas,
             codec.fields_i,
@@ -234,16 +238,6 @@ class ImpairmentModel:
             self._out,
             self._times,
         )
-        if not copies:
-            return []
-        if changed:
-            data = self._out[: len(data)].tobytes()
-        release = float(self._times[0])
-        stream.counters.delays.append(release - t)
-        out = [(release, stream.target, frame_id, data)]
-        if copies == 2:
-            out.append((float(self._times[1]), stream.target, frame_id, data))
-        return out
 
     def stats(self) -> dict[str, dict[str, object]]:
         out = {}
