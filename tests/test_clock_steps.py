@@ -39,7 +39,7 @@ def test_a_wall_clock_step_does_not_move_the_frames(udp_port: int, step_s: float
     tx, rx = transport.open("plant"), transport.open("plant")
     host = Seen()
     # the offset as it was before the wall clock moved by step_s
-    io = _BusIO(host, {"plant": rx}, epoch_offset() - step_s, budget=64)
+    io = _BusIO(host.receive, {"plant": rx}, epoch_offset() - step_s, budget=64)
     try:
         for k in range(3):
             tx.send(can.Message(arbitration_id=0x100 + k, data=b"\x00", is_extended_id=False))
@@ -59,7 +59,7 @@ def test_stamps_that_are_not_wall_clock_time_are_taken_as_received_now(udp_port:
     transport = select_transport("udp_multicast", udp_port=udp_port)
     tx, rx = transport.open("plant"), transport.open("plant")
     host = Seen()
-    io = _BusIO(host, {"plant": rx}, epoch_offset(), budget=64)
+    io = _BusIO(host.receive, {"plant": rx}, epoch_offset(), budget=64)
     io._readers = [("plant", lambda read=io._readers[0][1]: _device_time(read()))]
     try:
         tx.send(can.Message(arbitration_id=0x100, data=b"\x00", is_extended_id=False))

@@ -5,18 +5,14 @@ driver, the gateway host), the same DBC encode and supervised decode with E2E, t
 impairment model, the same run monitor, recorder files and analysis; only the clock and the
 buses are simulated:
 
-* time advances in 1 ms ticks (the finest node tick); a host steps at its own period, in the
-  plan's order;
+* time advances in 1 ms ticks (the finest node tick) on the one scheduler both clocks
+  share (:mod:`bench.runtime.scheduler`): a host steps at its own period, in the plan's
+  order; a host with timed events of its own (the gateway) is stepped at their exact
+  deadlines, between ticks; the plant is stepped only where a step does more than
+  integrate;
 * a frame sent in a tick is time stamped with that tick and delivered to every other host
   of its segment (and to the recorder) before the next tick, as a bus with ~0.1 ms of
   latency would;
-* a host with timed events of its own (the gateway) is stepped at their exact deadlines,
-  between ticks;
-* a host whose node integrates over the time since its last step (the plant) is stepped
-  only at the ticks where a step does more than integrate (a frame reaches it, a
-  transmission or a check is due) and, before a frame reaches it, up to the tick before:
-  the same frames as a step every tick, bit for bit (the pinned digests hold it), for a
-  fraction of the calls;
 * the node that starts the scenario (the driver) starts ``startup_s`` after the others, as
   the supervisor waits for heartbeats.
 
@@ -47,34 +43,11 @@ from bench.rig.monitor import RunMonitor, Verdict
 from bench.rig.plan import RigPlan
 from bench.runtime.host import NodeHost
 from bench.runtime.report import RunnerReport, write_json
+from bench.runtime.scheduler import Scheduler, Slot
 
 TICK = 0.001
 #: frames of one simulated run: segment -> [(time, identifier, payload)]
 Frames = dict[str, list[tuple[float, int, bytes]]]
-
-
-@dataclass
-class SimHost:
-    name: str
-    host: object
-    segments: tuple[str, ...]
-    every: int  # ticks between steps
-    start_tick: int = 0
-    steps: int = 0
-    received: int = 0
-    integrates: bool = False
-    last_tick: int = -1  # the last tick it was stepped at
-
-    def on_grid(self, k: int) -> bool:
-        return k >= self.start_tick and (k - self.start_tick) % self.every == 0
-
-    def grid_before(self, k: int) -> int:
-        """The last tick of its own grid before ``k`` (below ``start_tick``: none)."""
-        return self.start_tick + ((k - 1 - self.start_tick) // self.every) * self.every
-
-    def ticks_to(self, k: int) -> int:
-        """How many ticks of its grid there were up to ``k``, inclusive."""
-        return 0 if k < self.start_tick else (k - self.start_tick) // self.every + 1
 
 
 @dataclass
@@ -118,13 +91,13 @@ class Lockstep:
         self.plan = plan
         self.catalogue = catalogue
         self.startup_s = startup_s
-        self.hosts: list[SimHost] = []
+        self.hosts: list[Slot] = []
         for node in plan.nodes:
             if node.name == "recorder":
                 continue  # the frames are kept; the recorder's files are written after the run
             host = build_host(node, plan, catalogue, secoc_key)
             self.hosts.append(
-                SimHost(
+                Slot(
                     node.name,
                     host,
                     host.segments if isinstance(host, NodeHost) else SEGMENTS,
@@ -138,76 +111,18 @@ class Lockstep:
 
     def run(self, progress: Callable[[float, float], None] | None = None) -> LockstepResult:
         """Simulate to the end; ``progress(t, v)`` is called once per simulated second."""
-        hosts = self.hosts
-        timed = [h for h in hosts if callable(getattr(h.host, "next_wakeup", None))]
-        monitor = self.monitor
-        watched = monitor.frame_ids
-        frames: Frames = {s: [] for s in SEGMENTS}
-        attached = {s: [h for h in hosts if s in h.segments] for s in SEGMENTS}
-        pending: list[tuple[str, float, int, bytes, SimHost | None]] = []
-        scenario_tick = round(self.startup_s / TICK)
-        verdict: Verdict | None = None
+        clock = _VirtualClock(self.hosts, self.monitor, round(self.startup_s / TICK), progress)
         start = time.perf_counter()
-        k = 0
-        t = 0.0
-        while verdict is None:
-            t = k * TICK
-            # deliver what was sent since the last tick, and the timed releases due
-            for sim in timed:
-                wake = sim.host.next_wakeup
-                while wake() <= t:
-                    release = wake()
-                    for segment, fid, data in sim.host.step(release):
-                        pending.append((segment, release, fid, data, sim))
-            if pending:
-                for segment, ts, fid, data, sender in pending:
-                    frames[segment].append((ts, fid, data))
-                    if fid in watched:
-                        monitor.receive(fid, data, ts)
-                    for sim in attached[segment]:
-                        if sim is not sender:
-                            if sim.integrates:
-                                self._catch_up(sim, k)
-                            sim.host.receive(segment, fid, data, ts)
-                            sim.received += 1
-                pending = []
-            if k == scenario_tick:
-                monitor.start(t)
-            for sim in hosts:
-                if not sim.on_grid(k):
-                    continue
-                if sim.integrates and not sim.host.needs_step(t):
-                    continue
-                sim.steps += 1  # (an integrating host's count is set after the run)
-                sim.last_tick = k
-                for segment, fid, data in sim.host.step(t):
-                    pending.append((segment, t, fid, data, sim))
-            k += 1
-            if progress is not None and k % 1000 == 0:
-                progress(t, monitor.progress.speed)
-            verdict = monitor.verdict(t)
+        last = clock.run()
         wall = time.perf_counter() - start
-        for sim in hosts:
-            if sim.integrates:
-                sim.steps = sim.ticks_to(k - 1)  # what a process stepping each tick counts
+        assert clock.verdict is not None  # the virtual clock ends only on a verdict
         return LockstepResult(
-            frames=frames,
-            simulated_s=t,
+            frames=clock.frames,
+            simulated_s=last * TICK,
             wall_s=wall,
-            verdict=verdict,
-            stats={sim.name: sim.host.stats() for sim in hosts},
+            verdict=clock.verdict,
+            stats={sim.name: sim.host.stats() for sim in self.hosts},
         )
-
-    @staticmethod
-    def _catch_up(sim: SimHost, k: int) -> None:
-        """Integrate an integrating host up to its last tick before ``k`` (where it would
-        have been stepped), so that a frame delivered now acts from the next step on only.
-        Nothing is due there (else it was stepped then), so nothing is sent."""
-        before = sim.grid_before(k)
-        if before > sim.last_tick and before >= sim.start_tick:
-            sim.last_tick = before
-            if sim.host.step(before * TICK):
-                raise AssertionError(f"{sim.name} sent frames on a tick it had nothing due")
 
     def reports(self, result: LockstepResult) -> dict[str, RunnerReport]:
         """What each host's process would report, from the same report type."""
@@ -222,6 +137,56 @@ class Lockstep:
             )
             for sim in self.hosts
         }
+
+
+class _VirtualClock(Scheduler):
+    """The scheduler on simulated buses and a virtual clock: time jumps to each event; a
+    frame sent in a tick is stamped with it and reaches every other host of its segment,
+    and the run monitor, at the start of the next tick, as a bus with ~0.1 ms of latency
+    would; the run ends on the monitor's verdict."""
+
+    def __init__(
+        self,
+        slots: list[Slot],
+        monitor: RunMonitor,
+        scenario_tick: int,
+        progress: Callable[[float, float], None] | None,
+    ) -> None:
+        super().__init__(slots, TICK)
+        self.monitor = monitor
+        self.scenario_tick = scenario_tick
+        self.progress = progress
+        self.verdict: Verdict | None = None
+        self.frames: Frames = {s: [] for s in SEGMENTS}
+        self._attached = {s: [h for h in slots if s in h.segments] for s in SEGMENTS}
+        self._pending: list[tuple[str, float, int, bytes, Slot]] = []
+
+    def emit(self, slot: Slot, frames: list, stamp: float) -> None:
+        if frames:
+            self._pending.extend((segment, stamp, fid, data, slot) for segment, fid, data in frames)
+
+    def begin_tick(self, k: int, t: float) -> bool:
+        if self._pending:
+            pending, self._pending = self._pending, []
+            frames, attached, monitor = self.frames, self._attached, self.monitor
+            watched = monitor.frame_ids
+            deliver = self.deliver
+            for segment, stamp, fid, data, sender in pending:
+                frames[segment].append((stamp, fid, data))
+                if fid in watched:
+                    monitor.receive(fid, data, stamp)
+                for slot in attached[segment]:
+                    if slot is not sender:
+                        deliver(slot, segment, fid, data, stamp)
+        if k == self.scenario_tick:
+            self.monitor.start(t)
+        return True
+
+    def end_tick(self, k: int, t: float) -> int | None:
+        if self.progress is not None and (k + 1) % 1000 == 0:
+            self.progress(t, self.monitor.progress.speed)
+        self.verdict = self.monitor.verdict(t)
+        return k + 1 if self.verdict is None else None
 
 
 class _InMemory:

@@ -1,10 +1,13 @@
 """The real-time runner: the imperative shell around a host, one OS process per node.
 
-Each tick: wake at the absolute deadline (see bench.runtime.clock), drain the buses, step the host
-at the deadline's time, send what is due, move the deadline one tick on. A step that ends
-after the next deadline is an overrun; if the process fell more than a tick behind, the
-missed ticks are skipped and the next step gets the later deadline, so the plant still
-integrates all the elapsed time.
+The scheduler is the lock-step's (:mod:`bench.runtime.scheduler`) on the wall clock: each
+tick, wake at the absolute deadline (see bench.runtime.clock), drain the buses, step the
+host at the deadline's time, send what is due. A step that ends after the next deadline is
+an overrun; if the process fell more than a tick behind, the missed ticks are skipped and
+the next step gets the later deadline, so the plant still integrates all the elapsed time.
+The plant, whose physics integrates over the time since its last step, is stepped only
+where a step does more than integrate, as in the lock-step: the process still wakes every
+tick to read its buses.
 """
 
 from __future__ import annotations
@@ -24,6 +27,7 @@ from bench.runtime.checkpoint import CHECKPOINT_EVERY_S
 from bench.runtime.clock import DeadlineClock
 from bench.runtime.host import RawFrame
 from bench.runtime.report import RunnerReport
+from bench.runtime.scheduler import Scheduler, Slot
 from bench.transport.reader import frame_reader
 from bench.transport.udp_loopback import UNDECODABLE
 
@@ -131,97 +135,151 @@ def run_realtime(
     """
     clock = clock or DeadlineClock()
     stop = stop or StopFlag()
-    io = _BusIO(
-        host, buses, epoch_offset(), max_rx_per_tick, clock.scale, rx_time_share * host.tick_period
+    slot = Slot(
+        getattr(host, "name", type(host).__name__),
+        host,
+        tuple(buses),
+        integrates=bool(getattr(host, "integrates", False)),
     )
-    tick = host.tick_period
-    lateness = array("d")
-    stalls: list[list[float]] = []  # [node time, seconds lost]
-    skipped_ticks = 0
-    cpu_start = time.process_time()
     start = clock.now()
-    deadline = start
-    end = math.inf if duration is None else start + duration
-    next_wakeup = getattr(host, "next_wakeup", None)
-    next_checkpoint = start
-    checkpoints = checkpoint_failures = 0
+    wall = _WallClock(slot, buses, clock, stop, start, duration, max_rx_per_tick, rx_time_share)
+    wall.checkpoint, wall.checkpoint_every = checkpoint, checkpoint_every
+    cpu_start = time.process_time()
     closed = False
     try:
         if on_started is not None:
             on_started()
-        while not stop.is_set():
-            if next_wakeup is not None:
-                event = next_wakeup()
-                if event < deadline:
-                    io.drain_until(event / clock.scale - IDLE_DRAIN_MARGIN_S)
-                    clock.sleep_until(event)
-                    io.drain()
-                    io.send(host.step(clock.now()))
-                    continue
-            # a backlog (a flood) is read while waiting, up to shortly before the deadline
-            io.drain_until(deadline / clock.scale - IDLE_DRAIN_MARGIN_S)
-            now = clock.sleep_until(deadline)
-            late = now - deadline
-            lateness.append(late)
-            if late > STALL_S and len(stalls) < MAX_STALLS:
-                stalls.append([deadline, late])
-            if now >= end:
-                break
-            io.drain()
-            # the host steps on the nominal tick time: transmissions stay on the tick grid
-            # however early or late this wake-up was
-            io.send(host.step(deadline))
-            if host.finished:
-                stop.set("finished")
-                break
-            if checkpoint is not None and deadline >= next_checkpoint:
-                next_checkpoint = deadline + checkpoint_every
-                try:
-                    checkpoint(deadline)
-                    checkpoints += 1
-                except OSError as exc:
-                    checkpoint_failures += 1
-                    if checkpoint_failures == 1:
-                        log.warning("checkpoint failed: %s", exc)
-            deadline += tick
-            after = clock.now()
-            if after > deadline:
-                host.overruns += 1
-                if len(stalls) < MAX_STALLS:
-                    stalls.append([deadline - tick, after - deadline + tick])
-                behind = math.floor((after - deadline) / tick)
-                if behind >= 1:
-                    skipped_ticks += behind
-                    deadline += behind * tick
+        wall.run()
     finally:
-        kernel_drops = io.kernel_drops()
+        kernel_drops = wall.io.kernel_drops()
         for bus in buses.values():
             try:
                 bus.shutdown()
             except Exception as exc:  # shutdown must not mask the original error
                 log.warning("bus shutdown failed: %s", exc)
         closed = True
+    io = wall.io
     return RunnerReport(
         host=host.stats(),
-        ticks=len(lateness),
-        tick_period_s=tick,
+        ticks=len(wall.lateness),
+        tick_period_s=host.tick_period,
         wall_s=clock.now() - start,
         stopped_by=stop.signal_name or ("duration" if duration is not None else ""),
-        lateness=percentiles(lateness),
+        lateness=percentiles(wall.lateness),
         overruns=host.overruns,
-        skipped_ticks=skipped_ticks,
+        skipped_ticks=wall.skipped_ticks,
         rx_shed_ticks=io.shed_ticks,
         rx_frames=io.frames,
         rx_kernel_dropped=kernel_drops,
         rx_not_frames=io.error_frames,
         rx_clock_steps=io.clock_steps,
         tx_failed=io.tx_failed,
-        checkpoints=checkpoints,
-        checkpoint_failures=checkpoint_failures,
+        checkpoints=wall.checkpoints,
+        checkpoint_failures=wall.checkpoint_failures,
         buses_closed=closed,
         cpu_s=time.process_time() - cpu_start,
-        stalls=stalls,
+        stalls=wall.stalls,
     )
+
+
+class _WallClock(Scheduler):
+    """The scheduler on the wall clock, for one host on real buses: it sleeps until each
+    deadline (reading a backlog meanwhile), hands over what the buses hold, sends what a
+    step returns; a step that ends after the next deadline is an overrun, and a clock more
+    than a tick behind skips the missed ticks (the host's next step then covers them)."""
+
+    def __init__(
+        self,
+        slot: Slot,
+        buses: Mapping[str, can.BusABC],
+        clock: DeadlineClock,
+        stop: StopFlag,
+        start: float,
+        duration: float | None,
+        max_rx_per_tick: int,
+        rx_time_share: float,
+    ) -> None:
+        super().__init__([slot], slot.host.tick_period, origin=start)
+        self.slot = slot
+        self.clock = clock
+        self.stop = stop
+        self.end = math.inf if duration is None else start + duration
+        self.io = _BusIO(
+            lambda segment, fid, data, stamp: self.deliver(slot, segment, fid, data, stamp),
+            buses,
+            epoch_offset(),
+            max_rx_per_tick,
+            clock.scale,
+            rx_time_share * slot.host.tick_period,
+        )
+        self.lateness = array("d")
+        self.stalls: list[list[float]] = []  # [node time, seconds lost]
+        self.skipped_ticks = 0
+        self.checkpoint: Callable[[float], None] | None = None
+        self.checkpoint_every = CHECKPOINT_EVERY_S
+        self.checkpoints = self.checkpoint_failures = 0
+        self._next_checkpoint = start
+
+    def wait_until(self, t: float) -> float:
+        io, clock = self.io, self.clock
+        io.drain_until(t / clock.scale - IDLE_DRAIN_MARGIN_S)
+        clock.sleep_until(t)
+        io.drain()
+        return clock.now()
+
+    def begin_tick(self, k: int, t: float) -> bool:
+        if self.stop.is_set():
+            return False
+        io = self.io
+        # a backlog (a flood) is read while waiting, up to shortly before the deadline
+        io.drain_until(t / self.clock.scale - IDLE_DRAIN_MARGIN_S)
+        now = self.clock.sleep_until(t)
+        late = now - t
+        self.lateness.append(late)
+        if late > STALL_S and len(self.stalls) < MAX_STALLS:
+            self.stalls.append([t, late])
+        if now >= self.end:
+            return False
+        io.drain()
+        return True
+
+    def emit(self, slot: Slot, frames: list, stamp: float) -> None:
+        # the host steps on the nominal tick time: transmissions stay on the tick grid
+        # however early or late this wake-up was
+        if frames:
+            self.io.send(frames)
+
+    def end_tick(self, k: int, t: float) -> int | None:
+        host = self.slot.host
+        if host.finished:
+            self.stop.set("finished")
+            return None
+        # a checkpoint holds the host's state at a tick it was stepped at
+        due = self.checkpoint is not None and t >= self._next_checkpoint
+        if due and self.slot.last_tick == k:
+            self._save_checkpoint(t)
+        deadline = t + self.tick
+        after = self.clock.now()
+        following = k + 1
+        if after > deadline:
+            host.overruns += 1
+            if len(self.stalls) < MAX_STALLS:
+                self.stalls.append([t, after - t])
+            behind = math.floor((after - deadline) / self.tick)
+            if behind >= 1:
+                self.skipped_ticks += behind
+                following += behind
+        return None if self.stop.is_set() else following
+
+    def _save_checkpoint(self, t: float) -> None:
+        self._next_checkpoint = t + self.checkpoint_every
+        try:
+            self.checkpoint(t)
+            self.checkpoints += 1
+        except OSError as exc:
+            self.checkpoint_failures += 1
+            if self.checkpoint_failures == 1:
+                log.warning("checkpoint failed: %s", exc)
 
 
 #: a frame converted to the nodes' clock this far ahead of now, or this long ago, tells of
@@ -232,18 +290,19 @@ MAX_RX_AGE_S = 2.0
 
 
 class _BusIO:
-    """Moving frames between the buses and the host, with the counts the report needs."""
+    """Moving frames between the buses and the host (``receive``), with the counts the
+    report needs."""
 
     def __init__(
         self,
-        host: Host,
+        receive: Callable[[str, int, bytes, float], None],
         buses: Mapping[str, can.BusABC],
         offset: float,
         budget: int,
         scale: float = 1.0,
         time_budget: float = 0.0005,
     ) -> None:
-        self.host = host
+        self.receive = receive
         self.buses = buses
         self.offset = offset
         self.budget = budget
@@ -272,7 +331,7 @@ class _BusIO:
         arrived = stamp - self.offset
         if not -MAX_RX_AGE_S < arrived - time.monotonic() < MAX_RX_AHEAD_S:
             arrived = self._clock_stepped(stamp)
-        self.host.receive(segment, frame_id, data, arrived * self.scale)
+        self.receive(segment, frame_id, data, arrived * self.scale)
         return True
 
     def _clock_stepped(self, stamp: float) -> float:

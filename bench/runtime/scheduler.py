@@ -1,0 +1,165 @@
+"""One scheduler, two clocks: who steps when, and in what order, whatever the clock.
+
+A :class:`Scheduler` owns a run's tick grid: each host's period and start on it, the timed
+releases a host asks for between ticks (the gateway's delay line), the delivery of frames
+to a host, and the order of the steps within a tick. What differs between the lock-step
+and real time is only how time passes and how frames arrive and leave, so a clock is a
+subclass that overrides :meth:`~Scheduler.wait_until`, :meth:`~Scheduler.begin_tick`,
+:meth:`~Scheduler.emit` and :meth:`~Scheduler.end_tick` (the way simpy's
+``RealtimeEnvironment`` overrides only ``step()`` of its ``Environment``):
+
+* the lock-step (:mod:`bench.rig.lockstep`) runs every host of a plan in one process; its
+  time jumps to each deadline, and a frame sent in a tick reaches every other host of its
+  segment at the start of the next;
+* real time (:mod:`bench.runtime.realtime`) runs one host per process; it sleeps until the
+  deadline, and frames come from the buses while it waits.
+
+Within a tick the order is: the timed releases due by the tick (each at its own time),
+then the frames that arrived, then the hosts on the tick's grid in the order given. A host
+whose node integrates over the time since its last step (the plant's physics) is stepped
+only at the ticks where a step does more than integrate, and, before a frame reaches it, up
+to its last tick before the frame: the same result as a step every tick, for a fraction of
+the calls.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+
+@dataclass(eq=False)
+class Slot:
+    """One host on the scheduler's grid: stepped every ``every`` ticks from ``start_tick``."""
+
+    name: str
+    host: Any
+    segments: tuple[str, ...]
+    every: int = 1
+    start_tick: int = 0
+    #: the host's node integrates (``NodeHost.integrates``): stepped only where needed
+    integrates: bool = False
+    steps: int = 0
+    received: int = 0
+    #: the last tick it was stepped at
+    last_tick: int = -1
+
+    def __post_init__(self) -> None:
+        if self.every < 1:
+            raise ValueError(f"{self.name}: a host steps every tick or fewer, not {self.every}")
+
+    def on_grid(self, k: int) -> bool:
+        return k >= self.start_tick and (k - self.start_tick) % self.every == 0
+
+    def grid_before(self, k: int) -> int:
+        """The last tick of its own grid before ``k`` (below ``start_tick``: none)."""
+        return self.start_tick + ((k - 1 - self.start_tick) // self.every) * self.every
+
+    def ticks_to(self, k: int) -> int:
+        """How many ticks of its grid there were up to ``k``, inclusive."""
+        return 0 if k < self.start_tick else (k - self.start_tick) // self.every + 1
+
+
+def timed(host: object) -> bool:
+    """Does the host ask to be woken between ticks (an optional ``next_wakeup()``)?"""
+    return callable(getattr(host, "next_wakeup", None))
+
+
+class Scheduler:
+    """The tick loop shared by both clocks; see the module's docstring for the order.
+
+    ``tick``: the grid's period in seconds; tick ``k`` is at ``origin + k * tick``.
+    """
+
+    def __init__(self, slots: Sequence[Slot], tick: float, origin: float = 0.0) -> None:
+        if not tick > 0:
+            raise ValueError(f"the tick must be positive, got {tick}")
+        self.slots = list(slots)
+        self.tick = tick
+        self.origin = origin
+        self.timed = [s for s in self.slots if timed(s.host)]
+        #: the tick being run (or, between ticks, the next one)
+        self.k = 0
+        #: the last tick whose steps ran
+        self._ran = -1
+
+    # -- what a clock overrides ---------------------------------------------------------------
+
+    def wait_until(self, t: float) -> float:
+        """Let time pass to ``t``, a timed release between ticks; returns the time to step
+        the host at. The virtual clock is there at once."""
+        return t
+
+    def begin_tick(self, k: int, t: float) -> bool:
+        """Let time pass to tick ``k`` (at ``t``) and hand over the frames that arrived
+        (through :meth:`deliver`); False ends the run before the tick's steps."""
+        return True
+
+    def emit(self, slot: Slot, frames: list, stamp: float) -> None:
+        """Frames a host's step sent at ``stamp``."""
+        raise NotImplementedError
+
+    def end_tick(self, k: int, t: float) -> int | None:
+        """After tick ``k``'s steps: the next tick to run (a clock that fell behind may
+        skip some), or None to end the run."""
+        return k + 1
+
+    # -- the machinery both clocks share --------------------------------------------------------
+
+    def deliver(self, slot: Slot, segment: str, frame_id: int, data: bytes, stamp: float) -> None:
+        """Hand one frame to a slot's host. An integrating host is first brought up to its
+        last tick before the current one (where it would have been stepped), so that the
+        frame acts from its next step on, as if it had been stepped every tick."""
+        if slot.integrates:
+            self._catch_up(slot)
+        slot.host.receive(segment, frame_id, data, stamp)
+        slot.received += 1
+
+    def _catch_up(self, slot: Slot) -> None:
+        # the last tick of its grid that was run: before the current one, and not one a
+        # clock that fell behind skipped (nothing was due on it, else it would have been
+        # stepped there, so a step sends nothing; if it does, the frames still go out)
+        before = slot.grid_before(min(self.k, self._ran + 1))
+        if before > slot.last_tick and before >= slot.start_tick:
+            slot.last_tick = before
+            stamp = self.origin + before * self.tick
+            frames = slot.host.step(stamp)
+            if frames:
+                self.emit(slot, frames, stamp)
+
+    def run(self) -> int:
+        """Run ticks until a clock's hook ends the run; returns the last tick run."""
+        slots, timed_slots = self.slots, self.timed
+        origin, tick = self.origin, self.tick
+        emit = self.emit
+        k = self.k
+        last = k - 1
+        while True:
+            self.k = k
+            t = origin + k * tick
+            for slot in timed_slots:
+                wake = slot.host.next_wakeup
+                while (release := wake()) <= t:
+                    now = self.wait_until(release)
+                    emit(slot, slot.host.step(now), now)
+            if not self.begin_tick(k, t):
+                break
+            for slot in slots:
+                if not slot.on_grid(k):
+                    continue
+                if slot.integrates and not slot.host.needs_step(t):
+                    continue
+                slot.steps += 1
+                slot.last_tick = k
+                emit(slot, slot.host.step(t), t)
+            last = self._ran = k
+            following = self.end_tick(k, t)
+            if following is None:
+                break
+            k = following
+        self.k = last + 1
+        for slot in slots:
+            if slot.integrates:  # what a host stepped every tick of its grid counts
+                slot.steps = slot.ticks_to(last)
+        return last

@@ -1,0 +1,190 @@
+"""The one scheduler of both clocks (bench.runtime.scheduler): the order within a tick,
+each host's grid, the timed releases, and the integrating host stepped only where needed
+with the frames of a step every tick.
+
+The small hosts below are hosts in their own right (the scheduler's protocol is four
+methods), written to log what the scheduler does to them; the whole-rig test runs the real
+plan's hosts."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+
+import pytest
+
+from bench.codec import Catalogue
+from bench.rig.lockstep import Lockstep
+from bench.rig.plan import make_plan
+from bench.runtime.scheduler import Scheduler, Slot
+from bench.scenario import load_scenario
+
+
+class LoggingHost:
+    """Sends one frame per step on its segment; logs every step and frame it gets."""
+
+    def __init__(self, name: str, log: list, wakeups: list[float] = ()) -> None:
+        self.name = name
+        self.log = log
+        self.wakeups = sorted(wakeups)
+
+    def receive(self, segment: str, frame_id: int, data: bytes, stamp: float) -> None:
+        self.log.append(("rx", self.name, frame_id, round(stamp, 6)))
+
+    def step(self, now: float) -> list:
+        self.log.append(("step", self.name, round(now, 6)))
+        while self.wakeups and self.wakeups[0] <= now:
+            self.wakeups.pop(0)
+        return [("bus", len(self.log), b"")]
+
+
+class TimedHost(LoggingHost):
+    def next_wakeup(self) -> float:
+        return self.wakeups[0] if self.wakeups else math.inf
+
+
+class ToBus(Scheduler):
+    """A virtual clock whose bus hands each frame to every other slot at the next tick."""
+
+    def __init__(self, slots: list[Slot], ticks: int) -> None:
+        super().__init__(slots, 0.001)
+        self.ticks = ticks
+        self.pending: list = []
+
+    def emit(self, slot: Slot, frames: list, stamp: float) -> None:
+        self.pending += [(slot, fid, stamp) for _, fid, _ in frames]
+
+    def begin_tick(self, k: int, t: float) -> bool:
+        pending, self.pending = self.pending, []
+        for sender, fid, stamp in pending:
+            for slot in self.slots:
+                if slot is not sender:
+                    self.deliver(slot, "bus", fid, b"", stamp)
+        return True
+
+    def end_tick(self, k: int, t: float) -> int | None:
+        return k + 1 if k + 1 < self.ticks else None
+
+
+def test_a_tick_runs_timed_releases_then_deliveries_then_the_grid_in_order() -> None:
+    log: list = []
+    fast = LoggingHost("fast", log)
+    slow = LoggingHost("slow", log)
+    gate = TimedHost("gate", log, wakeups=[0.0015])
+    slots = [Slot("fast", fast, ("bus",)), Slot("slow", slow, ("bus",), every=2, start_tick=1)]
+    slots.append(Slot("gate", gate, ("bus",), every=10))
+    last = ToBus(slots, ticks=3).run()
+    assert last == 2
+    steps = [(e[1], e[2]) for e in log if e[0] == "step"]
+    assert steps == [
+        ("fast", 0.0),
+        ("gate", 0.0),  # on its grid at 0
+        ("fast", 0.001),
+        ("slow", 0.001),  # every 2 ticks from tick 1
+        ("gate", 0.0015),  # its timed release, at its own time, before tick 2
+        ("fast", 0.002),
+    ]
+    at_two = log[log.index(("step", "gate", 0.0015)) :]
+    # tick 2: the release's frame and tick 1's frames arrive after the release ran and
+    # before any step of the tick, stamped when they were sent
+    assert [e[0] for e in at_two[:-1]] == ["step"] + ["rx"] * (len(at_two) - 2)
+    assert {e[3] for e in at_two[1:-1]} == {0.001, 0.0015}
+
+
+class Integrator:
+    """An integrating host: its state is the time it integrated to; it needs a step only on
+    the ticks a frame is due from it (every 5th), or when a frame has reached it."""
+
+    integrates = True
+
+    def __init__(self) -> None:
+        self.at = 0.0
+        self.inbox: list[float] = []
+        self.calls: list[float] = []
+        self.received_at: list[float] = []
+
+    def needs_step(self, now: float) -> bool:
+        return bool(self.inbox) or round(now * 1000) % 5 == 0
+
+    def receive(self, segment: str, frame_id: int, data: bytes, stamp: float) -> None:
+        self.inbox.append(stamp)
+        self.received_at.append(self.at)  # where it had integrated to when the frame came
+
+    def step(self, now: float) -> list:
+        self.calls.append(now)
+        self.at = now
+        due = round(now * 1000) % 5 == 0
+        self.inbox.clear()
+        return [("bus", 1, b"")] if due else []
+
+
+def test_an_integrating_host_is_brought_to_the_tick_before_a_frame_reaches_it() -> None:
+    log: list = []
+    sender = TimedHost("sender", log, wakeups=[0.0072])
+    plant = Integrator()
+    slots = [Slot("plant", plant, ("bus",), integrates=True), Slot("sender", sender, ("bus",), 100)]
+    scheduler = ToBus(slots, ticks=20)
+    scheduler.run()
+    # stepped on its transmissions and to take the sender's frames (its tick-0 step's at 1;
+    # its release's at 8, after a catch-up to tick 7 where the plant would have been);
+    # nothing else
+    assert [round(t * 1000) for t in plant.calls] == [0, 1, 5, 7, 8, 10, 15]
+    assert plant.received_at == [0.0, 0.007]
+    assert slots[0].steps == 20  # it reports the ticks of its grid, as if stepped on each
+
+
+class FallsBehind(ToBus):
+    """A clock that falls behind after tick 3 and skips ticks 4 and 5, as real time does."""
+
+    def end_tick(self, k: int, t: float) -> int | None:
+        following = super().end_tick(k, t)
+        return 6 if following == 4 else following
+
+
+def test_a_frame_after_skipped_ticks_brings_an_integrating_host_to_the_last_tick_run() -> None:
+    sender = TimedHost("sender", [], wakeups=[0.0055])
+    plant = Integrator()
+    slots = [Slot("plant", plant, ("bus",), integrates=True), Slot("sender", sender, ("bus",), 100)]
+    FallsBehind(slots, ticks=12).run()
+    # the release's frame reaches it at tick 6: it is brought to tick 3, the last tick run,
+    # not to tick 5, which was skipped (and on which a frame was due)
+    assert [round(t * 1000) for t in plant.calls] == [0, 1, 3, 6, 10]
+    assert plant.received_at == [0.0, 0.003]
+
+
+def _run(catalogue: Catalogue, integrates: bool) -> tuple[dict, int]:
+    scenario = load_scenario("smoke")
+    plan = make_plan(scenario, "smoke", scenario.gateway, catalogue)
+    sim = Lockstep(plan, catalogue)
+    plant = sim.by_name["plant"]
+    assert plant.integrates  # the plan's plant is an integrating host
+    plant.integrates = integrates
+    calls = []
+    step = plant.host.step
+    plant.host.step = lambda now: calls.append(now) or step(now)
+    return sim.run().frames, len(calls)
+
+
+def test_the_plant_stepped_only_where_needed_sends_the_frames_of_every_tick(
+    catalogue: Catalogue,
+) -> None:
+    every_tick, calls_every_tick = _run(catalogue, integrates=False)
+    where_needed, calls_where_needed = _run(catalogue, integrates=True)
+    for segment in every_tick:
+        assert where_needed[segment] == every_tick[segment], segment
+    assert calls_where_needed < 0.7 * calls_every_tick
+
+
+def test_a_host_steps_every_tick_or_fewer() -> None:
+    with pytest.raises(ValueError, match="every tick or fewer"):
+        Slot("x", object(), (), every=0)
+    with pytest.raises(ValueError, match="tick must be positive"):
+        Scheduler([], 0.0)
+
+
+def test_the_plans_grid_comes_from_the_hosts_periods(catalogue: Catalogue) -> None:
+    scenario = replace(load_scenario("smoke"))
+    sim = Lockstep(make_plan(scenario, "smoke", scenario.gateway, catalogue), catalogue)
+    for slot in sim.hosts:
+        assert slot.every * 0.001 == pytest.approx(slot.host.tick_period)
+    assert sim.by_name["driver"].start_tick == round(sim.startup_s / 0.001)
