@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import json
 import threading
 from pathlib import Path
 
@@ -43,7 +44,11 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
         "page to the network, on purpose)",
     )
     parser.add_argument("--speed", type=float, default=1.0, help="playback speed (default 1)")
-    parser.add_argument("--vehicle", help="vehicle of the run, for the wheel radius (default)")
+    parser.add_argument(
+        "--vehicle",
+        help="vehicle of the run, for the wheel radius and the axle count (default: a "
+        "played-back run's own, else the default vehicle)",
+    )
     parser.add_argument(
         "--events",
         type=Path,
@@ -62,7 +67,8 @@ def run(args: argparse.Namespace) -> int:
     if not 0 <= args.port <= 65535:
         raise UsageError("--port", f"must be 0-65535, got {args.port}")
     catalogue = Catalogue.load(args.dbc)
-    state = LiveState(catalogue, load_vehicle(args.vehicle).wheel_radius_m)
+    vehicle = load_vehicle(args.vehicle or _run_vehicle(args.run_dir))
+    state = LiveState(catalogue, vehicle.wheel_radius_m, axles=vehicle.axles)
     if args.run_dir is not None:
         return _playback(args, state)
     single = single_interface(args, "vehicle")
@@ -78,6 +84,17 @@ def run(args: argparse.Namespace) -> int:
         return run_host_process(args, lambda _c: (host, _segments(single)), "Monitor", single)
     finally:
         server.close()
+
+
+def _run_vehicle(run_dir: Path | None) -> str | None:
+    """The vehicle a recorded run's scenario named (its manifest), if it says."""
+    if run_dir is None:
+        return None
+    try:
+        manifest = json.loads((run_dir / "manifest.json").read_text())
+        return manifest["scenario"]["vehicle"] or None
+    except (OSError, ValueError, KeyError, TypeError):
+        return None  # a run without a readable manifest plays on the default vehicle
 
 
 def _segments(single: Transport | None) -> tuple[str, ...]:

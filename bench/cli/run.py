@@ -291,7 +291,12 @@ def _run(args: argparse.Namespace) -> int:
     try:
         if args.live:
             live = LiveMonitor(
-                out, transport.cli_args(), args.live_host, args.live_port, out / EVENTS_FILE
+                out,
+                transport.cli_args(),
+                args.live_host,
+                args.live_port,
+                out / EVENTS_FILE,
+                vehicle=plan.scenario.vehicle,
             )
             print(f"live: {live.url}", flush=True)
         return _supervise(supervisor, args, catalogue, out)

@@ -22,11 +22,20 @@ class LiveMonitor:
     directory (``monitor.out``, ``monitor.json``: not a node of the rig)."""
 
     def __init__(
-        self, run_dir: Path, bus_args: list[str], host: str, port: int, events: Path | None = None
+        self,
+        run_dir: Path,
+        bus_args: list[str],
+        host: str,
+        port: int,
+        events: Path | None = None,
+        vehicle: str | None = None,
     ) -> None:
-        """``events``: the supervisor's failure events file, for the page's node health."""
+        """``events``: the supervisor's failure events file, for the page's node health;
+        ``vehicle``: the run's (its wheel radius and axle count), as its scenario names it."""
         self.log = run_dir / "monitor.out"
         argv = [sys.executable, "-m", "bench", "monitor", *bus_args, "--host", host]
+        if vehicle:
+            argv += ["--vehicle", vehicle]
         argv += ["--port", str(port), "--rt-priority", "off"]
         if events is not None:
             argv += ["--events", str(events)]

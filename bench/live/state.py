@@ -19,7 +19,6 @@ from bench.codec import Catalogue, Receiver
 from bench.codec.busload import DEFAULT_BITRATE, frame_bits_worst_case
 from bench.codec.catalogue import SEGMENTS
 
-AXLES = 4
 #: plotted resolution of every series (s of bus time)
 SAMPLE_S = 0.1
 #: the longest window a page may ask for (s)
@@ -41,11 +40,15 @@ NODES = {  # heartbeat message -> node
     "GatewayStatus": "gateway",
     "DriverStatus": "driver",
 }
-#: the messages the gateway forwards, by direction: one-way latency from their counters
-FORWARDED = {
-    "plant->vehicle": [f"AxleSpeed{i}" for i in range(1, AXLES + 1)],
-    "vehicle->plant": [f"BrakeCylinderPressure{i}" for i in range(1, AXLES + 1)],
-}
+
+
+def forwarded(axles: int) -> dict[str, frozenset[str]]:
+    """The messages the gateway forwards, by direction, for a vehicle of ``axles``: the
+    page's one-way latency comes from their counters."""
+    return {
+        "plant->vehicle": frozenset(f"AxleSpeed{i}" for i in range(1, axles + 1)),
+        "vehicle->plant": frozenset(f"BrakeCylinderPressure{i}" for i in range(1, axles + 1)),
+    }
 
 
 @dataclass
@@ -75,13 +78,22 @@ class Series:
 
 class LiveState:
     """Frames in, page data out. ``receive`` for every frame of either segment, in time
-    order per segment; ``snapshot(now, cursor)`` for a page."""
+    order per segment; ``snapshot(now, cursor)`` for a page. ``axles``: the vehicle's, the
+    number of axle panels and lines of the page."""
 
     def __init__(
-        self, catalogue: Catalogue, wheel_radius_m: float, bitrate: int = DEFAULT_BITRATE
+        self,
+        catalogue: Catalogue,
+        wheel_radius_m: float,
+        bitrate: int = DEFAULT_BITRATE,
+        axles: int = 4,
     ) -> None:
+        if axles < 1:
+            raise ValueError(f"a vehicle has at least one axle, not {axles}")
         self.catalogue = catalogue
         self.radius = wheel_radius_m
+        self.axles = axles
+        self.forwarded = forwarded(axles)
         self.bitrate = bitrate
         self.receivers = {s: Receiver(catalogue) for s in SEGMENTS}
         self.frames = dict.fromkeys(SEGMENTS, 0)
@@ -103,7 +115,7 @@ class LiveState:
         self._bits: dict[str, deque] = {s: deque() for s in SEGMENTS}
         self.health: dict[str, dict] = {}
         self._sent: dict[str, deque] = {}  # forwarded message -> (counter, t) on its origin
-        self._latency: dict[str, deque] = {d: deque() for d in FORWARDED}
+        self._latency: dict[str, deque] = {d: deque() for d in self.forwarded}
         self._errors: dict[str, deque] = {}  # method -> (t, relative error)
         self.newest_frame_epoch: float | None = None
 
@@ -169,7 +181,7 @@ class LiveState:
                 errors.append((t, 100.0 * abs(float(values["Mu"]) - truth) / abs(truth)))
                 while errors and t - errors[0][0] > RECENT_S:
                     errors.popleft()
-        for direction, names in FORWARDED.items():
+        for direction, names in self.forwarded.items():
             if name not in names:
                 continue
             origin, target = direction.split("->")
@@ -196,7 +208,7 @@ class LiveState:
         get = self.latest.get
         speed = get(("GroundTruthTrain", "Speed"))
         self._add("train_kmh", rel, None if speed is None else 3.6 * speed)
-        for i in range(1, AXLES + 1):
+        for i in range(1, self.axles + 1):
             omega = get((f"AxleSpeed{i}", "Omega"))
             self._add(f"axle{i}_kmh", rel, None if omega is None else 3.6 * omega * self.radius)
             self._add(f"pressure{i}", rel, get((f"BrakeCylinderPressure{i}", "Pressure")))
@@ -228,7 +240,7 @@ class LiveState:
                 series[key] = {"t": t, "v": v}
         get = self.latest.get
         axles = []
-        for i in range(1, AXLES + 1):
+        for i in range(1, self.axles + 1):
             valve = get((f"BrakeCylinderPressure{i}", "ValveState"))
             axles.append(
                 {

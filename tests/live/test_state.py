@@ -190,3 +190,22 @@ def test_history_is_bounded(rig) -> None:
         )
     t = state.series["train_kmh"].t
     assert t[-1] - t[0] <= HISTORY_S and math.isclose(t[-1], 2 * HISTORY_S - step)
+
+
+def test_the_page_has_the_vehicles_axles(catalogue: Catalogue) -> None:
+    """A two-axle vehicle: two axle rows and two axles' lines, whatever else is on the bus;
+    its forwarded messages are the two axles' (the latency's counters)."""
+    state, enc = LiveState(catalogue, R, axles=2), Encoder(catalogue)
+    ok = catalogue.code("AxleSpeed1", "SensorStatus", "OK")
+    for k in range(30):
+        t = 5.0 + 0.01 * k
+        for i in (1, 2, 3):
+            frame = enc.encode(f"AxleSpeed{i}", {"SensorStatus": ok, "Omega": 9.0})
+            state.receive("plant", *frame, t)
+    snap = state.snapshot(5.3)
+    assert len(snap["axles"]) == 2
+    axle_lines = {key for key in snap["series"] if key.startswith("axle")}
+    assert axle_lines == {"axle1_kmh", "axle2_kmh"}
+    assert state.forwarded["plant->vehicle"] == {"AxleSpeed1", "AxleSpeed2"}
+    with pytest.raises(ValueError, match="at least one axle"):
+        LiveState(catalogue, R, axles=0)

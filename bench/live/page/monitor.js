@@ -9,8 +9,15 @@ const stats = { updates: 0, times: [], delayMs: null, delays: [], rendered: 0 };
 window.monitorStats = stats;
 let last = null;
 let pending = false;
-const AXLES = [1, 2, 3, 4];
-const COLORS = ["#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b"];
+let AXLES = [];             // 1..the vehicle's axle count, from the first snapshot
+const COLORS = ["#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b", "#e377c2", "#17becf"];
+
+function axlePanels(count) {  // one adhesion plot per axle of the vehicle on the bus
+  if (AXLES.length === count) return;
+  AXLES = Array.from({ length: count }, (_, k) => k + 1);
+  document.getElementById("axle-plots").innerHTML =
+    AXLES.map(i => `<div class="plot small" id="plot-mu${i}"></div>`).join("");
+}
 
 function windowSeconds() { return Number(document.getElementById("window").value); }
 
@@ -118,6 +125,7 @@ function tables(snap) {
 
 function onSnapshot(event) {
   const snap = JSON.parse(event.data);
+  axlePanels(snap.axles.length);
   append(snap.series);
   last = snap;
   stats.updates += 1;
