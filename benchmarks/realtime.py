@@ -2,9 +2,11 @@
 alone and beside CPU-bound competitors at normal priority. Prints JSON.
 
 For each case: the run's exit status, CPU seconds of every process (sampled from /proc,
-so it works whatever the nodes report) and per simulated second, each node's overruns and
-lateness p99 from its report, and the gateway's one-way latency p99 measured on the
-recorded logs; the targets beside them.
+so it works whatever the nodes report; a warm spare apart from its node) and per simulated
+second, the cores the five deadline nodes used, each node's overruns and lateness p99 from
+its report, and the gateway's one-way latency p99 measured on the recorded logs; the
+targets beside them. Also what one wake-up of a sleeping process costs this machine
+(``wake_cost_us``) and so what the deadline nodes' wake-ups alone cost (``wake_floor_cpu``).
 
     python benchmarks/realtime.py [--scenario C1] [--cases alone,hog] [--hogs 1] [--quick]
                                   [-- extra bench run options, e.g. --spin 0.0002]
@@ -39,9 +41,18 @@ MODULES = {
     "bench.driver": "driver",
     "bench.rig.companion": "companion",
 }
+#: every node of a bench run is this command with the plan and the node's name
+NODE_PROCESS = "bench.rig.node_process"
+#: the nodes that keep deadlines: their CPU per simulated second is the goal's
+DEADLINE_NODES = ("plant", "brake_unit", "estimator", "gateway", "driver")
 TARGETS = {
-    "alone": {"overruns_pct_max": 0.1, "lateness_p99_ms_max": 0.3, "latency_excess_ms_max": 0.5},
-    "hog": {"overruns_pct_max": 0.5, "exit_status": 0},
+    "alone": {
+        "overruns_pct_max": 0.1,
+        "lateness_p99_ms_max": 0.3,
+        "latency_excess_ms_max": 0.5,
+        "deadline_nodes_cpu_max": 0.15,
+    },
+    "hog": {"overruns_pct_max": 0.2, "exit_status": 0},
 }
 CLOCK_TICK = os.sysconf("SC_CLK_TCK")
 UNJUDGED = ("recorder", "supervisor")
@@ -72,7 +83,11 @@ def _name(pid: int) -> str | None:
         return None
     words = [w.decode(errors="replace") for w in argv]
     if "-m" in words[:-1]:
-        module = words[words.index("-m") + 1]
+        at = words.index("-m") + 1
+        module = words[at]
+        if module == NODE_PROCESS and len(words) > at + 2:  # -m bench.rig.node_process PLAN NODE
+            node = words[at + 2]
+            return f"{node} (spare)" if "--standby" in words else node
         return MODULES.get(module, module)
     return None
 
@@ -207,6 +222,11 @@ def summarise(
         "wall_s": round(wall, 1),
         "simulated_s": round(simulated, 1),
         "cpu_s_total": round(sum(cpu.values()), 1),
+        # cores the five deadline nodes used (CPU seconds per simulated second; spares
+        # and the recorder apart)
+        "deadline_nodes_cpu": round(sum(cpu.get(n, 0.0) for n in DEADLINE_NODES) / simulated, 3)
+        if simulated
+        else None,
         "nodes": nodes,
         "gateway_latency": latency,
         "stalls": shared_stalls(stalls),
@@ -232,9 +252,26 @@ def verdict(case: str, result: dict) -> dict[str, bool]:
             d["excess_p99_ms"] <= target["latency_excess_ms_max"]
             for d in result["gateway_latency"].values()
         )
+    if "deadline_nodes_cpu_max" in target:
+        cpu = result.get("deadline_nodes_cpu")
+        met["deadline_nodes_cpu"] = cpu is not None and cpu <= target["deadline_nodes_cpu_max"]
     if "exit_status" in target:
         met["exit_status"] = result["exit_status"] == target["exit_status"]
     return met
+
+
+def wake_cost_us(wakes: int = 2000, period_s: float = 0.001) -> float:
+    """CPU this machine spends per wake-up of a process that sleeps to a deadline every
+    ``period_s`` and does nothing else (µs): the floor under every node's tick. A node
+    that wakes N times per simulated second costs at least N times this."""
+    start = time.process_time()
+    deadline = time.monotonic()
+    for _ in range(wakes):
+        deadline += period_s
+        remaining = deadline - time.monotonic()
+        if remaining > 0:
+            time.sleep(remaining)
+    return 1e6 * (time.process_time() - start) / wakes
 
 
 def main() -> int:
@@ -253,6 +290,7 @@ def main() -> int:
     if unknown:
         parser.error(f"unknown case(s): {', '.join(sorted(unknown))} (alone, hog)")
     results = {}
+    wake_us = wake_cost_us()
     with tempfile.TemporaryDirectory(prefix="bench-realtime-") as tmp:
         scratch = args.keep or Path(tmp)
         for case in cases:
@@ -260,12 +298,18 @@ def main() -> int:
             result = run_case(args.scenario, hogs, args.extra, scratch)
             result["targets"] = TARGETS[case]
             result["meets_targets"] = verdict(case, result)
+            nodes = result["nodes"]
+            wakes = sum(nodes[k].get("ticks", 0) for k in DEADLINE_NODES if k in nodes)
+            if result["simulated_s"]:
+                # what the deadline nodes' wake-ups alone cost on this machine (cores)
+                result["wake_floor_cpu"] = round(wakes * wake_us * 1e-6 / result["simulated_s"], 3)
             results[case] = result
     print(
         json.dumps(
             {
                 "scenario": args.scenario,
                 "cpus": os.cpu_count(),
+                "wake_cost_us": round(wake_us, 1),
                 "extra_options": args.extra,
                 "cases": results,
             },

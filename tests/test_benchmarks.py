@@ -151,7 +151,13 @@ def test_realtime() -> None:
     assert set(alone["gateway_latency"]) == {"plant->vehicle", "vehicle->plant"}
     for direction in alone["gateway_latency"].values():
         figure(direction["p99_ms"])
-    assert set(alone["meets_targets"]) == {"overruns", "lateness", "latency"}
+    assert set(alone["meets_targets"]) == {"overruns", "lateness", "latency", "deadline_nodes_cpu"}
+    # each deadline node's CPU is its own (not lumped under the command they share)
+    for node in ("plant", "brake_unit", "estimator", "gateway", "driver"):
+        assert figure(alone["nodes"][node]["cpu_s"]) > 0, node
+    assert 0 < figure(alone["deadline_nodes_cpu"]) < 2.0  # cores, on 2 of them
+    assert 0 < figure(alone["wake_floor_cpu"]) <= figure(alone["deadline_nodes_cpu"])
+    assert figure(result["wake_cost_us"]) > 0
 
 
 def test_receive() -> None:
