@@ -26,7 +26,7 @@ import numpy as np
 
 from bench.analysis.faults import faults
 from bench.analysis.logs import RunData
-from bench.analysis.metrics import Accuracy, accuracy, braking_window
+from bench.analysis.metrics import GRID_S, Accuracy, accuracy, braking_window
 from bench.analysis.utilisation import (
     deepest_slips,
     ideal_stopping_distance,
@@ -528,7 +528,7 @@ def available_accuracy(run: RunData, window: tuple[float, float], lag_s: float) 
     truth_series = run.series("plant", "GroundTruthAvailable")
     if estimate is None or truth_series is None or len(estimate) < 2:
         return None
-    grid = np.arange(window[0], window[1], 0.01)
+    grid = np.arange(window[0], window[1], GRID_S)
     errors, covered, scored, first = [], 0, 0, []
     for i in range(run.axles):
         valid = np.interp(grid + lag_s, estimate.t, estimate[f"Valid{i + 1}"].astype(float))

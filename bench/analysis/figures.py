@@ -25,6 +25,7 @@ from matplotlib.figure import Figure
 from bench.analysis.evaluate import Estimates, MethodEstimates, estimate_methods, truth
 from bench.analysis.formatting import fmt
 from bench.analysis.logs import RunData
+from bench.analysis.metrics import GRID_S, MIN_MU
 from bench.analysis.plotting import plt, save_figure
 from bench.codec import Catalogue
 
@@ -113,12 +114,12 @@ def error_figure(gt: Truth, estimates: Estimates, accuracy: dict, t0: float) -> 
     t_est, mu_est = estimates.times, estimates.mu
     lag = accuracy["lag_s"]
     start, end = accuracy["window_s"]
-    grid = np.arange(start, end, 0.01)
+    grid = np.arange(start, end, GRID_S)
     fig, axes = _axle_rows(len(mu_truth), 8)
     for i, ax in enumerate(axes):
         true = np.interp(grid, t_truth, mu_truth[i])
         est = np.interp(grid + lag, t_est[i], mu_est[i])
-        keep = true >= 0.01
+        keep = true >= MIN_MU
         pct = np.where(keep, (true - est) / np.where(keep, true, 1.0) * 100, np.nan)
         ax.plot(grid - t0, pct, color="tab:red", lw=0.7)
         ax.axhline(5, color="grey", ls=":")

@@ -26,7 +26,10 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
+#: the accuracy's time grid (s): every measure of the report resamples on it
 GRID_S = 0.010
+#: samples whose true adhesion is below this are not scored (relative error of ~0)
+MIN_MU = 0.01
 
 
 @dataclass(frozen=True)
@@ -129,7 +132,7 @@ def accuracy(
     mu_estimate: Sequence[np.ndarray],
     window: tuple[float, float],
     lag_s: float | None = None,
-    min_mu: float = 0.01,
+    min_mu: float = MIN_MU,
     max_lag_s: float = 0.5,
     configured_lag_s: float | None = None,
     valid: Sequence[np.ndarray] | None = None,
