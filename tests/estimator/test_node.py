@@ -131,24 +131,32 @@ def test_estimator_process_on_a_real_bus(
     )
     wait_for_file(ready, 60, proc)
     bus = open_test_bus(bus_args, "vehicle")
-    reader = Receiver(catalogue)
-    frames = list(vehicle_frames(catalogue, loop, trace))
-    estimates = []
+    # the messages are built before and the node's frames decoded after the sending loop,
+    # so that the sender keeps to the trace's times on a slow CPU too (the vcan lane's
+    # emulated one, where a late sender's frames reach the node stale)
+    frames = [
+        (t, can.Message(arbitration_id=fid, data=data, is_extended_id=False))
+        for t, fid, data in vehicle_frames(catalogue, loop, trace)
+    ]
+    heard = []
     try:
         start = time.monotonic()
         i = 0
         while (now := time.monotonic() - start) < trace.t[-1] + 0.3:
             while i < len(frames) and frames[i][0] <= now:
-                _, fid, data = frames[i]
-                bus.send(can.Message(arbitration_id=fid, data=data, is_extended_id=False))
+                bus.send(frames[i][1])
                 i += 1
             msg = bus.recv(0.001)
             if msg is not None:
-                frame = reader.decode(msg.arbitration_id, bytes(msg.data), now)
-                if frame is not None and frame.name == "AdhesionEstimate1":
-                    estimates.append((now, frame.signals))
+                heard.append((now, msg.arbitration_id, bytes(msg.data)))
     finally:
         bus.shutdown()
+    reader = Receiver(catalogue)
+    estimates = []
+    for now, fid, data in heard:
+        frame = reader.decode(fid, data, now)
+        if frame is not None and frame.name == "AdhesionEstimate1":
+            estimates.append((now, frame.signals))
     os.kill(proc.pid, signal.SIGTERM)
     assert proc.wait(timeout=20) == 0, procs.log(proc)
     # converged estimates: Valid also needs fresh inputs, which a sender stalled beyond 3
