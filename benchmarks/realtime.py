@@ -137,7 +137,9 @@ def run_case(scenario: str, hogs: int, extra: list[str], scratch: Path) -> dict:
         while bench.poll() is None:
             for pid in [bench.pid, *_descendants(bench.pid)]:
                 stat = _stat(pid)
-                name = "supervisor" if pid == bench.pid else (cpu.get(pid, ("",))[0] or _name(pid))
+                # the name read again each time: a child sampled between its fork and its
+                # exec still shows its parent's command line
+                name = "supervisor" if pid == bench.pid else (_name(pid) or cpu.get(pid, ("",))[0])
                 if stat is not None and name:
                     cpu[pid] = (name, stat[1])
             time.sleep(0.5)
