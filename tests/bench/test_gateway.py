@@ -207,6 +207,11 @@ def test_gateway_process_latency_loss_and_noise(
     names = [f"AxleSpeed{i}" for i in range(1, 5)]
     speed = {"Omega": 100.0, "SensorStatus": catalogue.code("AxleSpeed", "SensorStatus", "OK")}
     n_rounds = 700
+    # the codec's kernels loaded before the clock starts (a first use can take this
+    # process a few hundred ms), and rounds never closer than 10 ms: a late sender's burst
+    # of rounds would alias in the counter, which runs mod 16, and be matched to the wrong one
+    fid, data = Encoder(catalogue).encode(names[0], speed)  # (its own alive counters)
+    Receiver(catalogue).decode(fid, data, 0.0)
     try:
         next_send = time.monotonic()
         rounds = 0
@@ -219,7 +224,7 @@ def test_gateway_process_latency_loss_and_noise(
                     sent[(fid, rounds)] = time.time()
                     plant.send(can.Message(arbitration_id=fid, data=data, is_extended_id=False))
                 rounds += 1
-                next_send += 0.010
+                next_send = max(next_send, now) + 0.010
                 if rounds == n_rounds:
                     end = time.monotonic() + 0.5
             msg = vehicle.recv(0.001)
