@@ -219,6 +219,7 @@ class EstimatorBank:
         return {
             "pressure_delay_s": self.delay_s,
             "alignment": self.alignment(),
+            "speeds": list(self.speeds),  # speed samples received, per axle
             "paired": list(self.paired),
             "unpaired": [g + e for g, e in zip(self.gave_up, self.too_early, strict=True)],
         }
