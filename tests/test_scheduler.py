@@ -188,3 +188,26 @@ def test_the_plans_grid_comes_from_the_hosts_periods(catalogue: Catalogue) -> No
     for slot in sim.hosts:
         assert slot.every * 0.001 == pytest.approx(slot.host.tick_period)
     assert sim.by_name["driver"].start_tick == round(sim.startup_s / 0.001)
+
+
+def test_frames_a_host_does_not_take_are_counted_not_handed_over(catalogue: Catalogue) -> None:
+    scenario = load_scenario("smoke")
+    plan = make_plan(scenario, "smoke", scenario.gateway, catalogue)
+    results = []
+    for filtered in (True, False):
+        sim = Lockstep(plan, catalogue)
+        driver = sim.by_name["driver"]
+        assert driver.ignores  # the driver takes no frame at all
+        handed = []
+        receive = driver.host.receive
+        driver.host.receive = lambda *frame: handed.append(frame) or receive(*frame)
+        if not filtered:
+            for slot in sim.hosts:
+                slot.ignores = frozenset()
+        results.append((sim.run(), len(handed)))
+    (short, handed_short), (full, handed_full) = results
+    assert handed_short == 0 < handed_full
+    assert short.frames == full.frames
+    # every host's counters as if each frame had gone through its receiver
+    assert short.stats == full.stats
+    assert full.stats["driver"]["rx"]["ignored"] == handed_full

@@ -123,6 +123,8 @@ class Receiver:
             self._tracks[spec.frame_id] = track
             self._by_name[name] = track
         self.max_delta_counter = max_delta_counter
+        #: the catalogue's frames this receiver does not take (counted, never decoded)
+        self.ignored_ids = frozenset(catalogue.by_id) - frozenset(self._tracks)
         self.received = 0
         self.accepted = 0
         self.ignored = 0
@@ -130,6 +132,12 @@ class Receiver:
         self.rejected_by_message: dict[str, int] = {}
 
     # -- frames ---------------------------------------------------------------------------
+
+    def ignore(self) -> None:
+        """Count a frame of :attr:`ignored_ids` that a runner did not hand to :meth:`decode`
+        (the same counts as if it had)."""
+        self.received += 1
+        self.ignored += 1
 
     def decode(self, frame_id: int, data: bytes, timestamp: float) -> Frame | None:
         """Supervise one received frame; return it decoded if accepted, else None."""

@@ -107,6 +107,15 @@ class NodeHost:
         if frame is not None:
             self._pending.append(frame)
 
+    @property
+    def ignored_ids(self) -> frozenset[int]:
+        """Frames of the catalogue the node does not take: a runner may count them with
+        :meth:`ignore` instead of handing them over (the result is the same)."""
+        return self.receiver.ignored_ids
+
+    def ignore(self, frame_id: int) -> None:
+        self.receiver.ignore()
+
     # -- checkpoints (bench.runtime.checkpoint) ----------------------------------------------
 
     def checkpoint(self, now: float) -> dict[str, object]:

@@ -44,10 +44,14 @@ class Slot:
     received: int = 0
     #: the last tick it was stepped at
     last_tick: int = -1
+    #: frames the host does not take (its optional ``ignored_ids``): counted by the host's
+    #: ``ignore(frame_id)``, not handed over, and no reason to bring it up to date
+    ignores: frozenset[int] = frozenset()
 
     def __post_init__(self) -> None:
         if self.every < 1:
             raise ValueError(f"{self.name}: a host steps every tick or fewer, not {self.every}")
+        self.ignores = frozenset(getattr(self.host, "ignored_ids", self.ignores))
 
     def on_grid(self, k: int) -> bool:
         return k >= self.start_tick and (k - self.start_tick) % self.every == 0
@@ -110,11 +114,15 @@ class Scheduler:
     def deliver(self, slot: Slot, segment: str, frame_id: int, data: bytes, stamp: float) -> None:
         """Hand one frame to a slot's host. An integrating host is first brought up to its
         last tick before the current one (where it would have been stepped), so that the
-        frame acts from its next step on, as if it had been stepped every tick."""
+        frame acts from its next step on, as if it had been stepped every tick. A frame the
+        host does not take is only counted."""
+        slot.received += 1
+        if frame_id in slot.ignores:
+            slot.host.ignore(frame_id)
+            return
         if slot.integrates:
             self._catch_up(slot)
         slot.host.receive(segment, frame_id, data, stamp)
-        slot.received += 1
 
     def _catch_up(self, slot: Slot) -> None:
         # the last tick of its grid that was run: before the current one, and not one a

@@ -177,7 +177,9 @@ def test_smoke_run_over_socketcan(tmp_path: Path) -> None:
     """The whole rig over vcan. The VM's CPU is ~15x slower, so the rig runs at a tenth of
     real time there, from 30 km/h; deadlines are not judged. Its node processes take 15-20 s
     each to start there, five at once on two emulated cores (one CI run saw no heartbeat
-    within the default 60 s while the host was busy): they get 180 s."""
+    within the default 60 s while the host was busy): they get 180 s. A node that fails
+    aborts the run, so no warm spare is started (five more processes to start there: with
+    them start-up took 98 s of the 308 s of a run)."""
     scenario = tmp_path / "slow.toml"
     smoke = (REPO / "bench" / "scenarios" / "smoke.toml").read_text()
     scenario.write_text(smoke.replace("initial_speed_kmh = 60", "initial_speed_kmh = 30"))
@@ -196,6 +198,8 @@ def test_smoke_run_over_socketcan(tmp_path: Path) -> None:
         "1.0",
         "--startup-timeout",
         "180",
+        "--on-node-failure",
+        "abort",
     )
     assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-2000:]
     manifest = json.loads((out / "manifest.json").read_text())
