@@ -200,7 +200,7 @@ def test_frames_a_host_does_not_take_are_counted_not_handed_over(catalogue: Cata
         assert driver.ignores  # the driver takes no frame at all
         handed = []
         receive = driver.host.receive
-        driver.host.receive = lambda *frame: handed.append(frame) or receive(*frame)
+        driver.host.receive = lambda *frame, h=handed, r=receive: h.append(frame) or r(*frame)
         if not filtered:
             for slot in sim.hosts:
                 slot.ignores = frozenset()
