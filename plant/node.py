@@ -14,6 +14,7 @@ bit 4 brakes applied, bit 5 train at standstill.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from typing import TYPE_CHECKING
 
@@ -33,6 +34,8 @@ if TYPE_CHECKING:
     from bench.codec import Catalogue
 
 STEP = 0.001
+#: the pressures' validity is looked at this often without frames (their timeout: 30 ms)
+VALIDITY_CHECK_S = 0.005
 
 
 def resolve_condition(condition: Condition, where: str = "adhesion.condition") -> PolachParams:
@@ -116,6 +119,7 @@ class PlantNode(Node):
         self.hold_events = 0
         self._t: float | None = None
         self._next_validity_check = -1e300
+        self._validity_from: float | None = None
 
         self._step_in_window = 0
         self.sums = np.zeros((kernel.SUM_ROWS, n))
@@ -164,10 +168,16 @@ class PlantNode(Node):
         for frame in inputs.frames:
             axle = self._axle_of[frame.name]
             self.pressures[axle] = frame.signals["Pressure"]
-        if inputs.frames or now >= self._next_validity_check:
-            # validity changes with frames or with time: looked at on either, and at least
-            # every 5 ms (timeouts are 30 ms)
-            self._next_validity_check = now + 0.005
+        if now >= self._next_validity_check:
+            # validity changes with time: looked at every 5 ms (timeouts are 30 ms) on a
+            # grid from the first step, so a process woken for it wakes on the ticks it
+            # wakes for the 10 ms transmissions (a tick on the grid counts as reached)
+            if self._validity_from is None:
+                self._validity_from = now
+            n = math.floor((now - self._validity_from) / VALIDITY_CHECK_S + 1e-6) + 1
+            self._next_validity_check = self._validity_from + n * VALIDITY_CHECK_S - 1e-6
+            self._check_pressures(inputs)
+        elif inputs.frames:  # and with frames
             self._check_pressures(inputs)
         if self._t is None:
             self._t = now

@@ -138,7 +138,10 @@ class FallsBehind(ToBus):
 
     def end_tick(self, k: int, t: float) -> int | None:
         following = super().end_tick(k, t)
-        return 6 if following == 4 else following
+        if following == 4:
+            self.skip_to(6)
+            return 6
+        return following
 
 
 def test_a_frame_after_skipped_ticks_brings_an_integrating_host_to_the_last_tick_run() -> None:
@@ -156,23 +159,26 @@ def _run(catalogue: Catalogue, integrates: bool) -> tuple[dict, int]:
     scenario = load_scenario("smoke")
     plan = make_plan(scenario, "smoke", scenario.gateway, catalogue)
     sim = Lockstep(plan, catalogue)
-    plant = sim.by_name["plant"]
-    assert plant.integrates  # the plan's plant is an integrating host
-    plant.integrates = integrates
+    sparse = [slot for slot in sim.hosts if slot.integrates]
+    # the plan's integrating hosts: the plant, and the driver, which plays its scenario by
+    # the clock alone
+    assert {slot.name for slot in sparse} == {"plant", "driver"}
     calls = []
-    step = plant.host.step
-    plant.host.step = lambda now: calls.append(now) or step(now)
+    for slot in sparse:
+        slot.integrates = integrates
+        step = slot.host.step
+        slot.host.step = lambda now, step=step: calls.append(now) or step(now)
     return sim.run().frames, len(calls)
 
 
-def test_the_plant_stepped_only_where_needed_sends_the_frames_of_every_tick(
+def test_the_integrating_hosts_stepped_only_where_needed_send_the_frames_of_every_tick(
     catalogue: Catalogue,
 ) -> None:
     every_tick, calls_every_tick = _run(catalogue, integrates=False)
     where_needed, calls_where_needed = _run(catalogue, integrates=True)
     for segment in every_tick:
         assert where_needed[segment] == every_tick[segment], segment
-    assert calls_where_needed < 0.7 * calls_every_tick
+    assert calls_where_needed < 0.6 * calls_every_tick
 
 
 def test_a_host_steps_every_tick_or_fewer() -> None:
@@ -211,3 +217,46 @@ def test_frames_a_host_does_not_take_are_counted_not_handed_over(catalogue: Cata
     # every host's counters as if each frame had gone through its receiver
     assert short.stats == full.stats
     assert full.stats["driver"]["rx"]["ignored"] == handed_full
+
+
+class Frames(Scheduler):
+    """One integrating host and frames stamped between ticks: handed over at the first
+    wake after their stamp; the clock wakes every tick, or (``sparse``) only at the ticks
+    where the host must step even without a frame, as the real-time runner does."""
+
+    def __init__(self, host: Integrator, stamps: list[float], ticks: int, sparse: bool) -> None:
+        super().__init__([Slot("plant", host, ("bus",), integrates=True)], 0.001)
+        self.stamps, self.ticks, self.sparse, self.wakes = list(stamps), ticks, sparse, 0
+
+    def emit(self, slot: Slot, frames: list, stamp: float) -> None:
+        pass
+
+    def begin_tick(self, k: int, t: float) -> bool:
+        self.wakes += 1
+        while self.stamps and self.stamps[0] < t:
+            self.deliver(self.slots[0], "bus", 1, b"", self.stamps.pop(0))
+        return True
+
+    def end_tick(self, k: int, t: float) -> int | None:
+        k += 1
+        while self.sparse and k < self.ticks and not self.slots[0].host.needs_step(k * 0.001):
+            k += 1
+        return k if k < self.ticks else None
+
+
+def test_an_integrating_host_woken_only_where_needed_steps_as_if_woken_every_tick() -> None:
+    stamps = [0.0012, 0.0021, 0.0023, 0.0068, 0.0071, 0.0093, 0.0131]
+    runs = {}
+    for sparse in (False, True):
+        plant = Integrator()
+        clock = Frames(plant, stamps, ticks=20, sparse=sparse)
+        clock.run()
+        runs[sparse] = (plant, clock.wakes)
+    (every, wakes_every), (sparse, wakes_sparse) = runs[False], runs[True]
+    # each frame acts from the tick after its stamp, on a host integrated to the tick
+    # before: the same steps at the same times, though most came after the fact
+    assert [round(t * 1000) for t in sparse.calls] == [round(t * 1000) for t in every.calls]
+    assert sparse.received_at == every.received_at
+    assert [round(t * 1000) for t in every.received_at] == [1, 2, 2, 6, 7, 9, 13]
+    assert [round(t * 1000) for t in every.calls] == [0, 1, 2, 3, 5, 6, 7, 8, 9, 10, 13, 14, 15]
+    assert wakes_sparse == 4 < wakes_every == 20  # ticks 0, 5, 10, 15

@@ -22,6 +22,9 @@ class DriverNode(Node):
     name = "Driver"
     tick_period = 0.005
     subscribe = ()
+    #: its step depends on nothing but the time it is given, so, like the plant's
+    #: integration, it need only be stepped where it sends (see ``NodeHost.integrates``)
+    integrates = True
 
     def __init__(self, scenario: Scenario, mass_kg: float) -> None:
         self.scenario = scenario

@@ -71,6 +71,8 @@ class NodeHost:
         self._latest: dict[str, Mapping[str, float]] = {}
         self._pending: list[Frame] = []
         self._next_timeout_check = -math.inf
+        #: it takes frames, whose timeouts are checked (a node that takes none never is)
+        self._watches = len(self.receiver.ignored_ids) < len(catalogue.by_id)
         self._resume_from: float | None = None
         self.overruns = 0  # kept up to date by the runner
         self.tx_frames = 0
@@ -85,8 +87,9 @@ class NodeHost:
     @property
     def integrates(self) -> bool:
         """The node advances over however much time passed since its last step (the plant's
-        physics), so a simulator need step it only when a frame reaches it or when
-        :meth:`needs_step` says so, with the same result as stepping it every tick."""
+        physics; the driver, whose commands depend on the time alone), so a simulator need
+        step it only when a frame reaches it or when :meth:`needs_step` says so, with the
+        same result as stepping it every tick."""
         return bool(getattr(self.node, "integrates", False))
 
     def needs_step(self, now: float) -> bool:
@@ -95,7 +98,7 @@ class NodeHost:
         (``Node.next_check``)?"""
         return (
             bool(self._pending)
-            or now >= self._next_timeout_check
+            or (now >= self._next_timeout_check and self._watches)
             or self.schedule.any_due(now)
             or now >= getattr(self.node, "next_check", -math.inf)
             or self._resume_from is not None
@@ -158,7 +161,8 @@ class NodeHost:
         receiver = self.receiver
         if now >= self._next_timeout_check:  # timeouts are 3 cycles (30 ms+): 5 ms is plenty
             receiver.check_timeouts(now)
-            self._next_timeout_check = now + TIMEOUT_CHECK_S
+            # (a tick on the grid counts as reached, whatever the rounding of its time)
+            self._next_timeout_check = now + TIMEOUT_CHECK_S - 1e-6
         pending, self._pending = self._pending, []
         outputs = self.node.step(now, Inputs(pending, receiver, now))
         latest = self._latest

@@ -5,9 +5,10 @@ tick, wake at the absolute deadline (see bench.runtime.clock), drain the buses, 
 host at the deadline's time, send what is due. A step that ends after the next deadline is
 an overrun; if the process fell more than a tick behind, the missed ticks are skipped and
 the next step gets the later deadline, so the plant still integrates all the elapsed time.
-The plant, whose physics integrates over the time since its last step, is stepped only
-where a step does more than integrate, as in the lock-step: the process still wakes every
-tick to read its buses.
+The plant, whose physics integrates over the time since its last step, is woken only at
+the ticks where a step does more than integrate (a transmission, the timeout check): the
+frames that came meanwhile are read then, and each acts from the tick after its arrival,
+where the scheduler steps the plant late, as in the lock-step.
 """
 
 from __future__ import annotations
@@ -38,6 +39,10 @@ log = logging.getLogger(__name__)
 #: nodes at once are the machine's, not a node's.
 STALL_S = 0.001
 MAX_STALLS = 1000
+
+#: The longest an integrating host sleeps between wakes, in ticks (it wakes anyway for
+#: its transmissions and the 5 ms timeout check)
+MAX_IDLE_TICKS = 20
 
 #: Reading a backlog between ticks stops this long before the next deadline (the last read
 #: may also process what the kernel queued behind the socket lock meanwhile).
@@ -258,10 +263,11 @@ class _WallClock(Scheduler):
         due = self.checkpoint is not None and t >= self._next_checkpoint
         if due and self.slot.last_tick == k:
             self._save_checkpoint(t)
-        deadline = t + self.tick
+        # the next wake: the next tick, or for an integrating host the next it must step at
+        following = self._next_needed(k + 1) if self.slot.integrates else k + 1
+        deadline = t + (following - k) * self.tick
         after = self.clock.now()
-        following = k + 1
-        if after > deadline:
+        if after > deadline:  # the step ended after the next wake's deadline
             host.overruns += 1
             if len(self.stalls) < MAX_STALLS:
                 self.stalls.append([t, after - t])
@@ -269,7 +275,19 @@ class _WallClock(Scheduler):
             if behind >= 1:
                 self.skipped_ticks += behind
                 following += behind
+                self.skip_to(following)
         return None if self.stop.is_set() else following
+
+    def _next_needed(self, k: int) -> int:
+        """An integrating host sleeps through the ticks where a step would only integrate:
+        the first tick from ``k`` on where it must step even if no frame comes (frames that
+        come meanwhile are read at that wake, stamped when they arrived, and act at their
+        own ticks: the scheduler steps the host there late)."""
+        needs_step, origin, tick = self.slot.host.needs_step, self.origin, self.tick
+        last = k + MAX_IDLE_TICKS
+        while k < last and not needs_step(origin + k * tick):
+            k += 1
+        return k
 
     def _save_checkpoint(self, t: float) -> None:
         self._next_checkpoint = t + self.checkpoint_every

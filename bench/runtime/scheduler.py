@@ -24,6 +24,7 @@ the calls.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -44,6 +45,8 @@ class Slot:
     received: int = 0
     #: the last tick it was stepped at
     last_tick: int = -1
+    #: an integrating host holds frames that act at this tick (None: none held)
+    pending_tick: int | None = None
     #: frames the host does not take (its optional ``ignored_ids``): counted by the host's
     #: ``ignore(frame_id)``, not handed over, and no reason to bring it up to date
     ignores: frozenset[int] = frozenset()
@@ -59,6 +62,12 @@ class Slot:
     def grid_before(self, k: int) -> int:
         """The last tick of its own grid before ``k`` (below ``start_tick``: none)."""
         return self.start_tick + ((k - 1 - self.start_tick) // self.every) * self.every
+
+    def grid_from(self, k: int) -> int:
+        """The first tick of its own grid at or after ``k`` (not before ``start_tick``)."""
+        if k <= self.start_tick:
+            return self.start_tick
+        return self.start_tick + -(-(k - self.start_tick) // self.every) * self.every
 
     def ticks_to(self, k: int) -> int:
         """How many ticks of its grid there were up to ``k``, inclusive."""
@@ -87,6 +96,8 @@ class Scheduler:
         self.k = 0
         #: the last tick whose steps ran
         self._ran = -1
+        #: the ticks a clock that fell behind skipped last, ``range(*_skipped)``
+        self._skipped = (0, 0)
 
     # -- what a clock overrides ---------------------------------------------------------------
 
@@ -112,29 +123,60 @@ class Scheduler:
     # -- the machinery both clocks share --------------------------------------------------------
 
     def deliver(self, slot: Slot, segment: str, frame_id: int, data: bytes, stamp: float) -> None:
-        """Hand one frame to a slot's host. An integrating host is first brought up to its
-        last tick before the current one (where it would have been stepped), so that the
-        frame acts from its next step on, as if it had been stepped every tick. A frame the
+        """Hand one frame to a slot's host. A frame acts from the first tick after its
+        stamp: an integrating host is first brought up to the tick before that one (where
+        it would have been stepped), and, if frames handed over earlier were to act at an
+        earlier tick, stepped there first, as if it had been stepped every tick. A frame the
         host does not take is only counted."""
         slot.received += 1
         if frame_id in slot.ignores:
             slot.host.ignore(frame_id)
             return
         if slot.integrates:
-            self._catch_up(slot)
+            self._bring_up(slot, slot.grid_from(self._acts_at(stamp)))
         slot.host.receive(segment, frame_id, data, stamp)
 
-    def _catch_up(self, slot: Slot) -> None:
-        # the last tick of its grid that was run: before the current one, and not one a
-        # clock that fell behind skipped (nothing was due on it, else it would have been
-        # stepped there, so a step sends nothing; if it does, the frames still go out)
-        before = slot.grid_before(min(self.k, self._ran + 1))
+    def _acts_at(self, stamp: float) -> int:
+        """The tick a frame stamped ``stamp`` acts at: the first after the stamp, but not
+        one already run or one a clock that fell behind skipped (then the next it runs),
+        nor one after the tick being run."""
+        first = math.floor((stamp - self.origin) / self.tick) + 1
+        lo, hi = self._skipped
+        if lo <= first < hi:
+            first = hi
+        return min(max(first, self._ran + 1), self.k)
+
+    def _bring_up(self, slot: Slot, acts_at: int) -> None:
+        """Before a frame that acts at tick ``acts_at`` (of the host's grid) reaches an
+        integrating host: the frames it holds that act earlier are stepped at their tick,
+        and the host is brought up to its last tick before ``acts_at`` that was not skipped
+        (nothing was due on those ticks, else the host would have been stepped there, so a
+        step sends nothing; if it does, the frames still go out)."""
+        held = slot.pending_tick
+        if held is not None and held < acts_at:
+            self._step_late(slot, held)
+        before = slot.grid_before(acts_at)
+        lo, hi = self._skipped
+        if lo <= before < hi:
+            before = slot.grid_before(lo)
         if before > slot.last_tick and before >= slot.start_tick:
-            slot.last_tick = before
-            stamp = self.origin + before * self.tick
-            frames = slot.host.step(stamp)
-            if frames:
-                self.emit(slot, frames, stamp)
+            self._step_late(slot, before)
+        if slot.pending_tick is None:
+            slot.pending_tick = acts_at
+
+    def _step_late(self, slot: Slot, k: int) -> None:
+        """Step a host at a tick already passed (its state as if stepped there)."""
+        slot.last_tick = k
+        slot.pending_tick = None
+        stamp = self.origin + k * self.tick
+        frames = slot.host.step(stamp)
+        if frames:
+            self.emit(slot, frames, stamp)
+
+    def skip_to(self, k: int) -> None:
+        """A clock that fell behind skips the ticks after the last one run, up to ``k``: no
+        host is stepped late at one of them (frames that came then act at tick ``k``)."""
+        self._skipped = (self._ran + 1, k)
 
     def run(self) -> int:
         """Run ticks until a clock's hook ends the run; returns the last tick run."""
@@ -154,12 +196,17 @@ class Scheduler:
             if not self.begin_tick(k, t):
                 break
             for slot in slots:
-                if not slot.on_grid(k):
-                    continue
-                if slot.integrates and not slot.host.needs_step(t):
+                if slot.integrates:
+                    held = slot.pending_tick
+                    if held is not None and held < k:
+                        self._step_late(slot, held)  # frames that came between its steps
+                    if not slot.on_grid(k) or not slot.host.needs_step(t):
+                        continue
+                elif not slot.on_grid(k):
                     continue
                 slot.steps += 1
                 slot.last_tick = k
+                slot.pending_tick = None
                 emit(slot, slot.host.step(t), t)
             last = self._ran = k
             following = self.end_tick(k, t)
