@@ -222,6 +222,10 @@ class EstimatorBank:
             "speeds": list(self.speeds),  # speed samples received, per axle
             "paired": list(self.paired),
             "unpaired": [g + e for g, e in zip(self.gave_up, self.too_early, strict=True)],
+            # of which: no pressure that much older than the speed had come yet (the data's
+            # first delay's worth), and waited for one in vain
+            "too_early": list(self.too_early),
+            "gave_up": list(self.gave_up),
         }
 
     def unpaired_reason(self) -> str | None:

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import os
+import socket
 import subprocess
 import sys
 import time
@@ -11,6 +13,7 @@ import can
 import pytest
 
 from bench.transport import TransportError, select_transport
+from bench.transport.receive_buffer import RECEIVE_BUFFER
 from bench.transport.vcan import kernel_has_can, link_exists
 
 from .conftest import REPO, vcan_available, wait_until
@@ -273,3 +276,34 @@ def test_vcan_links_created_over_netlink_when_root() -> None:
             for name in names:
                 for index in ipr.link_lookup(ifname=name):
                     ipr.link("del", index=index)
+
+
+def _granted_at_least() -> int:
+    """What the kernel must grant a bus's socket (it reports twice the size asked for):
+    the size asked for where forcing it is permitted (root here and in the VM), else as
+    much as net.core.rmem_max allows."""
+    asked = RECEIVE_BUFFER
+    if os.geteuid() != 0:
+        asked = min(asked, int(Path("/proc/sys/net/core/rmem_max").read_text()))
+    return 2 * asked
+
+
+def _socket_of(bus: can.BusABC) -> socket.socket:
+    sock = getattr(bus, "socket", None) or bus._multicast._socket  # socketcan's, or ours
+    assert isinstance(sock, socket.socket)
+    return sock
+
+
+@pytest.mark.parametrize(
+    "name", ["udp_multicast", pytest.param("socketcan", marks=pytest.mark.vcan)]
+)
+def test_every_bus_gets_a_receive_buffer_for_a_second_of_frames(name: str, udp_port: int) -> None:
+    # the default (about 210 kB) held 0.1-0.2 s of a segment: a node descheduled for longer
+    # lost most of its frames (the SocketCAN lane's emulated VM, under load)
+    transport = select_transport(name, udp_port=udp_port)
+    bus = transport.open("plant")
+    try:
+        granted = _socket_of(bus).getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF)
+    finally:
+        bus.shutdown()
+    assert granted >= _granted_at_least()

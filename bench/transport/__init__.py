@@ -14,7 +14,9 @@ A transport is a python-can interface plus one channel per segment:
 
 from __future__ import annotations
 
+import logging
 import os
+import socket
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
@@ -22,6 +24,7 @@ from typing import Any
 import can
 
 from bench.errors import BenchError
+from bench.transport.receive_buffer import enlarge_receive_buffer
 from bench.transport.udp_loopback import LoopbackMulticastBus
 from bench.transport.vcan import create_vcan, kernel_has_can, link_exists
 
@@ -31,6 +34,8 @@ DEFAULT_GROUPS = {"plant": "239.74.163.10", "vehicle": "239.74.163.11"}
 DEFAULT_UDP_PORT = 43113  # plant segment; the vehicle segment uses the next port
 DEFAULT_UDP_INTERFACE = "127.0.0.1"
 SPECIAL = ("auto", "config", "udp_multicast", "virtual")
+
+log = logging.getLogger(__name__)
 
 
 class TransportError(BenchError, RuntimeError):
@@ -198,11 +203,22 @@ def _open(spec: BusSpec, segment: str) -> can.BusABC:
                 f"python-can configuration names no interface for the {segment} segment "
                 f"(set CAN_INTERFACE, or an interface in a [{context}] section of ~/.canrc)"
             )
-        return can.Bus(config_context=context, **config_kwargs)
+        return _sized(can.Bus(config_context=context, **config_kwargs), segment)
     if spec.interface == "socketcan" and not link_exists(str(spec.channel)):
         has_can, why = kernel_has_can()
         raise TransportError(
             f"cannot open the {segment} segment: no SocketCAN interface {spec.channel}"
             + ("" if has_can else f" ({why})")
         )
-    return can.Bus(interface=spec.interface, channel=spec.channel, **options)
+    return _sized(can.Bus(interface=spec.interface, channel=spec.channel, **options), segment)
+
+
+def _sized(bus: can.BusABC, segment: str) -> can.BusABC:
+    """A bus on a socket of ours (socketcan's) gets our nodes' receive buffer."""
+    sock = getattr(bus, "socket", None)
+    if isinstance(sock, socket.socket):
+        try:
+            enlarge_receive_buffer(sock)
+        except OSError as exc:  # the bus works with the default buffer
+            log.warning("the %s segment keeps its default receive buffer: %s", segment, exc)
+    return bus

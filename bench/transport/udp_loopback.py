@@ -27,17 +27,14 @@ import msgpack
 from can.interfaces.udp_multicast import UdpMulticastBus
 from can.interfaces.udp_multicast.utils import pack_message
 
+from bench.transport.receive_buffer import enlarge_receive_buffer
+
 IP_MULTICAST_ALL = getattr(socket, "IP_MULTICAST_ALL", 49)
 SO_TIMESTAMPNS = getattr(socket, "SO_TIMESTAMPNS", 35)
 _TIMESPEC = struct.Struct("@ll")
 #: What :meth:`LoopbackMulticastBus.read_nowait` returns for a datagram that is not a CAN
 #: frame (anyone can send anything to a multicast group).
 UNDECODABLE = object()
-SO_RCVBUFFORCE = getattr(socket, "SO_RCVBUFFORCE", 33)
-
-#: Receive buffer asked for: the default (~210 kB) holds only ~250 datagrams, about 0.2 s of
-#: a busy segment; a node that stalls that long must not lose frames to the kernel.
-RECEIVE_BUFFER = 4 * 1024 * 1024
 
 
 class LoopbackMulticastBus(UdpMulticastBus):
@@ -76,11 +73,7 @@ class LoopbackMulticastBus(UdpMulticastBus):
             sock.setsockopt(socket.IPPROTO_IP, socket.IP_ADD_MEMBERSHIP, group_bin + local)
             sock.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_LOOP, 1)
             sock.setsockopt(socket.IPPROTO_IP, IP_MULTICAST_ALL, 0)
-            sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, RECEIVE_BUFFER)
-            if sock.getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF) < RECEIVE_BUFFER:
-                # above net.core.rmem_max: allowed with CAP_NET_ADMIN, else keep the maximum
-                with contextlib.suppress(OSError):
-                    sock.setsockopt(socket.SOL_SOCKET, SO_RCVBUFFORCE, RECEIVE_BUFFER)
+            enlarge_receive_buffer(sock)
         except OSError as exc:
             self.shutdown()
             raise can.CanInitializationError(

@@ -167,16 +167,19 @@ def test_estimator_process_on_a_real_bus(
     assert late and sum(late) / len(late) == pytest.approx(sum(true_mu) / len(true_mu), rel=0.05)
     stats = json.loads(report.read_text())["host"]["node_stats"]
     # how many of the 800 speed frames per axle reach the node depends on the CPU (on the vcan
-    # lane's emulated VM under load, 172 did on an axle: the rest overflowed the socket's
-    # queue while the node was descheduled); what the node does with those it gets does not:
-    # each is paired with the pressure 0.21 s before it, but those of the first 0.21 s, which
-    # have none that old (21 at 10 ms, 22 if a frame comes early), and none is counted twice
-    for speeds, paired, unpaired in zip(
-        stats["speeds"], stats["paired"], stats["unpaired"], strict=True
-    ):
+    # lane's emulated VM under load, 172 did on an axle); what the node does with those it
+    # gets does not: each is paired with the pressure 0.21 s before it, none waits for one
+    # in vain, and none is counted twice; but those with no pressure that old yet, the
+    # first 0.21 s (21 frames at 10 ms; more when a stalled sender starts with a burst:
+    # 36 seen)
+    for speeds, paired, unpaired, early, gave_up in zip(
+        stats["speeds"], stats["paired"], stats["unpaired"], stats["too_early"],
+        stats["gave_up"], strict=True,
+    ):  # fmt: skip
         assert speeds > 0
         assert paired + unpaired <= speeds
-        assert unpaired <= 23
+        assert gave_up == 0 and unpaired == early
+        assert early <= 0.2 * speeds
 
 
 @pytest.mark.parametrize(
