@@ -155,7 +155,7 @@ def test_a_frame_after_skipped_ticks_brings_an_integrating_host_to_the_last_tick
     assert plant.received_at == [0.0, 0.003]
 
 
-def _run(catalogue: Catalogue, integrates: bool) -> tuple[dict, int]:
+def _run(catalogue: Catalogue, integrates: bool) -> tuple[dict, dict[str, int]]:
     scenario = load_scenario("smoke")
     plan = make_plan(scenario, "smoke", scenario.gateway, catalogue)
     sim = Lockstep(plan, catalogue)
@@ -163,12 +163,17 @@ def _run(catalogue: Catalogue, integrates: bool) -> tuple[dict, int]:
     # the plan's integrating hosts: the plant, and the driver, which plays its scenario by
     # the clock alone
     assert {slot.name for slot in sparse} == {"plant", "driver"}
-    calls = []
+    calls = dict.fromkeys((slot.name for slot in sparse), 0)
     for slot in sparse:
         slot.integrates = integrates
         step = slot.host.step
-        slot.host.step = lambda now, step=step: calls.append(now) or step(now)
-    return sim.run().frames, len(calls)
+
+        def counted(now: float, step=step, name=slot.name) -> list:
+            calls[name] += 1
+            return step(now)
+
+        slot.host.step = counted
+    return sim.run().frames, calls
 
 
 def test_the_integrating_hosts_stepped_only_where_needed_send_the_frames_of_every_tick(
@@ -178,7 +183,10 @@ def test_the_integrating_hosts_stepped_only_where_needed_send_the_frames_of_ever
     where_needed, calls_where_needed = _run(catalogue, integrates=True)
     for segment in every_tick:
         assert where_needed[segment] == every_tick[segment], segment
-    assert calls_where_needed < 0.6 * calls_every_tick
+    # the plant at its 10 ms transmissions, 5 ms checks and the ticks frames act at; the
+    # driver, which takes no frame, at its 20 ms command only (of a 5 ms tick)
+    assert calls_where_needed["plant"] < 0.35 * calls_every_tick["plant"]
+    assert calls_where_needed["driver"] < 0.26 * calls_every_tick["driver"]
 
 
 def test_a_host_steps_every_tick_or_fewer() -> None:

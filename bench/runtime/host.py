@@ -100,7 +100,7 @@ class NodeHost:
             bool(self._pending)
             or (now >= self._next_timeout_check and self._watches)
             or self.schedule.any_due(now)
-            or now >= getattr(self.node, "next_check", -math.inf)
+            or now >= getattr(self.node, "next_check", math.inf)
             or self._resume_from is not None
         )
 
