@@ -17,6 +17,7 @@ from pathlib import Path
 
 from bench.argparsing import ArgumentParser
 from bench.codec import Catalogue
+from bench.codec.catalogue import SEGMENTS
 from bench.errors import UsageError, entry_point
 from bench.gateway.host import GatewayHost
 from bench.rig.hosts import Host, build_host
@@ -30,9 +31,6 @@ from bench.runtime.process import (
     run_host_process,
     secoc_key_from_args,
 )
-
-#: the gateway sits on both segments, between them
-GATEWAY_SEGMENTS = ("plant", "vehicle")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -66,7 +64,7 @@ def host_from_plan(
     """The host of ``node`` of ``plan`` and the segments it sits on."""
     host = build_host(node, plan, catalogue, secoc_key)
     if isinstance(host, GatewayHost):
-        return host, GATEWAY_SEGMENTS
+        return host, SEGMENTS  # the gateway sits on every segment, between them
     return host, node_segments(catalogue, host.node)
 
 

@@ -23,12 +23,12 @@ from typing import Any
 
 import can
 
+from bench.codec.catalogue import SEGMENTS
 from bench.errors import BenchError
 from bench.transport.receive_buffer import enlarge_receive_buffer
 from bench.transport.udp_loopback import LoopbackMulticastBus
 from bench.transport.vcan import create_vcan, kernel_has_can, link_exists
 
-SEGMENTS = ("plant", "vehicle")
 DEFAULT_VCAN = {"plant": "vcan0", "vehicle": "vcan1"}
 DEFAULT_GROUPS = {"plant": "239.74.163.10", "vehicle": "239.74.163.11"}
 DEFAULT_UDP_PORT = 43113  # plant segment; the vehicle segment uses the next port
