@@ -53,8 +53,9 @@ class Verdict:
 
 
 class RunMonitor:
-    def __init__(self, catalogue: Catalogue, scenario: Scenario, axles: int = 4) -> None:
+    def __init__(self, catalogue: Catalogue, scenario: Scenario, axles: int) -> None:
         self.scenario = scenario
+        self.axles = axles
         statuses = [m.name for m in catalogue if m.name.endswith("Status") and m.sender]
         self._pressures = [f"BrakeCylinderPressure{i}" for i in range(1, axles + 1)]
         watched = [*statuses, "GroundTruthTrain", "BrakeCommand", *self._pressures]
@@ -123,7 +124,7 @@ class RunMonitor:
         return None
 
     def _no_brake_reason(self) -> str:
-        held = [str(i + 1) for i in range(4) if self.plant_flags & (1 << i)]
+        held = [str(i + 1) for i in range(self.axles) if self.plant_flags & (1 << i)]
         why = (
             f"no valid brake cylinder pressure reached it (axles {', '.join(held)})"
             if held
@@ -149,5 +150,5 @@ class RunMonitor:
         mode = self.modes(p.mode).name.lower()  # the receiver accepts only codes it names
         return (
             f"[{bar:<20}] t={p.scenario_time:6.1f} s  v={v:6.1f} km/h  {mode:<9} "
-            f"WSP active on {p.wsp_axles}/4 axles"
+            f"WSP active on {p.wsp_axles}/{self.axles} axles"
         )

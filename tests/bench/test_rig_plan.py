@@ -92,7 +92,7 @@ class Bus:
 def test_monitor_ends_a_run_when_the_train_has_stood_still_for_a_second(
     catalogue: Catalogue,
 ) -> None:
-    monitor = RunMonitor(catalogue, load_scenario("smoke"))
+    monitor = RunMonitor(catalogue, load_scenario("smoke"), 4)
     bus = Bus(catalogue, monitor)
     monitor.start(0.0)
     t, speed, stopped_at = 0.0, 3.0, None
@@ -110,8 +110,11 @@ def test_monitor_ends_a_run_when_the_train_has_stood_still_for_a_second(
     assert t - 0.01 - stopped_at == pytest.approx(1.0, abs=0.02)
 
 
-def test_monitor_ends_a_run_whose_plant_never_brakes(catalogue: Catalogue) -> None:
-    monitor = RunMonitor(catalogue, load_scenario("smoke"))
+@pytest.mark.parametrize(("axles", "named"), [(4, "axles 1, 2, 4"), (2, "axles 1, 2)")])
+def test_monitor_ends_a_run_whose_plant_never_brakes(
+    catalogue: Catalogue, axles: int, named: str
+) -> None:
+    monitor = RunMonitor(catalogue, load_scenario("smoke"), axles)
     bus = Bus(catalogue, monitor)
     monitor.start(0.0)
     verdicts = []
@@ -124,12 +127,13 @@ def test_monitor_ends_a_run_whose_plant_never_brakes(catalogue: Catalogue) -> No
     t_end, verdict = next((t, v) for t, v in verdicts if v is not None)
     assert not verdict.ok
     assert t_end == pytest.approx(NO_BRAKE_AFTER_S, abs=0.011)
-    assert "axles 1, 2, 4" in verdict.reason
+    assert named in verdict.reason  # the vehicle's axles only
+    assert monitor.progress_line().endswith(f"WSP active on 0/{axles} axles")
 
 
 def test_monitor_keeps_a_braking_run_going(catalogue: Catalogue) -> None:
     scenario = load_scenario("smoke")
-    monitor = RunMonitor(catalogue, scenario)
+    monitor = RunMonitor(catalogue, scenario, 4)
     bus = Bus(catalogue, monitor)
     monitor.start(0.0)
     for k in range(1000):
@@ -143,7 +147,7 @@ def test_monitor_keeps_a_braking_run_going(catalogue: Catalogue) -> None:
 
 
 def test_monitor_ignores_frames_it_does_not_watch_and_bad_ones(catalogue: Catalogue) -> None:
-    monitor = RunMonitor(catalogue, load_scenario("smoke"))
+    monitor = RunMonitor(catalogue, load_scenario("smoke"), 4)
     monitor.receive(0x7FF, b"\x00" * 8, 0.0)  # unknown identifier
     frame_id, data = Encoder(catalogue).encode("GroundTruthTrain", {"Speed": 0, "Distance": 0})
     monitor.receive(frame_id, bytes([data[0] ^ 0xFF]) + data[1:], 0.0)  # CRC failure
