@@ -95,6 +95,24 @@ def test_host_sends_at_dbc_periods_with_heartbeat(catalogue: Catalogue) -> None:
     assert status[-1].signals["Flags"] == 0x5
 
 
+@pytest.mark.parametrize(("tick", "every"), [(0.001, 0.005), (0.002, 0.006)])
+def test_the_timeout_checks_keep_their_grid_after_a_late_step(
+    catalogue: Catalogue, tick: float, every: float
+) -> None:
+    node = Echo()
+    node.tick_period = tick
+    # (its messages but the status once a second: only the checks make a step needed here)
+    slow = {m.name: 1.0 for m in catalogue.sent_by("Plant") if m.name != "PlantStatus"}
+    host = NodeHost(node, catalogue, period_overrides=slow)
+    host.step(0.0)
+    # every 5 ms, rounded up to the node's ticks
+    assert not host.needs_step(every - tick) and host.needs_step(every)
+    host.step(every + tick)  # a stall: the check is made a tick late
+    # the next is still on the grid, not 5 ms after the late one: a node woken for its
+    # checks keeps to the same ticks
+    assert not host.needs_step(2 * every - tick) and host.needs_step(2 * every)
+
+
 def test_host_feeds_supervised_frames_and_counts_rejections(catalogue: Catalogue) -> None:
     node = Echo()
     host = NodeHost(node, catalogue)

@@ -71,6 +71,10 @@ class NodeHost:
         self._latest: dict[str, Mapping[str, float]] = {}
         self._pending: list[Frame] = []
         self._next_timeout_check = -math.inf
+        #: the timeout checks' grid: every 5 ms rounded up to the node's ticks, from the
+        #: first (a check a stall made late does not move it)
+        self._check_every = math.ceil(TIMEOUT_CHECK_S / self.tick_period - 1e-6) * self.tick_period
+        self._checks_from: float | None = None
         #: it takes frames, whose timeouts are checked (a node that takes none never is)
         self._watches = len(self.receiver.ignored_ids) < len(catalogue.by_id)
         self._resume_from: float | None = None
@@ -161,8 +165,14 @@ class NodeHost:
         receiver = self.receiver
         if now >= self._next_timeout_check:  # timeouts are 3 cycles (30 ms+): 5 ms is plenty
             receiver.check_timeouts(now)
-            # (a tick on the grid counts as reached, whatever the rounding of its time)
-            self._next_timeout_check = now + TIMEOUT_CHECK_S - 1e-6
+            # on its grid, so that a process woken for it keeps waking on the ticks of its
+            # transmissions after a stall (a tick on the grid counts as reached, whatever
+            # the rounding of its time)
+            if self._checks_from is None:
+                self._checks_from = now
+            every = self._check_every
+            n = math.floor((now - self._checks_from) / every + 1e-6) + 1
+            self._next_timeout_check = self._checks_from + n * every - 1e-6
         pending, self._pending = self._pending, []
         outputs = self.node.step(now, Inputs(pending, receiver, now))
         latest = self._latest
