@@ -196,12 +196,15 @@ def summarise(
         if "stalls" in report and path.stem not in UNJUDGED:
             stalls[path.stem] = report["stalls"]
         ticks = max(1, int(report.get("ticks", 0)))
-        simulated = max(simulated, ticks * float(report.get("tick_period_s", 0.0)))
+        # (node time: a node that sleeps through ticks has fewer ticks than its run had)
+        simulated = max(simulated, float(report.get("wall_s", 0.0)))
         lateness = report.get("lateness") or {}
         nodes[path.stem] = {
             "overruns_pct": round(100.0 * report.get("overruns", 0) / ticks, 3),
             "lateness_p99_ms": round(float(lateness.get("p99_ms", 0.0)), 3),
             "ticks": ticks,
+            # (the ticks it woke at, and the gateway's releases between them)
+            "wakes": report.get("wakes"),
             "rt_policy": report.get("rt_policy"),
         }
     for name, seconds in cpu.items():
@@ -301,7 +304,11 @@ def main() -> int:
             result["targets"] = TARGETS[case]
             result["meets_targets"] = verdict(case, result)
             nodes = result["nodes"]
-            wakes = sum(nodes[k].get("ticks", 0) for k in DEADLINE_NODES if k in nodes)
+            wakes = sum(
+                nodes[k].get("wakes") or nodes[k].get("ticks", 0)
+                for k in DEADLINE_NODES
+                if k in nodes
+            )
             if result["simulated_s"]:
                 # what the deadline nodes' wake-ups alone cost on this machine (cores)
                 result["wake_floor_cpu"] = round(wakes * wake_us * 1e-6 / result["simulated_s"], 3)

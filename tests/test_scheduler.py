@@ -155,17 +155,20 @@ def test_a_frame_after_skipped_ticks_brings_an_integrating_host_to_the_last_tick
     assert plant.received_at == [0.0, 0.003]
 
 
-def _run(catalogue: Catalogue, integrates: bool) -> tuple[dict, dict[str, int]]:
+def _run(catalogue: Catalogue, where_needed: bool) -> tuple[dict, dict[str, int]]:
     scenario = load_scenario("smoke")
     plan = make_plan(scenario, "smoke", scenario.gateway, catalogue)
     sim = Lockstep(plan, catalogue)
-    sparse = [slot for slot in sim.hosts if slot.integrates]
     # the plan's integrating hosts: the plant, and the driver, which plays its scenario by
-    # the clock alone
-    assert {slot.name for slot in sparse} == {"plant", "driver"}
-    calls = dict.fromkeys((slot.name for slot in sparse), 0)
-    for slot in sparse:
-        slot.integrates = integrates
+    # the clock alone; and the gateway, whose step does nothing where nothing is due
+    integrating = [slot for slot in sim.hosts if slot.integrates]
+    sparse = [slot for slot in sim.hosts if slot.sparse]
+    assert {slot.name for slot in integrating} == {"plant", "driver"}
+    assert {slot.name for slot in sparse} == {"gateway"}
+    calls = dict.fromkeys((slot.name for slot in integrating + sparse), 0)
+    for slot in integrating + sparse:
+        slot.integrates = where_needed and slot in integrating
+        slot.sparse = where_needed and slot in sparse
         step = slot.host.step
 
         def counted(now: float, step=step, name=slot.name) -> list:
@@ -176,17 +179,20 @@ def _run(catalogue: Catalogue, integrates: bool) -> tuple[dict, dict[str, int]]:
     return sim.run().frames, calls
 
 
-def test_the_integrating_hosts_stepped_only_where_needed_send_the_frames_of_every_tick(
+def test_the_hosts_stepped_only_where_needed_send_the_frames_of_every_tick(
     catalogue: Catalogue,
 ) -> None:
-    every_tick, calls_every_tick = _run(catalogue, integrates=False)
-    where_needed, calls_where_needed = _run(catalogue, integrates=True)
+    every_tick, calls_every_tick = _run(catalogue, where_needed=False)
+    where_needed, calls_where_needed = _run(catalogue, where_needed=True)
     for segment in every_tick:
         assert where_needed[segment] == every_tick[segment], segment
     # the plant at its 10 ms transmissions, 5 ms checks and the ticks frames act at; the
-    # driver, which takes no frame, at its 20 ms command only (of a 5 ms tick)
+    # driver, which takes no frame, at its 20 ms command only (of a 5 ms tick); the gateway
+    # at its releases (each at its own time, as before) and its 100 ms status, not at
+    # every 2 ms tick as well
     assert calls_where_needed["plant"] < 0.35 * calls_every_tick["plant"]
     assert calls_where_needed["driver"] < 0.26 * calls_every_tick["driver"]
+    assert calls_where_needed["gateway"] < 0.25 * calls_every_tick["gateway"]
 
 
 def test_a_host_steps_every_tick_or_fewer() -> None:

@@ -22,12 +22,17 @@ from bench.runtime.schedule import TxSchedule
 
 STATUS = "GatewayStatus"
 _U16 = 0xFFFF
+#: what reading a backlog and the releases that come with it may take at a wake
+READ_MARGIN_S = 0.002
 
 
 class GatewayHost:
     #: its frames are released on their own deadlines (``next_wakeup``); the tick only
     #: drains the buses and sends the heartbeat
     tick_period = 0.002
+    #: a step at a tick where :meth:`needs_step` is False does nothing, so a clock may
+    #: skip such ticks (real time sleeps through them, reading the buses at the next wake)
+    sparse = True
 
     def __init__(self, catalogue: Catalogue, setup: GatewaySetup, seed: int = 0) -> None:
         self.catalogue = catalogue
@@ -49,6 +54,9 @@ class GatewayHost:
         self.released = 0
         self.tx_frames = 0  # its own messages (the status, on both segments)
         self.release_lateness: list[float] = []
+        #: how long it may go without reading its buses: a frame that waited this long
+        #: unread is still read before its release, whatever the stream's delay
+        self.max_idle_s = self.model.shortest_delay() - READ_MARGIN_S
 
     def receive(self, segment: str, frame_id: int, data: bytes, timestamp: float) -> None:
         if not self.model.streams.get((segment, frame_id)):
@@ -59,6 +67,17 @@ class GatewayHost:
 
     def next_wakeup(self) -> float:
         return self._heap[0][0] if self._heap else math.inf
+
+    def needs_step(self, now: float) -> bool:
+        """Is anything due at ``now``: a frame to release or the status?"""
+        heap = self._heap
+        return bool(heap and heap[0][0] <= now) or self.schedule.any_due(now)
+
+    def needs_tick(self, now: float) -> bool:
+        """Asked ahead of time, whether a tick at ``now`` will be needed: the frames now
+        in flight will have had their own releases (``next_wakeup``) by then, so only the
+        status makes it so."""
+        return self.schedule.any_due(now)
 
     def step(self, now: float) -> list[RawFrame]:
         out: list[RawFrame] = []

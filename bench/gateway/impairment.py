@@ -182,6 +182,17 @@ class ImpairmentModel:
             self._across(stream, stream.row.copy(), WordStream(random.Random(0)), data, 0.0)
             return
 
+    def shortest_delay(self) -> float:
+        """The least time any frame spends in the gateway (a stream's latency less its
+        jitter's 3 sigma, never below 0): how long a received frame may wait unread."""
+        return min(
+            (
+                max(0.0, s.impairment.latency_s - 3.0 * s.impairment.jitter_s)
+                for s in self.streams.values()
+            ),
+            default=math.inf,
+        )
+
     def impairment(self, name: str) -> Impairment:
         for stream in self.streams.values():
             if stream.spec.name == name:

@@ -104,6 +104,7 @@ class Lockstep:
                     round(host.tick_period / TICK),
                     start_tick=round(startup_s / TICK) if node.starts_scenario else 0,
                     integrates=isinstance(host, NodeHost) and host.integrates,
+                    sparse=bool(getattr(host, "sparse", False)),
                 )
             )
         self.by_name = {h.name: h for h in self.hosts}

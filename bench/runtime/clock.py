@@ -147,6 +147,9 @@ class DeadlineClock:
         self.spin = 0.0 if fifo else spin
         self.fifo = fifo
         self.scale = scale
+        #: how many times :meth:`sleep_until` slept (a wake-up each; a deadline already
+        #: passed costs none)
+        self.sleeps = 0
         set_timer_slack()
 
     def now(self) -> float:
@@ -159,6 +162,7 @@ class DeadlineClock:
         now = time.monotonic()
         remaining = target - now - self.spin
         if remaining > 0:
+            self.sleeps += 1
             time.sleep(remaining)
             now = time.monotonic()
         while now < target and not self.fifo:

@@ -8,7 +8,9 @@ the next step gets the later deadline, so the plant still integrates all the ela
 The plant, whose physics integrates over the time since its last step, is woken only at
 the ticks where a step does more than integrate (a transmission, the timeout check): the
 frames that came meanwhile are read then, and each acts from the tick after its arrival,
-where the scheduler steps the plant late, as in the lock-step.
+where the scheduler steps the plant late, as in the lock-step. The gateway likewise sleeps
+through the ticks where nothing is due and wakes for each release and its status, and at
+least as often as its shortest delay allows (every frame is read before its release).
 """
 
 from __future__ import annotations
@@ -40,8 +42,8 @@ log = logging.getLogger(__name__)
 STALL_S = 0.001
 MAX_STALLS = 1000
 
-#: The longest an integrating host sleeps between wakes, in ticks (it wakes anyway for
-#: its transmissions and the 5 ms timeout check)
+#: The longest a host that steps only where needed (the plant, the driver, the gateway)
+#: sleeps between wakes, in ticks (it wakes anyway for what is due)
 MAX_IDLE_TICKS = 20
 
 #: Reading a backlog between ticks stops this long before the next deadline (the last read
@@ -145,11 +147,12 @@ def run_realtime(
         host,
         tuple(buses),
         integrates=bool(getattr(host, "integrates", False)),
+        sparse=bool(getattr(host, "sparse", False)),
     )
     start = clock.now()
     wall = _WallClock(slot, buses, clock, stop, start, duration, max_rx_per_tick, rx_time_share)
     wall.checkpoint, wall.checkpoint_every = checkpoint, checkpoint_every
-    cpu_start = time.process_time()
+    cpu_start, sleeps_start = time.process_time(), clock.sleeps
     closed = False
     try:
         if on_started is not None:
@@ -183,6 +186,7 @@ def run_realtime(
         checkpoint_failures=wall.checkpoint_failures,
         buses_closed=closed,
         cpu_s=time.process_time() - cpu_start,
+        wakes=clock.sleeps - sleeps_start,
         stalls=wall.stalls,
     )
 
@@ -224,6 +228,11 @@ class _WallClock(Scheduler):
         self.checkpoint_every = CHECKPOINT_EVERY_S
         self.checkpoints = self.checkpoint_failures = 0
         self._next_checkpoint = start
+        #: the most ticks between two wakes of a host that steps only where needed (fewer
+        #: if it must read its buses more often, as the gateway says: ``max_idle_s``)
+        max_idle = getattr(slot.host, "max_idle_s", math.inf)
+        idle = max_idle / self.tick
+        self._idle_ticks = MAX_IDLE_TICKS if idle >= MAX_IDLE_TICKS else max(1, math.floor(idle))
 
     def wait_until(self, t: float) -> float:
         io, clock = self.io, self.clock
@@ -264,7 +273,8 @@ class _WallClock(Scheduler):
         if due and self.slot.last_tick == k:
             self._save_checkpoint(t)
         # the next wake: the next tick, or for an integrating host the next it must step at
-        following = self._next_needed(k + 1) if self.slot.integrates else k + 1
+        slot = self.slot
+        following = self._next_needed(k + 1) if slot.integrates or slot.sparse else k + 1
         deadline = t + (following - k) * self.tick
         after = self.clock.now()
         if after > deadline:  # the step ended after the next wake's deadline
@@ -279,12 +289,15 @@ class _WallClock(Scheduler):
         return None if self.stop.is_set() else following
 
     def _next_needed(self, k: int) -> int:
-        """An integrating host sleeps through the ticks where a step would only integrate:
-        the first tick from ``k`` on where it must step even if no frame comes (frames that
-        come meanwhile are read at that wake, stamped when they arrived, and act at their
-        own ticks: the scheduler steps the host there late)."""
-        needs_step, origin, tick = self.slot.host.needs_step, self.origin, self.tick
-        last = k + MAX_IDLE_TICKS
+        """A host that steps only where needed sleeps through the other ticks: the first
+        tick from ``k`` on where it must step even if no frame comes, or the last its
+        ``max_idle_s`` allows. Frames that come meanwhile are read at that wake, stamped
+        when they arrived: for an integrating host they act at their own ticks (the
+        scheduler steps the host there late), the gateway releases them at their own times."""
+        host, origin, tick = self.slot.host, self.origin, self.tick
+        # (the gateway's frames in flight make no tick needed: each has a wake of its own)
+        needs_step = getattr(host, "needs_tick", host.needs_step)
+        last = k + self._idle_ticks - 1
         while k < last and not needs_step(origin + k * tick):
             k += 1
         return k

@@ -36,6 +36,9 @@ class RunnerReport:
     buses_closed: bool = True
     #: CPU seconds the process used while the host ran (None in the lock-step)
     cpu_s: float | None = None
+    #: times the process slept and woke (its ticks, and a host's timed events between
+    #: ticks, less the ticks it slept through; None in the lock-step)
+    wakes: int | None = None
     #: [node time, seconds lost] of wake-ups over 1 ms late and of overrunning steps (the
     #: step's whole time), the first 1000 (bench.runtime.realtime)
     stalls: list[list[float]] = field(default_factory=list)

@@ -19,7 +19,8 @@ then the frames that arrived, then the hosts on the tick's grid in the order giv
 whose node integrates over the time since its last step (the plant's physics) is stepped
 only at the ticks where a step does more than integrate, and, before a frame reaches it, up
 to its last tick before the frame: the same result as a step every tick, for a fraction of
-the calls.
+the calls. A host whose step does nothing where nothing is due (the gateway between its
+releases and its status) is likewise stepped only where its ``needs_step`` says so.
 """
 
 from __future__ import annotations
@@ -41,6 +42,9 @@ class Slot:
     start_tick: int = 0
     #: the host's node integrates (``NodeHost.integrates``): stepped only where needed
     integrates: bool = False
+    #: the host's step does nothing at a tick where its ``needs_step`` is False (the
+    #: gateway between its releases and its status): stepped only where needed
+    sparse: bool = False
     steps: int = 0
     received: int = 0
     #: the last tick it was stepped at
@@ -202,7 +206,7 @@ class Scheduler:
                         self._step_late(slot, held)  # frames that came between its steps
                     if not slot.on_grid(k) or not slot.host.needs_step(t):
                         continue
-                elif not slot.on_grid(k):
+                elif not slot.on_grid(k) or (slot.sparse and not slot.host.needs_step(t)):
                     continue
                 slot.steps += 1
                 slot.last_tick = k
@@ -215,6 +219,6 @@ class Scheduler:
             k = following
         self.k = last + 1
         for slot in slots:
-            if slot.integrates:  # what a host stepped every tick of its grid counts
+            if slot.integrates or slot.sparse:  # what a host stepped every tick counts
                 slot.steps = slot.ticks_to(last)
         return last

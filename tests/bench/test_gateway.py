@@ -16,6 +16,7 @@ import pytest
 
 from bench.codec import Catalogue, Encoder, Receiver
 from bench.config import ConfigError
+from bench.gateway.host import READ_MARGIN_S, GatewayHost
 from bench.gateway.impairment import ImpairmentModel
 from bench.scenario import GatewaySetup, ImpairmentRule
 from bench.transport import select_transport
@@ -157,6 +158,50 @@ def test_rules_per_direction_and_message(catalogue: Catalogue) -> None:
     assert model.impairment("BrakeCylinderPressure3").drop == 0.0
 
 
+def test_the_shortest_delay_bounds_how_long_the_gateway_leaves_its_buses_unread(
+    catalogue: Catalogue,
+) -> None:
+    setup = replace(
+        QUIET,
+        jitter_s=0.005,
+        rules=(
+            ImpairmentRule(direction="plant->vehicle", messages=("AxleSpeed",), latency_s=0.03),
+        ),
+    )
+    # the AxleSpeed frames' 30 ms less 3 sigma of jitter; the rest wait 100 ms less that
+    assert ImpairmentModel(catalogue, setup).shortest_delay() == pytest.approx(0.015)
+    assert (
+        ImpairmentModel(catalogue, replace(QUIET, latency_s=0.002, jitter_s=0.01)).shortest_delay()
+        == 0.0
+    )
+    host = GatewayHost(catalogue, setup)
+    assert host.max_idle_s == pytest.approx(0.015 - READ_MARGIN_S)
+    # a frame read that long after it arrived is still read before its release
+    for arrived in (0.0, 0.0041, 0.0123):
+        host.receive("plant", *next(frames(catalogue, "AxleSpeed1", 1))[1:], arrived)
+        assert host.next_wakeup() > arrived + host.max_idle_s + READ_MARGIN_S - 1e-9
+        host.step(host.next_wakeup())
+
+
+def test_the_gateway_needs_a_step_only_for_a_release_or_its_status(catalogue: Catalogue) -> None:
+    host = GatewayHost(catalogue, QUIET)
+    status = catalogue["GatewayStatus"].frame_id
+    assert host.needs_step(0.0)  # its first status
+    assert {fid for _, fid, _ in host.step(0.0)} == {status}
+    assert not host.needs_step(0.002) and host.step(0.002) == []
+    fid, data = next(frames(catalogue, "AxleSpeed1", 1))[1:]
+    host.receive("plant", fid, data, 0.02)
+    assert not host.needs_step(0.0989)
+    assert host.needs_step(0.099)  # its status, 100 ms on (within half a 2 ms tick)
+    assert {fid for _, fid, _ in host.step(0.1)} == {status}
+    assert not host.needs_step(0.1199)
+    release = host.next_wakeup()  # the frame's, 100 ms after it came
+    assert release == pytest.approx(0.12) and host.needs_step(release)
+    assert not host.needs_tick(release)  # asked ahead: its release is a wake of its own
+    assert host.step(release) == [("vehicle", fid, data)]
+    assert not host.needs_step(0.13)
+
+
 @pytest.mark.parametrize(
     ("noise", "message"),
     [
@@ -266,5 +311,11 @@ def test_gateway_process_latency_loss_and_noise(
     # benchmarks/realtime.py, which reports it against issue 15's 0.5 ms, not a function
     assert latencies[0] > 0.0995, latencies[:5]
     assert statistics.pstdev(values) == pytest.approx(0.05, rel=0.05)
-    stats = json.loads(report.read_text())["host"]["streams"]["AxleSpeed1"]
+    gateway_report = json.loads(report.read_text())
+    stats = gateway_report["host"]["streams"]["AxleSpeed1"]
     assert stats["noised"] == stats["forwarded"] > 0
+    # it woke for its releases and its status, and slept through the other 2 ms ticks (at
+    # most 40 ms between wakes: every frame read well before its release)
+    ticks_of_the_run = gateway_report["wall_s"] / 0.002
+    print(f"gateway: woke at {gateway_report['ticks']} of {ticks_of_the_run:.0f} ticks")
+    assert 0.02 * ticks_of_the_run < gateway_report["ticks"] < 0.1 * ticks_of_the_run
