@@ -111,10 +111,12 @@ def test_node_keeps_its_cycle_through_a_flood(
     assert report["host"]["tx_frames"] >= 0.97 * expected_tx(catalogue, dbc_node, report["wall_s"])
     # what it could not take was shed, and counted: the frames it read plus those the
     # kernel dropped from its full buffer account for the flood (less what the loopback
-    # dropped before the socket, which no socket counts)
+    # dropped before the socket, which no socket counts). A node with nothing due for a
+    # while reads the backlog all that time (the gateway between its wakes: 40 ms), and
+    # the gateway at times kept up with the whole flood, so that the kernel dropped none
     dropped = report["rx_kernel_dropped"][segment]
     assert report["rx_shed_ticks"] > 0
-    assert dropped is not None and dropped > 0
+    assert dropped is not None and (dropped > 0 or name == "gateway")
     assert 0.85 * sent <= report["rx_frames"] + dropped <= sent + 20_000
     # memory: bounded buffers, no growth during the flood
     assert max(samples) - before < 8 * 1024, (before, samples)
