@@ -17,6 +17,7 @@ from bench.rig.plan import make_plan
 from bench.rig.planfile import load_plan
 from bench.runtime.host import NodeHost
 from bench.scenario import load_scenario
+from bench.vehicle import load_vehicle, vehicle_path
 
 from .conftest import bench
 
@@ -249,3 +250,26 @@ def test_a_log_writer_that_failed_is_an_error_not_a_silent_gap() -> None:
     with pytest.raises(OutputError, match="exited with 3"):
         writing.wait()
     writing.wait()  # already reaped: nothing to wait for
+
+
+def test_a_vehicle_of_two_wheelsets_runs_the_whole_rig(catalogue: Catalogue, tmp_path) -> None:
+    """Every node takes its axle count from the plan's vehicle (a whole train, next, has
+    many more): a two-wheelset car stops, with frames of its two axles only."""
+    scenario = load_scenario("smoke")
+    text = vehicle_path(scenario.vehicle).read_text()
+    assert "\ncount = 4\n" in text
+    vehicle_file = tmp_path / "two_wheelsets.toml"
+    vehicle_file.write_text(text.replace("\ncount = 4\n", "\ncount = 2\n"))
+    plan = make_plan(
+        scenario, "smoke", scenario.gateway, catalogue, vehicle=load_vehicle(vehicle_file)
+    )
+    result = Lockstep(plan, catalogue).run()
+    assert result.stopped and result.reason == "train stopped"
+    sent = {
+        catalogue.by_id[fid].name for segment in result.frames.values() for _, fid, _ in segment
+    }
+    for family in ("AxleSpeed", "BrakeCylinderPressure", "GroundTruthAxle", "AdhesionEstimate"):
+        assert {f"{family}1", f"{family}2"} <= sent, family
+        assert not {f"{family}3", f"{family}4"} & sent, family
+    assert len(result.stats["estimator"]["node_stats"]["updates"]) == 2
+    assert min(result.stats["estimator"]["node_stats"]["updates"]) > 1000
