@@ -205,6 +205,9 @@ def summarise(
             "ticks": ticks,
             # (the ticks it woke at, and the gateway's releases between them)
             "wakes": report.get("wakes"),
+            # the CPU of its runner alone: the process's less its start-up (imports, the
+            # DBC, the host built, the kernels loaded)
+            "running_cpu_s": report.get("cpu_s"),
             "rt_policy": report.get("rt_policy"),
         }
     for name, seconds in cpu.items():
@@ -230,6 +233,13 @@ def summarise(
         # cores the five deadline nodes used (CPU seconds per simulated second; spares
         # and the recorder apart)
         "deadline_nodes_cpu": round(sum(cpu.get(n, 0.0) for n in DEADLINE_NODES) / simulated, 3)
+        if simulated
+        else None,
+        # the same once started: their runners' CPU alone
+        "deadline_nodes_running_cpu": round(
+            sum(nodes.get(n, {}).get("running_cpu_s") or 0.0 for n in DEADLINE_NODES) / simulated,
+            3,
+        )
         if simulated
         else None,
         "nodes": nodes,

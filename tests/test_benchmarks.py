@@ -155,7 +155,11 @@ def test_realtime() -> None:
     # each deadline node's CPU is its own (not lumped under the command they share)
     for node in ("plant", "brake_unit", "estimator", "gateway", "driver"):
         assert figure(alone["nodes"][node]["cpu_s"]) > 0, node
+        # its runner's share of it, and its wakes (each a tick or a timed event)
+        assert 0 < figure(alone["nodes"][node]["running_cpu_s"]) < alone["nodes"][node]["cpu_s"]
+        assert alone["nodes"][node]["wakes"] > 0, node
     assert 0 < figure(alone["deadline_nodes_cpu"]) < 2.0  # cores, on 2 of them
+    assert 0 < figure(alone["deadline_nodes_running_cpu"]) < alone["deadline_nodes_cpu"]
     assert 0 < figure(alone["wake_floor_cpu"]) <= figure(alone["deadline_nodes_cpu"])
     assert figure(result["wake_cost_us"]) > 0
 
