@@ -207,7 +207,7 @@ def summarise(
             "wakes": report.get("wakes"),
             # the CPU of its runner alone: the process's less its start-up (imports, the
             # DBC, the host built, the kernels loaded)
-            "running_cpu_s": report.get("cpu_s"),
+            "running_cpu_s": None if report.get("cpu_s") is None else round(report["cpu_s"], 2),
             "rt_policy": report.get("rt_policy"),
         }
     for name, seconds in cpu.items():
