@@ -314,11 +314,7 @@ def main() -> int:
             result["targets"] = TARGETS[case]
             result["meets_targets"] = verdict(case, result)
             nodes = result["nodes"]
-            wakes = sum(
-                nodes[k].get("wakes") or nodes[k].get("ticks", 0)
-                for k in DEADLINE_NODES
-                if k in nodes
-            )
+            wakes = sum(nodes[k].get("wakes") or 0 for k in DEADLINE_NODES if k in nodes)
             if result["simulated_s"]:
                 # what the deadline nodes' wake-ups alone cost on this machine (cores)
                 result["wake_floor_cpu"] = round(wakes * wake_us * 1e-6 / result["simulated_s"], 3)

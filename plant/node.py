@@ -14,7 +14,6 @@ bit 4 brakes applied, bit 5 train at standstill.
 
 from __future__ import annotations
 
-import math
 from collections.abc import Sequence
 from typing import TYPE_CHECKING
 
@@ -22,6 +21,7 @@ import numpy as np
 
 from bench.config import ConfigError
 from bench.runtime import Health, Inputs, Node, NodeState
+from bench.runtime.schedule import CheckGrid
 from bench.scenario import Condition, Scenario
 from bench.vehicle import Vehicle
 from plant import kernel
@@ -118,8 +118,9 @@ class PlantNode(Node):
         self._ever_valid = [False] * n
         self.hold_events = 0
         self._t: float | None = None
-        self._next_validity_check = -1e300
-        self._validity_from: float | None = None
+        # validity changes with time too: looked at on this grid, frames or not, so that a
+        # process woken for it wakes on the ticks of its 10 ms transmissions
+        self._validity_checks = CheckGrid(VALIDITY_CHECK_S)
 
         self._step_in_window = 0
         self.sums = np.zeros((kernel.SUM_ROWS, n))
@@ -168,16 +169,7 @@ class PlantNode(Node):
         for frame in inputs.frames:
             axle = self._axle_of[frame.name]
             self.pressures[axle] = frame.signals["Pressure"]
-        if now >= self._next_validity_check:
-            # validity changes with time: looked at every 5 ms (timeouts are 30 ms) on a
-            # grid from the first step, so a process woken for it wakes on the ticks it
-            # wakes for the 10 ms transmissions (a tick on the grid counts as reached)
-            if self._validity_from is None:
-                self._validity_from = now
-            n = math.floor((now - self._validity_from) / VALIDITY_CHECK_S + 1e-6) + 1
-            self._next_validity_check = self._validity_from + n * VALIDITY_CHECK_S - 1e-6
-            self._check_pressures(inputs)
-        elif inputs.frames:  # and with frames
+        if self._validity_checks.due(now) or inputs.frames:  # and with frames
             self._check_pressures(inputs)
         if self._t is None:
             self._t = now
@@ -200,7 +192,7 @@ class PlantNode(Node):
     @property
     def next_check(self) -> float:
         """When the pressures' validity is looked at next, frames or not."""
-        return self._next_validity_check
+        return self._validity_checks.next
 
     def _check_pressures(self, inputs: Inputs) -> None:
         for i, name in enumerate(self.pressure_names):

@@ -10,7 +10,7 @@ from bench.codec import Catalogue, CatalogueError, Encoder, Receiver
 from bench.paths import default_dbc_path
 from bench.runtime import Health, Node, NodeState
 from bench.runtime.host import NodeHost
-from bench.runtime.schedule import TxSchedule
+from bench.runtime.schedule import CheckGrid, TxSchedule
 
 
 def test_schedule_keeps_absolute_grid_without_drift() -> None:
@@ -37,6 +37,15 @@ def test_schedule_sends_once_after_a_stall() -> None:
 def test_schedule_rejects_bad_period() -> None:
     with pytest.raises(ValueError):
         TxSchedule({"A": 0.0})
+
+
+def test_a_check_grid_keeps_its_grid_after_a_late_check() -> None:
+    grid = CheckGrid(0.005)
+    assert grid.due(0.002) and not grid.due(0.0069)
+    assert grid.due(0.0093)  # late (a stall): the next is still on the grid from 0.002
+    assert not grid.due(0.0119) and grid.due(0.012)
+    with pytest.raises(ValueError):
+        CheckGrid(0.0)
 
 
 class Echo(Node):

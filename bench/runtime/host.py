@@ -16,7 +16,7 @@ from bench.codec import Catalogue, EncodeError, Encoder, Frame, Receiver
 from bench.codec.catalogue import BOTH, SEGMENTS
 from bench.codec.secoc import Signer, Verifier
 from bench.runtime.node import Inputs, Node, NodeState
-from bench.runtime.schedule import TxSchedule
+from bench.runtime.schedule import CheckGrid, TxSchedule
 
 #: ``(segment, frame_id, payload)``: what hosts exchange with runners.
 RawFrame = tuple[str, int, bytes]
@@ -70,11 +70,10 @@ class NodeHost:
             raise ValueError(f"{node.name} does not send {sorted(overrides)}")
         self._latest: dict[str, Mapping[str, float]] = {}
         self._pending: list[Frame] = []
-        self._next_timeout_check = -math.inf
-        #: the timeout checks' grid: every 5 ms rounded up to the node's ticks, from the
-        #: first (a check a stall made late does not move it)
-        self._check_every = math.ceil(TIMEOUT_CHECK_S / self.tick_period - 1e-6) * self.tick_period
-        self._checks_from: float | None = None
+        #: timeouts are 3 cycles (30 ms+): checked every 5 ms, rounded up to the node's ticks
+        self._timeout_checks = CheckGrid(
+            math.ceil(TIMEOUT_CHECK_S / self.tick_period - 1e-6) * self.tick_period
+        )
         #: it takes frames, whose timeouts are checked (a node that takes none never is)
         self._watches = len(self.receiver.ignored_ids) < len(catalogue.by_id)
         self._resume_from: float | None = None
@@ -102,7 +101,7 @@ class NodeHost:
         (``Node.next_check``)?"""
         return (
             bool(self._pending)
-            or (now >= self._next_timeout_check and self._watches)
+            or (now >= self._timeout_checks.next and self._watches)
             or self.schedule.any_due(now)
             or now >= getattr(self.node, "next_check", math.inf)
             or self._resume_from is not None
@@ -163,16 +162,8 @@ class NodeHost:
         if self._resume_from is not None:
             self._apply_resume(now)
         receiver = self.receiver
-        if now >= self._next_timeout_check:  # timeouts are 3 cycles (30 ms+): 5 ms is plenty
+        if self._timeout_checks.due(now):
             receiver.check_timeouts(now)
-            # on its grid, so that a process woken for it keeps waking on the ticks of its
-            # transmissions after a stall (a tick on the grid counts as reached, whatever
-            # the rounding of its time)
-            if self._checks_from is None:
-                self._checks_from = now
-            every = self._check_every
-            n = math.floor((now - self._checks_from) / every + 1e-6) + 1
-            self._next_timeout_check = self._checks_from + n * every - 1e-6
         pending, self._pending = self._pending, []
         outputs = self.node.step(now, Inputs(pending, receiver, now))
         latest = self._latest
