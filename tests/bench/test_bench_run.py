@@ -174,8 +174,12 @@ def test_sigint_leaves_no_process_and_a_readable_log(tmp_path: Path, udp_port: i
 @pytest.mark.vcan
 @pytest.mark.timeout(900)
 def test_smoke_run_over_socketcan(tmp_path: Path) -> None:
-    """The whole rig over vcan. The VM's CPU is ~15x slower, so the rig runs at a tenth of
-    real time there, from 30 km/h; deadlines are not judged. Its node processes take 15-20 s
+    """The whole rig over vcan. The VM's CPU is ~15x slower and its kernels run as Python,
+    so the rig runs at a twentieth of real time there, from 30 km/h; deadlines are not
+    judged. At a tenth the rig took most of the VM's two cores: in one run the brake unit
+    overran 4607 of 7056 ticks, its WSP vented on stale speeds and the estimate was 61 % off
+    (median); at a twentieth, 142 of 6129 and 1.9 %, in about the same wall time (the start-up
+    takes fewer simulated seconds). Its node processes take 15-20 s
     each to start there, five at once on two emulated cores (one CI run saw no heartbeat
     within the default 60 s while the host was busy): they get 180 s. A node that fails
     aborts the run, so no warm spare is started (five more processes to start there: with
@@ -193,7 +197,7 @@ def test_smoke_run_over_socketcan(tmp_path: Path) -> None:
         "--out",
         str(out),
         "--time-scale",
-        "0.1",
+        "0.05",
         "--max-overruns",
         "1.0",
         "--startup-timeout",
@@ -206,7 +210,12 @@ def test_smoke_run_over_socketcan(tmp_path: Path) -> None:
     assert manifest["transport"]["name"] == "socketcan"
     metrics = json.loads((out / "metrics.json").read_text())
     assert metrics["stopping"]["stopped"]
-    assert metrics["accuracy"]["paper"]["lag_removed"]["median"] < 5.0
+    overruns = {
+        node: json.loads((out / "nodes" / f"{node}.json").read_text())["overruns"]
+        for node in ("plant", "brake_unit", "estimator", "gateway", "driver")
+    }
+    accuracy = metrics["accuracy"]["paper"]["lag_removed"]
+    assert accuracy["median"] < 5.0, (accuracy, overruns)
 
 
 def test_bad_scenario_or_flags_start_nothing(tmp_path: Path) -> None:
