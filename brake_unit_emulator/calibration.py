@@ -5,7 +5,9 @@ configuration states the times (emergency fill to 90 %, release below 10 kPa, an
 vent to 10 % and refill to 90 %, all at ``calibration_pressure_kpa``) and :func:`calibrate`
 sizes the relay and anti-slip valve seats to meet them by measuring step responses of the
 model. The measurements drive :class:`~brake_unit_emulator.pneumatics.Pneumatics` through its
-public interface only; the result is cached per configuration (a calibration takes seconds).
+public interface only, on a unit of the vehicle's axle count: one relay valve feeds every
+cylinder, so a unit of two cylinders fills faster than one of four through the same seat. The
+result is cached per configuration and axle count (a calibration takes seconds).
 """
 
 from __future__ import annotations
@@ -31,10 +33,10 @@ def _time_to(pn: Pneumatics, condition: Callable[[Pneumatics], bool], limit: flo
     return math.inf
 
 
-def measure_fill_time_90(config: PneumaticConfig, target: float | None = None) -> float:
+def measure_fill_time_90(config: PneumaticConfig, axles: int, target: float | None = None) -> float:
     """Emergency application from released: time for every cylinder to reach 90 % of target."""
     target = config.calibration_pressure_kpa if target is None else target
-    pn = Pneumatics(config)
+    pn = Pneumatics(config, axles)
     pn.set_pilot_target(target)
 
     def reached(p: Pneumatics) -> bool:
@@ -44,10 +46,10 @@ def measure_fill_time_90(config: PneumaticConfig, target: float | None = None) -
     return _time_to(pn, reached, 10.0)
 
 
-def measure_dead_time(config: PneumaticConfig, target: float | None = None) -> float:
+def measure_dead_time(config: PneumaticConfig, axles: int, target: float | None = None) -> float:
     """Emergency application: time for the cylinders to reach 10 % of target."""
     target = config.calibration_pressure_kpa if target is None else target
-    pn = Pneumatics(config)
+    pn = Pneumatics(config, axles)
 
     def reached(p: Pneumatics) -> bool:
         p.set_pilot_target(target)
@@ -56,16 +58,16 @@ def measure_dead_time(config: PneumaticConfig, target: float | None = None) -> f
     return _time_to(pn, reached, 10.0)
 
 
-def _settled(config: PneumaticConfig) -> Pneumatics:
+def _settled(config: PneumaticConfig, axles: int) -> Pneumatics:
     """A unit at rest at the calibration pressure: pilot, relay output and cylinders."""
-    pn = Pneumatics(config)
+    pn = Pneumatics(config, axles)
     pn.settle(config.calibration_pressure_kpa)
     return pn
 
 
-def measure_release_time(config: PneumaticConfig) -> float:
+def measure_release_time(config: PneumaticConfig, axles: int) -> float:
     """From settled at the calibration pressure: time until every cylinder is below 10 kPa."""
-    pn = _settled(config)
+    pn = _settled(config, axles)
 
     def released(p: Pneumatics) -> bool:
         p.set_pilot_target(0.0)
@@ -74,9 +76,9 @@ def measure_release_time(config: PneumaticConfig) -> float:
     return _time_to(pn, released, 20.0)
 
 
-def measure_asv_vent_time(config: PneumaticConfig) -> float:
+def measure_asv_vent_time(config: PneumaticConfig, axles: int) -> float:
     """Anti-slip valve of one axle to VENT from settled: time to fall below 10 % of target."""
-    pn = _settled(config)
+    pn = _settled(config, axles)
     target = config.calibration_pressure_kpa
     pn.set_valve(0, VENT)
 
@@ -87,9 +89,9 @@ def measure_asv_vent_time(config: PneumaticConfig) -> float:
     return _time_to(pn, vented, 10.0)
 
 
-def measure_asv_refill_time(config: PneumaticConfig) -> float:
+def measure_asv_refill_time(config: PneumaticConfig, axles: int) -> float:
     """One cylinder vented to atmosphere, its anti-slip valve back to FILL: time to 90 %."""
-    pn = _settled(config)
+    pn = _settled(config, axles)
     target = config.calibration_pressure_kpa
     pn.set_cylinder_kpa(0, 0.0)
 
@@ -102,8 +104,9 @@ def measure_asv_refill_time(config: PneumaticConfig) -> float:
 
 def _solve(
     config: PneumaticConfig,
+    axles: int,
     field: str,
-    measure: Callable[[PneumaticConfig], float],
+    measure: Callable[[PneumaticConfig, int], float],
     wanted: float,
 ) -> PneumaticConfig:
     """Bisect ``field`` (a conductance, log scale) until ``measure`` gives ``wanted`` (1 %)."""
@@ -113,7 +116,7 @@ def _solve(
     for _ in range(24):
         mid = math.sqrt(low * high)
         best = replace(config, **{field: mid})
-        got = measure(best)
+        got = measure(best, axles)
         if abs(got - wanted) <= 0.01 * wanted:
             return best
         if got > wanted:  # too slow: a bigger seat
@@ -127,15 +130,24 @@ def _solve(
 
 
 @functools.lru_cache(maxsize=16)
-def calibrate(config: PneumaticConfig) -> PneumaticConfig:
-    """Size the seats for the configured response times (cached per configuration).
+def calibrate(config: PneumaticConfig, axles: int) -> PneumaticConfig:
+    """Size the seats of a unit of ``axles`` cylinders for the configured response times
+    (cached per configuration and axle count).
 
     Anti-slip vent seat for the vent time, relay supply seat for the emergency fill time,
     anti-slip fill seat for the refill time (these two interact: two rounds), relay exhaust
     seat for the release time.
     """
-    c = _solve(config, "asv_vent_conductance", measure_asv_vent_time, config.asv_vent_time_s)
+    if axles < 1:
+        raise ValueError(f"a brake unit has at least one cylinder, not {axles}")
+    vent, fill, refill, release = (
+        measure_asv_vent_time,
+        measure_fill_time_90,
+        measure_asv_refill_time,
+        measure_release_time,
+    )
+    c = _solve(config, axles, "asv_vent_conductance", vent, config.asv_vent_time_s)
     for _ in range(2):
-        c = _solve(c, "relay_supply_conductance", measure_fill_time_90, c.fill_time_90_s)
-        c = _solve(c, "asv_fill_conductance", measure_asv_refill_time, c.asv_refill_time_s)
-    return _solve(c, "relay_exhaust_conductance", measure_release_time, c.release_time_s)
+        c = _solve(c, axles, "relay_supply_conductance", fill, c.fill_time_90_s)
+        c = _solve(c, axles, "asv_fill_conductance", refill, c.asv_refill_time_s)
+    return _solve(c, axles, "relay_exhaust_conductance", release, c.release_time_s)

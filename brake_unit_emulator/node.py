@@ -47,7 +47,7 @@ class BrakeUnitNode(Node):
         bcu: BrakeControlUnit,
         pneumatics: Pneumatics,
         wsp: SlideProtection | None,
-        axles: int = 4,
+        axles: int,
     ) -> None:
         self.bcu = bcu
         self.pneumatics = pneumatics
@@ -106,7 +106,8 @@ class BrakeUnitNode(Node):
             )
         )
 
-        pn = Pneumatics(calibrate(pneumatics or PneumaticConfig()), axles=vehicle.axles)
+        axles = vehicle.axles
+        pn = Pneumatics(calibrate(pneumatics or PneumaticConfig(), axles), axles)
         protection: SlideProtection | None = None
         if wsp == "classic":
             protection = WheelSlideProtection(

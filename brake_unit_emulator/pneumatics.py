@@ -267,7 +267,7 @@ class Pneumatics:
     The state is flat numbers (``st``, ``cyl``) integrated by the compiled
     :func:`pneumatic_step`; the solenoid and valve delays are kept here."""
 
-    def __init__(self, config: PneumaticConfig, axles: int = 4, substep: float = 0.002) -> None:
+    def __init__(self, config: PneumaticConfig, axles: int, substep: float = 0.002) -> None:
         """``substep``: the explicit step, 2 ms: the fastest pneumatic time constants here
         (relay output with every seat open) are ~5 ms, and transfers are capped anyway."""
         self.config = c = config

@@ -123,7 +123,7 @@ VALVE_OF = {
 @dataclass(frozen=True)
 class WspConfig:
     wheel_radius_m: float
-    axles: int = 4
+    axles: int
     hold_offset: float = 0.4
     hold_ratio: float = 0.01
     vent_offset: float = 0.8

@@ -96,7 +96,7 @@ class Mode(enum.IntEnum):
 @dataclass(frozen=True)
 class AdaptiveConfig:
     wheel_radius_m: float
-    axles: int = 4
+    axles: int
     # slip set point (m/s), about the adhesion peak's slip velocity on a low-adhesion rail
     set_offset: float = 0.2
     set_ratio: float = 0.008

@@ -85,8 +85,8 @@ class LiveState:
         self,
         catalogue: Catalogue,
         wheel_radius_m: float,
+        axles: int,
         bitrate: int = DEFAULT_BITRATE,
-        axles: int = 4,
     ) -> None:
         if axles < 1:
             raise ValueError(f"a vehicle has at least one axle, not {axles}")

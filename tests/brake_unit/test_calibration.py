@@ -13,7 +13,8 @@ import brake_unit_emulator.calibration as calibration
 from brake_unit_emulator.calibration import calibrate, measure_dead_time, measure_fill_time_90
 from brake_unit_emulator.pneumatics import FILL, VENT, PneumaticConfig, Pneumatics
 
-CONFIG = calibrate(PneumaticConfig())
+AXLES = 4  # the vehicle of the design
+CONFIG = calibrate(PneumaticConfig(), AXLES)
 STEP = 0.001  # not the calibration's own 2 ms step: an independent measurement
 
 
@@ -31,11 +32,12 @@ def cylinders(pn: Pneumatics) -> list[float]:
     return [pn.cylinder_kpa(i) for i in range(pn.axles)]
 
 
-def test_calibrated_unit_meets_the_documented_response_times() -> None:
+@pytest.mark.parametrize("axles", [AXLES, 2, 8])
+def test_calibrated_unit_meets_the_documented_response_times(axles: int) -> None:
     """The README's figures at 380 kPa, from states the unit reaches by itself: 90 % of an
     emergency application in 1.0 s, anti-slip vent to 10 % in 0.25 s, refill to 90 % in
-    0.5 s, release below 10 kPa in 2.5 s."""
-    pn = Pneumatics(CONFIG)
+    0.5 s, release below 10 kPa in 2.5 s; on a unit of any number of cylinders."""
+    pn = Pneumatics(calibrate(PneumaticConfig(), axles), axles)
     assert time_until(pn, 380.0, lambda p: min(cylinders(p)) >= 342.0) == pytest.approx(
         1.0, rel=0.05
     )
@@ -53,19 +55,33 @@ def test_calibrated_unit_meets_the_documented_response_times() -> None:
     assert time_until(pn, 0.0, lambda p: max(cylinders(p)) < 10.0) == pytest.approx(2.5, rel=0.05)
 
 
+def test_the_seats_are_sized_for_the_units_cylinders() -> None:
+    """One relay valve feeds every cylinder: a unit of two fills faster than one of four
+    through the same seat, so its seat comes out smaller. Seats sized for four on a unit of
+    two would miss the fill time by far more than the calibration's 1 %."""
+    two = calibrate(PneumaticConfig(), 2)
+    assert two.relay_supply_conductance < 0.8 * CONFIG.relay_supply_conductance
+    assert measure_fill_time_90(CONFIG, 2) < 0.9 * measure_fill_time_90(two, 2)
+
+
+def test_a_unit_without_cylinders_is_a_clear_error() -> None:
+    with pytest.raises(ValueError, match="at least one cylinder"):
+        calibrate(PneumaticConfig(), 0)
+
+
 def test_emergency_dead_time_comes_out_near_design() -> None:
-    assert 0.2 <= measure_dead_time(CONFIG) <= 0.4  # design: about 0.3 s
+    assert 0.2 <= measure_dead_time(CONFIG, AXLES) <= 0.4  # design: about 0.3 s
 
 
 def test_calibration_follows_a_different_requirement() -> None:
-    slower = calibrate(replace(PneumaticConfig(), fill_time_90_s=1.5))
-    assert measure_fill_time_90(slower) == pytest.approx(1.5, rel=0.10)
+    slower = calibrate(replace(PneumaticConfig(), fill_time_90_s=1.5), AXLES)
+    assert measure_fill_time_90(slower, AXLES) == pytest.approx(1.5, rel=0.10)
     assert slower.relay_supply_conductance < CONFIG.relay_supply_conductance
 
 
 def test_impossible_requirement_is_a_clear_error() -> None:
     with pytest.raises(ValueError, match="cannot meet"):
-        calibrate(replace(PneumaticConfig(), release_time_s=0.05))
+        calibrate(replace(PneumaticConfig(), release_time_s=0.05), AXLES)
 
 
 def test_calibration_uses_only_the_models_public_api() -> None:

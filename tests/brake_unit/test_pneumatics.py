@@ -20,7 +20,8 @@ from brake_unit_emulator.pneumatics import (
     orifice_flow,
 )
 
-CONFIG = calibrate(PneumaticConfig())
+AXLES = 4  # the vehicle of the design
+CONFIG = calibrate(PneumaticConfig(), AXLES)
 
 
 def test_orifice_choked_and_subsonic_follow_iso_6358() -> None:
@@ -45,7 +46,7 @@ def test_laminar_end_is_continuous_and_vanishes() -> None:
 
 
 def test_hold_keeps_pressure_and_vent_reaches_atmosphere() -> None:
-    pn = Pneumatics(CONFIG)
+    pn = Pneumatics(CONFIG, AXLES)
     for _ in range(3000):
         pn.set_pilot_target(300.0)
         pn.advance(0.001)
@@ -67,7 +68,7 @@ def test_hold_keeps_pressure_and_vent_reaches_atmosphere() -> None:
 def test_air_drawn_is_air_stored_plus_air_vented() -> None:
     """Mass balance of one application (no refill of the supply from the main pipe)."""
     config = replace(CONFIG, feed_conductance=1e-12)
-    pn = Pneumatics(config)
+    pn = Pneumatics(config, AXLES)
     for _ in range(4000):
         pn.set_pilot_target(380.0)
         pn.advance(0.001)
@@ -85,7 +86,7 @@ def test_air_drawn_is_air_stored_plus_air_vented() -> None:
 def test_settled_unit_stays_where_it_was_put() -> None:
     """``settle`` sets the air with the pressures: commanded to the same pressure, nothing
     moves and no air is drawn (stale masses would snap the pressures back to zero)."""
-    pn = Pneumatics(CONFIG)
+    pn = Pneumatics(CONFIG, AXLES)
     pn.settle(380.0)
     assert [pn.cylinder_kpa(i) for i in range(pn.axles)] == pytest.approx([380.0] * 4)
     for _ in range(500):
@@ -99,7 +100,7 @@ def test_settled_unit_stays_where_it_was_put() -> None:
 def test_one_cylinder_set_low_refills_from_there() -> None:
     """``set_cylinder_kpa`` moves that cylinder's air too: it refills from 100 kPa through
     its open valve (stale air would put it straight back at the relay's pressure)."""
-    pn = Pneumatics(CONFIG)
+    pn = Pneumatics(CONFIG, AXLES)
     pn.settle(300.0)
     pn.set_cylinder_kpa(0, 100.0)
     assert pn.cylinder_kpa(0) == pytest.approx(100.0)

@@ -20,7 +20,7 @@ from brake_unit_emulator.wsp import (
     vent_threshold,
 )
 
-CONFIG = WspConfig(wheel_radius_m=0.42)
+CONFIG = WspConfig(axles=4, wheel_radius_m=0.42)
 SAFETY_S = CONFIG.safety_time_s
 A, H, V, REC, REF = (
     AxleState.ADHESION,
@@ -129,7 +129,7 @@ def test_walk_one_slide_cycle_through_the_table() -> None:
 
 
 def test_recovery_wait_is_at_least_the_loop_delay() -> None:
-    delayed = WspConfig(wheel_radius_m=0.42, loop_delay_s=0.3)
+    delayed = WspConfig(axles=4, wheel_radius_m=0.42, loop_delay_s=0.3)
     assert recovery_wait(CONFIG) == pytest.approx(0.1)
     assert recovery_wait(delayed) == pytest.approx(0.3)
     assert next_state(delayed, REC, VENT, 0.0, 0.2, False) == REC

@@ -17,7 +17,7 @@ R = 0.42
 
 @pytest.fixture
 def rig(catalogue: Catalogue):
-    return LiveState(catalogue, R), Encoder(catalogue)
+    return LiveState(catalogue, R, axles=4), Encoder(catalogue)
 
 
 def _status(encoder: Encoder, name: str, state: str = "RUNNING", rejected: int = 0) -> tuple:
