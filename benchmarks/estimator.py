@@ -39,13 +39,15 @@ from estimator_node.replay import replay_log  # noqa: E402
 #: samples fed to a throwaway estimator or bank first, so that code compiled or loaded on
 #: first use is not timed
 WARM_UP = 100
+#: the axle speeds' period, from the DBC
+SAMPLE_S = Catalogue.load().period("AxleSpeed")
 
 
 def update_cost(method: str, n: int = 50_000) -> float:
-    assumptions = assumptions_from_vehicle(load_vehicle())
+    assumptions = assumptions_from_vehicle(load_vehicle(), sample_s=SAMPLE_S)
     factory = make_estimator_factory(method, assumptions)
     rng = random.Random(1)
-    samples = [(0.01 * k, 150.0 - 0.02 * k + rng.gauss(0, 0.05), 12000.0) for k in range(n)]
+    samples = [(SAMPLE_S * k, 150.0 - 0.02 * k + rng.gauss(0, 0.05), 12000.0) for k in range(n)]
     warm = factory()
     for t, omega, fb in samples[:WARM_UP]:
         warm.update(t, omega, fb)
@@ -57,16 +59,16 @@ def update_cost(method: str, n: int = 50_000) -> float:
 
 
 def _bank(method: str) -> EstimatorBank:
-    assumptions = assumptions_from_vehicle(load_vehicle())
+    assumptions = assumptions_from_vehicle(load_vehicle(), sample_s=SAMPLE_S)
     bank = EstimatorBank(make_estimator_factory(method, assumptions), assumptions, 0.21)
     for k in range(30):
-        bank.pressure(0, 0.01 * k, 300.0)
+        bank.pressure(0, SAMPLE_S * k, 300.0)
     return bank
 
 
 def _feed(bank: EstimatorBank, n: int) -> None:
     for k in range(30, 30 + n):
-        t = 0.01 * k
+        t = SAMPLE_S * k
         bank.pressure(0, t, 300.0)
         bank.speed(0, t, 150.0 - 0.02 * k)
 
@@ -86,7 +88,7 @@ def replay_throughput(limit: float = 30.0) -> dict[str, float]:
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / "vehicle.log"
         frames = write_log(path, vehicle_frames(catalogue, loop, trace))
-        assumptions = assumptions_from_vehicle(loop.vehicle)
+        assumptions = assumptions_from_vehicle(loop.vehicle, sample_s=loop.sample_s)
         bank = EstimatorBank(make_estimator_factory("paper", assumptions), assumptions, 0.21)
         start = time.perf_counter()
         rows, receiver = replay_log(path, catalogue, bank)

@@ -85,13 +85,12 @@ class BrakeUnitNode(Node):
         pneumatics: PneumaticConfig | None = None,
         loop_delay_s: float = 0.0,
         startup_timeout_s: float = 5.0,
-        sample_s: float | None = None,
+        sample_s: float,
     ) -> BrakeUnitNode:
         """``wsp``: one of :data:`WSP_KINDS`. ``loop_delay_s``: the delay of the WSP's loop
         (speed in, pressure out) to compensate; on the bench the gateway latencies of the speed
         and the pressure path plus the sensor window. ``sample_s``: the axle speeds' period,
-        the DBC's ``AxleSpeed`` cycle time (default: the WSP configuration's)."""
-        period = {} if sample_s is None else {"sample_s": sample_s}
+        the DBC's ``AxleSpeed`` cycle time."""
         if wsp not in WSP_KINDS:
             raise ValueError(f"wsp must be one of {', '.join(WSP_KINDS)}, got {wsp!r}")
         brake = vehicle.brake
@@ -118,7 +117,7 @@ class BrakeUnitNode(Node):
                     inertia_kgm2=vehicle.wheelset_inertia_kgm2,
                     newton_per_kpa=brake.newton_per_kpa,
                     pad_friction=brake.nominal_pad_friction,
-                    **period,
+                    sample_s=sample_s,
                 )
             )
         elif wsp == "adaptive":
@@ -130,7 +129,7 @@ class BrakeUnitNode(Node):
                     inertia_kgm2=vehicle.wheelset_inertia_kgm2,
                     newton_per_kpa=brake.newton_per_kpa,
                     pad_friction=brake.nominal_pad_friction,
-                    **period,
+                    sample_s=sample_s,
                 )
             )
 

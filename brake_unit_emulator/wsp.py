@@ -124,6 +124,8 @@ VALVE_OF = {
 class WspConfig:
     wheel_radius_m: float
     axles: int
+    #: the axle speeds' period: the DBC's AxleSpeed cycle time
+    sample_s: float
     hold_offset: float = 0.4
     hold_ratio: float = 0.01
     vent_offset: float = 0.8
@@ -155,8 +157,6 @@ class WspConfig:
     inertia_kgm2: float = 140.0
     newton_per_kpa: float = 144.5  # pad clamping force per kPa, eq. (2) without phi
     pad_friction: float = 0.35
-    #: the axle speeds' period: the DBC's AxleSpeed cycle time (the rig's builder sets it)
-    sample_s: float = 0.010
 
 
 # -- per-axle decisions (pure) ----------------------------------------------------------

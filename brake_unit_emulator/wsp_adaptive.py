@@ -97,6 +97,8 @@ class Mode(enum.IntEnum):
 class AdaptiveConfig:
     wheel_radius_m: float
     axles: int
+    #: the axle speeds' period: the DBC's AxleSpeed cycle time
+    sample_s: float
     # slip set point (m/s), about the adhesion peak's slip velocity on a low-adhesion rail
     set_offset: float = 0.2
     set_ratio: float = 0.008
@@ -131,8 +133,6 @@ class AdaptiveConfig:
     inertia_kgm2: float = 140.0
     newton_per_kpa: float = 144.5
     pad_friction: float = 0.35
-    #: the axle speeds' period: the DBC's AxleSpeed cycle time (the rig's builder sets it)
-    sample_s: float = 0.010
 
     @property
     def brake_n_per_kpa(self) -> float:

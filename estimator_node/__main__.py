@@ -95,8 +95,9 @@ _POSITIVE = (
 )
 
 
-def bank_from_args(args: argparse.Namespace, sample_s: float | None = None) -> EstimatorBank:
-    """The bank the estimator flags describe (a ValueError naming the flag if one is bad)."""
+def bank_from_args(args: argparse.Namespace, sample_s: float) -> EstimatorBank:
+    """The bank the estimator flags describe (a ValueError naming the flag if one is bad);
+    ``sample_s``: the axle speeds' period, the DBC's AxleSpeed cycle time."""
     for name in _POSITIVE:
         value = getattr(args, name)
         if value is not None and not 0.0 < value < math.inf:
@@ -135,7 +136,7 @@ def bank_from_args(args: argparse.Namespace, sample_s: float | None = None) -> E
     )
 
 
-def node_from_args(args: argparse.Namespace, sample_s: float | None = None) -> EstimatorNode:
+def node_from_args(args: argparse.Namespace, sample_s: float) -> EstimatorNode:
     """The estimator node the flags describe (a ValueError naming the flag if one is bad);
     ``sample_s``: the axle speeds' period, the DBC's AxleSpeed cycle time."""
     return EstimatorNode(bank_from_args(args, sample_s), args.method)
@@ -163,7 +164,6 @@ def build_run_parser() -> argparse.ArgumentParser:
 def run(argv: Sequence[str]) -> int:
     args = build_run_parser().parse_args(argv)
     single = single_interface(args, "vehicle")
-    node_from_args(args)  # a bad flag is an error before any bus opens
 
     def make(catalogue: Catalogue):
         node = node_from_args(args, catalogue.period("AxleSpeed"))

@@ -105,10 +105,10 @@ class DelayEstimator:
 
     def __init__(
         self,
-        wheel_radius_m: float = 0.42,
-        inertia_kgm2: float = 140.0,
+        wheel_radius_m: float,
+        inertia_kgm2: float,
         *,
-        sample_s: float = 0.010,
+        sample_s: float,
         max_lag_s: float = 0.4,
         step_s: float = 0.005,
         window_s: float = 60.0,

@@ -46,13 +46,13 @@ class Assumptions:
     #: a speed sample is the mean over its sensor window: it stands for the wheel half a
     #: window back, and the pressure that acted on it is the one received a window earlier
     sensor_window_s: float
+    #: the axle speeds' period (s): the DBC's AxleSpeed cycle time where there is a bus
+    sample_s: float
     #: slower than this (rad/s) a wheel is taken as held: half a tooth per sensor window
     min_observable_omega: float = 0.0
     #: running resistance (mass kg, speed m/s) -> N: with mu_hat, the train's deceleration
     #: for the speed reference of the available adhesion
     running_resistance: Callable[[float, float], float] | None = None
-    #: the axle speeds' period (s): the DBC's AxleSpeed cycle time where there is a bus
-    sample_s: float = 0.010
 
 
 @dataclass(frozen=True)

@@ -26,10 +26,11 @@ def assumptions_from_vehicle(
     wheel_radius_m: float | None = None,
     inertia_kgm2: float | None = None,
     mass_kg: float | None = None,
-    sample_s: float | None = None,
+    *,
+    sample_s: float,
 ) -> Assumptions:
     """What the estimator assumes: the vehicle file, with optional overrides. ``sample_s``:
-    the axle speeds' period, the DBC's AxleSpeed cycle time (default: the sensor window)."""
+    the axle speeds' period, the DBC's AxleSpeed cycle time."""
     return Assumptions(
         wheel_radius_m=wheel_radius_m or vehicle.wheel_radius_m,
         inertia_kgm2=inertia_kgm2 or vehicle.wheelset_inertia_kgm2,
@@ -40,7 +41,7 @@ def assumptions_from_vehicle(
         sensor_window_s=vehicle.sensor.window_s,
         min_observable_omega=0.5 * (2.0 * math.pi / vehicle.sensor.teeth) / vehicle.sensor.window_s,
         running_resistance=vehicle.resistance.force,
-        sample_s=sample_s or vehicle.sensor.window_s,
+        sample_s=sample_s,
     )
 
 
@@ -70,7 +71,7 @@ def make_bank(
     inertia_kgm2: float | None = None,
     mass_kg: float | None = None,
     available: bool = True,
-    sample_s: float | None = None,
+    sample_s: float,
     **overrides: float,
 ) -> EstimatorBank:
     """The estimators of every axle as ``vehicle`` and the overrides describe them

@@ -175,7 +175,7 @@ def test_key_files(tmp_path: Path) -> None:
 def _brake_unit_pressure(catalogue: Catalogue, secoc_key: bytes | None) -> float:
     """Peak cylinder pressure of an in-process brake unit under forged emergency commands
     interleaved with the genuine (release) ones."""
-    node = BrakeUnitNode.from_vehicle(load_vehicle())
+    node = BrakeUnitNode.from_vehicle(load_vehicle(), sample_s=catalogue.period("AxleSpeed"))
     host = NodeHost(node, catalogue, secoc_key=secoc_key)
     driver = Encoder(catalogue, Signer(KEY))
     reader = Receiver(catalogue)

@@ -33,7 +33,6 @@ import numpy as np
 GRAVITY = 9.81
 #: a wheel counts as locked when it stands while the train runs faster than this
 LOCK_TRAIN_SPEED = 0.5
-SAMPLE_S = 0.010
 
 
 @dataclass(frozen=True)
@@ -83,8 +82,10 @@ def ideal_stopping_distance(
 def longest_locks(
     t: np.ndarray, omega: Sequence[np.ndarray], train_speed: np.ndarray
 ) -> list[float]:
-    """Per axle, the longest run of samples (s) with the wheel at rest and the train moving."""
+    """Per axle, the longest run of samples (s) with the wheel at rest and the train moving;
+    a sample stands for one period of ``t`` (its median step)."""
     out = []
+    period = float(np.median(np.diff(t))) if len(t) > 1 else 0.0
     moving = train_speed > LOCK_TRAIN_SPEED
     for w in omega:
         locked = (np.asarray(w) <= 0.0) & moving
@@ -92,7 +93,7 @@ def longest_locks(
         for flag in locked:
             run = run + 1 if flag else 0
             longest = max(longest, run)
-        out.append(longest * SAMPLE_S)
+        out.append(longest * period)
     return out
 
 

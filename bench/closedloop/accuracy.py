@@ -58,7 +58,7 @@ def estimate(
 ) -> list[np.ndarray]:
     """mu_hat per axle on the trace's sample times, from what the estimator receives; each
     estimate at the time it is of (a fixed-lag method's, its published lag earlier)."""
-    assumptions = assumptions_from_vehicle(loop.vehicle)
+    assumptions = assumptions_from_vehicle(loop.vehicle, sample_s=loop.sample_s)
     bank = EstimatorBank(
         make_estimator_factory(method, assumptions, **overrides),
         assumptions,
@@ -75,7 +75,7 @@ def estimate(
             if omega is None:
                 continue
             est = bank.speed(i, t, omega)
-            j = k - round(est.lag_s / 0.010) if est is not None else -1
+            j = k - round(est.lag_s / loop.sample_s) if est is not None else -1
             if j >= 0:
                 out[i][j] = est.mu
     return out

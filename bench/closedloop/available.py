@@ -132,7 +132,7 @@ def mu_inputs(
         raise ValueError(f"unknown mu source {source!r}")
     rng = np.random.default_rng(seed)
     mu = np.asarray(trace.mu, dtype=float)
-    shift = round(loop.latency / 0.010)
+    shift = round(loop.latency / loop.sample_s)
     late = np.vstack([np.full((shift, mu.shape[1]), np.nan), mu[: len(mu) - shift]])
     return [late[:, i] * (1.0 + 0.02 * rng.standard_normal(len(late))) for i in range(mu.shape[1])]
 
@@ -210,7 +210,7 @@ def score_available(
     t = np.asarray(trace.t)
     truth = np.asarray(trace.available, dtype=float)
     start, end = braking_window(t, np.asarray(trace.v), loop.brake_at)
-    shift = round(lag_s / 0.010)
+    shift = round(lag_s / loop.sample_s)
     inside = (t >= start) & (t <= end)
     idx = np.nonzero(inside)[0]
     idx = idx[idx + shift < len(t)]
@@ -226,7 +226,7 @@ def score_available(
         errors.append(np.abs(truth[idx][ok] - e[ok]) / truth[idx][ok] * 100.0)
     pct = np.concatenate(errors)
     v = np.asarray(trace.v)
-    v_err = tracked.reference[idx + shift] - v[idx + shift - round(loop.latency / 0.010)]
+    v_err = tracked.reference[idx + shift] - v[idx + shift - round(loop.latency / loop.sample_s)]
     nan = float("nan")
     t_apply = trace.t_apply if trace.t_apply is not None else loop.brake_at
     return AvailableScore(

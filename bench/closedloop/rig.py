@@ -87,7 +87,9 @@ class ClosedLoop:
         # mean lags the wheel by)
         window = vehicle.sensor.window_s
         compensate = 2 * loop + window if wsp_delay_compensation and loop > 0 else 0.0
-        self.unit = BrakeUnitNode.from_vehicle(vehicle, wsp=wsp, loop_delay_s=compensate)
+        self.unit = BrakeUnitNode.from_vehicle(
+            vehicle, wsp=wsp, loop_delay_s=compensate, sample_s=self.sample_s
+        )
         self.mass = vehicle.mass(self.scenario.train.load)
         self.latency = latency
         self.loop_latency = latency if loop_latency is None else loop_latency

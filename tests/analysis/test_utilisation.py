@@ -109,3 +109,13 @@ def test_ideal_stop_on_a_constant_rail_is_v_squared_over_2a() -> None:
     mu = np.full_like(speed, 0.1)
     distance = ideal_stopping_distance(speed, mu, 30.0, lambda v: 0.0)
     assert distance == pytest.approx(30.0**2 / (2 * 0.981), rel=0.002)
+
+
+def test_a_lock_lasts_its_samples_at_the_logs_own_period() -> None:
+    """A log sampled every 20 ms with a wheel at rest for 15 samples while the train runs:
+    a lock of 0.3 s, whatever the bench's own sample period."""
+    t = np.arange(100) * 0.020
+    v = np.full(100, 10.0)
+    omega = np.full(100, 20.0)
+    omega[40:55] = 0.0
+    assert longest_locks(t, [omega, np.full(100, 20.0)], v) == pytest.approx([0.3, 0.0])

@@ -118,7 +118,13 @@ def test_a_replay_without_the_available_adhesion_gives_the_same_estimates(rig, c
     rows = {
         available: run_bank(
             frames,
-            make_bank(vehicle, "kalman", delay, available=available),
+            make_bank(
+                vehicle,
+                "kalman",
+                delay,
+                available=available,
+                sample_s=catalogue.period("AxleSpeed"),
+            ),
             sensor_codes(catalogue),
         )
         for available in (True, False)

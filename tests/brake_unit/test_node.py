@@ -24,6 +24,7 @@ from brake_unit_emulator.wsp_adaptive import AdaptiveSlideProtection
 
 from ..conftest import Processes, open_test_bus, time_scale_for, wait_for_file
 
+SAMPLE_S = Catalogue.load().period("AxleSpeed")
 SPEEDS = [f"AxleSpeed{i}" for i in range(1, 5)]
 PRESSURES = [f"BrakeCylinderPressure{i}" for i in range(1, 5)]
 
@@ -40,7 +41,7 @@ def speed(catalogue: Catalogue, v: float) -> dict[str, float]:
 
 class Rig:
     def __init__(self, catalogue: Catalogue) -> None:
-        self.node = BrakeUnitNode.from_vehicle(load_vehicle())
+        self.node = BrakeUnitNode.from_vehicle(load_vehicle(), sample_s=SAMPLE_S)
         self.host = NodeHost(self.node, catalogue)
         self.catalogue = catalogue
         self.encoder = Encoder(catalogue)
@@ -198,7 +199,7 @@ def test_codes_the_unit_needs_are_checked_when_the_host_is_built(
     dbc = tmp_path / "bench.dbc"
     dbc.write_text(text.replace(old, new))
     with pytest.raises(CatalogueError, match=error):
-        NodeHost(BrakeUnitNode.from_vehicle(load_vehicle()), Catalogue.load(dbc))
+        NodeHost(BrakeUnitNode.from_vehicle(load_vehicle(), sample_s=SAMPLE_S), Catalogue.load(dbc))
 
 
 @pytest.mark.parametrize("wsp", ["adaptive", "off"])
@@ -221,16 +222,18 @@ def test_node_cli_help_and_bad_vehicle(wsp: str, tmp_path) -> None:
     ],
 )
 def test_wsp_is_selected_by_name(wsp, kind) -> None:
-    node = BrakeUnitNode.from_vehicle(load_vehicle(), wsp=wsp, loop_delay_s=0.21)
+    node = BrakeUnitNode.from_vehicle(load_vehicle(), wsp=wsp, loop_delay_s=0.21, sample_s=SAMPLE_S)
     assert isinstance(node.wsp, kind)
     if node.wsp is not None:
         assert node.wsp.config.loop_delay_s == 0.21
 
 
 def test_default_wsp_is_adaptive_and_bad_names_are_refused() -> None:
-    assert isinstance(BrakeUnitNode.from_vehicle(load_vehicle()).wsp, AdaptiveSlideProtection)
+    assert isinstance(
+        BrakeUnitNode.from_vehicle(load_vehicle(), sample_s=SAMPLE_S).wsp, AdaptiveSlideProtection
+    )
     with pytest.raises(ValueError, match="wsp must be one of"):
-        BrakeUnitNode.from_vehicle(load_vehicle(), wsp="fuzzy")
+        BrakeUnitNode.from_vehicle(load_vehicle(), wsp="fuzzy", sample_s=SAMPLE_S)
 
 
 @pytest.mark.parametrize(

@@ -8,6 +8,7 @@ from brake_unit_emulator.pneumatics import FILL, HOLD, VENT
 from brake_unit_emulator.wsp import AxleState, WheelSlideProtection, WspConfig
 
 R = 0.42
+SAMPLE_S = 0.010  # the axle speeds' period (the DBC's AxleSpeed cycle time)
 DECEL = 1.0  # m/s^2, the synthetic train's
 
 
@@ -46,7 +47,7 @@ def train(t: float) -> float:
 
 
 def test_no_slip_no_action() -> None:
-    wsp = WheelSlideProtection(WspConfig(axles=4, wheel_radius_m=R))
+    wsp = WheelSlideProtection(WspConfig(axles=4, sample_s=SAMPLE_S, wheel_radius_m=R))
     out, _ = feed(wsp, 3.0, lambda t: [train(t)] * 4)
     assert all(v == [FILL] * 4 for _, v in out)
     assert wsp.v_ref is not None and abs(wsp.v_ref - train(2.99)) < 0.02
@@ -54,7 +55,7 @@ def test_no_slip_no_action() -> None:
 
 
 def test_sliding_axle_is_vented_then_refilled_and_counted() -> None:
-    wsp = WheelSlideProtection(WspConfig(axles=4, wheel_radius_m=R))
+    wsp = WheelSlideProtection(WspConfig(axles=4, sample_s=SAMPLE_S, wheel_radius_m=R))
     _, t = feed(wsp, 2.0, lambda t: [train(t)] * 4)
 
     def slide(t: float):
@@ -72,7 +73,7 @@ def test_sliding_axle_is_vented_then_refilled_and_counted() -> None:
 
 
 def test_all_axles_sliding_together_detected_by_deceleration() -> None:
-    wsp = WheelSlideProtection(WspConfig(axles=4, wheel_radius_m=R))
+    wsp = WheelSlideProtection(WspConfig(axles=4, sample_s=SAMPLE_S, wheel_radius_m=R))
     _, t = feed(wsp, 2.0, lambda t: [train(t)] * 4)
     out, _ = feed(wsp, 0.4, lambda t: [train(t) - 10.0 * (t - 2.0) ** 1.0 * 1.0] * 4, t0=t)
     assert any(VENT in v for _, v in out)
@@ -80,7 +81,7 @@ def test_all_axles_sliding_together_detected_by_deceleration() -> None:
 
 
 def test_invalid_axle_is_never_vented() -> None:
-    wsp = WheelSlideProtection(WspConfig(axles=4, wheel_radius_m=R))
+    wsp = WheelSlideProtection(WspConfig(axles=4, sample_s=SAMPLE_S, wheel_radius_m=R))
     _, t = feed(wsp, 2.0, lambda t: [train(t)] * 4)
     out, _ = feed(wsp, 1.0, lambda t: [train(t) - 10.0 * (t - 2.0)] * 3 + [None], t0=t)
     assert all(v[3] == FILL for _, v in out)
@@ -91,7 +92,7 @@ def test_invalid_axle_is_never_vented() -> None:
 def test_a_short_speed_outage_mid_slide_holds_then_fills() -> None:
     """Lost speed frames while the WSP acts on a slide: hold (never vent blind) for up to
     ``bridge_s``, then fail safe to FILL; a slide caught again afterwards is vented again."""
-    wsp = WheelSlideProtection(WspConfig(axles=4, wheel_radius_m=R))
+    wsp = WheelSlideProtection(WspConfig(axles=4, sample_s=SAMPLE_S, wheel_radius_m=R))
     _, t = feed(wsp, 2.0, lambda t: [train(t)] * 4)
     out, t = feed(wsp, 0.5, lambda t: [train(t) - 8.0 * (t - 2.0), *[train(t)] * 3], t0=t)
     assert out[-1][1][0] == VENT
@@ -106,7 +107,9 @@ def test_a_short_speed_outage_mid_slide_holds_then_fills() -> None:
 
 
 def test_safety_timer_ends_a_long_vent() -> None:
-    config = WspConfig(axles=4, wheel_radius_m=R, safety_time_s=1.0, inhibit_s=0.5)
+    config = WspConfig(
+        axles=4, sample_s=SAMPLE_S, wheel_radius_m=R, safety_time_s=1.0, inhibit_s=0.5
+    )
     wsp = WheelSlideProtection(config)
     _, t = feed(wsp, 2.0, lambda t: [train(t)] * 4)
     # axle 1 stays far below the reference and never recovers (e.g. a seized wheel)
@@ -127,7 +130,7 @@ def test_safety_timer_ends_a_long_vent() -> None:
 
 
 def test_inactive_below_minimum_speed_and_when_not_braking() -> None:
-    wsp = WheelSlideProtection(WspConfig(axles=4, wheel_radius_m=R))
+    wsp = WheelSlideProtection(WspConfig(axles=4, sample_s=SAMPLE_S, wheel_radius_m=R))
     out, _ = feed(wsp, 1.0, lambda t: [0.5, 0.2, 0.5, 0.5])
     assert all(v == [FILL] * 4 for _, v in out)
     valves = wsp.update(2.0, [20.0 / R, 10.0 / R, 20.0 / R, 20.0 / R], False, [300.0] * 4, 60e3)
@@ -137,8 +140,11 @@ def test_inactive_below_minimum_speed_and_when_not_braking() -> None:
 def test_train_deceleration_is_observed_from_the_brake_forces() -> None:
     """Rolling wheels at 300 kPa on a car of the matching mass: the observer finds the
     train's 1.0 m/s^2; on a car twice as heavy, half of it."""
-    for mass, decel in ((mass_for(WspConfig(axles=4, wheel_radius_m=R), 300.0), 1.0), (None, 0.5)):
-        wsp = WheelSlideProtection(WspConfig(axles=4, wheel_radius_m=R))
+    for mass, decel in (
+        (mass_for(WspConfig(axles=4, sample_s=SAMPLE_S, wheel_radius_m=R), 300.0), 1.0),
+        (None, 0.5),
+    ):
+        wsp = WheelSlideProtection(WspConfig(axles=4, sample_s=SAMPLE_S, wheel_radius_m=R))
         heavy = mass_for(wsp.config, 300.0, 0.5)
         feed(wsp, 3.0, lambda t, d=decel: [60.0 - d * t] * 4, mass_kg=mass or heavy)
         assert abs(wsp.train_decel - decel) < 0.05 * decel + 0.02, (decel, wsp.train_decel)
@@ -148,7 +154,7 @@ def test_reference_holds_the_train_speed_while_every_wheel_is_locked() -> None:
     """All four wheels locked while the train still runs (what the latency sweep provokes):
     the reference must follow the train (at the observed deceleration plus the margin),
     not fall onto the locked wheels."""
-    config = WspConfig(axles=4, wheel_radius_m=R)
+    config = WspConfig(axles=4, sample_s=SAMPLE_S, wheel_radius_m=R)
     wsp = WheelSlideProtection(config)
     _, t = feed(wsp, 2.0, lambda t: [train(t)] * 4)
     lock_at, ref_at_lock, observed = t, wsp.v_ref, wsp.train_decel
@@ -167,7 +173,7 @@ def test_reference_holds_the_train_speed_while_every_wheel_is_locked() -> None:
 def test_a_hold_that_does_not_stop_the_slip_becomes_a_vent() -> None:
     """A wheel creeping past the adhesion peak: slip growing slowly, under the vent
     threshold; holding cannot save it, so after ``hold_limit_s`` the WSP vents."""
-    config = WspConfig(axles=4, wheel_radius_m=R)
+    config = WspConfig(axles=4, sample_s=SAMPLE_S, wheel_radius_m=R)
     wsp = WheelSlideProtection(config)
     _, t = feed(wsp, 2.0, lambda t: [train(t)] * 4)
     start = t
@@ -188,7 +194,7 @@ def test_a_long_recovery_does_not_trip_the_watchdog() -> None:
     """A deep slide on low adhesion takes seconds to spin back up (measured 2-3 s on the
     bench's low-adhesion set at 250 km/h with a 0.3 s loop delay); a watchdog that re-applies
     the brake before then locks the wheel again. 20 m/s of slip recovered in 3 s."""
-    config = WspConfig(axles=4, wheel_radius_m=R)
+    config = WspConfig(axles=4, sample_s=SAMPLE_S, wheel_radius_m=R)
     wsp = WheelSlideProtection(config)
     _, t = feed(wsp, 2.0, lambda t: [train(t)] * 4)
     start = t

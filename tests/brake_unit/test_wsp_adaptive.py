@@ -9,8 +9,9 @@ from brake_unit_emulator.pneumatics import FILL, HOLD, VENT
 from brake_unit_emulator.wsp_adaptive import AdaptiveConfig, AdaptiveSlideProtection, Mode
 
 R = 0.42
+SAMPLE_S = 0.010  # the axle speeds' period (the DBC's AxleSpeed cycle time)
 DECEL = 1.0  # m/s^2, the synthetic train's
-CONFIG = AdaptiveConfig(axles=4, wheel_radius_m=R, loop_delay_s=0.21)
+CONFIG = AdaptiveConfig(axles=4, sample_s=SAMPLE_S, wheel_radius_m=R, loop_delay_s=0.21)
 SAFETY_S = CONFIG.safety_time_s
 
 
@@ -200,7 +201,9 @@ def test_a_speed_outage_mid_slide_holds_then_fills_never_vents() -> None:
 def test_safety_timer_ends_a_wheel_kept_below_the_reference() -> None:
     """A wheel that never comes back (a seized axle, a sensor reading low): the valve may be
     out of FILL for at most ``safety_time_s`` at a time, and the trip is counted."""
-    config = AdaptiveConfig(axles=4, wheel_radius_m=R, loop_delay_s=0.21, safety_time_s=1.0)
+    config = AdaptiveConfig(
+        axles=4, sample_s=SAMPLE_S, wheel_radius_m=R, loop_delay_s=0.21, safety_time_s=1.0
+    )
     wsp = AdaptiveSlideProtection(config)
     _, t = feed(wsp, 2.0, lambda t: [train(t)] * 4)
     out, _ = feed(wsp, 4.0, lambda t: [train(t) - 5.0, *[train(t)] * 3], t0=t)

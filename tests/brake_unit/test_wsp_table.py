@@ -20,7 +20,8 @@ from brake_unit_emulator.wsp import (
     vent_threshold,
 )
 
-CONFIG = WspConfig(axles=4, wheel_radius_m=0.42)
+SAMPLE_S = 0.010  # the axle speeds' period (the DBC's AxleSpeed cycle time)
+CONFIG = WspConfig(axles=4, sample_s=SAMPLE_S, wheel_radius_m=0.42)
 SAFETY_S = CONFIG.safety_time_s
 A, H, V, REC, REF = (
     AxleState.ADHESION,
@@ -129,7 +130,7 @@ def test_walk_one_slide_cycle_through_the_table() -> None:
 
 
 def test_recovery_wait_is_at_least_the_loop_delay() -> None:
-    delayed = WspConfig(axles=4, wheel_radius_m=0.42, loop_delay_s=0.3)
+    delayed = WspConfig(axles=4, sample_s=SAMPLE_S, wheel_radius_m=0.42, loop_delay_s=0.3)
     assert recovery_wait(CONFIG) == pytest.approx(0.1)
     assert recovery_wait(delayed) == pytest.approx(0.3)
     assert next_state(delayed, REC, VENT, 0.0, 0.2, False) == REC

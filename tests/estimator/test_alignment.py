@@ -53,7 +53,7 @@ def cases(tmp_path_factory) -> dict[str, tuple[model.Run, Path, Path]]:
 
 
 def bank(delay: float | None):
-    return make_bank(load_vehicle(model.VEHICLE_FILE), "paper", delay)
+    return make_bank(load_vehicle(model.VEHICLE_FILE), "paper", delay, sample_s=SAMPLE)
 
 
 # -- a delay of 0 (or any small one) pairs every speed sample ------------------------------
@@ -256,7 +256,7 @@ def test_auto_still_finds_the_bench_delay(bench_runs, latency: float) -> None:
     """Online, as the node: the pressure a speed received at t pairs with was received
     2L + 10 ms before it."""
     loop, trace = bench_runs[latency]
-    b = make_bank(loop.vehicle, "paper", None)
+    b = make_bank(loop.vehicle, "paper", None, sample_s=loop.sample_s)
     b.set_mass(loop.mass)
     for k, t in enumerate(trace.t):
         for i in range(loop.vehicle.axles):
@@ -328,7 +328,7 @@ def _wheels_with_delay(delay: float, seed: int, respond: bool = True, seconds: f
 
 
 def _feed(samples, **options) -> DelayEstimator:
-    estimator = DelayEstimator(0.42, 140.0, **options)
+    estimator = DelayEstimator(0.42, 140.0, sample_s=SAMPLE, **options)
     for t, axle, omega, pressure in samples:
         estimator.add_pressure(axle, t, pressure)
         estimator.add_speed(axle, t, omega, 50.0)
@@ -351,7 +351,7 @@ def test_pressures_the_wheels_do_not_feel_give_no_delay() -> None:
 
 def test_the_estimator_stays_small_when_a_stream_stops() -> None:
     """Speeds with no pressures (axle 1), pressures with no speeds (axle 2): bounded."""
-    estimator = DelayEstimator()
+    estimator = DelayEstimator(0.42, 140.0, sample_s=SAMPLE)
     for k in range(30000):
         estimator.add_speed(0, 0.01 * k, 100.0, 50.0)
         estimator.add_pressure(1, 0.01 * k, 100.0)

@@ -33,7 +33,7 @@ def c2():
 
 
 def make_host(catalogue: Catalogue, method: str = "paper") -> tuple[EstimatorNode, NodeHost]:
-    assumptions = assumptions_from_vehicle(load_vehicle())
+    assumptions = assumptions_from_vehicle(load_vehicle(), sample_s=catalogue.period("AxleSpeed"))
     bank = EstimatorBank(make_estimator_factory(method, assumptions), assumptions, 0.21)
     node = EstimatorNode(bank, method)
     return node, NodeHost(node, catalogue)

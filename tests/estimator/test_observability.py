@@ -31,7 +31,7 @@ def locked():
 @pytest.mark.parametrize("method", METHODS)
 def test_every_method_flags_the_samples_of_a_locked_wheel(locked, method: str) -> None:
     loop, trace = locked
-    assumptions = assumptions_from_vehicle(loop.vehicle)
+    assumptions = assumptions_from_vehicle(loop.vehicle, sample_s=loop.sample_s)
     bank = EstimatorBank(make_estimator_factory(method, assumptions), assumptions, DELAY)
     bank.set_mass(loop.mass)
     lag = round(0.1 / 0.01)  # a speed received at k was measured at k - lag
@@ -59,7 +59,10 @@ def test_the_node_publishes_the_flag_and_the_lag(catalogue: Catalogue) -> None:
     """On the bus, through the DBC and the node's host: a locked wheel's estimate has
     Observable = 0 and Valid = 0; the fixed-lag method's frames carry its lag in ms and its
     method code."""
-    node = EstimatorNode(make_bank(load_vehicle(), "fixed-lag", 0.0), "fixed-lag")
+    node = EstimatorNode(
+        make_bank(load_vehicle(), "fixed-lag", 0.0, sample_s=catalogue.period("AxleSpeed")),
+        "fixed-lag",
+    )
     host = NodeHost(node, catalogue)
     encoder = Encoder(catalogue)
     codes = catalogue.choices("AxleSpeed", "SensorStatus")

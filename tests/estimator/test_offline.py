@@ -39,7 +39,7 @@ def run():
 
 
 def bank_for(loop) -> EstimatorBank:
-    assumptions = assumptions_from_vehicle(loop.vehicle)
+    assumptions = assumptions_from_vehicle(loop.vehicle, sample_s=loop.sample_s)
     return EstimatorBank(
         make_estimator_factory("paper", assumptions), assumptions, pressure_delay_s=0.21
     )
