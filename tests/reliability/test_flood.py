@@ -17,7 +17,7 @@ import pytest
 
 from bench.codec import Catalogue
 
-from ..conftest import REPO, Processes, udp_queued, wait_for_file, wait_until
+from ..conftest import REPO, SEGMENTS, Processes, udp_queued, wait_for_file, wait_until
 
 #: wall-clock rigs: real node processes on a real bus (pytest -m realtime)
 pytestmark = pytest.mark.realtime
@@ -109,14 +109,15 @@ def test_node_keeps_its_cycle_through_a_flood(
     # and measured by benchmarks/receive.py
     assert report["overruns"] <= 0.02 * report["ticks"], report
     assert report["host"]["tx_frames"] >= 0.97 * expected_tx(catalogue, dbc_node, report["wall_s"])
-    # what it could not take was shed, and counted: the frames it read plus those the
-    # kernel dropped from its full buffer account for the flood (less what the loopback
-    # dropped before the socket, which no socket counts). A node with nothing due for a
-    # while reads the backlog all that time (the gateway between its wakes: 40 ms), and
-    # the gateway at times kept up with the whole flood, so that the kernel dropped none
+    # what it could not take at once was shed (reading stopped for the tick) and counted:
+    # the frames it read plus those the kernel dropped from a full buffer account for the
+    # flood (less what the loopback dropped before the socket, which no socket counts).
+    # Whether the kernel dropped any is the machine's pace: a node's 4 MB receive buffer
+    # holds about a second of the flood, read between its ticks, and the estimator and the
+    # gateway have each read a whole flood so that the kernel dropped none
     dropped = report["rx_kernel_dropped"][segment]
     assert report["rx_shed_ticks"] > 0
-    assert dropped is not None and (dropped > 0 or name == "gateway")
+    assert dropped is not None
     assert 0.85 * sent <= report["rx_frames"] + dropped <= sent + 20_000
     # memory: bounded buffers, no growth during the flood
     assert max(samples) - before < 8 * 1024, (before, samples)
@@ -154,7 +155,7 @@ def test_datagrams_that_are_no_can_frames_are_counted_not_fatal(
         "brake_unit",
     )
     wait_for_file(ready, 60, node)
-    transport = select_transport("udp_multicast", udp_port=udp_port)
+    transport = select_transport("udp_multicast", SEGMENTS, udp_port=udp_port)
     rogue, witness = transport.open("vehicle"), transport.open("vehicle")
     sock, destination = rogue._multicast._socket, rogue._multicast._send_destination
     garbage = [b"", b"\x00", b"\x93\x01\x02", b"\x81\xa4data\xc0", bytes(range(256)) * 4]
