@@ -25,7 +25,7 @@ from pathlib import Path
 import can
 
 from bench.argparsing import ArgumentParser
-from bench.codec.catalogue import SEGMENTS
+from bench.codec import Catalogue
 from bench.errors import OutputError, entry_point
 from bench.runtime.process import add_bus_arguments, add_runner_arguments, run_host_process
 from bench.runtime.realtime import epoch_offset
@@ -157,32 +157,34 @@ class TimeOrder:
 
 
 class SegmentWriters:
-    """candump and BLF writers of both segments; pure file I/O, no bus: frames are written
+    """candump and BLF writers of every segment; pure file I/O, no bus: frames are written
     as given (the caller orders them). ``resumed_at``: per segment, the last stamp of the
     log appended to (-inf for a new one)."""
 
-    def __init__(self, run_dir: Path, blf: bool = True, append: bool = False) -> None:
+    def __init__(
+        self, run_dir: Path, segments: Sequence[str], blf: bool = True, append: bool = False
+    ) -> None:
         run_dir.mkdir(parents=True, exist_ok=True)
-        self.resumed_at = dict.fromkeys(SEGMENTS, -math.inf)
+        self.resumed_at = dict.fromkeys(segments, -math.inf)
         if append:
-            for s in SEGMENTS:
+            for s in segments:
                 drop_partial_line(log_path(run_dir, s))
                 self.resumed_at[s] = last_stamp(log_path(run_dir, s))
         self.text = {
             s: can.CanutilsLogWriter(str(log_path(run_dir, s)), channel=s, append=append)
-            for s in SEGMENTS
+            for s in segments
         }
         self.blf = (
             {
                 s: can.BLFWriter(
                     str(blf_part(run_dir, s) if append else log_path(run_dir, s, ".blf"))
                 )
-                for s in SEGMENTS
+                for s in segments
             }
             if blf
             else {}
         )
-        self.frames = dict.fromkeys(SEGMENTS, 0)
+        self.frames = dict.fromkeys(segments, 0)
 
     def write(self, segment: str, epoch_time: float, frame_id: int, data: bytes) -> None:
         msg = can.Message(
@@ -222,10 +224,12 @@ class RecorderHost:
     def __init__(
         self,
         writers: SegmentWriters | Callable[[], SegmentWriters],
+        segments: Sequence[str],
         window: float = REORDER_WINDOW_S,
         offset: float | None = None,
     ) -> None:
-        """``offset``: epoch time minus the runner's clock (default: measured now)."""
+        """``segments``: those it records, the catalogue's; ``offset``: epoch time minus the
+        runner's clock (default: measured now)."""
         self._writers = None
         self._make_writers = writers
         self.overruns = 0
@@ -233,9 +237,9 @@ class RecorderHost:
         self._offset = epoch_offset() if offset is None else offset
         self._last_flush = -1e9
         self.window = window
-        self._order = {s: TimeOrder(window) for s in SEGMENTS}
-        self._heard = dict.fromkeys(SEGMENTS, False)
-        self.received = dict.fromkeys(SEGMENTS, 0)
+        self._order = {s: TimeOrder(window) for s in segments}
+        self._heard = dict.fromkeys(segments, False)
+        self.received = dict.fromkeys(segments, 0)
 
     @property
     def writers(self) -> SegmentWriters:
@@ -295,7 +299,7 @@ class RecorderHost:
 def build_parser() -> argparse.ArgumentParser:
     parser = ArgumentParser(
         prog="bench-recorder",
-        description="Record both bus segments to candump .log (durable) and .blf files.",
+        description="Record every bus segment to candump .log (durable) and .blf files.",
     )
     parser.add_argument("--out", type=Path, required=True, help="run directory")
     parser.add_argument("--no-blf", action="store_true", help="candump logs only")
@@ -322,12 +326,23 @@ def _writable_directory(path: Path) -> None:
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     _writable_directory(args.out)
-    # the files are created once the buses are open: a bad bus or DBC leaves --out empty
-    host = RecorderHost(lambda: SegmentWriters(args.out, blf=not args.no_blf, append=args.append))
+    made: list[RecorderHost] = []
+
+    def make(catalogue: Catalogue) -> tuple[RecorderHost, tuple[str, ...]]:
+        # the files are created once the buses are open: a bad bus or DBC leaves --out empty
+        segments = catalogue.segments
+        host = RecorderHost(
+            lambda: SegmentWriters(args.out, segments, blf=not args.no_blf, append=args.append),
+            segments,
+        )
+        made.append(host)
+        return host, segments
+
     try:
-        return run_host_process(args, lambda _catalogue: (host, SEGMENTS), "Recorder")
+        return run_host_process(args, make, "Recorder")
     finally:
-        host.close()
+        for host in made:
+            host.close()
 
 
 if __name__ == "__main__":

@@ -25,7 +25,6 @@ from bench.analysis.evaluate import TRADEOFF_LAGS_S, evaluate
 from bench.analysis.logs import RunData, read_segment
 from bench.analysis.sweep_report import write_results
 from bench.codec import Catalogue
-from bench.codec.catalogue import SEGMENTS
 from bench.errors import BenchError
 from bench.rig.lockstep import Lockstep
 from bench.rig.plan import RigPlan, make_plan
@@ -109,7 +108,7 @@ def run_point(
     sim = Lockstep(plan, catalogue)
     result = sim.run()
     analysis_started = time.perf_counter()
-    segments = {s: read_segment(s, result.frames[s], catalogue) for s in SEGMENTS}
+    segments = {s: read_segment(s, result.frames[s], catalogue) for s in catalogue.segments}
     estimator = sim.by_name["estimator"].host.node
     manifest = {
         "scenario": asdict(scenario),

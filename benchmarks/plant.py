@@ -81,7 +81,7 @@ def step_cost(scenario: str, catalogue: Catalogue, steps: int = 20000) -> dict[s
 
 def wait_for_plant(catalogue: Catalogue, port: int, timeout: float = 60.0) -> None:
     """Until the plant process sends its first PlantStatus (it is up and stepping)."""
-    bus = select_transport("udp_multicast", udp_port=port).open("plant")
+    bus = select_transport("udp_multicast", Catalogue.load().segments, udp_port=port).open("plant")
     status = catalogue["PlantStatus"].frame_id
     deadline = time.monotonic() + timeout
     try:

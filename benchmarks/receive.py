@@ -32,7 +32,7 @@ from bench.transport import select_transport  # noqa: E402
 
 
 def read_costs(frames: int, port: int, flood_s: float = 1.0) -> dict[str, float]:
-    transport = select_transport("udp_multicast", udp_port=port)
+    transport = select_transport("udp_multicast", Catalogue.load().segments, udp_port=port)
     rx, tx = transport.open("plant"), transport.open("plant")
     msg = can.Message(arbitration_id=0x7FF, data=bytes(8), is_extended_id=False)
     out: dict[str, float] = {}

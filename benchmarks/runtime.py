@@ -60,7 +60,7 @@ def main() -> int:
     catalogue = Catalogue.load()
     port = random.randrange(20000, 60000, 2)
     bus_args = ["--transport", args.transport, "--udp-port", str(port)]
-    transport = select_transport(args.transport, udp_port=port)
+    transport = select_transport(args.transport, Catalogue.load().segments, udp_port=port)
     listener = transport.open("plant")
     tmp = Path(tempfile.mkdtemp(prefix="bench-runtime-"))
     procs = {}

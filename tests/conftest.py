@@ -24,6 +24,8 @@ from bench.transport import select_transport
 from bench.transport.vcan import kernel_has_can, link_exists
 
 REPO = Path(__file__).resolve().parents[1]
+#: the bench DBC's bus segments (plant, vehicle)
+SEGMENTS = Catalogue.load().segments
 
 #: The leak check's own test runs pytest on a leaking test file.
 pytest_plugins = ["pytester"]
@@ -83,7 +85,7 @@ def open_test_bus(
     ``watch`` (message names of ``catalogue``) it receives only those (kernel filters on
     SocketCAN), so a slow harness does not fall behind frames it does not judge."""
     port = int(bus_args[bus_args.index("--udp-port") + 1]) if "--udp-port" in bus_args else None
-    bus = select_transport(bus_args[1], udp_port=port).open(segment)
+    bus = select_transport(bus_args[1], SEGMENTS, udp_port=port).open(segment)
     if watch:
         ids = [catalogue[name].frame_id for name in watch]
         bus.set_filters([{"can_id": i, "can_mask": 0x7FF, "extended": False} for i in ids])

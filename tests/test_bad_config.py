@@ -44,6 +44,8 @@ FILES = {
     "broken.dbc": 'VERSION ""\nBO_ garbage here\n',
     "binary.dbc": "\x00\x01\x02 not a DBC \x7f",
     "empty.dbc": 'VERSION ""\n',
+    "segments_only.dbc": 'VERSION ""\n\nNS_ :\n\nBS_:\n\nBU_:\n\n'
+    'BA_DEF_ BU_ "BenchSegment" ENUM "plant","vehicle","both";\n',
     "runs/bad_json/manifest.json": "{\n",
     "runs/not_object/manifest.json": "[]\n",
 }
@@ -80,7 +82,7 @@ def case(name: str, entry: str, args: str, *needles: str) -> object:
     return pytest.param(entry, args, needles, id=f"{entry}-{name}")
 
 
-SOCKETCAN = "--transport socketcan --plant-channel nosuchcan9"
+SOCKETCAN = "--transport socketcan --segment-channel plant=nosuchcan9"
 CASES = [
     # bench run (real time): all checked before the recorder, gateway and nodes start
     case("toml-syntax", "run", "--scenario {tmp}/syntax.toml {bus}", "syntax.toml", "not valid"),
@@ -123,7 +125,20 @@ CASES = [
     case("run-without-logs", "monitor", "{tmp}/runs/bad_json", "bad_json", "no plant.log"),
     case("not-a-run-dir", "monitor", "{tmp}/nothing_here", "nothing_here", "not a directory"),
     case("unknown-host", "monitor", "--host no.such.host.invalid", "--host", "no.such.host"),
-    case("interface-without-channels", "run", "--transport pcan", "pcan", "--plant-channel"),
+    case("interface-without-channels", "run", "--transport pcan", "pcan", "--segment-channel"),
+    case(
+        "channel-not-segment-channel",
+        "run",
+        "--transport pcan --segment-channel can0",
+        "--segment-channel",
+        "SEGMENT=CHANNEL",
+    ),
+    case(
+        "channel-of-an-unknown-segment",
+        "run",
+        "--transport pcan --segment-channel train=can0",
+        "no segment 'train'",
+    ),
     case("missing-socketcan-channel", "run", SOCKETCAN, "nosuchcan9"),
     # bench run --lockstep
     case("unknown-train-field", "lockstep", "--scenario {tmp}/train_field.toml", "train.speed"),
@@ -158,7 +173,8 @@ CASES = [
     # the nodes, each on its own
     case("unknown-gateway-field", "plant", "--scenario {tmp}/gateway_field.toml {bus}", "latncy"),
     case("nan-latency", "plant", "--scenario {tmp}/nan_latency.toml {bus}", "must be finite"),
-    case("dbc-without-messages", "plant", "--dbc {tmp}/empty.dbc {bus}", "no message"),
+    case("dbc-without-segments", "plant", "--dbc {tmp}/empty.dbc {bus}", "no segments"),
+    case("dbc-without-messages", "plant", "--dbc {tmp}/segments_only.dbc {bus}", "no message"),
     case("missing-socketcan-channel", "plant", SOCKETCAN, "nosuchcan9"),
     case("toml-syntax", "brake_unit", "--vehicle {tmp}/syntax.toml {bus}", "syntax.toml"),
     case("nan-startup-timeout", "brake_unit", "--startup-timeout nan {bus}", "--startup-timeout"),
@@ -179,7 +195,7 @@ CASES = [
     ),
     case("unknown-rule-field", "gateway", "--scenario {tmp}/rule_field.toml {bus}", "delay_ms"),
     case("negative-jitter-flag", "gateway", "--jitter=-1ms {bus}", "--jitter", "must be >= 0"),
-    case("dbc-without-nodes", "driver", "--dbc {tmp}/empty.dbc {bus}", "no node 'Driver'"),
+    case("dbc-without-nodes", "driver", "--dbc {tmp}/segments_only.dbc {bus}", "no node 'Driver'"),
     case("unknown-transport", "recorder", "--transport nonsense", "unknown transport", "nonsense"),
     case("missing-socketcan-channel", "recorder", SOCKETCAN, "nosuchcan9"),
 ]

@@ -17,7 +17,7 @@ import pytest
 from bench.runtime.realtime import MAX_RX_AGE_S, _BusIO, epoch_offset
 from bench.transport import select_transport
 
-from .conftest import wait_until
+from .conftest import SEGMENTS, wait_until
 
 #: wall-clock rigs: real node processes on a real bus (pytest -m realtime)
 pytestmark = pytest.mark.realtime
@@ -35,7 +35,7 @@ class Seen:
 
 @pytest.mark.parametrize("step_s", [15.8, -15.8])
 def test_a_wall_clock_step_does_not_move_the_frames(udp_port: int, step_s: float) -> None:
-    transport = select_transport("udp_multicast", udp_port=udp_port)
+    transport = select_transport("udp_multicast", SEGMENTS, udp_port=udp_port)
     tx, rx = transport.open("plant"), transport.open("plant")
     host = Seen()
     # the offset as it was before the wall clock moved by step_s
@@ -56,7 +56,7 @@ def test_a_wall_clock_step_does_not_move_the_frames(udp_port: int, step_s: float
 def test_stamps_that_are_not_wall_clock_time_are_taken_as_received_now(udp_port: int) -> None:
     """An interface whose stamps count from its own start (not the wall clock): no clock
     step is counted, each frame is taken at the time it is read."""
-    transport = select_transport("udp_multicast", udp_port=udp_port)
+    transport = select_transport("udp_multicast", SEGMENTS, udp_port=udp_port)
     tx, rx = transport.open("plant"), transport.open("plant")
     host = Seen()
     io = _BusIO(host.receive, {"plant": rx}, epoch_offset(), budget=64)

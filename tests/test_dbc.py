@@ -14,6 +14,8 @@ from bench.codec.busload import frame_bits_nominal, frame_bits_worst_case, segme
 from bench.codec.catalogue import NotInCatalogueError
 from bench.paths import default_dbc_path
 
+from .support.segments import NODES, THREE, dbc_with_segments
+
 PROCESS_NODES = {"Driver", "Plant", "BrakeUnit", "Estimator", "Gateway", "Recorder"}
 
 
@@ -163,3 +165,34 @@ def _broken(tmp_path: Path, old: str, new: str) -> Path:
 def test_val_tables_are_checked_at_load(tmp_path: Path, old: str, new: str, error: str) -> None:
     with pytest.raises(CatalogueError, match=error):
         Catalogue.load(_broken(tmp_path, old, new))
+
+
+def test_the_segments_are_the_dbcs(catalogue: Catalogue, tmp_path: Path) -> None:
+    """The bench's two, then a DBC with a third segment (the gateway and the recorder on
+    every one): its own messages appear on all three, the others where they did."""
+    assert catalogue.segments == ("plant", "vehicle")
+    assert catalogue.segments_of("Gateway") == ("plant", "vehicle")
+    assert catalogue.segments_of("Estimator") == ("vehicle",)
+    three = Catalogue.load(
+        dbc_with_segments(tmp_path / "segments.dbc", THREE, {"Gateway": 3, "Recorder": 3})
+    )
+    assert three.segments == ("plant", "vehicle", "train")
+    assert three["GatewayStatus"].segments == ("plant", "vehicle", "train")
+    assert three["AxleSpeed1"].segments == ("plant", "vehicle")
+    assert three.on_segment("train") == [three["GatewayStatus"]]
+
+
+def test_a_message_for_two_other_segments_is_a_clear_error(tmp_path: Path) -> None:
+    """The estimator on a segment of its own: the axle speeds would have to go from the
+    plant's segment to two others, which one gateway hop cannot do."""
+    path = dbc_with_segments(
+        tmp_path / "segments.dbc", THREE, {"Estimator": 2, "Gateway": 3, "Recorder": 3}
+    )
+    with pytest.raises(CatalogueError, match="AxleSpeed1: receivers on vehicle and train"):
+        Catalogue.load(path)
+
+
+def test_a_dbc_without_segments_is_a_clear_error(tmp_path: Path) -> None:
+    path = dbc_with_segments(tmp_path / "segments.dbc", '"both"', {n: 0 for n in NODES})
+    with pytest.raises(CatalogueError, match="no segments"):
+        Catalogue.load(path)

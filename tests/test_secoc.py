@@ -23,7 +23,7 @@ from bench.transport import select_transport
 from bench.vehicle import load_vehicle
 from brake_unit_emulator.node import BrakeUnitNode
 
-from .conftest import Processes, wait_for_file
+from .conftest import SEGMENTS, Processes, wait_for_file
 
 KEY = bytes(range(16))
 OTHER_KEY = bytes(range(1, 17))
@@ -237,7 +237,7 @@ def test_forged_and_replayed_commands_on_a_real_bus(
         "brake_unit",
     )
     wait_for_file(tmp_path / "bu.ready", 60, unit)
-    bus = select_transport("udp_multicast", udp_port=udp_port).open("vehicle")
+    bus = select_transport("udp_multicast", SEGMENTS, udp_port=udp_port).open("vehicle")
     driver = procs.spawn(
         ["-m", "bench.driver", "--scenario", str(scenario), *common, "--duration", "6"],
         "driver",

@@ -16,7 +16,7 @@ from bench.transport import TransportError, select_transport
 from bench.transport.receive_buffer import RECEIVE_BUFFER
 from bench.transport.vcan import kernel_has_can, link_exists
 
-from .conftest import REPO, vcan_available, wait_until
+from .conftest import REPO, SEGMENTS, vcan_available, wait_until
 
 
 def _msg(i: int) -> can.Message:
@@ -46,7 +46,7 @@ def _wait_heard(witness: can.BusABC, first_byte: int, timeout: float = 5.0) -> N
 
 
 def test_auto_explains_its_choice(udp_port: int) -> None:
-    transport = select_transport("auto", udp_port=udp_port, create_links=False)
+    transport = select_transport("auto", SEGMENTS, udp_port=udp_port, create_links=False)
     if vcan_available():
         assert transport.name == "socketcan"
     else:
@@ -57,7 +57,7 @@ def test_auto_explains_its_choice(udp_port: int) -> None:
 
 
 def test_udp_drops_own_frames_and_keeps_segments_apart(udp_port: int) -> None:
-    transport = select_transport("udp_multicast", udp_port=udp_port)
+    transport = select_transport("udp_multicast", SEGMENTS, udp_port=udp_port)
     plant_a, plant_b = transport.open("plant"), transport.open("plant")
     vehicle = transport.open("vehicle")
     try:
@@ -76,7 +76,7 @@ def test_udp_drops_own_frames_and_keeps_segments_apart(udp_port: int) -> None:
 def test_own_frames_in_front_never_hide_the_others(udp_port: int) -> None:
     """A non-blocking read skips any number of own frames queued ahead of a foreign one
     (a node's burst of transmissions must not look like an empty socket)."""
-    transport = select_transport("udp_multicast", udp_port=udp_port)
+    transport = select_transport("udp_multicast", SEGMENTS, udp_port=udp_port)
     node, other = transport.open("plant"), transport.open("plant")
     witness = transport.open("plant")
     try:
@@ -95,7 +95,7 @@ def test_own_frames_in_front_never_hide_the_others(udp_port: int) -> None:
 def test_fast_read_is_recv_without_the_message_and_survives_garbage(udp_port: int) -> None:
     from bench.transport.udp_loopback import UNDECODABLE
 
-    transport = select_transport("udp_multicast", udp_port=udp_port)
+    transport = select_transport("udp_multicast", SEGMENTS, udp_port=udp_port)
     node, other = transport.open("plant"), transport.open("plant")
     witness = transport.open("plant")
     try:
@@ -126,7 +126,7 @@ def _tx_packets(interface: str) -> int:
 def test_udp_traffic_stays_on_loopback(udp_port: int) -> None:
     interfaces = [p.name for p in Path("/sys/class/net").iterdir() if p.name != "lo"]
     before = {i: _tx_packets(i) for i in interfaces}
-    transport = select_transport("udp_multicast", udp_port=udp_port)
+    transport = select_transport("udp_multicast", SEGMENTS, udp_port=udp_port)
     a, b = transport.open("plant"), transport.open("plant")
     try:
         for i in range(300):
@@ -142,7 +142,7 @@ def test_udp_traffic_stays_on_loopback(udp_port: int) -> None:
 def test_virtual_and_python_can_config(monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setenv("CAN_INTERFACE", "virtual")
     monkeypatch.setenv("CAN_CHANNEL", "bench-config-test")
-    transport = select_transport("config")
+    transport = select_transport("config", SEGMENTS)
     a, b = transport.open("vehicle"), transport.open("vehicle")
     try:
         a.send(_msg(7))
@@ -157,23 +157,42 @@ def test_config_without_interface_is_a_clear_error(monkeypatch, tmp_path) -> Non
     monkeypatch.setenv("HOME", str(tmp_path))  # no ~/can.conf
     monkeypatch.chdir(tmp_path)
     with pytest.raises(TransportError, match="names no interface"):
-        select_transport("config").open("plant")
+        select_transport("config", SEGMENTS).open("plant")
 
 
 def test_unknown_interface_is_a_clear_error() -> None:
     with pytest.raises(TransportError, match="unknown transport"):
-        select_transport("nonsense")
+        select_transport("nonsense", SEGMENTS)
 
 
 def test_hardware_interface_needs_channels() -> None:
-    with pytest.raises(TransportError, match="--plant-channel"):
-        select_transport("pcan", vehicle_channel="PCAN_USBBUS1")
+    with pytest.raises(TransportError, match="--segment-channel plant=CHANNEL"):
+        select_transport("pcan", SEGMENTS, channels={"vehicle": "PCAN_USBBUS1"})
+
+
+def test_a_channel_for_a_segment_the_dbc_has_not_is_a_clear_error() -> None:
+    with pytest.raises(TransportError, match="no segment 'train' in the DBC"):
+        select_transport("udp_multicast", SEGMENTS, channels={"train": "239.1.1.1"})
+
+
+def test_every_segment_of_the_dbc_gets_a_bus_of_its_own() -> None:
+    """Three segments: the defaults go on by the segment's place, for every transport."""
+    three = ("plant", "vehicle", "train")
+    udp = select_transport("udp_multicast", three, udp_port=45000)
+    assert {s: (b.channel, b.options["port"]) for s, b in udp.segments.items()} == {
+        "plant": ("239.74.163.10", 45000),
+        "vehicle": ("239.74.163.11", 45001),
+        "train": ("239.74.163.12", 45002),
+    }
+    can_ = select_transport("socketcan", three, channels={"train": "can7"})
+    assert [b.channel for b in can_.segments.values()] == ["vcan0", "vcan1", "can7"]
+    assert can_.cli_args().count("--segment-channel") == 3
 
 
 @pytest.mark.skipif(kernel_has_can()[0] and link_exists("vcan0"), reason="vcan0 exists here")
 def test_missing_socketcan_interface_is_a_clear_error() -> None:
     with pytest.raises(TransportError, match="vcan0"):
-        select_transport("socketcan").open("plant")
+        select_transport("socketcan", SEGMENTS).open("plant")
 
 
 def _bench(*args: str) -> subprocess.CompletedProcess:
@@ -202,10 +221,10 @@ def test_cli_bus_check_over_udp(udp_port: int) -> None:
             [
                 "--transport",
                 "socketcan",
-                "--plant-channel",
-                "nosuchcan0",
-                "--vehicle-channel",
-                "nosuchcan1",
+                "--segment-channel",
+                "plant=nosuchcan0",
+                "--segment-channel",
+                "vehicle=nosuchcan1",
             ],
             id="socketcan-missing",
         ),
@@ -235,13 +254,13 @@ def test_cli_bus_check_over_vcan() -> None:
 
 @pytest.mark.vcan
 def test_auto_prefers_vcan_when_present() -> None:
-    transport = select_transport("auto")
+    transport = select_transport("auto", SEGMENTS)
     assert transport.name == "socketcan", transport.reason
 
 
 def test_auto_in_a_hurry() -> None:
     start = time.monotonic()
-    select_transport("auto", create_links=False)
+    select_transport("auto", SEGMENTS, create_links=False)
     assert time.monotonic() - start < 2.0
 
 
@@ -261,7 +280,10 @@ def test_vcan_links_created_over_netlink_when_root() -> None:
         assert ok, why
         assert all(link_exists(n) for n in names)
         transport = select_transport(
-            "auto", plant_channel=names[0], vehicle_channel=names[1], create_links=False
+            "auto",
+            SEGMENTS,
+            channels={"plant": names[0], "vehicle": names[1]},
+            create_links=False,
         )
         assert transport.name == "socketcan"
         bus_a, bus_b = transport.open("plant"), transport.open("plant")
@@ -300,7 +322,7 @@ def _socket_of(bus: can.BusABC) -> socket.socket:
 def test_every_bus_gets_a_receive_buffer_for_a_second_of_frames(name: str, udp_port: int) -> None:
     # the default (about 210 kB) held 0.1-0.2 s of a segment: a node descheduled for longer
     # lost most of its frames (the SocketCAN lane's emulated VM, under load)
-    transport = select_transport(name, udp_port=udp_port)
+    transport = select_transport(name, SEGMENTS, udp_port=udp_port)
     bus = transport.open("plant")
     try:
         granted = _socket_of(bus).getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF)

@@ -296,13 +296,15 @@ def bus_load(run: RunData, catalogue: Catalogue) -> dict:
     return out
 
 
-def gateway_latency(run: RunData, configured: dict[str, float]) -> dict:
-    """Median / p99 one-way latency per direction, frames matched by counter."""
+def gateway_latency(run: RunData, catalogue: Catalogue, configured: dict[str, float]) -> dict:
+    """Median / p99 one-way latency per direction (each family's from its sender's segment
+    to the one the gateway carries it to), frames matched by counter."""
     out = {}
-    for family, origin, target in (
-        ("AxleSpeed", "plant", "vehicle"),
-        ("BrakeCylinderPressure", "vehicle", "plant"),
-    ):
+    for family in ("AxleSpeed", "BrakeCylinderPressure"):
+        first = catalogue[f"{family}1"]
+        origin, target = first.origin, first.forwarded_to
+        if target is None:
+            continue
         latencies: list[float] = []
         expected = configured.get(family, 0.1)
         for i in range(run.axles):
@@ -450,7 +452,7 @@ def evaluate(
         "wsp_cycles": wsp_cycles(run),
         "bus_load": bus_load(run, catalogue),
         "gateway_latency": gateway_latency(
-            run, {"AxleSpeed": speed_latency, "BrakeCylinderPressure": speed_latency}
+            run, catalogue, {"AxleSpeed": speed_latency, "BrakeCylinderPressure": speed_latency}
         ),
         "nodes": node_health(run),
         "degraded": bool(manifest.get("degraded", False)),

@@ -18,7 +18,6 @@ import numpy as np
 
 from bench.codec import Catalogue
 from bench.codec.batch import decode_log
-from bench.codec.catalogue import SEGMENTS
 from bench.errors import BenchError
 
 log = logging.getLogger(__name__)
@@ -164,7 +163,7 @@ def load_run(
         raise RunError(f"{manifest_path}: expected a JSON object, got {type(manifest).__name__}")
     catalogue = catalogue or Catalogue.load()
     segments = {}
-    for segment in SEGMENTS:
+    for segment in catalogue.segments:
         if frames is not None:
             segments[segment] = read_segment(segment, frames[segment], catalogue)
             continue

@@ -12,10 +12,14 @@ from pathlib import Path
 import can
 
 from bench.codec import Catalogue, Encoder, Receiver
-from bench.codec.catalogue import SEGMENTS
 from bench.rig.attach import wait_for_run_end
-from bench.runtime.process import add_bus_arguments, fail, transport_from_args
-from bench.transport import TransportError, select_transport
+from bench.runtime.process import (
+    add_bus_arguments,
+    fail,
+    segment_channels,
+    transport_from_args,
+)
+from bench.transport import TransportError, default_vcan, select_transport
 from bench.transport.vcan import create_vcan, kernel_has_can
 
 #: A real DBC message with no consumer on the bench: safe to inject for a check.
@@ -45,7 +49,7 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
         "take are shed and counted). Only ever on the bench's own segments.",
     )
     add_bus_arguments(flood)
-    flood.add_argument("--segment", choices=SEGMENTS, default="vehicle")
+    flood.add_argument("--segment", default="vehicle", help="a segment of the DBC (vehicle)")
     flood.add_argument("--duration", type=float, default=5.0, help="seconds (5)")
     flood.add_argument(
         "--id", type=lambda text: int(text, 0), default=0x7FF, help="frame ID (0x7FF)"
@@ -54,14 +58,21 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     flood.set_defaults(func=run_flood)
     setup = sub.add_parser(
         "setup",
-        help="create vcan0 / vcan1 if this process may, and say which transport auto picks",
+        help="create the vcan links (vcan0, vcan1) if this process may, and say which "
+        "transport auto picks",
         description="Create the bench's vcan links (pyroute2 netlink; needs root or "
         "CAN_NET_ADMIN and the vcan module) and report the transport 'auto' will choose. With "
         "--hold it then keeps running, so that a container holding the network namespace "
         "other containers share stays up; --status-file is written once the links are set.",
     )
-    setup.add_argument("--plant-channel", default="vcan0")
-    setup.add_argument("--vehicle-channel", default="vcan1")
+    setup.add_argument(
+        "--segment-channel",
+        action="append",
+        default=[],
+        metavar="SEGMENT=CHANNEL",
+        help="the vcan link of one segment (default vcan0, vcan1, ... in the DBC's order)",
+    )
+    setup.add_argument("--dbc", type=Path, help="message catalogue (default dbc/bench.dbc)")
     setup.add_argument("--hold", action="store_true", help="keep running until SIGTERM")
     setup.add_argument(
         "--until-run-ends",
@@ -76,20 +87,18 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
 
 
 def run_setup(args: argparse.Namespace) -> int:
+    segments = Catalogue.load(args.dbc).segments
+    channels = segment_channels(args)
+    links = {**default_vcan(segments), **channels}
     has_can, why = kernel_has_can()
     if has_can:
-        ok, why = create_vcan([args.plant_channel, args.vehicle_channel])
+        ok, why = create_vcan([links[s] for s in segments])
     if has_can and ok:
-        print(f"vcan ready: {args.plant_channel}, {args.vehicle_channel}")
+        print(f"vcan ready: {', '.join(links[s] for s in segments)}")
     else:
         print(f"no vcan ({why}): the nodes fall back to udp_multicast on loopback")
 
-    transport = select_transport(
-        "auto",
-        plant_channel=args.plant_channel,
-        vehicle_channel=args.vehicle_channel,
-        create_links=False,
-    )
+    transport = select_transport("auto", segments, channels=channels, create_links=False)
     line = f"transport auto -> {transport.name} ({transport.reason})"
     print(line, flush=True)
     if args.status_file:
@@ -117,7 +126,10 @@ def run_flood(args: argparse.Namespace) -> int:
         return fail(f"--duration must be in (0, 3600] s, got {args.duration}", 2)
     if not 0 <= args.id <= 0x7FF:
         return fail(f"--id must be an 11-bit identifier (0..0x7FF), got {args.id:#x}", 2)
-    bus = transport_from_args(args).open(args.segment)
+    segments = Catalogue.load(args.dbc).segments
+    if args.segment not in segments:
+        return fail(f"--segment must be one of the DBC's: {', '.join(segments)}", 2)
+    bus = transport_from_args(args, segments).open(args.segment)
     msg = can.Message(arbitration_id=args.id, data=bytes(args.dlc), is_extended_id=False)
     repeat = getattr(bus, "send_repeatedly", None)
     stop = threading.Event()
@@ -148,10 +160,10 @@ def run_flood(args: argparse.Namespace) -> int:
 
 def run_check(args: argparse.Namespace) -> int:
     catalogue = Catalogue.load(args.dbc)
-    transport = transport_from_args(args)
+    transport = transport_from_args(args, catalogue.segments)
     print(f"transport: {transport.name} ({transport.reason})")
     ok = True
-    for segment in SEGMENTS:
+    for segment in catalogue.segments:
         result = _check_segment(transport, segment, catalogue, args.count, args.timeout)
         ok &= result["ok"]
         latency = result["latency_ms"]

@@ -7,7 +7,6 @@ import json
 
 from bench.codec import Catalogue
 from bench.codec.busload import DEFAULT_BITRATE, frame_bits_worst_case, segment_load
-from bench.codec.catalogue import SEGMENTS
 
 
 def add_subparser(subparsers: argparse._SubParsersAction) -> None:
@@ -25,7 +24,7 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     catalogue = Catalogue.load(args.dbc)
-    loads = {s: segment_load(catalogue, s, args.bitrate) for s in SEGMENTS}
+    loads = {s: segment_load(catalogue, s, args.bitrate) for s in catalogue.segments}
     if args.json:
         print(
             json.dumps(

@@ -8,7 +8,6 @@ import threading
 from pathlib import Path
 
 from bench.codec import Catalogue
-from bench.codec.catalogue import SEGMENTS
 from bench.errors import UsageError
 from bench.live.server import DEFAULT_PORT, LiveServer
 from bench.live.source import LiveHost, Playback
@@ -20,7 +19,6 @@ from bench.runtime.process import (
     run_host_process,
     single_interface,
 )
-from bench.transport import Transport
 from bench.vehicle import load_vehicle
 
 
@@ -81,7 +79,8 @@ def run(args: argparse.Namespace) -> int:
     server = LiveServer(host.snapshot, args.host, args.port)
     server.start()
     try:
-        return run_host_process(args, lambda _c: (host, _segments(single)), "Monitor", single)
+        segments = tuple(single.segments) if single is not None else catalogue.segments
+        return run_host_process(args, lambda _c: (host, segments), "Monitor", single)
     finally:
         server.close()
 
@@ -95,10 +94,6 @@ def _run_vehicle(run_dir: Path | None) -> str | None:
         return manifest["scenario"]["vehicle"] or None
     except (OSError, ValueError, KeyError, TypeError):
         return None  # a run without a readable manifest plays on the default vehicle
-
-
-def _segments(single: Transport | None) -> tuple[str, ...]:
-    return tuple(single.segments) if single is not None else SEGMENTS
 
 
 def _playback(args: argparse.Namespace, state: LiveState) -> int:

@@ -236,7 +236,7 @@ def run(args: argparse.Namespace) -> int:
 
 def _run(args: argparse.Namespace) -> int:
     plan, catalogue = prepare(args)
-    transport = transport_from_args(args)
+    transport = transport_from_args(args, catalogue.segments)
     out = args.out or Path("runs") / f"{plan.scenario.name}-{datetime.now():%Y%m%d-%H%M%S}"
     if out.exists() and any(out.iterdir()):
         return fail(f"run directory {out} exists and is not empty: choose another --out", 2)

@@ -20,8 +20,8 @@ from bench.codec.kernels import LayoutError, MessageCodec, message_codec
 from bench.errors import BenchError
 from bench.paths import default_dbc_path
 
-#: Names of the two bus segments, and the value for nodes on both.
-SEGMENTS = ("plant", "vehicle")
+#: The ``BenchSegment`` of a node on every segment (the gateway, the recorder); the other
+#: values of that attribute's definition are the segments, in the DBC's order.
 BOTH = "both"
 
 #: The E2E fields every bench message carries (see bench.codec.e2e).
@@ -77,6 +77,8 @@ class MessageSpec:
     signals: tuple[SignalSpec, ...]
     origin: str  # segment the sender sits on ("both" for the gateway's own messages)
     forwarded_to: str | None  # segment the gateway carries it to, if any
+    #: segments on which it appears, origin first (every segment for the gateway's own)
+    segments: tuple[str, ...]
     dbc: cantools.database.can.Message
     codec: MessageCodec  # its fields and ranges as tables for the codec's kernels
     auth_byte: int | None = None  # first byte of the SecOC MAC, if the message is secured
@@ -87,21 +89,16 @@ class MessageSpec:
                 return spec
         raise KeyError(f"message {self.name} has no signal {name!r}")
 
-    @property
-    def segments(self) -> tuple[str, ...]:
-        """Segments on which this message appears (origin first)."""
-        if self.origin == BOTH:
-            return SEGMENTS
-        return (self.origin,) if self.forwarded_to is None else (self.origin, self.forwarded_to)
-
 
 class Catalogue:
     """The bench's DBC, loaded in cantools strict mode, indexed by name and identifier."""
 
     def __init__(self, db: cantools.database.can.Database) -> None:
         self.db = db
+        #: the bus segments, from the choices of the DBC's ``BenchSegment`` node attribute
+        self.segments: tuple[str, ...] = _segments(db)
         self.node_segments = _node_segments(db)
-        specs = [_message_spec(m, self.node_segments) for m in db.messages]
+        specs = [_message_spec(m, self.node_segments, self.segments) for m in db.messages]
         self.messages: dict[str, MessageSpec] = {m.name: m for m in specs}
         self.by_id: dict[int, MessageSpec] = {m.frame_id: m for m in specs}
         #: (message family, signal) -> the codes of its VAL_ table (see :meth:`choices`)
@@ -175,6 +172,11 @@ class Catalogue:
         """Bus code of ``message.signal`` -> member of a core's own enum (see
         :func:`decode_map`)."""
         return decode_map(self.choices(message, signal), core)
+
+    def segments_of(self, node: str) -> tuple[str, ...]:
+        """The segments ``node`` sits on: its own, or every one for a node on ``both``."""
+        segment = self.node_segments[node]
+        return self.segments if segment == BOTH else (segment,)
 
     def sent_by(self, node: str) -> list[MessageSpec]:
         """Messages whose DBC sender is ``node``."""
@@ -291,6 +293,18 @@ class _NodeSegments(dict[str, str]):
         raise NotInCatalogueError(f"no node {node!r} in the catalogue")
 
 
+def _segments(db: cantools.database.can.Database) -> tuple[str, ...]:
+    definition = (db.dbc.attribute_definitions if db.dbc else {}).get("BenchSegment")
+    choices = tuple(definition.choices or ()) if definition is not None else ()
+    segments = tuple(c for c in choices if c != BOTH)
+    if not segments:
+        raise CatalogueError(
+            "no segments: the DBC needs a node attribute BenchSegment, an ENUM of the segment "
+            f'names and "{BOTH}"'
+        )
+    return segments
+
+
 def _node_segments(db: cantools.database.can.Database) -> dict[str, str]:
     segments: dict[str, str] = _NodeSegments()
     for node in db.nodes:
@@ -303,7 +317,11 @@ def _node_segments(db: cantools.database.can.Database) -> dict[str, str]:
     return segments
 
 
-def _message_spec(msg: cantools.database.can.Message, node_segments: dict[str, str]) -> MessageSpec:
+def _message_spec(
+    msg: cantools.database.can.Message,
+    node_segments: dict[str, str],
+    all_segments: tuple[str, ...],
+) -> MessageSpec:
     names = [s.name for s in msg.signals]
     if names[:2] != [CRC_SIGNAL, COUNTER_SIGNAL]:
         raise CatalogueError(f"{msg.name}: the first signals must be CRC and Counter, got {names}")
@@ -322,9 +340,17 @@ def _message_spec(msg: cantools.database.can.Message, node_segments: dict[str, s
     origin = node_segments[sender]
     forwarded = None
     if origin != BOTH:
-        other = "vehicle" if origin == "plant" else "plant"
-        if any(node_segments.get(r) == other for r in receivers):
-            forwarded = other
+        others = sorted(
+            {node_segments.get(r) for r in receivers} - {origin, BOTH, None},
+            key=all_segments.index,
+        )
+        if len(others) > 1:
+            raise CatalogueError(
+                f"{msg.name}: receivers on {' and '.join(others)}: the gateway carries a "
+                "message from its sender's segment to one other segment"
+            )
+        forwarded = others[0] if others else None
+    on = all_segments if origin == BOTH else (origin,) if forwarded is None else (origin, forwarded)
     auth_byte = None
     application = []
     for s in msg.signals[2:]:
@@ -368,6 +394,7 @@ def _message_spec(msg: cantools.database.can.Message, node_segments: dict[str, s
         signals=signals,
         origin=origin,
         forwarded_to=forwarded,
+        segments=on,
         dbc=msg,
         codec=codec,
         auth_byte=auth_byte,

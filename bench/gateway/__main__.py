@@ -47,7 +47,8 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     def make(catalogue):
         check_gateway(catalogue, setup, scenario.label, noise_flag=bool(args.noise))
-        return GatewayHost(catalogue, setup, seed), ("plant", "vehicle")
+        host = GatewayHost(catalogue, setup, seed)
+        return host, host.segments
 
     return run_host_process(args, make, "Gateway")
 

@@ -13,7 +13,6 @@ import itertools
 import math
 
 from bench.codec import Catalogue, Encoder, Receiver
-from bench.codec.catalogue import SEGMENTS
 from bench.gateway.impairment import ImpairmentModel
 from bench.gateway.setup import GatewaySetup
 from bench.runtime.host import RawFrame
@@ -36,6 +35,8 @@ class GatewayHost:
 
     def __init__(self, catalogue: Catalogue, setup: GatewaySetup, seed: int = 0) -> None:
         self.catalogue = catalogue
+        #: it sits on every segment, between them
+        self.segments: tuple[str, ...] = catalogue.segments_of("Gateway")
         self.model = ImpairmentModel(catalogue, setup, seed)
         self.model.warm()  # its kernels loaded now, not on the first frame
         next(iter(catalogue)).codec.warm()
@@ -52,7 +53,7 @@ class GatewayHost:
         self.overruns = 0
         self.finished = False
         self.released = 0
-        self.tx_frames = 0  # its own messages (the status, on both segments)
+        self.tx_frames = 0  # its own messages (the status, on every segment)
         self.release_lateness: list[float] = []
         #: how long it may go without reading its buses: a frame that waited this long
         #: unread is still read before its release, whatever the stream's delay
@@ -89,7 +90,7 @@ class GatewayHost:
             self.released += 1
         for name in self.schedule.due(now):
             frame_id, payload = self.encoder.encode(name, self._status())
-            out.extend((segment, frame_id, payload) for segment in SEGMENTS)
+            out.extend((segment, frame_id, payload) for segment in self.segments)
             self.tx_frames += 1
         return out
 

@@ -7,12 +7,11 @@ import heapq
 import json
 import threading
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 
 import can
 
-from bench.codec.catalogue import SEGMENTS
 from bench.errors import UsageError
 from bench.live.state import LiveState
 from bench.runtime.realtime import epoch_offset
@@ -100,14 +99,14 @@ class EventsFile:
         return events
 
 
-def log_files(run_dir: Path) -> dict[str, Path]:
+def log_files(run_dir: Path, segments: Sequence[str]) -> dict[str, Path]:
     """The candump logs of a run directory, per segment; a clear error if there are none."""
     if not run_dir.is_dir():
         raise UsageError("RUN_DIR", f"{run_dir} is not a directory")
-    found = {s: run_dir / f"{s}.log" for s in SEGMENTS if (run_dir / f"{s}.log").is_file()}
+    found = {s: run_dir / f"{s}.log" for s in segments if (run_dir / f"{s}.log").is_file()}
     if not found:
         raise UsageError(
-            "RUN_DIR", f"{run_dir} has no {' or '.join(f'{s}.log' for s in SEGMENTS)}: no run"
+            "RUN_DIR", f"{run_dir} has no {' or '.join(f'{s}.log' for s in segments)}: no run"
         )
     return found
 
@@ -125,7 +124,7 @@ class Playback:
     def __init__(self, run_dir: Path, state: LiveState, speed: float = 1.0) -> None:
         if not 0.0 < speed <= 1000.0:
             raise UsageError("--speed", f"must be in (0, 1000], got {speed}")
-        self.files = log_files(run_dir)
+        self.files = log_files(run_dir, state.catalogue.segments)
         self.state = state
         self.lock = threading.Lock()
         self.speed = speed

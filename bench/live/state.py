@@ -1,4 +1,4 @@
-"""What the live page shows, kept from the frames of both segments: no I/O, no threads.
+"""What the live page shows, kept from the frames of every segment: no I/O, no threads.
 
 Every frame is counted and decoded (through the DBC, supervised as a receiver would: E2E
 CRC, counters, ranges) the moment it arrives; the plotted series are sampled from the latest
@@ -17,7 +17,6 @@ from itertools import islice
 
 from bench.codec import Catalogue, Receiver
 from bench.codec.busload import DEFAULT_BITRATE, frame_bits_worst_case
-from bench.codec.catalogue import SEGMENTS
 
 #: plotted resolution of every series (s of bus time)
 SAMPLE_S = 0.1
@@ -42,13 +41,17 @@ NODES = {  # heartbeat message -> node
 }
 
 
-def forwarded(axles: int) -> dict[str, frozenset[str]]:
-    """The messages the gateway forwards, by direction, for a vehicle of ``axles``: the
-    page's one-way latency comes from their counters."""
-    return {
-        "plant->vehicle": frozenset(f"AxleSpeed{i}" for i in range(1, axles + 1)),
-        "vehicle->plant": frozenset(f"BrakeCylinderPressure{i}" for i in range(1, axles + 1)),
-    }
+def forwarded(catalogue: Catalogue, axles: int) -> dict[str, frozenset[str]]:
+    """The axle speeds and cylinder pressures the gateway forwards, by direction (sender's
+    segment -> the other), for a vehicle of ``axles``: the page's one-way latency comes
+    from their counters."""
+    out: dict[str, set[str]] = {}
+    for family in ("AxleSpeed", "BrakeCylinderPressure"):
+        for i in range(1, axles + 1):
+            spec = catalogue[f"{family}{i}"]
+            if spec.forwarded_to is not None:
+                out.setdefault(f"{spec.origin}->{spec.forwarded_to}", set()).add(spec.name)
+    return {direction: frozenset(names) for direction, names in out.items()}
 
 
 @dataclass
@@ -93,10 +96,10 @@ class LiveState:
         self.catalogue = catalogue
         self.radius = wheel_radius_m
         self.axles = axles
-        self.forwarded = forwarded(axles)
+        self.forwarded = forwarded(catalogue, axles)
         self.bitrate = bitrate
-        self.receivers = {s: Receiver(catalogue) for s in SEGMENTS}
-        self.frames = dict.fromkeys(SEGMENTS, 0)
+        self.receivers = {s: Receiver(catalogue) for s in catalogue.segments}
+        self.frames = dict.fromkeys(catalogue.segments, 0)
         self.latest: dict[tuple[str, str], float] = {}  # (message, signal) -> value
         self.methods = {
             code: name.lower().replace("_", "-")  # as the report names them: fixed-lag
@@ -112,7 +115,7 @@ class LiveState:
         self.start: float | None = None
         self.now = -math.inf
         self._next_sample = -math.inf
-        self._bits: dict[str, deque] = {s: deque() for s in SEGMENTS}
+        self._bits: dict[str, deque] = {s: deque() for s in catalogue.segments}
         self.health: dict[str, dict] = {}
         self._sent: dict[str, deque] = {}  # forwarded message -> (counter, t) on its origin
         self._latency: dict[str, deque] = {d: deque() for d in self.forwarded}

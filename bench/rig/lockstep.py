@@ -27,13 +27,12 @@ import os
 import sys
 import time
 import traceback
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
 from pathlib import Path
 
 from bench.codec import Catalogue
-from bench.codec.catalogue import SEGMENTS
 from bench.codec.secoc import write_key
 from bench.errors import OutputError
 from bench.manifest import base_manifest
@@ -100,7 +99,7 @@ class Lockstep:
                 Slot(
                     node.name,
                     host,
-                    host.segments if isinstance(host, NodeHost) else SEGMENTS,
+                    host.segments,
                     round(host.tick_period / TICK),
                     start_tick=round(startup_s / TICK) if node.starts_scenario else 0,
                     integrates=isinstance(host, NodeHost) and host.integrates,
@@ -112,7 +111,13 @@ class Lockstep:
 
     def run(self, progress: Callable[[float, float], None] | None = None) -> LockstepResult:
         """Simulate to the end; ``progress(t, v)`` is called once per simulated second."""
-        clock = _VirtualClock(self.hosts, self.monitor, round(self.startup_s / TICK), progress)
+        clock = _VirtualClock(
+            self.hosts,
+            self.catalogue.segments,
+            self.monitor,
+            round(self.startup_s / TICK),
+            progress,
+        )
         start = time.perf_counter()
         last = clock.run()
         wall = time.perf_counter() - start
@@ -149,6 +154,7 @@ class _VirtualClock(Scheduler):
     def __init__(
         self,
         slots: list[Slot],
+        segments: Sequence[str],
         monitor: RunMonitor,
         scenario_tick: int,
         progress: Callable[[float, float], None] | None,
@@ -158,8 +164,8 @@ class _VirtualClock(Scheduler):
         self.scenario_tick = scenario_tick
         self.progress = progress
         self.verdict: Verdict | None = None
-        self.frames: Frames = {s: [] for s in SEGMENTS}
-        self._attached = {s: [h for h in slots if s in h.segments] for s in SEGMENTS}
+        self.frames: Frames = {s: [] for s in segments}
+        self._attached = {s: [h for h in slots if s in h.segments] for s in segments}
         self._pending: list[tuple[str, float, int, bytes, Slot]] = []
 
     def emit(self, slot: Slot, frames: list, stamp: float) -> None:
@@ -194,9 +200,9 @@ class _InMemory:
     """The recorder's writers' interface, kept in memory: each segment's frames in the
     order the recorder writes them."""
 
-    def __init__(self) -> None:
-        self.resumed_at = dict.fromkeys(SEGMENTS, -math.inf)
-        self.frames: Frames = {s: [] for s in SEGMENTS}
+    def __init__(self, segments: Sequence[str]) -> None:
+        self.resumed_at = dict.fromkeys(segments, -math.inf)
+        self.frames: Frames = {s: [] for s in segments}
 
     def write(self, segment: str, stamp: float, frame_id: int, data: bytes) -> None:
         self.frames[segment].append((stamp, frame_id, data))
@@ -211,8 +217,8 @@ class _InMemory:
 def recorded(frames: Frames) -> tuple[RecorderHost, Frames]:
     """Simulated frames through the recorder's own host: the host (its stats) and each
     segment's frames in the order it writes them."""
-    memory = _InMemory()
-    recorder = RecorderHost(lambda: memory, offset=0.0)
+    memory = _InMemory(tuple(frames))
+    recorder = RecorderHost(lambda: memory, tuple(frames), offset=0.0)
     for segment, items in frames.items():
         for ts, fid, data in items:
             recorder.receive(segment, fid, data, ts)
@@ -222,7 +228,7 @@ def recorded(frames: Frames) -> tuple[RecorderHost, Frames]:
 
 def write_logs(run_dir: Path, ordered: Frames, blf: bool = True) -> None:
     """The recorder's files (candump, and BLF unless ``blf`` is False) of frames it ordered."""
-    writers = SegmentWriters(run_dir, blf=blf)
+    writers = SegmentWriters(run_dir, tuple(ordered), blf=blf)
     try:
         for segment, items in ordered.items():
             for stamp, fid, data in items:
@@ -257,7 +263,7 @@ class LogWriting:
 
 
 def _write_logs_aside(run_dir: Path, ordered: Frames, blf: bool) -> LogWriting:
-    """:func:`write_logs` in a forked child: both logs are written while the parent goes on
+    """:func:`write_logs` in a forked child: the logs are written while the parent goes on
     (on two cores that is the report's time, not added to it)."""
     sys.stdout.flush()
     sys.stderr.flush()
@@ -296,7 +302,7 @@ def run_to_directory(
         {
             "name": "lockstep",
             "reason": "simulated buses on a virtual clock",
-            "segments": dict.fromkeys(SEGMENTS, "simulated"),
+            "segments": dict.fromkeys(catalogue.segments, "simulated"),
             "time_scale": None,
         },
         started,

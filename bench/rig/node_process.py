@@ -17,7 +17,6 @@ from pathlib import Path
 
 from bench.argparsing import ArgumentParser
 from bench.codec import Catalogue
-from bench.codec.catalogue import SEGMENTS
 from bench.errors import UsageError, entry_point
 from bench.gateway.host import GatewayHost
 from bench.rig.hosts import Host, build_host
@@ -27,7 +26,6 @@ from bench.runtime.process import (
     add_bus_arguments,
     add_runner_arguments,
     add_secoc_arguments,
-    node_segments,
     run_host_process,
     secoc_key_from_args,
 )
@@ -64,8 +62,8 @@ def host_from_plan(
     """The host of ``node`` of ``plan`` and the segments it sits on."""
     host = build_host(node, plan, catalogue, secoc_key)
     if isinstance(host, GatewayHost):
-        return host, SEGMENTS  # the gateway sits on every segment, between them
-    return host, node_segments(catalogue, host.node)
+        return host, host.segments  # the gateway sits on every segment, between them
+    return host, host.segments
 
 
 @entry_point

@@ -24,7 +24,6 @@ from pathlib import Path
 import can
 
 from bench.codec import Catalogue
-from bench.codec.catalogue import SEGMENTS
 from bench.codec.secoc import write_key
 from bench.errors import UsageError
 from bench.manifest import base_manifest
@@ -197,7 +196,7 @@ class Supervisor:
         ok, reason = False, ""
         try:
             # the buses first: if one cannot be opened, nothing is written and nothing started
-            for segment in SEGMENTS:
+            for segment in self.catalogue.segments:
                 buses[segment] = self.transport.open(segment)
             self.group.nodes_dir.mkdir(parents=True, exist_ok=True)
             if self.secoc_key is not None:
@@ -381,7 +380,9 @@ class Supervisor:
             {
                 "name": self.transport.name,
                 "reason": self.transport.reason,
-                "segments": {s: self.transport.segments[s].describe() for s in SEGMENTS},
+                "segments": {
+                    s: self.transport.segments[s].describe() for s in self.catalogue.segments
+                },
                 "time_scale": self.time_scale,
                 # why it is not 1 when nobody asked for another (SCHED_FIFO refused)
                 "time_scale_reason": self.time_scale_reason,

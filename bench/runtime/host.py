@@ -13,7 +13,6 @@ import math
 from collections.abc import Mapping
 
 from bench.codec import Catalogue, EncodeError, Encoder, Frame, Receiver
-from bench.codec.catalogue import BOTH, SEGMENTS
 from bench.codec.secoc import Signer, Verifier
 from bench.runtime.node import Inputs, Node, NodeState
 from bench.runtime.schedule import CheckGrid, TxSchedule
@@ -52,8 +51,7 @@ class NodeHost:
         )
         self.encoder = Encoder(catalogue, Signer(secoc_key) if secoc_key else None)
         # the node must be in the catalogue before its codes are looked up there
-        segment = catalogue.node_segments[node.name]
-        self.segments: tuple[str, ...] = SEGMENTS if segment == BOTH else (segment,)
+        self.segments: tuple[str, ...] = catalogue.segments_of(node.name)
         self.status_name = getattr(catalogue.status_message(node.name), "name", None)
         self._state_code = (
             catalogue.encode_map(self.status_name, "State", NodeState) if self.status_name else {}

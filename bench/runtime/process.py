@@ -8,11 +8,10 @@ import logging
 import math
 import os
 import sys
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
 from bench.codec import Catalogue
-from bench.codec.catalogue import BOTH, SEGMENTS
 from bench.codec.secoc import load_key
 from bench.errors import EXIT_USAGE as EXIT_USAGE  # re-exported with fail for the CLIs
 from bench.errors import UsageError
@@ -47,14 +46,20 @@ def add_bus_arguments(parser: argparse.ArgumentParser) -> None:
         help="auto (default, or $BENCH_TRANSPORT), socketcan, udp_multicast, virtual, config "
         "(python-can's own configuration), or any python-can interface name",
     )
-    group.add_argument("--plant-channel", help="channel of the plant segment (default vcan0)")
-    group.add_argument("--vehicle-channel", help="channel of the vehicle segment (default vcan1)")
+    group.add_argument(
+        "--segment-channel",
+        action="append",
+        default=[],
+        metavar="SEGMENT=CHANNEL",
+        help="the channel of one segment of the DBC, e.g. plant=can0 (repeat per segment; "
+        "default vcan0, vcan1, ... in the DBC's order: plant, vehicle)",
+    )
     group.add_argument("--bitrate", type=int, help="bitrate for hardware interfaces")
     group.add_argument(
         "--udp-port",
         type=int,
-        help="udp_multicast: plant segment port, vehicle = port + 1 "
-        "(default 43113 or $BENCH_UDP_PORT)",
+        help="udp_multicast: the first segment's port (plant), the next segment's the next "
+        "port (default 43113 or $BENCH_UDP_PORT)",
     )
     group.add_argument(
         "--udp-interface",
@@ -89,8 +94,8 @@ def single_interface(args: argparse.Namespace, segment: str = "vehicle") -> Tran
     or ``config`` name a bench transport and are moved to ``--transport``)."""
     if args.interface in ("udp_multicast", "auto", "config"):
         args.transport = args.interface
-    if args.channel and not args.interface and getattr(args, f"{segment}_channel") is None:
-        setattr(args, f"{segment}_channel", args.channel)
+    if args.channel and not args.interface and segment not in segment_channels(args):
+        args.segment_channel = [*args.segment_channel, f"{segment}={args.channel}"]
     options = {} if args.bitrate is None else {"bitrate": args.bitrate}
     if args.interface and args.interface not in ("udp_multicast", "auto", "config"):
         spec = BusSpec(args.interface, args.channel, options)
@@ -171,11 +176,25 @@ def secoc_key_from_args(args: argparse.Namespace) -> bytes | None:
     return None if path is None else load_key(path)
 
 
-def transport_from_args(args: argparse.Namespace) -> Transport:
+def segment_channels(args: argparse.Namespace) -> dict[str, str]:
+    """``--segment-channel SEGMENT=CHANNEL`` flags as a mapping (a UsageError if malformed)."""
+    channels: dict[str, str] = {}
+    for item in getattr(args, "segment_channel", None) or []:
+        segment, sep, channel = item.partition("=")
+        if not sep or not segment or not channel:
+            raise UsageError("--segment-channel", f"must be SEGMENT=CHANNEL, got {item!r}")
+        if segment in channels:
+            raise UsageError("--segment-channel", f"{segment} given twice")
+        channels[segment] = channel
+    return channels
+
+
+def transport_from_args(args: argparse.Namespace, segments: Sequence[str]) -> Transport:
+    """The transport the bus flags describe, for ``segments`` (the catalogue's)."""
     return select_transport(
         args.transport,
-        plant_channel=args.plant_channel,
-        vehicle_channel=args.vehicle_channel,
+        segments,
+        channels=segment_channels(args),
         udp_port=args.udp_port,
         udp_interface=args.udp_interface,
         bitrate=args.bitrate,
@@ -212,7 +231,7 @@ def run_host_process(
         raise UsageError("--resume", "needs --checkpoint FILE")
     catalogue = Catalogue.load(args.dbc)
     host, segments = make_host(catalogue)
-    transport = transport or transport_from_args(args)
+    transport = transport or transport_from_args(args, catalogue.segments)
     if getattr(args, "standby", None) is not None and not _wait_for_go(args.standby):
         return EXIT_OK  # a spare the supervisor did not need
     resumed = _resume(host, args) if checkpoint_path is not None else None
@@ -324,17 +343,12 @@ def _resume(host: NodeHost, args: argparse.Namespace) -> dict[str, object] | Non
     return {"from_checkpoint": True}
 
 
-def node_segments(catalogue: Catalogue, node: Node) -> tuple[str, ...]:
-    segment = catalogue.node_segments[node.name]
-    return SEGMENTS if segment == BOTH else (segment,)
-
-
 def run_node_process(args: argparse.Namespace, node: Node, **host_options: object) -> int:
     """Run a signal node (plant, brake unit, estimator, driver) as a real-time process."""
 
     def make(catalogue: Catalogue) -> tuple[Host, tuple[str, ...]]:
         host = NodeHost(node, catalogue, secoc_key=secoc_key_from_args(args), **host_options)
-        return host, node_segments(catalogue, node)
+        return host, host.segments
 
     return run_host_process(args, make, node.name, checkpointable=True)
 

@@ -1,15 +1,17 @@
-"""Bus segments: which python-can bus carries the plant segment and which the vehicle segment.
+"""Bus segments: which python-can bus carries each segment of the DBC (the bench's: plant
+and vehicle).
 
-A transport is a python-can interface plus one channel per segment:
+A transport is a python-can interface plus one channel per segment; the defaults go by the
+segment's place in the DBC (the first, the plant, gets the first of each):
 
-* ``socketcan``: ``vcan0`` (plant) and ``vcan1`` (vehicle) by default, or real ``canX``;
+* ``socketcan``: ``vcan0``, ``vcan1``, ... by default, or real ``canX``;
 * ``udp_multicast``: one IPv4 multicast group and port per segment, pinned to loopback;
 * ``virtual``: python-can's in-process bus (tests within one process);
 * ``config``: whatever python-can's own configuration says (``CAN_INTERFACE``,
   ``CAN_CHANNEL``, ``CAN_BITRATE``, or sections of its config file named after the segment);
 * any other python-can interface name (``pcan``, ``kvaser``, ``slcan``, ...), with channels
   given per segment;
-* ``auto``: socketcan when vcan0 / vcan1 exist or can be created, else udp_multicast.
+* ``auto``: socketcan when the vcan links exist or can be created, else udp_multicast.
 """
 
 from __future__ import annotations
@@ -17,21 +19,18 @@ from __future__ import annotations
 import logging
 import os
 import socket
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
 import can
 
-from bench.codec.catalogue import SEGMENTS
 from bench.errors import BenchError
 from bench.transport.receive_buffer import enlarge_receive_buffer
 from bench.transport.udp_loopback import LoopbackMulticastBus
 from bench.transport.vcan import create_vcan, kernel_has_can, link_exists
 
-DEFAULT_VCAN = {"plant": "vcan0", "vehicle": "vcan1"}
-DEFAULT_GROUPS = {"plant": "239.74.163.10", "vehicle": "239.74.163.11"}
-DEFAULT_UDP_PORT = 43113  # plant segment; the vehicle segment uses the next port
+DEFAULT_UDP_PORT = 43113  # the first segment's; the next segment uses the next port
 DEFAULT_UDP_INTERFACE = "127.0.0.1"
 SPECIAL = ("auto", "config", "udp_multicast", "virtual")
 
@@ -85,11 +84,10 @@ class Transport:
     def cli_args(self) -> list[str]:
         """Arguments that make a child process open exactly these buses."""
         args = ["--transport", self.name]
-        for segment in SEGMENTS:
-            spec = self.segments.get(segment)
-            if spec is not None and spec.channel is not None:
-                args += [f"--{segment}-channel", spec.channel]
-        first = self.segments.get("plant") or next(iter(self.segments.values()))
+        for segment, spec in self.segments.items():
+            if spec.channel is not None:
+                args += ["--segment-channel", f"{segment}={spec.channel}"]
+        first = next(iter(self.segments.values()))
         if self.name == "udp_multicast":
             args += ["--udp-port", str(first.options["port"])]
             args += ["--udp-interface", str(first.options["interface_address"])]
@@ -98,41 +96,53 @@ class Transport:
         return args
 
 
+def default_vcan(segments: Sequence[str]) -> dict[str, str]:
+    """The vcan link of each segment by default: ``vcan0``, ``vcan1``, ... in DBC order."""
+    return {s: f"vcan{i}" for i, s in enumerate(segments)}
+
+
 def select_transport(
-    name: str | None = None,
+    name: str | None,
+    segments: Sequence[str],
     *,
-    plant_channel: str | None = None,
-    vehicle_channel: str | None = None,
+    channels: Mapping[str, str] | None = None,
     udp_port: int | None = None,
     udp_interface: str | None = None,
     bitrate: int | None = None,
     create_links: bool = True,
 ) -> Transport:
-    """Resolve a transport name (default ``$BENCH_TRANSPORT`` or ``auto``) into bus specs."""
+    """Resolve a transport name (default ``$BENCH_TRANSPORT`` or ``auto``) into a bus spec
+    per segment (``segments``: the catalogue's); ``channels``: a channel for some of them."""
     name = name or os.environ.get("BENCH_TRANSPORT") or "auto"
-    channels = {"plant": plant_channel, "vehicle": vehicle_channel}
+    unknown = sorted(set(channels or {}) - set(segments))
+    if unknown:
+        raise TransportError(
+            f"no segment {unknown[0]!r} in the DBC (its segments: {', '.join(segments)})"
+        )
+    given: dict[str, str | None] = {s: (channels or {}).get(s) for s in segments}
     if name == "auto":
-        return _auto(channels, udp_port, udp_interface, bitrate, create_links)
+        return _auto(given, udp_port, udp_interface, bitrate, create_links)
     if name == "udp_multicast":
-        return _udp(channels, udp_port, udp_interface, reason="requested")
+        return _udp(given, udp_port, udp_interface, reason="requested")
     if name == "virtual":
-        segs = {s: BusSpec("virtual", channels[s] or f"bench-{s}") for s in SEGMENTS}
+        segs = {s: BusSpec("virtual", c or f"bench-{s}") for s, c in given.items()}
         return Transport("virtual", segs, "requested")
     if name == "config":
-        segs = {s: BusSpec("config", channels[s], _bitrate(bitrate)) for s in SEGMENTS}
+        segs = {s: BusSpec("config", c, _bitrate(bitrate)) for s, c in given.items()}
         return Transport("config", segs, "python-can configuration")
     if name not in can.interfaces.VALID_INTERFACES:
         known = ", ".join(sorted(set(can.interfaces.VALID_INTERFACES) | set(SPECIAL)))
         raise TransportError(f"unknown transport or python-can interface {name!r} (known: {known})")
     if name == "socketcan":
-        channels = {s: channels[s] or DEFAULT_VCAN[s] for s in SEGMENTS}
-    missing = [s for s in SEGMENTS if channels[s] is None]
+        vcan = default_vcan(segments)
+        given = {s: c or vcan[s] for s, c in given.items()}
+    missing = [s for s, c in given.items() if c is None]
     if missing:
         raise TransportError(
             f"interface {name} needs a channel per segment: give "
-            + " and ".join(f"--{s}-channel" for s in missing)
+            + " and ".join(f"--segment-channel {s}=CHANNEL" for s in missing)
         )
-    segs = {s: BusSpec(name, channels[s], _bitrate(bitrate)) for s in SEGMENTS}
+    segs = {s: BusSpec(name, str(c), _bitrate(bitrate)) for s, c in given.items()}
     return Transport(name, segs, "requested")
 
 
@@ -150,13 +160,15 @@ def _udp(
     if not 1024 <= port <= 65534:
         raise TransportError(f"udp port {port} out of range 1024..65534")
     interface = interface or os.environ.get("BENCH_UDP_INTERFACE") or DEFAULT_UDP_INTERFACE
+    if port + len(channels) - 1 > 65535:
+        raise TransportError(f"udp port {port}: {len(channels)} segments need ports up to 65535")
     segs = {
         s: BusSpec(
             "udp_multicast",
-            channels[s] or DEFAULT_GROUPS[s],
+            c or f"239.74.163.{10 + i}",
             {"port": port + i, "interface_address": interface},
         )
-        for i, s in enumerate(SEGMENTS)
+        for i, (s, c) in enumerate(channels.items())
     }
     return Transport("udp_multicast", segs, reason)
 
@@ -168,20 +180,21 @@ def _auto(
     bitrate: int | None,
     create_links: bool,
 ) -> Transport:
-    names = {s: channels[s] or DEFAULT_VCAN[s] for s in SEGMENTS}
+    vcan = default_vcan(list(channels))
+    names = {s: c or vcan[s] for s, c in channels.items()}
     has_can, why = kernel_has_can()
     if has_can:
+        segs = {s: BusSpec("socketcan", n, _bitrate(bitrate)) for s, n in names.items()}
         if all(link_exists(n) for n in names.values()):
-            segs = {s: BusSpec("socketcan", names[s], _bitrate(bitrate)) for s in SEGMENTS}
-            return Transport("socketcan", segs, f"{names['plant']} and {names['vehicle']} exist")
+            return Transport("socketcan", segs, f"{' and '.join(names.values())} exist")
         if create_links:
             ok, why = create_vcan(list(names.values()))
             if ok:
-                segs = {s: BusSpec("socketcan", names[s], _bitrate(bitrate)) for s in SEGMENTS}
                 return Transport("socketcan", segs, "created vcan links with pyroute2")
         else:
             why = "vcan links missing"
-    return _udp({s: None for s in SEGMENTS}, udp_port, udp_interface, reason=f"no vcan: {why}")
+    nothing = dict.fromkeys(channels)
+    return _udp(nothing, udp_port, udp_interface, reason=f"no vcan: {why}")
 
 
 def _open(spec: BusSpec, segment: str) -> can.BusABC:

@@ -14,7 +14,7 @@ from bench.driver.node import DriverNode
 from bench.scenario import BrakeStep, Scenario
 from bench.transport import select_transport
 
-from ..conftest import Processes, wait_for_file, wait_until
+from ..conftest import SEGMENTS, Processes, wait_for_file, wait_until
 
 
 def test_driver_plays_lead_in_then_steps(catalogue: Catalogue) -> None:
@@ -66,7 +66,7 @@ def test_recorder_log_is_readable_after_a_kill(
         "recorder",
     )
     wait_for_file(ready, 30, recorder)
-    bus = select_transport("udp_multicast", udp_port=udp_port).open("plant")
+    bus = select_transport("udp_multicast", SEGMENTS, udp_port=udp_port).open("plant")
     encoder = Encoder(catalogue)
     try:
         for _ in range(300):

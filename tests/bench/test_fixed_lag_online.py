@@ -20,7 +20,6 @@ from bench.analysis.evaluate import (
 from bench.analysis.logs import RunData, read_segment
 from bench.analysis.metrics import accuracy
 from bench.codec import Catalogue
-from bench.codec.catalogue import SEGMENTS
 from bench.rig.lockstep import Lockstep
 from bench.rig.node_process import host_from_plan, plan_node
 from bench.rig.plan import make_plan
@@ -63,7 +62,7 @@ def rig(tmp_path_factory, catalogue: Catalogue):
     plan = make_plan(scenario, str(path), scenario.gateway, catalogue)
     sim = Lockstep(plan, catalogue)
     result = sim.run()
-    segments = {s: read_segment(s, result.frames[s], catalogue) for s in SEGMENTS}
+    segments = {s: read_segment(s, result.frames[s], catalogue) for s in catalogue.segments}
     delay = sim.by_name["estimator"].host.node.bank.delay_s
     nodes = {"estimator": {"host": {"node_stats": {"pressure_delay_s": delay}}}}
     manifest = {"scenario": asdict(scenario), "gateway": asdict(plan.gateway)}

@@ -21,7 +21,7 @@ from bench.gateway.impairment import ImpairmentModel
 from bench.scenario import GatewaySetup, ImpairmentRule
 from bench.transport import select_transport
 
-from ..conftest import Processes, wait_for_file
+from ..conftest import SEGMENTS, Processes, wait_for_file
 
 QUIET = GatewaySetup(noise=())
 
@@ -244,7 +244,7 @@ def test_gateway_process_latency_loss_and_noise(
         "gateway",
     )
     wait_for_file(ready, 30, gateway)
-    transport = select_transport("udp_multicast", udp_port=udp_port)
+    transport = select_transport("udp_multicast", SEGMENTS, udp_port=udp_port)
     plant, vehicle = transport.open("plant"), transport.open("vehicle")
     encoder, receiver = Encoder(catalogue), Receiver(catalogue)
     sent: dict[tuple[int, int], float] = {}

@@ -11,14 +11,16 @@ import numpy as np
 import pytest
 
 from bench.analysis.logs import read_log
+from bench.analysis.report import make_report
 from bench.codec import Catalogue
-from bench.rig.lockstep import Lockstep, LockstepResult
+from bench.rig.lockstep import Lockstep, LockstepResult, run_to_directory
 from bench.rig.plan import make_plan
 from bench.rig.planfile import load_plan
 from bench.runtime.host import NodeHost
 from bench.scenario import load_scenario
 from bench.vehicle import load_vehicle, vehicle_path
 
+from ..support.segments import THREE, dbc_with_segments
 from .conftest import bench
 
 
@@ -221,7 +223,6 @@ def test_the_frames_kept_for_the_report_are_the_logs_as_they_read_back(
 ) -> None:
     """``bench run --lockstep`` reports on the frames as its logs will read back (stamp for
     stamp, to the microsecond, in the order written) while a child process writes them."""
-    from bench.rig.lockstep import run_to_directory
 
     scenario = load_scenario("smoke")
     plan = make_plan(scenario, "smoke", scenario.gateway, catalogue)
@@ -273,3 +274,30 @@ def test_a_vehicle_of_two_wheelsets_runs_the_whole_rig(catalogue: Catalogue, tmp
         assert not {f"{family}3", f"{family}4"} & sent, family
     assert len(result.stats["estimator"]["node_stats"]["updates"]) == 2
     assert min(result.stats["estimator"]["node_stats"]["updates"]) > 1000
+
+
+def test_a_third_segment_of_the_dbc_runs_the_whole_rig(catalogue: Catalogue, smoke, tmp_path):
+    """Every part takes the segments from the DBC (a whole train, next, has several): with
+    a third segment that only the gateway and the recorder sit on, the plant's and the
+    vehicle's frames are the same, bit for bit, the third carries the gateway's status, and
+    the run directory and its report have a log of each segment."""
+    three = Catalogue.load(
+        dbc_with_segments(tmp_path / "three.dbc", THREE, {"Gateway": 3, "Recorder": 3})
+    )
+    scenario = load_scenario("smoke")
+    plan = make_plan(scenario, "smoke", scenario.gateway, three)
+    out = tmp_path / "run"
+    result = run_to_directory(plan, three, out)
+    assert result.stopped and result.reason == "train stopped"
+    for segment in ("plant", "vehicle"):
+        assert result.frames[segment] == smoke.frames[segment], segment
+    status = three["GatewayStatus"].frame_id
+    assert {fid for _, fid, _ in result.frames["train"]} == {status}
+    on_plant = [f for f in result.frames["plant"] if f[1] == status]
+    assert result.frames["train"] == on_plant
+    assert {p.name for p in out.glob("*.log")} == {"plant.log", "vehicle.log", "train.log"}
+    manifest = json.loads((out / "manifest.json").read_text())
+    assert set(manifest["transport"]["segments"]) == {"plant", "vehicle", "train"}
+    metrics = make_report(out, three)
+    assert set(metrics["bus_load"]) == {"plant", "vehicle", "train"}
+    assert metrics["stopping"]["stopped"]

@@ -12,6 +12,8 @@ import can
 
 from bench.recorder import RecorderHost, SegmentWriters, TimeOrder, last_stamp
 
+from ..conftest import SEGMENTS
+
 TICK = 0.010
 
 
@@ -76,7 +78,7 @@ def _play(host: RecorderHost, traffic: list[tuple[float, int]], per_tick: int) -
 def test_recorder_files_are_in_time_order_with_every_stamp_kept(tmp_path: Path) -> None:
     traffic = _shuffled_traffic(seed=3, n=3000, disorder=0.005)
     assert sum(b < a for (a, _), (b, _) in itertools.pairwise(traffic)) > 500
-    host = RecorderHost(SegmentWriters(tmp_path), offset=0.0)
+    host = RecorderHost(SegmentWriters(tmp_path, SEGMENTS), SEGMENTS, offset=0.0)
     _play(host, traffic, per_tick=10)
     host.close()
     want = sorted(stamp for stamp, _ in traffic)
@@ -94,7 +96,9 @@ def test_recorder_files_are_in_time_order_with_every_stamp_kept(tmp_path: Path) 
 def test_a_frame_later_than_the_window_is_counted_and_written_in_order(
     tmp_path: Path,
 ) -> None:
-    host = RecorderHost(SegmentWriters(tmp_path, blf=False), window=0.020, offset=0.0)
+    host = RecorderHost(
+        SegmentWriters(tmp_path, SEGMENTS, blf=False), SEGMENTS, window=0.020, offset=0.0
+    )
     for k in range(100):
         host.receive("plant", 0x110, b"", 10.0 + 0.001 * k)
         host.step(10.0 + 0.001 * k)
@@ -110,7 +114,7 @@ def test_a_frame_later_than_the_window_is_counted_and_written_in_order(
 def test_the_log_is_on_disk_by_the_clock_once_traffic_stops(tmp_path: Path) -> None:
     """The candump log must be readable up to shortly before a kill: a quiet segment's last
     frames may not wait in the buffer for frames that never come."""
-    host = RecorderHost(SegmentWriters(tmp_path, blf=False), offset=0.0)
+    host = RecorderHost(SegmentWriters(tmp_path, SEGMENTS, blf=False), SEGMENTS, offset=0.0)
     for k in range(50):
         host.receive("plant", 0x110, b"", 20.0 + 0.002 * k)
     now = 20.1
@@ -121,12 +125,14 @@ def test_the_log_is_on_disk_by_the_clock_once_traffic_stops(tmp_path: Path) -> N
 
 
 def test_an_appended_log_carries_on_from_its_last_line(tmp_path: Path) -> None:
-    first = RecorderHost(SegmentWriters(tmp_path, blf=False), offset=0.0)
+    first = RecorderHost(SegmentWriters(tmp_path, SEGMENTS, blf=False), SEGMENTS, offset=0.0)
     first.receive("plant", 0x110, b"", 30.0)
     first.close()
     assert last_stamp(tmp_path / "plant.log") == 30.0
     assert last_stamp(tmp_path / "nothing.log") == -math.inf
-    again = RecorderHost(SegmentWriters(tmp_path, blf=False, append=True), offset=0.0)
+    again = RecorderHost(
+        SegmentWriters(tmp_path, SEGMENTS, blf=False, append=True), SEGMENTS, offset=0.0
+    )
     again.receive("plant", 0x110, b"", 29.5)  # a clock that went back across the restart
     again.receive("plant", 0x110, b"", 30.5)
     again.close()

@@ -11,7 +11,6 @@ import pytest
 from bench.analysis.evaluate import evaluate
 from bench.analysis.logs import RunData, read_segment
 from bench.codec import Catalogue
-from bench.codec.catalogue import SEGMENTS
 from bench.rig.lockstep import Lockstep
 from bench.rig.plan import make_plan
 from bench.scenario import ImpairmentRule, load_scenario
@@ -44,7 +43,7 @@ def run(catalogue: Catalogue, rules: tuple[ImpairmentRule, ...]) -> tuple[dict, 
     sim = Lockstep(make_plan(scenario, "C1", setup, catalogue), catalogue)
     result = sim.run()
     assert result.stopped, result.reason
-    segments = {s: read_segment(s, result.frames[s], catalogue) for s in SEGMENTS}
+    segments = {s: read_segment(s, result.frames[s], catalogue) for s in catalogue.segments}
     hosts = {h.name: h.host for h in sim.hosts}
     estimator = hosts["estimator"].node
     nodes = {"estimator": {"host": {"node_stats": {"pressure_delay_s": estimator.bank.delay_s}}}}

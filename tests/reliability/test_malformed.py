@@ -42,7 +42,7 @@ import pytest
 from bench.codec import Catalogue, Receiver
 from bench.runtime.node import NodeState
 from bench.transport import select_transport
-from tests.conftest import Processes, wait_for_file
+from tests.conftest import SEGMENTS, Processes, wait_for_file
 from tests.support.flood import (
     BATCH,
     GATEWAY,
@@ -201,7 +201,7 @@ def test_node_survives_a_malformed_flood(
     wait_for_file(ready, 60, proc)
     sends = [m.name for m in catalogue.sent_by(spec.node) if spec.segment in m.segments]
     outputs = Outputs(catalogue, sends)
-    bus = select_transport("udp_multicast", udp_port=udp_port).open(spec.segment)
+    bus = select_transport("udp_multicast", SEGMENTS, udp_port=udp_port).open(spec.segment)
     started = time.monotonic()
     try:
         outputs.listen(bus, time.monotonic() + SETTLE_S)
