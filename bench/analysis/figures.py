@@ -16,6 +16,7 @@ Times are seconds after the brake command (``t0``).
 from __future__ import annotations
 
 from collections.abc import Iterator
+from functools import partial
 from pathlib import Path
 
 import numpy as np
@@ -26,7 +27,7 @@ from bench.analysis.evaluate import Estimates, MethodEstimates, estimate_methods
 from bench.analysis.formatting import fmt
 from bench.analysis.logs import RunData
 from bench.analysis.metrics import GRID_S, MIN_MU
-from bench.analysis.plotting import plt, save_figure
+from bench.analysis.plotting import FigureJob, plt, save_figures
 from bench.codec import Catalogue
 
 #: The plant's true adhesion: one time base, values per axle.
@@ -54,31 +55,38 @@ def run_figures(
 ) -> list[str]:
     """Draw into ``out`` every figure the run has the data for; their paths for report.md
     (``estimates``: those the metrics were computed from, else made here)."""
-    made = []
-    gt = truth(run)
     if estimates is None:
         estimates = estimate_methods(run, catalogue, tradeoff_lags_s=())
+    return save_figures(list(figure_jobs(run, result, out, t0, estimates)))
+
+
+def figure_jobs(
+    run: RunData, result: dict, out: Path, t0: float, estimates: MethodEstimates
+) -> Iterator[FigureJob]:
+    """The report's figures, each where it goes and what draws it."""
+    gt = truth(run)
     online = estimates.methods.get(estimates.online) if estimates.online else None
+    title = _title(run)
     if gt is not None and estimates.methods:
-        fig = adhesion_figure(gt, estimates.methods, estimates.online, _title(run), t0)
-        made.append(_save(fig, out / "adhesion.png"))
+        methods = estimates.methods
+        yield (
+            out / "adhesion.png",
+            partial(adhesion_figure, gt, methods, estimates.online, title, t0),
+        )
         accuracy = (result.get("accuracy") or {}).get(estimates.online)
         if accuracy is not None and online is not None:
-            made.append(_save(error_figure(gt, online, accuracy, t0), out / "error.png"))
+            yield out / "error.png", partial(error_figure, gt, online, accuracy, t0)
     if result.get("lag_tradeoff"):
-        made.append(_save(lag_figure(result["lag_tradeoff"], _title(run)), out / "lag.png"))
-    speeds = speeds_figure(run, t0)
-    if speeds is not None:
-        made.append(_save(speeds, out / "speeds.png"))
-    made.append(_save(pressures_figure(run, t0), out / "pressures.png"))
-    used = utilisation_figure(run, result, t0)
-    if used is not None:
-        made.append(_save(used, out / "utilisation.png"))
+        yield out / "lag.png", partial(lag_figure, result["lag_tradeoff"], title)
+    yield out / "speeds.png", partial(speeds_figure, run, t0)
+    yield out / "pressures.png", partial(pressures_figure, run, t0)
+    yield out / "utilisation.png", partial(utilisation_figure, run, result, t0)
     if gt is not None and online is not None:
         for k, event in enumerate(_estimator_restarts(result)):
-            fig = restart_figure(gt, online, event, t0)
-            made.append(_save(fig, out / f"estimator-restart-{k + 1}.png"))
-    return made
+            yield (
+                out / f"estimator-restart-{k + 1}.png",
+                partial(restart_figure, gt, online, event, t0),
+            )
 
 
 def adhesion_figure(
@@ -307,11 +315,6 @@ def _axle_rows(axles: int, height: float) -> tuple[Figure, list[Axes]]:
     """A figure of one row per axle, sharing the time axis (a list even for one axle)."""
     fig, grid = plt.subplots(axles, 1, figsize=(10, height), sharex=True, squeeze=False)
     return fig, list(grid[:, 0])
-
-
-def _save(fig: Figure, path: Path) -> str:
-    fig.tight_layout()
-    return save_figure(fig, path)
 
 
 def _title(run: RunData) -> str:
