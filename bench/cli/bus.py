@@ -19,7 +19,7 @@ from bench.runtime.process import (
     segment_channels,
     transport_from_args,
 )
-from bench.transport import TransportError, default_vcan, select_transport
+from bench.transport import TransportError, select_transport, vcan_links
 from bench.transport.vcan import create_vcan, kernel_has_can
 
 #: A real DBC message with no consumer on the bench: safe to inject for a check.
@@ -89,7 +89,7 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
 def run_setup(args: argparse.Namespace) -> int:
     segments = Catalogue.load(args.dbc).segments
     channels = segment_channels(args)
-    links = {**default_vcan(segments), **channels}
+    links = vcan_links({s: channels.get(s) for s in segments})
     has_can, why = kernel_has_can()
     if has_can:
         ok, why = create_vcan([links[s] for s in segments])

@@ -18,7 +18,6 @@ from pathlib import Path
 from bench.argparsing import ArgumentParser
 from bench.codec import Catalogue
 from bench.errors import UsageError, entry_point
-from bench.gateway.host import GatewayHost
 from bench.rig.hosts import Host, build_host
 from bench.rig.plan import NodePlan, RecorderSettings, RigPlan
 from bench.rig.planfile import load_plan
@@ -61,9 +60,7 @@ def host_from_plan(
 ) -> tuple[Host, tuple[str, ...]]:
     """The host of ``node`` of ``plan`` and the segments it sits on."""
     host = build_host(node, plan, catalogue, secoc_key)
-    if isinstance(host, GatewayHost):
-        return host, host.segments  # the gateway sits on every segment, between them
-    return host, host.segments
+    return host, host.segments  # the gateway's: every segment, between them
 
 
 @entry_point

@@ -96,9 +96,11 @@ class Transport:
         return args
 
 
-def default_vcan(segments: Sequence[str]) -> dict[str, str]:
-    """The vcan link of each segment by default: ``vcan0``, ``vcan1``, ... in DBC order."""
-    return {s: f"vcan{i}" for i, s in enumerate(segments)}
+def vcan_links(channels: Mapping[str, str | None]) -> dict[str, str]:
+    """Each segment's SocketCAN link (``channels``: every segment, in DBC order, with the
+    channel given for it or None): the given one, else ``vcan0``, ``vcan1``, ... by its
+    place."""
+    return {s: c or f"vcan{i}" for i, (s, c) in enumerate(channels.items())}
 
 
 def select_transport(
@@ -134,8 +136,7 @@ def select_transport(
         known = ", ".join(sorted(set(can.interfaces.VALID_INTERFACES) | set(SPECIAL)))
         raise TransportError(f"unknown transport or python-can interface {name!r} (known: {known})")
     if name == "socketcan":
-        vcan = default_vcan(segments)
-        given = {s: c or vcan[s] for s, c in given.items()}
+        given.update(vcan_links(given))
     missing = [s for s, c in given.items() if c is None]
     if missing:
         raise TransportError(
@@ -157,11 +158,10 @@ def _udp(
     reason: str,
 ) -> Transport:
     port = int(port or os.environ.get("BENCH_UDP_PORT") or DEFAULT_UDP_PORT)
-    if not 1024 <= port <= 65534:
-        raise TransportError(f"udp port {port} out of range 1024..65534")
+    last = port + len(channels) - 1  # a port per segment
+    if not 1024 <= port <= last <= 65535:
+        raise TransportError(f"udp ports {port}..{last} out of range 1024..65535")
     interface = interface or os.environ.get("BENCH_UDP_INTERFACE") or DEFAULT_UDP_INTERFACE
-    if port + len(channels) - 1 > 65535:
-        raise TransportError(f"udp port {port}: {len(channels)} segments need ports up to 65535")
     segs = {
         s: BusSpec(
             "udp_multicast",
@@ -180,8 +180,7 @@ def _auto(
     bitrate: int | None,
     create_links: bool,
 ) -> Transport:
-    vcan = default_vcan(list(channels))
-    names = {s: c or vcan[s] for s, c in channels.items()}
+    names = vcan_links(channels)
     has_can, why = kernel_has_can()
     if has_can:
         segs = {s: BusSpec("socketcan", n, _bitrate(bitrate)) for s, n in names.items()}
