@@ -133,11 +133,11 @@ class Receiver:
 
     # -- frames ---------------------------------------------------------------------------
 
-    def ignore(self) -> None:
-        """Count a frame of :attr:`ignored_ids` that a runner did not hand to :meth:`decode`
-        (the same counts as if it had)."""
-        self.received += 1
-        self.ignored += 1
+    def ignore(self, count: int = 1) -> None:
+        """Count ``count`` frames of :attr:`ignored_ids` that a runner did not hand to
+        :meth:`decode` (the same counts as if it had)."""
+        self.received += count
+        self.ignored += count
 
     def decode(self, frame_id: int, data: bytes, timestamp: float) -> Frame | None:
         """Supervise one received frame; return it decoded if accepted, else None."""

@@ -66,6 +66,16 @@ class GatewayHost:
         for release, target, fid, payload in self.model.process(segment, frame_id, data, timestamp):
             heapq.heappush(self._heap, (release, next(self._seq), target, fid, payload))
 
+    @property
+    def ignored_ids(self) -> frozenset[int]:
+        """The catalogue's frames it forwards on no segment: a runner may count them with
+        :meth:`ignore` instead of handing them over (the same counts)."""
+        forwarded = {fid for _, fid in self.model.streams}
+        return frozenset(self.catalogue.by_id) - forwarded
+
+    def ignore(self, frame_id: int, count: int = 1) -> None:
+        self.receiver.ignore(count)
+
     def next_wakeup(self) -> float:
         return self._heap[0][0] if self._heap else math.inf
 

@@ -120,6 +120,7 @@ class Lockstep:
         )
         start = time.perf_counter()
         last = clock.run()
+        clock.count_ignored()
         wall = time.perf_counter() - start
         assert clock.verdict is not None  # the virtual clock ends only on a verdict
         return LockstepResult(
@@ -167,6 +168,10 @@ class _VirtualClock(Scheduler):
         self.frames: Frames = {s: [] for s in segments}
         self._attached = {s: [h for h in slots if s in h.segments] for s in segments}
         self._pending: list[tuple[str, float, int, bytes, Slot]] = []
+        #: (segment, frame id) -> the hosts there that take it, and whether any ignores it
+        self._routes: dict[tuple[str, int], tuple[tuple[Slot, ...], bool]] = {}
+        #: frames some host ignores, per (segment, frame id, sender): counted at the end
+        self._ignored: dict[tuple[str, int, Slot], int] = {}
 
     def emit(self, slot: Slot, frames: list, stamp: float) -> None:
         if frames:
@@ -175,19 +180,45 @@ class _VirtualClock(Scheduler):
     def begin_tick(self, k: int, t: float) -> bool:
         if self._pending:
             pending, self._pending = self._pending, []
-            frames, attached, monitor = self.frames, self._attached, self.monitor
+            frames, routes, monitor = self.frames, self._routes, self.monitor
+            ignored = self._ignored
             watched = monitor.frame_ids
             deliver = self.deliver
             for segment, stamp, fid, data, sender in pending:
                 frames[segment].append((stamp, fid, data))
                 if fid in watched:
                     monitor.receive(fid, data, stamp)
-                for slot in attached[segment]:
+                route = routes.get((segment, fid))
+                if route is None:
+                    route = self._route(segment, fid)
+                takers, some_ignore = route
+                for slot in takers:
                     if slot is not sender:
                         deliver(slot, segment, fid, data, stamp)
+                if some_ignore:
+                    key = (segment, fid, sender)
+                    ignored[key] = ignored.get(key, 0) + 1
         if k == self.scenario_tick:
             self.monitor.start(t)
         return True
+
+    def _route(self, segment: str, frame_id: int) -> tuple[tuple[Slot, ...], bool]:
+        attached = self._attached[segment]
+        takers = tuple(slot for slot in attached if frame_id not in slot.ignores)
+        route = (takers, len(takers) < len(attached))
+        self._routes[(segment, frame_id)] = route
+        return route
+
+    def count_ignored(self) -> None:
+        """Hand every host the count of the frames it does not take (what :meth:`deliver`
+        would have counted one by one): they change nothing but its counters, so they are
+        counted per message and sender and handed over once, after the run."""
+        for (segment, fid, sender), n in self._ignored.items():
+            for slot in self._attached[segment]:
+                if slot is not sender and fid in slot.ignores:
+                    slot.received += n
+                    slot.host.ignore(fid, n)
+        self._ignored.clear()
 
     def end_tick(self, k: int, t: float) -> int | None:
         if self.progress is not None and (k + 1) % 1000 == 0:

@@ -117,8 +117,8 @@ class NodeHost:
         :meth:`ignore` instead of handing them over (the result is the same)."""
         return self.receiver.ignored_ids
 
-    def ignore(self, frame_id: int) -> None:
-        self.receiver.ignore()
+    def ignore(self, frame_id: int, count: int = 1) -> None:
+        self.receiver.ignore(count)
 
     # -- checkpoints (bench.runtime.checkpoint) ----------------------------------------------
 

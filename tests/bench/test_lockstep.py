@@ -77,6 +77,45 @@ def test_gateway_releases_at_the_configured_latency(catalogue: Catalogue, smoke)
         assert arrived[:n] - sent[:n] == pytest.approx(latency, abs=1e-9), name
 
 
+def test_every_host_counts_every_frame_of_its_segments(catalogue: Catalogue, smoke) -> None:
+    """Frames a host does not take are counted in bulk after the run, not one by one: its
+    counts must still be those of every frame of its segments that it did not send, as the
+    recorded buses hold them."""
+    scenario = load_scenario("smoke")
+    sim = Lockstep(make_plan(scenario, "smoke", scenario.gateway, catalogue), catalogue)
+    result = sim.run()
+    assert result.frames == smoke.frames
+    status = catalogue["GatewayStatus"].frame_id
+    for slot in sim.hosts:
+        host = slot.host
+        if isinstance(host, NodeHost):
+            ids = {m.frame_id for m in catalogue.sent_by(host.node.name)}
+            sent = {(segment, fid) for segment in slot.segments for fid in ids}
+            takes = {(segment, fid) for segment in slot.segments for fid in host.receiver._tracks}
+            counts = result.stats[slot.name]["rx"]
+        else:  # the gateway: its status, and what it forwards, on the segment it goes to
+            sent = {(segment, status) for segment in slot.segments}
+            sent |= {(stream.target, fid) for (_, fid), stream in host.model.streams.items()}
+            takes = set(host.model.streams)
+            counts = result.stats[slot.name]["unrouted"]
+        heard = [
+            (segment, fid)
+            for segment in slot.segments
+            for _, fid, _ in result.frames[segment]
+            if (segment, fid) not in sent
+        ]
+        taken = sum(1 for key in heard if key in takes)
+        assert 0 < taken < len(heard) or slot.name == "driver", slot.name
+        assert slot.received == len(heard), slot.name
+        if isinstance(host, NodeHost):
+            assert counts["received"] == len(heard), slot.name
+            assert counts["accepted"] == taken, slot.name  # a clean run rejects none
+            assert counts["ignored"] == len(heard) - taken, slot.name
+        else:
+            assert counts["ignored"] == len(heard) - taken
+            assert sum(s["received"] for s in host.model.stats().values()) == taken
+
+
 def test_the_hosts_are_the_bench_node_hosts(catalogue: Catalogue) -> None:
     """The same node objects as the processes run, behind the same host class."""
     from brake_unit_emulator.node import BrakeUnitNode
