@@ -23,6 +23,7 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 
 import can
+import numpy as np
 
 from bench.argparsing import ArgumentParser
 from bench.codec import Catalogue
@@ -156,6 +157,29 @@ class TimeOrder:
         return out
 
 
+def in_time_order(
+    items: Sequence[tuple[float, int, bytes]],
+    window: float = REORDER_WINDOW_S,
+    limit: int = REORDER_MAX_FRAMES,
+) -> list[tuple[float, int, bytes]] | None:
+    """A whole segment's frames in the order a :class:`TimeOrder` writes them when pushed
+    one by one and drained, where that order is a stable sort by stamp: no frame is more
+    than ``window`` older than one before it (none is late) and no ``window`` holds
+    ``limit`` frames (none is pushed out early). None where that does not hold."""
+    if not items:
+        return []
+    stamps = np.fromiter((item[0] for item in items), np.float64, len(items))
+    if (np.maximum.accumulate(stamps) - stamps > window).any():
+        return None
+    order = np.argsort(stamps, kind="stable")
+    ranked = stamps[order]
+    if (np.searchsorted(ranked, ranked + window, "right") - np.arange(len(ranked))).max() >= limit:
+        return None
+    if (order[1:] > order[:-1]).all():
+        return list(items)  # the common case: already in order
+    return [items[i] for i in order.tolist()]
+
+
 class SegmentWriters:
     """candump and BLF writers of every segment; pure file I/O, no bus: frames are written
     as given (the caller orders them). ``resumed_at``: per segment, the last stamp of the
@@ -186,19 +210,21 @@ class SegmentWriters:
         )
         self.frames = dict.fromkeys(segments, 0)
 
-    def write(self, segment: str, epoch_time: float, frame_id: int, data: bytes) -> None:
-        msg = can.Message(
-            timestamp=epoch_time,
-            arbitration_id=frame_id,
-            data=data,
-            is_extended_id=False,
-            channel=segment,
-        )
-        self.text[segment].on_message_received(msg)
-        writer = self.blf.get(segment)
-        if writer is not None:
-            writer.on_message_received(msg)
-        self.frames[segment] += 1
+    def write(self, segment: str, frames: Sequence[tuple[float, int, bytes]]) -> None:
+        """Write ``(epoch time, frame id, payload)`` frames, in the order given."""
+        text, blf = self.text[segment], self.blf.get(segment)
+        for epoch_time, frame_id, data in frames:
+            msg = can.Message(
+                timestamp=epoch_time,
+                arbitration_id=frame_id,
+                data=data,
+                is_extended_id=False,
+                channel=segment,
+            )
+            text.on_message_received(msg)
+            if blf is not None:
+                blf.on_message_received(msg)
+        self.frames[segment] += len(frames)
 
     def flush(self) -> None:
         for writer in self.text.values():
@@ -268,6 +294,31 @@ class RecorderHost:
         if len(order) > order.limit:
             self._write(segment, order.pop_ready())
 
+    def record(self, segment: str, items: Sequence[tuple[float, int, bytes]]) -> None:
+        """A segment's frames all at once (a simulated run's, after it), written in the
+        order :meth:`receive` one by one would write them: sorted where that is the same
+        (:func:`in_time_order`), else received one by one."""
+        order = self._order[segment]
+        ordered = in_time_order(items, self.window, order.limit) if not len(order) else None
+        if ordered is None:
+            for stamp, frame_id, data in items:
+                self.receive(segment, frame_id, data, stamp)
+            return
+        if self._writers is None:
+            _ = self.writers
+        offset = self._offset
+        if offset:
+            ordered = [(stamp + offset, fid, data) for stamp, fid, data in ordered]
+        if ordered and ordered[0][0] < order.floor:  # an appended log's floor: one by one
+            for stamp, frame_id, data in items:
+                self.receive(segment, frame_id, data, stamp)
+            return
+        self.received[segment] += len(ordered)
+        if ordered:
+            order.newest = max(order.newest, ordered[-1][0])
+            order.floor = ordered[-1][0]
+        self._write(segment, ordered)
+
     def step(self, now: float) -> list:
         clock = now + self._offset
         for segment, order in self._order.items():
@@ -281,9 +332,8 @@ class RecorderHost:
         return []
 
     def _write(self, segment: str, frames: list[tuple[float, int, bytes]]) -> None:
-        write = self.writers.write
-        for stamp, frame_id, data in frames:
-            write(segment, stamp, frame_id, data)
+        if frames:
+            self.writers.write(segment, frames)
 
     def stats(self) -> dict[str, object]:
         """``frames``: received per segment (all of them written by a clean stop);

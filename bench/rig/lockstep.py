@@ -174,8 +174,9 @@ class _VirtualClock(Scheduler):
         self._ignored: dict[tuple[str, int, Slot], int] = {}
 
     def emit(self, slot: Slot, frames: list, stamp: float) -> None:
-        if frames:
-            self._pending.extend((segment, stamp, fid, data, slot) for segment, fid, data in frames)
+        append = self._pending.append
+        for segment, fid, data in frames:
+            append((segment, stamp, fid, data, slot))
 
     def begin_tick(self, k: int, t: float) -> bool:
         if self._pending:
@@ -235,8 +236,8 @@ class _InMemory:
         self.resumed_at = dict.fromkeys(segments, -math.inf)
         self.frames: Frames = {s: [] for s in segments}
 
-    def write(self, segment: str, stamp: float, frame_id: int, data: bytes) -> None:
-        self.frames[segment].append((stamp, frame_id, data))
+    def write(self, segment: str, frames: Sequence[tuple[float, int, bytes]]) -> None:
+        self.frames[segment].extend(frames)
 
     def flush(self) -> None:
         pass
@@ -251,8 +252,7 @@ def recorded(frames: Frames) -> tuple[RecorderHost, Frames]:
     memory = _InMemory(tuple(frames))
     recorder = RecorderHost(lambda: memory, tuple(frames), offset=0.0)
     for segment, items in frames.items():
-        for ts, fid, data in items:
-            recorder.receive(segment, fid, data, ts)
+        recorder.record(segment, items)
     recorder.close()
     return recorder, memory.frames
 
@@ -262,17 +262,23 @@ def write_logs(run_dir: Path, ordered: Frames, blf: bool = True) -> None:
     writers = SegmentWriters(run_dir, tuple(ordered), blf=blf)
     try:
         for segment, items in ordered.items():
-            for stamp, fid, data in items:
-                writers.write(segment, stamp, fid, data)
+            writers.write(segment, items)
     finally:
         writers.close()
 
 
 def as_read_back(ordered: Frames) -> Frames:
     """The frames as the candump logs read back: each stamp to the microsecond."""
-    return {
-        s: [(float(f"{t:f}"), fid, data) for t, fid, data in items] for s, items in ordered.items()
-    }
+    read: dict[float, float] = {}  # a stamp's read-back, once per stamp (a tick has many)
+    out: Frames = {}
+    for s, items in ordered.items():
+        rows = out[s] = []
+        for t, fid, data in items:
+            back = read.get(t)
+            if back is None:
+                back = read[t] = float(f"{t:f}")
+            rows.append((back, fid, data))
+    return out
 
 
 class LogWriting:

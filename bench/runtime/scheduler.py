@@ -200,13 +200,15 @@ class Scheduler:
             if not self.begin_tick(k, t):
                 break
             for slot in slots:
+                # on its grid: Slot.on_grid, inline (the loop's commonest question)
+                off_grid = k < slot.start_tick or (k - slot.start_tick) % slot.every
                 if slot.integrates:
                     held = slot.pending_tick
                     if held is not None and held < k:
                         self._step_late(slot, held)  # frames that came between its steps
-                    if not slot.on_grid(k) or not slot.host.needs_step(t):
+                    if off_grid or not slot.host.needs_step(t):
                         continue
-                elif not slot.on_grid(k) or (slot.sparse and not slot.host.needs_step(t)):
+                elif off_grid or (slot.sparse and not slot.host.needs_step(t)):
                     continue
                 slot.steps += 1
                 slot.last_tick = k

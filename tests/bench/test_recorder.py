@@ -10,7 +10,7 @@ from pathlib import Path
 
 import can
 
-from bench.recorder import RecorderHost, SegmentWriters, TimeOrder, last_stamp
+from bench.recorder import RecorderHost, SegmentWriters, TimeOrder, in_time_order, last_stamp
 
 from ..conftest import SEGMENTS
 
@@ -138,3 +138,85 @@ def test_an_appended_log_carries_on_from_its_last_line(tmp_path: Path) -> None:
     again.close()
     assert _stamps(tmp_path / "plant.log") == [30.0, 30.0, 30.5]
     assert again.stats()["late"]["plant"] == 1
+
+
+class _Memory:
+    """The writers' interface, in memory (the lock-step's own keeps the frames the same
+    way): each segment's frames in the order written."""
+
+    def __init__(self) -> None:
+        self.resumed_at = dict.fromkeys(SEGMENTS, -math.inf)
+        self.frames = {s: [] for s in SEGMENTS}
+
+    def write(self, segment, frames) -> None:
+        self.frames[segment].extend(frames)
+
+    def flush(self) -> None:
+        pass
+
+    def close(self) -> None:
+        pass
+
+
+def _one_by_one(items, limit: int | None = None) -> tuple[list, int]:
+    memory = _Memory()
+    host = RecorderHost(lambda: memory, SEGMENTS, offset=0.0)
+    if limit is not None:
+        host._order["plant"].limit = limit
+    for stamp, fid, data in items:
+        host.receive("plant", fid, data, stamp)
+    host.close()
+    return memory.frames["plant"], host.stats()["late"]["plant"]
+
+
+def _at_once(items, limit: int | None = None) -> tuple[list, int]:
+    memory = _Memory()
+    host = RecorderHost(lambda: memory, SEGMENTS, offset=0.0)
+    if limit is not None:
+        host._order["plant"].limit = limit
+    host.record("plant", items)
+    host.close()
+    assert host.stats()["frames"]["plant"] == len(items)
+    return memory.frames["plant"], host.stats()["late"]["plant"]
+
+
+def test_a_whole_segment_at_once_is_written_as_frame_by_frame() -> None:
+    """RecorderHost.record (a simulated run's frames after it) sorts where that gives the
+    order of receiving them one by one, and otherwise receives them one by one: the same
+    files and the same late count either way."""
+    rng = random.Random(5)
+    in_order = [(1.0 + 0.001 * (k // 3), k % 7, bytes([k & 0xFF])) for k in range(3000)]
+    shuffled = [(s, fid, bytes([fid & 0xFF])) for s, fid in _shuffled_traffic(4, 3000, 0.005)]
+    # a few frames far behind their neighbours: late for the recorder, written at the floor
+    stragglers = list(in_order)
+    for k in rng.sample(range(100, 3000), 5):
+        stamp, fid, data = stragglers[k]
+        stragglers[k] = (stamp - 0.5, fid, data)
+    # (frames, the most the order holds): with a small limit it writes as it goes, so that
+    # stragglers come after later frames were written (late), or frames within the window
+    # are pushed out early (late too)
+    cases = {
+        "in order": (in_order, None),
+        "shuffled": (shuffled, None),
+        "stragglers": (stragglers, 100),
+        "crowded": (shuffled, 3),
+    }
+    lates = {}
+    for name, (items, limit) in cases.items():
+        expected, lates[name] = _one_by_one(items, limit)
+        assert len(expected) == len(items)
+        assert _at_once(items, limit) == (expected, lates[name]), name
+        assert [s for s, _, _ in expected] == sorted(s for s, _, _ in expected), name
+    assert lates["in order"] == lates["shuffled"] == 0
+    assert lates["stragglers"] == 5 and lates["crowded"] > 0
+
+
+def test_in_time_order_says_when_sorting_is_not_the_recorders_order() -> None:
+    assert in_time_order([]) == []
+    assert in_time_order([(1.0, 1, b""), (1.0, 2, b""), (0.995, 3, b"")], window=0.02) == [
+        (0.995, 3, b""),
+        (1.0, 1, b""),
+        (1.0, 2, b""),
+    ]  # equal stamps keep their order, as the recorder's sequence numbers do
+    assert in_time_order([(1.0, 1, b""), (0.9, 2, b"")], window=0.02) is None  # late
+    assert in_time_order([(1.0, k, b"") for k in range(4)], window=0.02, limit=4) is None
