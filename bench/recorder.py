@@ -299,17 +299,14 @@ class RecorderHost:
         order :meth:`receive` one by one would write them: sorted where that is the same
         (:func:`in_time_order`), else received one by one."""
         order = self._order[segment]
-        ordered = in_time_order(items, self.window, order.limit) if not len(order) else None
-        if ordered is None:
-            for stamp, frame_id, data in items:
-                self.receive(segment, frame_id, data, stamp)
-            return
         if self._writers is None:
-            _ = self.writers
-        offset = self._offset
-        if offset:
-            ordered = [(stamp + offset, fid, data) for stamp, fid, data in ordered]
-        if ordered and ordered[0][0] < order.floor:  # an appended log's floor: one by one
+            _ = self.writers  # an appended log's floor, before the first frame
+        ordered = in_time_order(items, self.window, order.limit) if not len(order) else None
+        if ordered and self._offset:
+            ordered = [(stamp + self._offset, fid, data) for stamp, fid, data in ordered]
+        if ordered and ordered[0][0] < order.floor:
+            ordered = None  # some go before an appended log's end: each is placed as it comes
+        if ordered is None:
             for stamp, frame_id, data in items:
                 self.receive(segment, frame_id, data, stamp)
             return
@@ -317,7 +314,7 @@ class RecorderHost:
         if ordered:
             order.newest = max(order.newest, ordered[-1][0])
             order.floor = ordered[-1][0]
-        self._write(segment, ordered)
+            self._write(segment, ordered)
 
     def step(self, now: float) -> list:
         clock = now + self._offset

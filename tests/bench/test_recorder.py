@@ -158,9 +158,10 @@ class _Memory:
         pass
 
 
-def _one_by_one(items, limit: int | None = None) -> tuple[list, int]:
+def _one_by_one(items, limit: int | None = None, offset=0.0, resumed=-math.inf):
     memory = _Memory()
-    host = RecorderHost(lambda: memory, SEGMENTS, offset=0.0)
+    memory.resumed_at["plant"] = resumed
+    host = RecorderHost(lambda: memory, SEGMENTS, offset=offset)
     if limit is not None:
         host._order["plant"].limit = limit
     for stamp, fid, data in items:
@@ -169,9 +170,10 @@ def _one_by_one(items, limit: int | None = None) -> tuple[list, int]:
     return memory.frames["plant"], host.stats()["late"]["plant"]
 
 
-def _at_once(items, limit: int | None = None) -> tuple[list, int]:
+def _at_once(items, limit: int | None = None, offset=0.0, resumed=-math.inf):
     memory = _Memory()
-    host = RecorderHost(lambda: memory, SEGMENTS, offset=0.0)
+    memory.resumed_at["plant"] = resumed
+    host = RecorderHost(lambda: memory, SEGMENTS, offset=offset)
     if limit is not None:
         host._order["plant"].limit = limit
     host.record("plant", items)
@@ -209,6 +211,11 @@ def test_a_whole_segment_at_once_is_written_as_frame_by_frame() -> None:
         assert [s for s, _, _ in expected] == sorted(s for s, _, _ in expected), name
     assert lates["in order"] == lates["shuffled"] == 0
     assert lates["stragglers"] == 5 and lates["crowded"] > 0
+    # on the epoch clock (an offset), and appended to a log that ends within the frames
+    for offset, resumed in ((1e9, -math.inf), (0.0, 1001.0)):
+        expected = _one_by_one(shuffled, None, offset, resumed)
+        assert _at_once(shuffled, None, offset, resumed) == expected
+    assert expected[1] > 0  # those before the appended log's end were late
 
 
 def test_in_time_order_says_when_sorting_is_not_the_recorders_order() -> None:
