@@ -20,6 +20,7 @@ import math
 from dataclasses import dataclass
 
 from bench.codec import Catalogue, Receiver
+from bench.codec.receiver import payload_verdict
 from bench.scenario import Scenario
 
 STILL_BELOW_M_S = 0.01
@@ -57,11 +58,19 @@ class RunMonitor:
         self.scenario = scenario
         self.axles = axles
         statuses = [m.name for m in catalogue if m.name.endswith("Status") and m.sender]
-        self._pressures = [f"BrakeCylinderPressure{i}" for i in range(1, axles + 1)]
-        watched = [*statuses, "GroundTruthTrain", "BrakeCommand", *self._pressures]
+        watched = [*statuses, "GroundTruthTrain", "BrakeCommand"]
         self.receiver = Receiver(catalogue, watched)
-        #: identifiers worth decoding: a caller may skip every other frame unread
-        self.frame_ids = frozenset(catalogue[name].frame_id for name in watched)
+        # the pressures only say which axles the WSP acts on, for the progress line: the
+        # latest payload of each is kept (from either segment) and read when asked
+        self._pressures = {
+            catalogue[f"BrakeCylinderPressure{i}"].frame_id: catalogue[f"BrakeCylinderPressure{i}"]
+            for i in range(1, axles + 1)
+        }
+        self._latest_pressure: dict[int, bytes] = {}
+        #: identifiers worth handing over: a caller may skip every other frame unread
+        self.frame_ids = frozenset(
+            [*(catalogue[name].frame_id for name in watched), *self._pressures]
+        )
         self._heartbeat_of = {catalogue[name].frame_id: catalogue[name].sender for name in statuses}
         self._plant_status = catalogue["PlantStatus"].frame_id
         self.modes = catalogue.choices("BrakeCommand", "Mode")
@@ -83,6 +92,9 @@ class RunMonitor:
     def receive(self, frame_id: int, data: bytes, now: float) -> None:
         """One frame from either segment (anything: unknown frames are ignored)."""
         if frame_id not in self.frame_ids:
+            return
+        if frame_id in self._pressures:
+            self._latest_pressure[frame_id] = data
             return
         frame = self.receiver.decode(frame_id, data, now)
         if frame is None:
@@ -133,11 +145,15 @@ class RunMonitor:
         return f"the plant has not braked {NO_BRAKE_AFTER_S:g} s after the brake command: {why}"
 
     def wsp_axles(self) -> int:
-        """Axles whose latest pressure frame says the WSP is acting."""
+        """Axles whose latest pressure frame says the WSP is acting (a frame of the wrong
+        length, a bad CRC or a value out of range says nothing)."""
         count = 0
-        for name in self._pressures:
-            frame = self.receiver.latest(name)
-            if frame is not None and frame.signals["WspActive"]:
+        for frame_id, data in self._latest_pressure.items():
+            spec = self._pressures[frame_id]
+            if len(data) != spec.length:
+                continue
+            values, problem = payload_verdict(spec, data)
+            if values is not None and problem is None and values["WspActive"]:
                 count += 1
         return count
 

@@ -155,6 +155,24 @@ def test_monitor_ignores_frames_it_does_not_watch_and_bad_ones(catalogue: Catalo
     assert monitor.receiver.counts()["rejected_crc_failure"] == 1
 
 
+def test_monitor_counts_the_axles_under_wsp_from_their_latest_pressure(catalogue) -> None:
+    monitor = RunMonitor(catalogue, load_scenario("smoke"), 4)
+    bus = Bus(catalogue, monitor)
+    fill = catalogue.code("BrakeCylinderPressure", "ValveState", "FILL")
+    for axle, active in ((1, 1), (2, 1), (3, 0), (4, 1)):
+        bus.send(0.0, f"BrakeCylinderPressure{axle}", Pressure=200.0, ValveState=fill,
+                 WspActive=active)  # fmt: skip
+    assert monitor.wsp_axles() == 3
+    assert monitor.progress_line().endswith("WSP active on 3/4 axles")
+    # the newest frame of an axle counts, from whichever segment; a corrupted one says nothing
+    bus.send(0.1, "BrakeCylinderPressure2", Pressure=10.0, ValveState=fill, WspActive=0)
+    frame_id, data = Encoder(catalogue).encode(
+        "BrakeCylinderPressure4", {"Pressure": 10.0, "ValveState": fill, "WspActive": 1}
+    )
+    monitor.receive(frame_id, bytes([data[0] ^ 0xFF]) + data[1:], 0.1)
+    assert monitor.wsp_axles() == 1
+
+
 # -- import boundaries -------------------------------------------------------------------
 
 PURE = [
