@@ -15,6 +15,8 @@ too).
 
 from __future__ import annotations
 
+import functools
+
 import math
 from dataclasses import dataclass
 
@@ -106,12 +108,14 @@ class MessageCodec:
 
     def as_dict(self, values: np.ndarray) -> dict[str, float]:
         """Decoded field values as a dict, integers where cantools gives integers."""
-        return {
-            name: int(v) if integer else v
-            for name, integer, v in zip(
-                self.field_names, self.integer_fields, values.tolist(), strict=True
-            )
-        }
+        row = values.tolist()
+        for i in self._integer_indices:
+            row[i] = int(row[i])
+        return dict(zip(self.field_names, row, strict=True))
+
+    @functools.cached_property
+    def _integer_indices(self) -> tuple[int, ...]:
+        return tuple(i for i, integer in enumerate(self.integer_fields) if integer)
 
 
 def message_codec(
