@@ -21,6 +21,7 @@ import math
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
@@ -55,8 +56,10 @@ class Assumptions:
     running_resistance: Callable[[float, float], float] | None = None
 
 
-@dataclass(frozen=True)
-class Estimate:
+class Estimate(NamedTuple):
+    """One axle's estimate (immutable: a held one is a new one; a named tuple, made a
+    few times faster than a frozen dataclass, as every speed sample makes one)."""
+
     axle: int  # 0-based
     time: float  # of the speed sample that produced it
     mu: float
