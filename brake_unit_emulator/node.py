@@ -16,6 +16,7 @@ fail-safe braking latched.
 
 from __future__ import annotations
 
+import math
 from typing import TYPE_CHECKING
 
 from bench.runtime import Health, Inputs, Node, NodeState
@@ -31,16 +32,29 @@ if TYPE_CHECKING:
     from bench.codec import Catalogue
 
 TICK = 0.002  # 500 Hz: the pneumatics step at 2 ms, valves switch in 8-10 ms
+#: a set of axle speeds with one missing is complete this long after its first frame
+SAMPLE_WAIT_S = 0.005
+#: how much before it a deadline of :attr:`BrakeUnitNode.next_check` is given (the runner's
+#: tick times and the unit's own may differ by rounding)
+EARLY_S = 1e-6
 
 #: The selectable wheel-slide protections (``from_vehicle(wsp=...)``, ``--wsp``).
 WSP_KINDS = ("adaptive", "classic", "off")
 
 
 class BrakeUnitNode(Node):
-    """The air braking unit as a bench node (DBC node ``BrakeUnit``)."""
+    """The air braking unit as a bench node (DBC node ``BrakeUnit``).
+
+    It keeps its own tick clock (its n-th tick at the first step's time plus n ``TICK``) and
+    integrates: a step after ticks where nothing happened (no frame, no publication, no set
+    of axle speeds completing, no timeout) first runs each of them as the tick it would have
+    been (the brake control unit and the EP electronics, then the pneumatics), so a runner
+    may step it only where :attr:`next_check` or a frame says, with the same result as
+    every tick."""
 
     name = "BrakeUnit"
     tick_period = TICK
+    integrates = True
 
     def __init__(
         self,
@@ -60,7 +74,8 @@ class BrakeUnitNode(Node):
         #: ticks per output update: the DBC's BrakeCylinderPressure cycle (bind)
         self.publish_every = 1
         self._t: float | None = None
-        self._ticks = 0
+        self._origin: float | None = None  # the time of its tick 0 (its first step)
+        self._ticks = 0  # ticks run; the next is tick ``_ticks``
         self._fresh: list[float | None] = [None] * axles  # new speed frames since the last set
         self._command: Command | None = None
         self._speeds: list[float | None] = [None] * axles
@@ -152,7 +167,44 @@ class BrakeUnitNode(Node):
             "BrakeControlState", "FsmState", BcuState, unpublished=(BcuState.INIT,)
         )
 
+    @property
+    def timeout_check_s(self) -> float:
+        """Its receiver counts timeouts at its publication period (the DBC's), the ticks it
+        steps at anyway; validity itself is a question of time, answered at every step."""
+        return self.publish_every * TICK
+
+    @property
+    def next_check(self) -> float:
+        """The earliest a step must run though no frame comes: the next publication tick
+        (the outputs, and the validity of what it receives, are looked at there) or the end
+        of a set of axle speeds' wait for a missing axle (a little early: the step itself
+        decides, on its own clock). The brake control unit's timeouts need no step: each
+        tick run in between runs its state machine."""
+        if self._origin is None:
+            return -math.inf
+        every = self.publish_every
+        due = self._origin + -(-self._ticks // every) * every * TICK
+        fresh = [t for t in self._fresh if t is not None]
+        if fresh:
+            due = min(due, min(fresh) + SAMPLE_WAIT_S)
+        return due - EARLY_S
+
     def step(self, now: float, inputs: Inputs) -> dict[str, dict[str, float]]:
+        if self._origin is None:
+            self._origin = now
+        # on its own clock: the tick nearest ``now``, after each tick skipped since the last
+        n = round((now - self._origin) / TICK)
+        while self._ticks < n:
+            self._idle_tick(self._origin + self._ticks * TICK)
+        return self._tick(self._origin + n * TICK, inputs)
+
+    def _idle_tick(self, now: float) -> None:
+        """A tick where nothing happens: what :meth:`_tick` does there, with nothing to
+        look at."""
+        self._ticks += 1
+        self._actuate(now, self._control(now))
+
+    def _tick(self, now: float, inputs: Inputs) -> dict[str, dict[str, float]]:
         new_command = False
         for frame in inputs.frames:
             axle = self._axle_of.get(frame.name)
@@ -169,10 +221,9 @@ class BrakeUnitNode(Node):
         sample_time = self._complete_sample(now)
         if sample_time is not None or publish:
             self._refresh_speeds(inputs)
-        pn = self.pneumatics
-        standstill = self.wsp.standstill if self.wsp is not None else False
-        target = self.bcu.update(now, self._command, standstill)
+        target = self._control(now)
         if sample_time is not None and self.wsp is not None:
+            pn = self.pneumatics
             pressures = [pn.cylinder_kpa(i) for i in range(self.axles)]
             valves = self.wsp.update(
                 sample_time,
@@ -183,6 +234,17 @@ class BrakeUnitNode(Node):
             )
             for i, valve in enumerate(valves):
                 pn.set_valve(i, valve)
+        self._actuate(now, target)
+        return self._outputs() if publish else {}
+
+    def _control(self, now: float) -> float:
+        """The brake control unit's step: the target cylinder pressure (kPa)."""
+        standstill = self.wsp.standstill if self.wsp is not None else False
+        return self.bcu.update(now, self._command, standstill)
+
+    def _actuate(self, now: float, target: float) -> None:
+        """The EP electronics towards ``target``, then the pneumatics up to ``now``."""
+        pn = self.pneumatics
         pn.set_pilot_target(target)
         if self._t is None:
             self._t = now
@@ -190,7 +252,6 @@ class BrakeUnitNode(Node):
         if dt > 0.0:
             pn.advance(dt)
             self._t = now
-        return self._outputs() if publish else {}
 
     def _refresh_command(self, inputs: Inputs) -> None:
         valid = inputs.valid("BrakeCommand")
@@ -225,7 +286,7 @@ class BrakeUnitNode(Node):
         if not fresh:
             return None
         waiting = any(self._fresh[i] is None and self.speed_valid[i] for i in range(self.axles))
-        if waiting and now - min(fresh) < 0.005:
+        if waiting and now - min(fresh) < SAMPLE_WAIT_S:
             return None
         self._fresh = [None] * self.axles
         return sum(fresh) / len(fresh)

@@ -159,11 +159,12 @@ def _run(catalogue: Catalogue, where_needed: bool) -> tuple[dict, dict[str, int]
     scenario = load_scenario("smoke")
     plan = make_plan(scenario, "smoke", scenario.gateway, catalogue)
     sim = Lockstep(plan, catalogue)
-    # the plan's integrating hosts: the plant, and the driver, which plays its scenario by
-    # the clock alone; and the gateway, whose step does nothing where nothing is due
+    # the plan's integrating hosts: the plant, the brake unit (each tick between its events
+    # run as it would have been), and the driver, which plays its scenario by the clock
+    # alone; and the gateway, whose step does nothing where nothing is due
     integrating = [slot for slot in sim.hosts if slot.integrates]
     sparse = [slot for slot in sim.hosts if slot.sparse]
-    assert {slot.name for slot in integrating} == {"plant", "driver"}
+    assert {slot.name for slot in integrating} == {"plant", "brake_unit", "driver"}
     assert {slot.name for slot in sparse} == {"gateway"}
     calls = dict.fromkeys((slot.name for slot in integrating + sparse), 0)
     for slot in integrating + sparse:
@@ -191,6 +192,9 @@ def test_the_hosts_stepped_only_where_needed_send_the_frames_of_every_tick(
     # at its releases (each at its own time, as before) and its 100 ms status, not at
     # every 2 ms tick as well
     assert calls_where_needed["plant"] < 0.35 * calls_every_tick["plant"]
+    # the brake unit at its 10 ms publications and timeout counts, the ticks frames act at
+    # and those a set of axle speeds completes at
+    assert calls_where_needed["brake_unit"] < 0.6 * calls_every_tick["brake_unit"]
     assert calls_where_needed["driver"] < 0.26 * calls_every_tick["driver"]
     assert calls_where_needed["gateway"] < 0.25 * calls_every_tick["gateway"]
 

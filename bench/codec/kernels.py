@@ -16,7 +16,6 @@ too).
 from __future__ import annotations
 
 import functools
-
 import math
 from dataclasses import dataclass
 

@@ -68,9 +68,11 @@ class NodeHost:
             raise ValueError(f"{node.name} does not send {sorted(overrides)}")
         self._latest: dict[str, Mapping[str, float]] = {}
         self._pending: list[Frame] = []
-        #: timeouts are 3 cycles (30 ms+): checked every 5 ms, rounded up to the node's ticks
+        #: timeouts are 3 cycles (30 ms+): counted every 5 ms (or as often as the node
+        #: says, ``timeout_check_s``), rounded up to the node's ticks
+        check = getattr(node, "timeout_check_s", TIMEOUT_CHECK_S)
         self._timeout_checks = CheckGrid(
-            math.ceil(TIMEOUT_CHECK_S / self.tick_period - 1e-6) * self.tick_period
+            math.ceil(check / self.tick_period - 1e-6) * self.tick_period
         )
         #: it takes frames, whose timeouts are checked (a node that takes none never is)
         self._watches = len(self.receiver.ignored_ids) < len(catalogue.by_id)
