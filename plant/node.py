@@ -34,8 +34,6 @@ if TYPE_CHECKING:
     from bench.codec import Catalogue
 
 STEP = 0.001
-#: the pressures' validity is looked at this often without frames (their timeout: 30 ms)
-VALIDITY_CHECK_S = 0.005
 
 
 def resolve_condition(condition: Condition, where: str = "adhesion.condition") -> PolachParams:
@@ -118,9 +116,9 @@ class PlantNode(Node):
         self._ever_valid = [False] * n
         self.hold_events = 0
         self._t: float | None = None
-        # validity changes with time too: looked at on this grid, frames or not, so that a
-        # process woken for it wakes on the ticks of its 10 ms transmissions
-        self._validity_checks = CheckGrid(VALIDITY_CHECK_S)
+        # validity changes with time too: looked at once a sensor window, frames or not, on
+        # the ticks of its transmissions (a process woken for it wakes there anyway)
+        self._validity_checks = CheckGrid(self.window_steps * train.dt)
 
         self._step_in_window = 0
         self.sums = np.zeros((kernel.SUM_ROWS, n))
@@ -188,6 +186,12 @@ class PlantNode(Node):
             if self._step_in_window >= self.window_steps:
                 outputs = self._publish()
         return outputs
+
+    @property
+    def timeout_check_s(self) -> float:
+        """Its receiver counts timeouts once a sensor window, at its transmissions (the
+        pressures' timeout is 30 ms)."""
+        return self.window_steps * self.train.dt
 
     @property
     def next_check(self) -> float:

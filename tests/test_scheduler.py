@@ -187,11 +187,11 @@ def test_the_hosts_stepped_only_where_needed_send_the_frames_of_every_tick(
     where_needed, calls_where_needed = _run(catalogue, where_needed=True)
     for segment in every_tick:
         assert where_needed[segment] == every_tick[segment], segment
-    # the plant at its 10 ms transmissions, 5 ms checks and the ticks frames act at; the
+    # the plant at its 10 ms transmissions and checks and the ticks frames act at; the
     # driver, which takes no frame, at its 20 ms command only (of a 5 ms tick); the gateway
     # at its releases (each at its own time, as before) and its 100 ms status, not at
     # every 2 ms tick as well
-    assert calls_where_needed["plant"] < 0.35 * calls_every_tick["plant"]
+    assert calls_where_needed["plant"] < 0.25 * calls_every_tick["plant"]
     # the brake unit at its 10 ms publications and timeout counts, the ticks frames act at
     # and those a set of axle speeds completes at
     assert calls_where_needed["brake_unit"] < 0.6 * calls_every_tick["brake_unit"]
