@@ -47,10 +47,10 @@ class BrakeUnitNode(Node):
 
     It keeps its own tick clock (its n-th tick at the first step's time plus n ``TICK``) and
     integrates: a step after ticks where nothing happened (no frame, no publication, no set
-    of axle speeds completing, no timeout) first runs each of them as the tick it would have
-    been (the brake control unit and the EP electronics, then the pneumatics), so a runner
-    may step it only where :attr:`next_check` or a frame says, with the same result as
-    every tick."""
+    of axle speeds completing) first runs each of them as the tick it would have been (the
+    brake control unit, its timeouts included, and the EP electronics, then the
+    pneumatics), so a runner may step it only where :attr:`next_check` or a frame says,
+    with the same result as every tick."""
 
     name = "BrakeUnit"
     tick_period = TICK
