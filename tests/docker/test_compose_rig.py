@@ -10,6 +10,8 @@ import json
 import os
 import shutil
 import subprocess
+import threading
+import time
 import urllib.request
 import uuid
 from pathlib import Path
@@ -231,17 +233,71 @@ def _refused_here() -> None:
         )
 
 
+def _stall_once(rig: Rig, service: str, seconds: float) -> tuple[threading.Thread, list]:
+    """Freeze one service's container for ``seconds`` (``docker pause``: the cgroup
+    freezer) once the bench's progress line shows the scenario running: a node whose next
+    step ends long after its deadline whatever the machine's speed. The list gets True once
+    it was done."""
+    done: list[bool] = []
+
+    def stall() -> None:
+        def containers(name: str) -> list[str]:
+            label = f"label=com.docker.compose.service={name}"
+            out = subprocess.run(
+                ["docker", "ps", "--filter", f"label=com.docker.compose.project={rig.project}",
+                 "--filter", label, "--format", "{{.Names}}"],
+                capture_output=True, text=True,
+            )  # fmt: skip
+            return out.stdout.split()
+
+        # the bench container may be an earlier run's, restarted: only what it says now
+        since = str(int(time.time()) - 1)
+        give_up = time.monotonic() + 240
+        while time.monotonic() < give_up:
+            target, bench = containers(service), containers("bench")
+            if target and bench:
+                logs = subprocess.run(
+                    ["docker", "logs", "--since", since, bench[0]], capture_output=True, text=True
+                )
+                if " t=" in logs.stdout + logs.stderr:
+                    subprocess.run(["docker", "pause", target[0]], check=True)
+                    time.sleep(seconds)  # the stall itself
+                    subprocess.run(["docker", "unpause", target[0]], check=True)
+                    done.append(True)
+                    return
+            time.sleep(0.2)
+
+    thread = threading.Thread(target=stall, daemon=True)
+    thread.start()
+    return thread, done
+
+
 @pytest.mark.timeout(300)
 def test_refused_real_time_fails_with_one_line_naming_the_cause_and_the_remedy(
     rig: Rig, c1
 ) -> None:
     """The README's plain command on a cgroup-v1 host with real-time group scheduling (these
     machines): without the rt overlay no container gets a real-time budget and every node is
-    refused SCHED_FIFO. The run then goes at half speed, but six containers on two cores
-    still miss deadlines on the normal scheduler (plant 13 % at half speed, measured here),
-    so with no deadline to spare (``--max-overruns 0``) it fails, and its one failure line
-    says why and what to do on this host."""
+    refused SCHED_FIFO, and the run goes at half speed. A run that then misses deadlines
+    (``--max-overruns 0``: none to spare) fails, and its one failure line says why and what
+    to do on this host. The nodes may well keep their deadlines on the normal scheduler of a
+    quiet machine (they wake only where they must), so the plant's container is frozen for
+    80 ms while the scenario runs: less than the three heartbeats that would make it a
+    failed node, more than enough for missed deadlines."""
     _refused_here()
+    rig.wait_all_ended()
+    stall, stalled = _stall_once(rig, "plant", 0.08)
+    result = rig.up(rt=False, SCENARIO="smoke", BENCH_ARGS="--max-overruns 0 --no-report")
+    stall.join(timeout=30)
+    out = result.stdout + result.stderr
+    assert stalled == [True], out[-3000:]
+    assert result.returncode == 1, out[-3000:]
+    failed = [line for line in out.splitlines() if "FAILED:" in line]
+    assert len(failed) == 1, out[-3000:]
+    line = failed[0]
+    assert "deadlines missed" in line
+    assert "ran on the normal scheduler because SCHED_FIFO was refused" in line
+    assert "--cpu-rt-runtime=950000" in line and "docker-compose.rt.yml" in line
     rig.wait_all_ended()
     result = rig.up(rt=False, SCENARIO="smoke", BENCH_ARGS="--max-overruns 0 --no-report")
     out = result.stdout + result.stderr
