@@ -158,28 +158,30 @@ class _Memory:
         pass
 
 
-def _one_by_one(items, limit: int | None = None, offset=0.0, resumed=-math.inf):
+def _recorded(items, at_once: bool, limit: int | None = None, offset=0.0, resumed=-math.inf):
+    """The frames a recorder writes of ``items`` and its late count: received one by one,
+    or (``at_once``) handed over as a whole segment."""
     memory = _Memory()
     memory.resumed_at["plant"] = resumed
     host = RecorderHost(lambda: memory, SEGMENTS, offset=offset)
     if limit is not None:
         host._order["plant"].limit = limit
-    for stamp, fid, data in items:
-        host.receive("plant", fid, data, stamp)
-    host.close()
-    return memory.frames["plant"], host.stats()["late"]["plant"]
-
-
-def _at_once(items, limit: int | None = None, offset=0.0, resumed=-math.inf):
-    memory = _Memory()
-    memory.resumed_at["plant"] = resumed
-    host = RecorderHost(lambda: memory, SEGMENTS, offset=offset)
-    if limit is not None:
-        host._order["plant"].limit = limit
-    host.record("plant", items)
+    if at_once:
+        host.record("plant", items)
+    else:
+        for stamp, fid, data in items:
+            host.receive("plant", fid, data, stamp)
     host.close()
     assert host.stats()["frames"]["plant"] == len(items)
     return memory.frames["plant"], host.stats()["late"]["plant"]
+
+
+def _one_by_one(items, *args):
+    return _recorded(items, False, *args)
+
+
+def _at_once(items, *args):
+    return _recorded(items, True, *args)
 
 
 def test_a_whole_segment_at_once_is_written_as_frame_by_frame() -> None:

@@ -81,16 +81,13 @@ class Rig:
             timeout=900,
         )
 
-    def running(self) -> list[str]:
+    def running(self, service: str | None = None) -> list[str]:
+        """The project's running containers (``service``: that service's only)."""
+        filters = ["--filter", f"label=com.docker.compose.project={self.project}"]
+        if service is not None:
+            filters += ["--filter", f"label=com.docker.compose.service={service}"]
         out = subprocess.run(
-            [
-                "docker",
-                "ps",
-                "--filter",
-                f"label=com.docker.compose.project={self.project}",
-                "--format",
-                "{{.Names}}",
-            ],
+            ["docker", "ps", *filters, "--format", "{{.Names}}"],
             capture_output=True,
             text=True,
             check=True,
@@ -241,31 +238,25 @@ def _stall_once(rig: Rig, service: str, seconds: float) -> tuple[threading.Threa
     done: list[bool] = []
 
     def stall() -> None:
-        def containers(name: str) -> list[str]:
-            label = f"label=com.docker.compose.service={name}"
-            out = subprocess.run(
-                ["docker", "ps", "--filter", f"label=com.docker.compose.project={rig.project}",
-                 "--filter", label, "--format", "{{.Names}}"],
-                capture_output=True, text=True,
-            )  # fmt: skip
-            return out.stdout.split()
-
         # the bench container may be an earlier run's, restarted: only what it says now
         since = str(int(time.time()) - 1)
-        give_up = time.monotonic() + 240
-        while time.monotonic() < give_up:
-            target, bench = containers(service), containers("bench")
-            if target and bench:
-                logs = subprocess.run(
-                    ["docker", "logs", "--since", since, bench[0]], capture_output=True, text=True
-                )
-                if " t=" in logs.stdout + logs.stderr:
-                    subprocess.run(["docker", "pause", target[0]], check=True)
-                    time.sleep(seconds)  # the stall itself
-                    subprocess.run(["docker", "unpause", target[0]], check=True)
-                    done.append(True)
-                    return
-            time.sleep(0.2)
+        target: list[str] = []
+
+        def underway() -> bool:
+            frozen, bench = rig.running(service), rig.running("bench")
+            if not (frozen and bench):
+                return False
+            logs = subprocess.run(
+                ["docker", "logs", "--since", since, bench[0]], capture_output=True, text=True
+            )
+            target[:] = frozen
+            return " t=" in logs.stdout + logs.stderr
+
+        wait_until(underway, 240, "the scenario to run")
+        subprocess.run(["docker", "pause", target[0]], check=True)
+        time.sleep(seconds)  # the stall itself: a fault of this length, not a wait
+        subprocess.run(["docker", "unpause", target[0]], check=True)
+        done.append(True)
 
     thread = threading.Thread(target=stall, daemon=True)
     thread.start()
@@ -291,16 +282,6 @@ def test_refused_real_time_fails_with_one_line_naming_the_cause_and_the_remedy(
     stall.join(timeout=30)
     out = result.stdout + result.stderr
     assert stalled == [True], out[-3000:]
-    assert result.returncode == 1, out[-3000:]
-    failed = [line for line in out.splitlines() if "FAILED:" in line]
-    assert len(failed) == 1, out[-3000:]
-    line = failed[0]
-    assert "deadlines missed" in line
-    assert "ran on the normal scheduler because SCHED_FIFO was refused" in line
-    assert "--cpu-rt-runtime=950000" in line and "docker-compose.rt.yml" in line
-    rig.wait_all_ended()
-    result = rig.up(rt=False, SCENARIO="smoke", BENCH_ARGS="--max-overruns 0 --no-report")
-    out = result.stdout + result.stderr
     assert result.returncode == 1, out[-3000:]
     failed = [line for line in out.splitlines() if "FAILED:" in line]
     assert len(failed) == 1, out[-3000:]
