@@ -139,12 +139,14 @@ def test_estimator_process_on_a_real_bus(
         for t, fid, data in vehicle_frames(catalogue, loop, trace)
     ]
     heard = []
+    sent = []  # (when the send returned, frame id): about when the node's kernel stamped it
     try:
         start = time.monotonic()
         i = 0
         while (now := time.monotonic() - start) < trace.t[-1] + 0.3:
             while i < len(frames) and frames[i][0] <= now:
                 bus.send(frames[i][1])
+                sent.append((time.monotonic() - start, frames[i][1].arbitration_id))
                 i += 1
             msg = bus.recv(0.001)
             if msg is not None:
@@ -165,21 +167,33 @@ def test_estimator_process_on_a_real_bus(
     late = [s["Mu"] for t, s in estimates if t > 5.0 and s["Converged"]]
     true_mu = [m[0] for t, m in zip(trace.t, trace.mu, strict=True) if t > 5.0]
     assert late and sum(late) / len(late) == pytest.approx(sum(true_mu) / len(true_mu), rel=0.05)
-    stats = json.loads(report.read_text())["host"]["node_stats"]
+    written = json.loads(report.read_text())
+    stats = written["host"]["node_stats"]
     # how many of the 800 speed frames per axle reach the node depends on the CPU (on the vcan
     # lane's emulated VM under load, 172 did on an axle); what the node does with those it
     # gets does not: each is paired with the pressure 0.21 s before it, none waits for one
-    # in vain, and none is counted twice; but those with no pressure that old yet, the
-    # first 0.21 s (21 frames at 10 ms; more when a stalled sender starts with a burst:
-    # 36 seen)
-    for speeds, paired, unpaired, early, gave_up in zip(
+    # in vain, and none is counted twice; but those with no pressure that old yet. Which
+    # those can be is the sender's log's to say: sent before the axle's first pressure plus
+    # the delay (a sender stalled at the start sends a burst, all of it too early: 152 of 710
+    # seen on the emulated VM), give or take 20 ms between the log and the node's kernel
+    # stamps, and a frame more for each one the node did not get (a first pressure lost makes
+    # the next one the first: the emulated VM's node, too slow for the traffic, got 3706 of
+    # 6400, and 35 speeds were too early where the log says 23; here none is lost)
+    lost = max(0, len(sent) - written["rx_frames"])
+    for axle, (speeds, paired, unpaired, early, gave_up) in enumerate(zip(
         stats["speeds"], stats["paired"], stats["unpaired"], stats["too_early"],
         stats["gave_up"], strict=True,
-    ):  # fmt: skip
+    )):  # fmt: skip
+        pressure_id = catalogue[f"BrakeCylinderPressure{axle + 1}"].frame_id
+        first_pressure = min(t for t, fid in sent if fid == pressure_id)
+        speed_id = catalogue[f"AxleSpeed{axle + 1}"].frame_id
+        could_be_early = sum(
+            1 for t, fid in sent if fid == speed_id and t - 0.21 < first_pressure + 0.02
+        )
         assert speeds > 0
         assert paired + unpaired <= speeds
         assert gave_up == 0 and unpaired == early
-        assert early <= 0.2 * speeds
+        assert early <= could_be_early + lost, (axle, early, could_be_early, lost)
 
 
 @pytest.mark.parametrize(
