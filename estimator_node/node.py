@@ -144,11 +144,13 @@ class EstimatorNode(Node):
     """
 
     name = "Estimator"
-    tick_period = 0.005
 
     def __init__(self, bank: EstimatorBank, method: str = "paper") -> None:
         self.bank = bank
         self.method = method
+        #: it steps at the axle speeds' period (the DBC's), which its estimates keep: each
+        #: step takes the frames that came since the last, with their own stamps
+        self.tick_period = bank.assumptions.sample_s
         n = bank.assumptions.axles
         self.speed_names = [f"AxleSpeed{i + 1}" for i in range(n)]
         self.pressure_names = [f"BrakeCylinderPressure{i + 1}" for i in range(n)]
@@ -158,7 +160,6 @@ class EstimatorNode(Node):
         self._ever = [False] * n
         self.updates = [0] * n
         self.held = [0] * n
-        self._ticks = 0
         # bus codes, from the DBC (bind)
         self._method_code: int | None = None
         self._sensor: SensorCodes | None = None
@@ -195,9 +196,6 @@ class EstimatorNode(Node):
             else:
                 self._ever[i] = True
             self.stale[i] = not ok
-        self._ticks += 1
-        if (self._ticks - 1) % 2:
-            return {}
         out: dict[str, dict[str, float]] = {}
         code = self._method_code
         for i, name in enumerate(self._out_names):

@@ -40,11 +40,11 @@ def make_host(catalogue: Catalogue, method: str = "paper") -> tuple[EstimatorNod
 
 
 def drive(host: NodeHost, frames, until: float | None = None, drop=lambda fid: False):
-    """Feed frames and step the host every 5 ms; return decoded estimates by time."""
+    """Feed frames and step the host at its ticks; return decoded estimates by time."""
     reader = Receiver(host.catalogue)
     out = []
     frames = list(frames)
-    i = 0
+    i = k = 0
     t = 0.0
     end = until if until is not None else frames[-1][0]
     while t <= end + 1e-9:
@@ -57,7 +57,8 @@ def drive(host: NodeHost, frames, until: float | None = None, drop=lambda fid: F
             frame = reader.decode(fid, data, t)
             if frame is not None and frame.name.startswith("AdhesionEstimate"):
                 out.append((t, frame))
-        t += 0.005
+        k += 1
+        t = k * host.tick_period
     return out
 
 

@@ -68,26 +68,25 @@ def test_the_node_publishes_the_flag_and_the_lag(catalogue: Catalogue) -> None:
     codes = catalogue.choices("AxleSpeed", "SensorStatus")
     fill = catalogue.code("BrakeCylinderPressure", "ValveState", "FILL")
     sent = []
-    for k in range(600):
-        t = 0.005 * k  # the node's tick; the sensors send every 10 ms
-        if k % 2 == 0:
-            held = t >= 1.5  # from 1.5 s axle 1 stands still: no pulse
-            for i in range(4):
-                stopped = held and i == 0
-                for name, signals in (
-                    (
-                        f"BrakeCylinderPressure{i + 1}",
-                        {"Pressure": 300.0, "ValveState": fill, "WspActive": 0},
-                    ),
-                    (
-                        f"AxleSpeed{i + 1}",
-                        {
-                            "Omega": 0.0 if stopped else 100.0 - t,
-                            "SensorStatus": int(codes.NO_PULSE if stopped else codes.OK),
-                        },
-                    ),
-                ):
-                    host.receive("vehicle", *encoder.encode(name, signals), t)
+    for k in range(300):
+        t = host.tick_period * k  # the node's tick, the sensors' period
+        held = t >= 1.5  # from 1.5 s axle 1 stands still: no pulse
+        for i in range(4):
+            stopped = held and i == 0
+            for name, signals in (
+                (
+                    f"BrakeCylinderPressure{i + 1}",
+                    {"Pressure": 300.0, "ValveState": fill, "WspActive": 0},
+                ),
+                (
+                    f"AxleSpeed{i + 1}",
+                    {
+                        "Omega": 0.0 if stopped else 100.0 - t,
+                        "SensorStatus": int(codes.NO_PULSE if stopped else codes.OK),
+                    },
+                ),
+            ):
+                host.receive("vehicle", *encoder.encode(name, signals), t)
         for _, frame_id, data in host.step(t):
             if frame_id == catalogue["AdhesionEstimate1"].frame_id:
                 sent.append((t, catalogue.db.decode_message(frame_id, data)))
