@@ -145,7 +145,7 @@ class EstimatorBank:
 
     def __init__(
         self,
-        make_estimator: Callable[[], object],
+        make_estimator: Callable[[], object] | None,
         assumptions: Assumptions,
         pressure_delay_s: float | None = 0.2,
         max_pressure_age_s: float = 0.1,
@@ -154,10 +154,12 @@ class EstimatorBank:
         """``pressure_delay_s`` None: estimate the delay from the data. A speed sample whose
         pressure has not arrived yet waits for it up to ``max_pressure_age_s``.
         ``available`` False: no available-adhesion estimate (NaN, never valid), for a replay
-        that scores only the adhesion in use (the tracker is a third of a replay's cost)."""
+        that scores only the adhesion in use (the tracker is a third of a replay's cost).
+        ``make_estimator`` None: the pairing alone, for :meth:`follow`-ers (a replay, whose
+        methods all run compiled over the paired inputs afterwards); it makes no estimate."""
         self.assumptions = assumptions
         n = assumptions.axles
-        self.estimators = [make_estimator() for _ in range(n)]
+        self.estimators = [make_estimator() for _ in range(n)] if make_estimator else []
         horizon = max(2.0, (pressure_delay_s or 0.0) + 4.0 * max_pressure_age_s + 0.5)
         self.history = [PressureHistory(horizon) for _ in range(n)]
         self.fixed_delay = pressure_delay_s
@@ -354,12 +356,14 @@ class EstimatorBank:
             self.v0 = None  # released: the next application sets a new v0
         v0 = self.v0 if self.v0 is not None else v_wheel
         brake_force = a.brake_force(pressure, v_wheel, v0)
-        estimator = self.estimators[axle]
         observable = sensor_ok and omega >= a.min_observable_omega
-        force = estimator.update(t, omega, brake_force, observable)
         q = self.mass_kg * GRAVITY / a.axles
         for follower in self.followers:
             follower.update(axle, t, omega, brake_force, observable, q)
+        if not self.estimators:
+            return None  # the pairing alone
+        estimator = self.estimators[axle]
+        force = estimator.update(t, omega, brake_force, observable)
         mu, converged = force / q, estimator.converged(t)
         valid = converged and estimator.observable
         # the available adhesion pairs mu with the creep of the instant it is of

@@ -64,7 +64,7 @@ def make_estimator_factory(
 
 def make_bank(
     vehicle: Vehicle,
-    method: str,
+    method: str | None,
     pressure_delay_s: float | None,
     wheel_radius_m: float | None = None,
     *,
@@ -76,11 +76,12 @@ def make_bank(
 ) -> EstimatorBank:
     """The estimators of every axle as ``vehicle`` and the overrides describe them
     (``pressure_delay_s`` None: found from the data; ``available`` False: no
-    available-adhesion estimate; ``sample_s``: the DBC's AxleSpeed cycle time)."""
+    available-adhesion estimate; ``sample_s``: the DBC's AxleSpeed cycle time; ``method``
+    None: the pairing alone, for followers)."""
     assumptions = assumptions_from_vehicle(
         vehicle, wheel_radius_m, inertia_kgm2, mass_kg, sample_s=sample_s
     )
-    factory = make_estimator_factory(method, assumptions, **overrides)
+    factory = make_estimator_factory(method, assumptions, **overrides) if method else None
     return EstimatorBank(
         factory, assumptions, pressure_delay_s=pressure_delay_s, available=available
     )

@@ -40,7 +40,7 @@ from bench.vehicle import load_vehicle
 from estimator_node.bank import Follower
 from estimator_node.fixed_lag import FixedLagConfig
 from estimator_node.node import METHODS, make_bank, make_estimator_factory, sensor_codes
-from estimator_node.replay import Row, run_bank, supervise
+from estimator_node.replay import run_bank, supervise
 
 
 def brake_application(run: RunData) -> float | None:
@@ -156,29 +156,28 @@ def replay_methods(
     """Each (method, overrides) of ``methods`` replayed on the recorded vehicle segment, all
     on one pairing of the inputs (a bank and its followers: the same inputs as separate
     replays, value for value). Only the adhesion in use: the available adhesion scored is
-    the node's own."""
+    the node's own. The bank only pairs: every method follows it, each run compiled over
+    the paired inputs afterwards."""
     scenario = run.manifest.get("scenario", {})
     vehicle = load_vehicle(scenario.get("vehicle", "emu_car"))
     radius = (scenario.get("estimator") or {}).get("wheel_radius_m")
-    (first, first_overrides), *others = methods
     bank = make_bank(
         vehicle,
-        first,
+        None,
         pressure_delay,
         radius,
         available=False,
         sample_s=catalogue.period("AxleSpeed"),
-        **first_overrides,
     )
-    for method, overrides in others:
+    for method, overrides in methods:
         bank.follow(make_estimator_factory(method, bank.assumptions, **overrides))
     if frames is None:
         frames = supervised_vehicle_frames(run, catalogue)
-    rows = run_bank(frames, bank, sensor_codes(catalogue))
-    out = [_estimates(first, rows, bank.estimators[0].lag_s, run.axles)]
-    for (method, _), follower in zip(others, bank.followers, strict=True):
-        out.append(_followed(method, follower, run.axles))
-    return out
+    run_bank(frames, bank, sensor_codes(catalogue))
+    return [
+        _followed(method, follower, run.axles)
+        for (method, _), follower in zip(methods, bank.followers, strict=True)
+    ]
 
 
 def _followed(method: str, follower: Follower, axles: int) -> Estimates:
@@ -190,23 +189,6 @@ def _followed(method: str, follower: Follower, axles: int) -> Estimates:
         values.append(np.where(produced, mu, np.nan))
         valid.append(ok)
     return Estimates(method, times, values, valid, follower.estimators[0].lag_s)
-
-
-def _estimates(method: str, rows: list[Row], lag_s: float, axles: int) -> Estimates:
-    times: list[list[float]] = [[] for _ in range(axles)]
-    values: list[list[float]] = [[] for _ in range(axles)]
-    valid: list[list[bool]] = [[] for _ in range(axles)]
-    for row in rows:
-        times[row.axle - 1].append(row.refers_to)
-        values[row.axle - 1].append(row.mu_hat if row.produced else np.nan)
-        valid[row.axle - 1].append(row.valid)
-    return Estimates(
-        method,
-        [np.asarray(t) for t in times],
-        [np.asarray(v) for v in values],
-        [np.asarray(v, dtype=bool) for v in valid],
-        lag_s,
-    )
 
 
 def stopping(run: RunData, t_apply: float | None) -> dict:

@@ -137,22 +137,44 @@ def test_a_replay_without_the_available_adhesion_gives_the_same_estimates(rig, c
     assert all(math.isnan(r.mu_available) for r in without)
 
 
-def test_methods_replayed_on_one_pairing_match_their_own_replays(rig, catalogue) -> None:
-    """The report replays every method on one bank (the others follow its pairing): each
-    must be its separate replay, value for value."""
+def test_methods_replayed_on_one_pairing_match_their_own_banks(rig, catalogue) -> None:
+    """The report replays every method on one bank that only pairs (each follows it, run
+    compiled afterwards): each must be what a bank of that method's own estimators makes,
+    estimate for estimate, holds included (axle 2's pressures lost for half a second)."""
     _, run = rig
     delay = run.nodes["estimator"]["host"]["node_stats"]["pressure_delay_s"]
     methods = [("kalman", {}), ("fixed-lag", {"lag_s": 0.05}), ("paper", {}), ("fixed-lag", {})]
-    together = replay_methods(run, catalogue, methods, delay)
+    frames = supervised_vehicle_frames(run, catalogue)
+    cut = float(np.median([f.timestamp for f in frames]))
+    frames = [
+        f
+        for f in frames
+        if not (f.name == "BrakeCylinderPressure2" and cut < f.timestamp < cut + 0.5)
+    ]
+    together = replay_methods(run, catalogue, methods, delay, frames)
     assert [e.method for e in together] == [m for m, _ in methods]
+    vehicle = load_vehicle(run.manifest["scenario"]["vehicle"])
     for (method, overrides), shared in zip(methods, together, strict=True):
-        alone = replayed_estimates(run, catalogue, method, delay, **overrides)
-        assert shared.lag_s == alone.lag_s
+        bank = make_bank(
+            vehicle,
+            method,
+            delay,
+            available=False,
+            sample_s=catalogue.period("AxleSpeed"),
+            **overrides,
+        )
+        rows = run_bank(frames, bank, sensor_codes(catalogue))
+        assert shared.lag_s == bank.estimators[0].lag_s
+        held = [r for r in rows if r.axle == 2 and cut < r.time < cut + 1.0 and not r.produced]
+        assert len(held) > 10
         for axle in range(4):
-            assert len(alone.times[axle]) > 500
-            assert np.array_equal(shared.times[axle], alone.times[axle])
-            assert np.array_equal(shared.mu[axle], alone.mu[axle], equal_nan=True)
-            assert np.array_equal(shared.valid[axle], alone.valid[axle])
+            own = [r for r in rows if r.axle == axle + 1]
+            assert len(own) > 500
+            assert np.array_equal(shared.times[axle], [r.refers_to for r in own])
+            assert np.array_equal(
+                shared.mu[axle], [r.mu_hat if r.produced else np.nan for r in own], equal_nan=True
+            )
+            assert np.array_equal(shared.valid[axle], [r.valid for r in own])
 
 
 def test_the_replays_inputs_are_what_the_estimators_receiver_accepts(rig, catalogue) -> None:
