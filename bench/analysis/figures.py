@@ -27,7 +27,7 @@ from bench.analysis.evaluate import Estimates, MethodEstimates, estimate_methods
 from bench.analysis.formatting import fmt
 from bench.analysis.logs import RunData
 from bench.analysis.metrics import GRID_S, MIN_MU
-from bench.analysis.plotting import FigureJob, plt, save_figures
+from bench.analysis.plotting import Drawing, FigureJob, plt, save_figures
 from bench.codec import Catalogue
 
 #: The plant's true adhesion: one time base, values per axle.
@@ -52,12 +52,25 @@ def run_figures(
     out: Path,
     t0: float,
     estimates: MethodEstimates | None = None,
+    drawing: Drawing | None = None,
 ) -> list[str]:
     """Draw into ``out`` every figure the run has the data for; their paths for report.md
-    (``estimates``: those the metrics were computed from, else made here)."""
+    (``estimates``: those the metrics were computed from, else made here; ``drawing``:
+    :func:`draw_data_figures`, started before the metrics)."""
     if estimates is None:
         estimates = estimate_methods(run, catalogue, tradeoff_lags_s=())
-    return save_figures(list(figure_jobs(run, result, out, t0, estimates)))
+    return save_figures(list(figure_jobs(run, result, out, t0, estimates)), drawing)
+
+
+def draw_data_figures(run: RunData, out: Path, t0: float) -> Drawing:
+    """The figures of the run's data alone (speeds, pressures), drawn by another process
+    while this one computes the metrics the others need."""
+    return Drawing(list(data_figure_jobs(run, out, t0)))
+
+
+def data_figure_jobs(run: RunData, out: Path, t0: float) -> Iterator[FigureJob]:
+    yield out / "speeds.png", partial(speeds_figure, run, t0)
+    yield out / "pressures.png", partial(pressures_figure, run, t0)
 
 
 def figure_jobs(
@@ -78,8 +91,7 @@ def figure_jobs(
             yield out / "error.png", partial(error_figure, gt, online, accuracy, t0)
     if result.get("lag_tradeoff"):
         yield out / "lag.png", partial(lag_figure, result["lag_tradeoff"], title)
-    yield out / "speeds.png", partial(speeds_figure, run, t0)
-    yield out / "pressures.png", partial(pressures_figure, run, t0)
+    yield from data_figure_jobs(run, out, t0)
     yield out / "utilisation.png", partial(utilisation_figure, run, result, t0)
     if gt is not None and online is not None:
         for k, event in enumerate(_estimator_restarts(result)):

@@ -20,14 +20,20 @@ def make_report(
     (``frames``: its logs' frames as they read back, when the caller has them)."""
     catalogue = catalogue or Catalogue.load()
     run = load_run(run_dir, catalogue, frames)
-    estimates = estimate_methods(run, catalogue)
-    result = evaluate(run, catalogue, estimates=estimates)
     figures = run.run_dir / "figures"
     figures.mkdir(exist_ok=True)
     t0 = brake_application(run) or 0.0
-    from bench.analysis.figures import run_figures  # matplotlib: only when figures are drawn
+    # matplotlib: only when figures are drawn
+    from bench.analysis.figures import draw_data_figures, run_figures
 
-    result["figures"] = run_figures(run, result, catalogue, figures, t0, estimates)
+    drawing = draw_data_figures(run, figures, t0)  # meanwhile, the metrics
+    try:
+        estimates = estimate_methods(run, catalogue)
+        result = evaluate(run, catalogue, estimates=estimates)
+    except BaseException:
+        drawing.abandon()
+        raise
+    result["figures"] = run_figures(run, result, catalogue, figures, t0, estimates, drawing)
     write_json(run.run_dir / "metrics.json", result)
     (run.run_dir / "report.md").write_text(run_markdown(run, result))
     return result

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from bench.analysis import plotting
-from bench.analysis.plotting import plt, save_figures
+from bench.analysis.plotting import Drawing, plt, save_figures
 from bench.errors import OutputError
 
 
@@ -57,3 +57,27 @@ def test_a_figure_that_fails_in_the_child_is_a_clear_error(tmp_path: Path) -> No
     jobs[1] = (tmp_path / "f1.png", broken)  # the child draws every other job: 1 and 3
     with pytest.raises(OutputError, match="drawing the report's figures failed"):
         save_figures(jobs)
+
+
+@pytest.mark.skipif(not hasattr(os, "fork"), reason="the background drawing needs fork")
+def test_figures_started_before_are_the_same_files_and_links_in_order(tmp_path: Path) -> None:
+    """A report starts the figures of the run's data alone before its metrics: the rest
+    are drawn after, and the links come in the jobs' order as if all were drawn at once."""
+    (tmp_path / "all").mkdir()
+    (tmp_path / "started").mkdir()
+    at_once = save_figures(_jobs(tmp_path / "all"))
+    jobs = _jobs(tmp_path / "started")
+    drawing = Drawing([jobs[2], jobs[3]])  # one with data, one without
+    assert save_figures(jobs, drawing) == at_once == [f"figures/f{k}.png" for k in (0, 1, 2, 4)]
+    assert _digests(tmp_path / "started") == _digests(tmp_path / "all")
+
+
+@pytest.mark.skipif(not hasattr(os, "fork"), reason="the background drawing needs fork")
+def test_an_abandoned_drawing_leaves_no_process(tmp_path: Path) -> None:
+    drawing = Drawing(_jobs(tmp_path))
+    pid = drawing._pid
+    assert pid is not None
+    drawing.abandon()
+    with pytest.raises(ChildProcessError):  # reaped: no zombie left behind
+        os.waitpid(pid, os.WNOHANG)
+    assert drawing.results() == [None] * 5
