@@ -159,7 +159,7 @@ class EstimatorBank:
         methods all run compiled over the paired inputs afterwards); it makes no estimate."""
         self.assumptions = assumptions
         n = assumptions.axles
-        self.estimators = [make_estimator() for _ in range(n)] if make_estimator else []
+        self.estimators = [make_estimator() for _ in range(n)] if make_estimator is not None else []
         horizon = max(2.0, (pressure_delay_s or 0.0) + 4.0 * max_pressure_age_s + 0.5)
         self.history = [PressureHistory(horizon) for _ in range(n)]
         self.fixed_delay = pressure_delay_s

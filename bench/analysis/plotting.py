@@ -40,23 +40,19 @@ def save_figures(jobs: Sequence[FigureJob], drawing: Drawing | None = None) -> l
     system forks, every other job is drawn by a child process while this one draws the
     rest, so that a report on two cores waits for half of them. ``drawing``: some of the
     jobs, already being drawn (:class:`Drawing`), are not drawn again."""
-    started = set(drawing.paths) if drawing is not None else set()
+    others = [drawing] if drawing is not None else []
+    started = {path for d in others for path in d.paths}
     rest = [job for job in jobs if job[0] not in started]
     try:
-        theirs = Drawing(rest[1::2]) if len(rest) > 1 else Drawing([])
-        try:
-            mine = [_draw(job) for job in rest[0::2]]
-        except BaseException:
-            theirs.abandon()
-            raise
+        others.append(Drawing(rest[1::2]))
+        mine = [_draw(job) for job in rest[0::2]]
     except BaseException:
-        if drawing is not None:
-            drawing.abandon()
+        for d in others:
+            d.abandon()
         raise
     links = dict(zip((job[0] for job in rest[0::2]), mine, strict=True))
-    links.update(zip((job[0] for job in rest[1::2]), theirs.results(), strict=True))
-    if drawing is not None:
-        links.update(zip(drawing.paths, drawing.results(), strict=True))
+    for d in others:
+        links.update(zip(d.paths, d.results(), strict=True))
     return [link for link in (links.get(path) for path, _ in jobs) if link is not None]
 
 
