@@ -275,7 +275,9 @@ SESSION_HELPERS = (
 )
 
 
-def _command(pid: int) -> str | None:
+def command_line(pid: int) -> str | None:
+    """The command line of ``pid``, None once it is gone; empty while an exec is writing it
+    and once an exiting process has released its memory."""
     try:
         raw = Path(f"/proc/{pid}/cmdline").read_bytes()
     except OSError:
@@ -292,7 +294,7 @@ def leaked_processes(
     def new() -> list[tuple[int, str]]:
         out = []
         for pid, _ in sorted(live_descendants() - before):
-            command = _command(pid)
+            command = command_line(pid)
             if command is not None and not any(h in command for h in SESSION_HELPERS):
                 out.append((pid, command))
         return out

@@ -11,7 +11,7 @@ import sys
 import can
 import pytest
 
-from .conftest import REPO, leaked_processes, live_descendants, open_buses, wait_until
+from .conftest import REPO, command_line, leaked_processes, live_descendants, open_buses, wait_until
 
 
 def test_a_child_left_running_is_found_and_one_that_ends_is_not() -> None:
@@ -42,7 +42,10 @@ def test_multiprocessing_helpers_are_the_session_s() -> None:
         [sys.executable, "-c", "from multiprocessing.resource_tracker import main; input()"],
         stdin=subprocess.PIPE,
     )
-    try:  # Popen returns once the child has exec'd: its command line is the helper's
+    try:
+        # Popen returns once the exec has closed the child's descriptors, which the kernel
+        # does before it writes the new command line: until then /proc reads it empty.
+        wait_until(lambda: command_line(helper.pid), 5.0, "the helper's command line")
         assert helper.pid in {pid for pid, _ in live_descendants() - before}
         assert leaked_processes(before, grace=0.0) == []
     finally:
