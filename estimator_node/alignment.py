@@ -5,9 +5,10 @@ bench, a speed sample received at t was measured at t - L (it crossed the gatewa
 pressure that acted on the wheel then had been sent by the brake unit at t - 2L (it crossed
 the gateway too, to reach the plant); the estimator sees that pressure directly. So the
 pressure to pair with a speed received at t is the one the estimator received at t - d with
-d = 2L (200 ms by default). :class:`PressureHistory` answers "what was the pressure at
-t - d" by linear interpolation; the bank waits (briefly) for that pressure when it has not
-arrived yet, so a delay of 0 works whichever of the two frames of a sample comes first.
+d = 2L (200 ms by default). The bank's pressure histories (``estimator_node.pairing``)
+answer "what was the pressure at t - d" by linear interpolation; the bank waits (briefly)
+for that pressure when it has not arrived yet, so a delay of 0 works whichever of the two
+frames of a sample comes first.
 
 The delay can be given (``--pressure-delay``) or estimated: :class:`DelayEstimator` chooses
 the d that makes the adhesion force the wheelset equation implies,
@@ -34,50 +35,6 @@ from collections import deque
 from dataclasses import dataclass
 
 import numpy as np
-
-
-class PressureHistory:
-    """Recent (time, pressure) samples of one axle; a bounded ring buffer."""
-
-    def __init__(self, horizon_s: float = 2.0) -> None:
-        self.horizon = horizon_s
-        self._t: deque[float] = deque()
-        self._p: deque[float] = deque()
-
-    def add(self, t: float, pressure: float) -> None:
-        if self._t and t < self._t[-1]:
-            return  # out of order: keep the history monotonic
-        self._t.append(t)
-        self._p.append(pressure)
-        while self._t and self._t[0] < t - self.horizon:
-            self._t.popleft()
-            self._p.popleft()
-
-    @property
-    def latest_time(self) -> float:
-        return self._t[-1] if self._t else -math.inf
-
-    @property
-    def earliest_time(self) -> float:
-        return self._t[0] if self._t else math.inf
-
-    def at(self, t: float) -> float | None:
-        """Pressure at ``t`` (interpolated); None if ``t`` is outside the stored span."""
-        times = self._t
-        if not times or t > times[-1] or t < times[0]:
-            return None
-        i = bisect.bisect_left(times, t)
-        if times[i] == t or i == 0:
-            return self._p[i]
-        t0, t1 = times[i - 1], times[i]
-        p0, p1 = self._p[i - 1], self._p[i]
-        return p0 + (p1 - p0) * (t - t0) / (t1 - t0)
-
-    def held(self, t: float) -> float | None:
-        """Pressure at ``t``, or the newest one if ``t`` is later than it (None if empty)."""
-        if not self._t:
-            return None
-        return self.at(min(t, self._t[-1])) if t >= self._t[0] else self._p[0]
 
 
 @dataclass

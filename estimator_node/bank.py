@@ -25,13 +25,24 @@ from typing import NamedTuple
 
 import numpy as np
 
-from estimator_node.alignment import DelayEstimator, PressureHistory
+from bench.laws import davis_force, tread_force
+from bench.vehicle import GRAVITY
+from estimator_node import pairing
+from estimator_node.alignment import DelayEstimator
 from estimator_node.available import AvailableTracker
+from estimator_node.pairing import (
+    B_LAST_APPLIED,
+    B_MASS,
+    B_SIZE,
+    B_V0,
+    NOT_YET,
+    TOO_EARLY,
+    history_add,
+    history_latest,
+    pair_sample,
+    reference_sample,
+)
 from estimator_node.reference import SpeedReference
-
-GRAVITY = 9.81
-#: no pressure above the application threshold for this long: the wheels roll free
-FREE_ROLLING_S = 0.4
 
 
 @dataclass(frozen=True)
@@ -43,7 +54,9 @@ class Assumptions:
     axles: int
     mass_kg: float  # used until a brake command brings the load
     application_threshold_kpa: float
-    brake_force: Callable[[float, float, float], float]  # (kPa, v, v0) -> N
+    #: the brake force law (seed eq. 2): the arguments of ``bench.laws.tread_force`` after
+    #: (kPa, v, v0), as ``bench.vehicle.Brake.law`` gives them
+    brake_law: tuple[float, ...]
     #: a speed sample is the mean over its sensor window: it stands for the wheel half a
     #: window back, and the pressure that acted on it is the one received a window earlier
     sensor_window_s: float
@@ -51,9 +64,20 @@ class Assumptions:
     sample_s: float
     #: slower than this (rad/s) a wheel is taken as held: half a tooth per sensor window
     min_observable_omega: float = 0.0
-    #: running resistance (mass kg, speed m/s) -> N: with mu_hat, the train's deceleration
-    #: for the speed reference of the available adhesion
-    running_resistance: Callable[[float, float], float] | None = None
+    #: the Davis running resistance's a, b, c (N per kN of weight, v in km/h), None for
+    #: none: with mu_hat, the train's deceleration for the speed reference of the available
+    #: adhesion
+    resistance_law: tuple[float, float, float] | None = None
+
+    def brake_force(self, pressure_kpa: float, v: float, v0: float) -> float:
+        """Braking force at the wheel tread, N, for a gauge pressure in kPa."""
+        return tread_force(pressure_kpa, v, v0, *self.brake_law)
+
+    def running_resistance(self, mass_kg: float, v: float) -> float:
+        """Running resistance (N) of a car of ``mass_kg`` at ``v`` m/s (0 if none)."""
+        if self.resistance_law is None:
+            return 0.0
+        return davis_force(mass_kg * GRAVITY * 1e-3, *self.resistance_law, v)
 
 
 class Estimate(NamedTuple):
@@ -122,6 +146,10 @@ class Follower:
         return t[made] - lag, mu[made], valid[made], produced[made]
 
 
+#: ``_pair``'s answer when the sample's pressure has not come yet
+_WAIT = object()
+
+
 def _held(last: Estimate | None, t: float) -> Estimate | None:
     """``last`` kept at ``t``, flagged stale (None if there is none yet)."""
     if last is None:
@@ -160,8 +188,11 @@ class EstimatorBank:
         self.assumptions = assumptions
         n = assumptions.axles
         self.estimators = [make_estimator() for _ in range(n)] if make_estimator is not None else []
-        horizon = max(2.0, (pressure_delay_s or 0.0) + 4.0 * max_pressure_age_s + 0.5)
-        self.history = [PressureHistory(horizon) for _ in range(n)]
+        self.horizon = max(2.0, (pressure_delay_s or 0.0) + 4.0 * max_pressure_age_s + 0.5)
+        # each axle's recent pressures (estimator_node.pairing)
+        self._times = np.zeros((n, pairing.HISTORY_ROWS))
+        self._values = np.zeros((n, pairing.HISTORY_ROWS))
+        self._bounds = np.zeros((n, 2))
         self.fixed_delay = pressure_delay_s
         self.delay_estimator = (
             DelayEstimator(
@@ -172,10 +203,16 @@ class EstimatorBank:
         )
         self._auto_delay = assumptions.sensor_window_s  # until the data says otherwise
         self.max_pressure_age = max_pressure_age_s
-        self.mass_kg = assumptions.mass_kg
-        self.v0: float | None = None
-        self._wheel_speed = [0.0] * n
+        self._bs = np.zeros(B_SIZE)  # v0, the last application, the mass
+        self._bs[B_V0] = math.nan
+        self._bs[B_LAST_APPLIED] = -math.inf
+        self._bs[B_MASS] = assumptions.mass_kg
+        self._law = np.array(assumptions.brake_law, np.float64)
+        resistance = assumptions.resistance_law
+        self._resistance = np.array(resistance if resistance else (math.nan,) * 3, np.float64)
+        self._wheel_speed = np.zeros(n)
         self.latest: list[Estimate | None] = [None] * n
+        self._mu_valid = np.full(n, math.nan)  # the valid estimates' mu (NaN: not valid)
         #: every estimate made, in order, is also given to this (replay collects them here)
         self.on_estimate: Callable[[Estimate], None] | None = None
         # pairing: speed samples waiting for their pressure, and what became of them
@@ -193,8 +230,31 @@ class EstimatorBank:
             if available
             else None
         )
-        self._last_applied = -math.inf  # the last time a pressure above the threshold came
         self.followers: list[Follower] = []
+
+    @property
+    def mass_kg(self) -> float:
+        """The car's mass the estimates' Q rests on, kg."""
+        return float(self._bs[B_MASS])
+
+    @property
+    def v0(self) -> float | None:
+        """The fastest wheel's speed when a pressure first exceeded the application
+        threshold (None: released), m/s."""
+        v0 = self._bs[B_V0]
+        return None if math.isnan(v0) else float(v0)
+
+    def warm(self) -> None:
+        """Load the compiled per-sample kernels (a spare bank of the same assumptions, a
+        sample per axle, thrown away), so that the first sample does not wait for them."""
+        spare = EstimatorBank(None, self.assumptions, pressure_delay_s=0.0)
+        for axle in range(self.assumptions.axles):
+            spare.pressure(axle, 0.0, 1.0)
+            spare.speed(axle, 0.0, 1.0)
+        if spare.available is not None:
+            spare.available.estimate(0, 0.0, 0.0, False)
+        self.assumptions.brake_force(1.0, 1.0, 1.0)
+        self.assumptions.running_resistance(1.0, 1.0)
 
     def follow(self, make_estimator: Callable[[], object]) -> Follower:
         """Another method on this bank's pairing (see :class:`Follower`)."""
@@ -261,15 +321,21 @@ class EstimatorBank:
         return head
 
     def set_mass(self, mass_kg: float) -> None:
-        self.mass_kg = mass_kg
+        self._bs[B_MASS] = mass_kg
+
+    def _latest_time(self, axle: int) -> float:
+        return history_latest(self._times, self._bounds, axle)
 
     def pressure(self, axle: int, t: float, pressure_kpa: float) -> Estimate | None:
         """A pressure sample; returns the newest estimate of a speed sample that was waiting
         for it, if any."""
         self.pressures[axle] += 1
-        self.history[axle].add(t, pressure_kpa)
+        if history_add(
+            self._times, self._values, self._bounds, axle, t, pressure_kpa, self.horizon
+        ):
+            self._grow_history()
         if pressure_kpa > self.assumptions.application_threshold_kpa:
-            self._last_applied = t
+            self._bs[B_LAST_APPLIED] = t
         if self.delay_estimator is not None:
             self.delay_estimator.add_pressure(axle, t, pressure_kpa)
         return self._release(axle, t) if self._waiting[axle] else None
@@ -281,6 +347,7 @@ class EstimatorBank:
         held = _held(self.latest[axle], t)
         if held is not None:
             self.latest[axle] = held
+            self._mu_valid[axle] = math.nan
         return held
 
     def speed(self, axle: int, t: float, omega: float, sensor_ok: bool = True) -> Estimate | None:
@@ -298,9 +365,8 @@ class EstimatorBank:
             self.delay_estimator.add_speed(axle, t, omega, gain)
         waiting = self._waiting[axle]
         if not waiting:  # the common case: nothing waits, the pressure is in
-            when = t - self.delay_s
-            if when <= self.history[axle].latest_time:
-                estimate = self._pair(axle, t, omega, when, sensor_ok)
+            estimate = self._pair(axle, t, omega, sensor_ok)
+            if estimate is not _WAIT:
                 if estimate is not None and self.on_estimate is not None:
                     self.on_estimate(estimate)
                 return estimate
@@ -316,48 +382,39 @@ class EstimatorBank:
         """Pair the axle's waiting speed samples whose pressure is in (oldest first); hold
         those that waited too long."""
         waiting = self._waiting[axle]
-        history = self.history[axle]
         newest = None
         while waiting:
             t, omega, sensor_ok = waiting[0]
-            when = t - self.delay_s
-            if when <= history.latest_time:
-                waiting.popleft()
-                estimate = self._pair(axle, t, omega, when, sensor_ok)
-            elif now - t > self.max_pressure_age:
-                waiting.popleft()
+            estimate = self._pair(axle, t, omega, sensor_ok)
+            if estimate is _WAIT:
+                if not now - t > self.max_pressure_age:
+                    break
                 self.gave_up[axle] += 1
-                self._short[axle] = when - history.latest_time
+                self._short[axle] = t - self.delay_s - self._latest_time(axle)
                 estimate = self.hold(axle, t)
-            else:
-                break
+            waiting.popleft()
             if estimate is not None:
                 newest = estimate
                 if self.on_estimate is not None:
                     self.on_estimate(estimate)
         return newest
 
-    def _pair(
-        self, axle: int, t: float, omega: float, when: float, sensor_ok: bool
-    ) -> Estimate | None:
+    def _pair(self, axle: int, t: float, omega: float, sensor_ok: bool) -> Estimate | object | None:
+        """The speed sample with the pressure received ``delay_s`` before it (by
+        ``pairing.pair_sample``) through the axle's estimator; :data:`_WAIT` if that
+        pressure has not come yet."""
         a = self.assumptions
-        pressure = self.history[axle].at(when)
-        if pressure is None:
+        verdict, brake_force, observable, q = pair_sample(
+            self._times, self._values, self._bounds, self._bs, self._wheel_speed, self._law,
+            axle, omega, t - self.delay_s, sensor_ok, a.wheel_radius_m,
+            a.application_threshold_kpa, a.min_observable_omega,
+        )  # fmt: skip
+        if verdict == NOT_YET:
+            return _WAIT
+        if verdict == TOO_EARLY:
             self.too_early[axle] += 1
             return self.hold(axle, t)
         self.paired[axle] += 1
-        v_wheel = omega * a.wheel_radius_m
-        self._wheel_speed[axle] = v_wheel
-        if self.v0 is None and pressure > a.application_threshold_kpa:
-            self.v0 = max(self._wheel_speed)
-        elif self.v0 is not None and all(
-            (h.held(when) or 0.0) < 0.5 * a.application_threshold_kpa for h in self.history
-        ):
-            self.v0 = None  # released: the next application sets a new v0
-        v0 = self.v0 if self.v0 is not None else v_wheel
-        brake_force = a.brake_force(pressure, v_wheel, v0)
-        observable = sensor_ok and omega >= a.min_observable_omega
-        q = self.mass_kg * GRAVITY / a.axles
         for follower in self.followers:
             follower.update(axle, t, omega, brake_force, observable, q)
         if not self.estimators:
@@ -385,18 +442,28 @@ class EstimatorBank:
             available_valid,
         )
         self.latest[axle] = estimate
+        self._mu_valid[axle] = mu if valid else math.nan
         return estimate
 
     def _reference(self, axle: int, t: float, omega: float) -> None:
-        """The speed sample to the available adhesion's train-speed reference, with what the
-        bank knows: whether a brake acts (no pressure above the threshold for 0.4 s before the
-        one that acts now: the wheels roll free) and the deceleration the estimates give."""
-        a = self.assumptions
-        free = t - self.delay_s - self._last_applied > FREE_ROLLING_S
-        decel = None
-        mus = [e.mu for e in self.latest if e is not None and e.valid]
-        speed = self.available.reference.speed
-        if mus and speed is not None:
-            resistance = a.running_resistance(self.mass_kg, speed) if a.running_resistance else 0.0
-            decel = GRAVITY * sum(mus) / len(mus) + resistance / self.mass_kg
-        self.available.speed(axle, t, omega, free_rolling=free, decel=decel)
+        """The speed sample to the available adhesion's train-speed reference
+        (``pairing.reference_sample``)."""
+        tracker = self.available
+        ref = tracker.reference
+        if reference_sample(
+            ref.p, ref.s, ref.ax, ref.slope, tracker.tr, tracker.pending, tracker.fresh,
+            tracker.times, tracker.rows, tracker.history_s, self._bs, self._mu_valid,
+            self._resistance, axle, t, omega, self.delay_s,
+        ):  # fmt: skip
+            tracker.grow_history()
+
+    def _grow_history(self) -> None:
+        """Every axle's pressures in buffers twice the size (a kernel said one was full)."""
+        n, size = self._times.shape
+        times, values = np.zeros((n, 2 * size)), np.zeros((n, 2 * size))
+        for i in range(n):
+            lo, hi = int(self._bounds[i, 0]), int(self._bounds[i, 1])
+            times[i, : hi - lo] = self._times[i, lo:hi]
+            values[i, : hi - lo] = self._values[i, lo:hi]
+            self._bounds[i] = (0, hi - lo)
+        self._times, self._values = times, values

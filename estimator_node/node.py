@@ -37,10 +37,10 @@ def assumptions_from_vehicle(
         axles=vehicle.axles,
         mass_kg=mass_kg or vehicle.mass_full_kg,
         application_threshold_kpa=vehicle.brake.application_threshold_kpa,
-        brake_force=vehicle.brake.brake_force,
+        brake_law=vehicle.brake.law,
         sensor_window_s=vehicle.sensor.window_s,
         min_observable_omega=0.5 * (2.0 * math.pi / vehicle.sensor.teeth) / vehicle.sensor.window_s,
-        running_resistance=vehicle.resistance.force,
+        resistance_law=(vehicle.resistance.a, vehicle.resistance.b, vehicle.resistance.c),
         sample_s=sample_s,
     )
 
@@ -168,11 +168,8 @@ class EstimatorNode(Node):
     def bind(self, catalogue: Catalogue) -> None:
         self._method_code = method_code(catalogue, self.method)
         self._sensor = sensor_codes(catalogue)
-        # the vehicle's force laws are compiled: loaded now, not on the first sample
-        assumptions = self.bank.assumptions
-        assumptions.brake_force(1.0, 1.0, 1.0)
-        if assumptions.running_resistance is not None:
-            assumptions.running_resistance(1.0, 1.0)
+        # the bank's kernels are compiled: loaded now, not on the first sample
+        self.bank.warm()
         for estimator in self.bank.estimators:
             warm = getattr(estimator, "warm", None)
             if warm is not None:  # a compiled method

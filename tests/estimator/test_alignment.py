@@ -22,6 +22,7 @@ from scipy.signal import lfilter
 from bench.closedloop.rig import ClosedLoop
 from bench.codec import Catalogue
 from bench.vehicle import load_vehicle
+from estimator_node import available, pairing
 from estimator_node.alignment import DelayEstimator
 from estimator_node.node import make_bank
 from estimator_node.replay import (
@@ -357,3 +358,33 @@ def test_the_estimator_stays_small_when_a_stream_stops() -> None:
         estimator.add_pressure(1, 0.01 * k, 100.0)
     sizes = [len(a.speed_t) + len(a.pressure_t) for a in estimator._axles.values()]
     assert max(sizes) < 3000
+
+
+def test_samples_faster_than_the_first_buffers_hold_lose_nothing(monkeypatch) -> None:
+    """Speeds and pressures every millisecond: the pressure histories (2.9 s of them) and
+    the reference's periods (0.5 s) outgrow their first buffers, which double as they fill.
+    Every estimate is the one of buffers big enough from the start."""
+    vehicle = load_vehicle("emu_car")
+
+    def run():
+        b = make_bank(vehicle, "paper", 0.0, sample_s=0.001)
+        made = []
+        b.on_estimate = made.append
+        for k in range(4000):
+            t = 0.001 * k
+            v = 30.0 - 0.8 * t
+            for axle in range(vehicle.axles):
+                b.pressure(axle, t, min(300.0, 400.0 * t))
+                slide = 0.02 * (1.0 + np.sin(3.0 * t + axle)) if t > 1.0 else 0.0
+                b.speed(axle, t, v * (1.0 - slide) / vehicle.wheel_radius_m)
+        return made, b
+
+    grown, b = run()
+    assert b._times.shape[1] > pairing.HISTORY_ROWS  # they did grow
+    assert b.available.times.shape[0] > available.HISTORY_ROWS
+    for module, name in ((pairing, "HISTORY_ROWS"), (available, "HISTORY_ROWS")):
+        monkeypatch.setattr(module, name, 16384)
+    sized, big = run()
+    assert big._times.shape[1] == 16384 and big.available.times.shape[0] == 16384
+    assert len(grown) == 4 * 4000
+    np.testing.assert_equal([tuple(e) for e in grown], [tuple(e) for e in sized])

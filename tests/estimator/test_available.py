@@ -12,10 +12,12 @@ import math
 import random
 from concurrent.futures import ProcessPoolExecutor
 
+import numpy as np
 import pytest
 
 from bench.closedloop.available import TRAINING_SEEDS, AvailableScore, evaluate, polach_speed_law
 from bench.vehicle import load_vehicle
+from estimator_node import available
 from estimator_node.available import AvailableAdhesion, AvailableConfig, SpeedLaw
 from estimator_node.reference import SpeedReference
 from plant.polach import CONDITIONS, creep_force, peak_adhesion
@@ -366,3 +368,24 @@ def test_no_slide_no_estimate(closed_loop) -> None:
     """C2 (high adhesion): the wheels never pass the peak, so nothing says where it is."""
     score = closed_loop["C2"]
     assert score.coverage == 0.0 and sum(score.slides) == 0
+
+
+def test_a_window_that_outgrows_its_first_buffer_loses_nothing(monkeypatch) -> None:
+    """Samples every 0.5 ms with the adhesion falling all the while: the window (a second of
+    ever lower samples) holds 2000 rows, beyond its first buffer, which doubles as it fills.
+    Every estimate is the one of a buffer big enough from the start."""
+
+    def run() -> tuple[list[tuple[float, bool]], AvailableAdhesion]:
+        est, rng, out = AvailableAdhesion(), random.Random(3), []
+        for k in range(6000):
+            mu = 0.2 - 2e-5 * k + rng.gauss(0.0, 1e-5)
+            out.append(est.update(5e-4 * k, 20.0, 0.001 + 1e-5 * k, mu, True))
+        return out, est
+
+    grown, est = run()
+    assert est._win.shape[0] > available.WINDOW_ROWS  # it did grow
+    monkeypatch.setattr(available, "WINDOW_ROWS", 8192)
+    sized, big = run()
+    assert big._win.shape[0] == 8192
+    assert est.slides > 0
+    np.testing.assert_equal(grown, sized)

@@ -3,9 +3,11 @@
 from __future__ import annotations
 
 import csv
+from dataclasses import astuple
 from pathlib import Path
 
 import can
+import numpy as np
 import pytest
 
 from bench.closedloop.frames import vehicle_frames, write_log
@@ -221,7 +223,9 @@ def test_offline_rejects_bad_rows_by_reason_and_they_change_nothing(tmp_path, ru
     }
     assert report.first_line["omega_out_of_range [0, 300]"] == 803
     assert report.first_line["repeated_time"] == 810
-    assert estimates == offline_csv(clean, bank_for_csv(loop))
+    # field by field, NaN (no available adhesion yet) equal to NaN
+    clean_estimates = offline_csv(clean, bank_for_csv(loop))
+    np.testing.assert_equal([astuple(r) for r in estimates], [astuple(r) for r in clean_estimates])
 
 
 def bank_for_csv(loop) -> EstimatorBank:
