@@ -36,7 +36,12 @@ cylinder pressure. Service changes are jerk limited (a pressure rate equivalent 
 from __future__ import annotations
 
 import enum
-from dataclasses import dataclass
+import math
+from dataclasses import astuple, dataclass
+
+import numpy as np
+
+from bench.jit import kernel
 
 
 class Mode(enum.Enum):
@@ -79,93 +84,152 @@ class BcuConfig:
     startup_timeout_s: float = 5.0
 
 
+# the configuration as numbers, ``cfg[...]``: the fields of BcuConfig in their order
+(K_AXLES, K_NEWTON_PER_KPA, K_PAD_FRICTION, K_MAX_PRESSURE, K_FULL_MASS, K_EMERGENCY_DECEL,
+ K_SERVICE_DECEL_MAX, K_SERVICE_JERK, K_COMMAND_TIMEOUT, K_STARTUP_TIMEOUT) = range(10)  # fmt: skip
+# the state, ``b[...]`` (NaN times: none yet); the state machine's state is a BcuState value
+(B_STATE, B_TARGET, B_DEMAND, B_MASS, B_T_START, B_LAST_VALID, B_T_PREV, B_FAILSAFE_EVENTS,
+ B_UNLIMITED, B_TRANSITIONS) = range(10)  # fmt: skip
+B_SIZE = 10
+#: transitions a kernel call may record (``trans[k] = (time, from, to)``) before the caller
+#: collects them: a tick makes one at most
+TRANSITION_ROWS = 64
+_RELEASE, _SERVICE, _EMERGENCY, _FAILSAFE, _INIT = (s.value for s in BcuState)
+#: a tick without a valid command, for the kernels' ``mode``
+NO_COMMAND = 0
+_MODE_SERVICE, _MODE_EMERGENCY = Mode.SERVICE.value, Mode.EMERGENCY.value
+
+
+@kernel
+def pressure_for(cfg: np.ndarray, decel: float, mass_kg: float) -> float:
+    """The cylinder pressure (kPa) that brakes ``mass_kg`` at ``decel`` m/s^2 (load
+    weighing), capped at the maximum."""
+    force_per_axle = decel * mass_kg / cfg[K_AXLES]
+    pressure = force_per_axle / (cfg[K_NEWTON_PER_KPA] * cfg[K_PAD_FRICTION])
+    return cfg[K_MAX_PRESSURE] if cfg[K_MAX_PRESSURE] < pressure else pressure
+
+
+@kernel
+def _next_state(state: int, mode: int, demand_percent: float, lost: bool, standstill: bool) -> int:
+    if mode == _MODE_EMERGENCY:
+        return _EMERGENCY
+    if mode == NO_COMMAND:
+        if lost and (state in (_INIT, _RELEASE, _SERVICE)):
+            return _FAILSAFE
+        return state
+    wanted = _SERVICE if mode == _MODE_SERVICE and demand_percent > 0.0 else _RELEASE
+    if state in (_EMERGENCY, _FAILSAFE):
+        return wanted if standstill else state
+    return wanted
+
+
+@kernel
+def bcu_update(
+    cfg: np.ndarray,
+    b: np.ndarray,
+    trans: np.ndarray,
+    now: float,
+    mode: int,
+    demand_percent: float,
+    command_mass_kg: float,
+    standstill: bool,
+) -> float:
+    """Advance the FSM with the latest valid command (``mode`` a Mode value, or
+    :data:`NO_COMMAND`); return the rate-limited target cylinder pressure (kPa). A
+    transition is recorded in ``trans`` (``b[B_TRANSITIONS]`` of them wait there)."""
+    if math.isnan(b[B_T_START]):
+        b[B_T_START] = now
+    if mode != NO_COMMAND:
+        b[B_LAST_VALID] = now
+        b[B_MASS] = command_mass_kg
+    last = b[B_LAST_VALID]
+    if math.isnan(last):
+        lost = now - b[B_T_START] > cfg[K_STARTUP_TIMEOUT]
+    else:
+        lost = now - last > cfg[K_COMMAND_TIMEOUT]
+    state = int(b[B_STATE])
+    new = _next_state(state, mode, demand_percent, lost, standstill)
+    if new != state:
+        if new == _FAILSAFE:
+            b[B_FAILSAFE_EVENTS] += 1.0
+        if state in (_EMERGENCY, _FAILSAFE):
+            b[B_UNLIMITED] = 1.0
+        k = int(b[B_TRANSITIONS])
+        trans[k, 0], trans[k, 1], trans[k, 2] = now, state, new
+        b[B_TRANSITIONS] = k + 1
+        b[B_STATE] = new
+        state = new
+    mass = b[B_MASS]
+    if state in (_EMERGENCY, _FAILSAFE):
+        demand = pressure_for(cfg, cfg[K_EMERGENCY_DECEL], mass)
+    elif state == _SERVICE and mode != NO_COMMAND:
+        share = demand_percent if demand_percent > 0.0 else 0.0
+        share = share if share < 100.0 else 100.0
+        demand = pressure_for(cfg, cfg[K_SERVICE_DECEL_MAX] * share / 100.0, mass)
+    elif state == _SERVICE:
+        demand = b[B_DEMAND]  # command briefly missing: keep the service level
+    else:
+        demand = 0.0
+    b[B_DEMAND] = demand
+    dt = 0.0 if math.isnan(b[B_T_PREV]) else now - b[B_T_PREV]
+    b[B_T_PREV] = now
+    if state in (_EMERGENCY, _FAILSAFE) or b[B_UNLIMITED] != 0.0:
+        b[B_TARGET] = demand  # a safety braking, or its release at standstill
+        b[B_UNLIMITED] = 0.0
+    else:
+        rate = cfg[K_SERVICE_JERK] * pressure_for(cfg, 1.0, mass)  # kPa/s
+        step = rate * dt
+        change = demand - b[B_TARGET]
+        change = change if change < step else step
+        b[B_TARGET] += change if change > -step else -step
+    return b[B_TARGET]
+
+
 class BrakeControlUnit:
-    """Pure: feed it the time, the latest valid command (or None) and standstill."""
+    """Pure: feed it the time, the latest valid command (or None) and standstill. The state
+    is flat numbers (``b``) moved by the compiled :func:`bcu_update`, which the unit's
+    ticks call too."""
 
     def __init__(self, config: BcuConfig) -> None:
         self.config = config
-        self.state = BcuState.INIT
-        self.target_kpa = 0.0
-        self.demand_kpa = 0.0
-        self.mass_kg = config.full_mass_kg
-        self._t_start: float | None = None
-        self._last_valid: float | None = None
-        self._t_prev: float | None = None
-        self.failsafe_events = 0
-        self._unlimited = False
+        self.cfg = np.array(astuple(config), np.float64)
+        self.b = np.zeros(B_SIZE)
+        self.b[B_STATE] = _INIT
+        self.b[B_MASS] = config.full_mass_kg
+        self.b[B_T_START] = self.b[B_LAST_VALID] = self.b[B_T_PREV] = math.nan
+        self.trans = np.zeros((TRANSITION_ROWS, 3))
         self.transitions: list[tuple[float, BcuState, BcuState]] = []
 
+    state = property(lambda self: BcuState(int(self.b[B_STATE])))
+    target_kpa = property(lambda self: float(self.b[B_TARGET]))
+    demand_kpa = property(lambda self: float(self.b[B_DEMAND]))
+    mass_kg = property(lambda self: float(self.b[B_MASS]))
+    failsafe_events = property(lambda self: int(self.b[B_FAILSAFE_EVENTS]))
+
     def pressure_for(self, decel: float, mass_kg: float) -> float:
-        c = self.config
-        force_per_axle = decel * mass_kg / c.axles
-        pressure = force_per_axle / (c.newton_per_kpa * c.nominal_pad_friction)
-        return min(pressure, c.max_pressure_kpa)
+        return float(pressure_for(self.cfg, decel, mass_kg))
 
     def update(self, now: float, command: Command | None, standstill: bool) -> float:
         """Advance the FSM; return the rate-limited target cylinder pressure (kPa)."""
-        c = self.config
-        if self._t_start is None:
-            self._t_start = now
-        if command is not None:
-            self._last_valid = now
-            self.mass_kg = command.mass_kg
-        lost = (self._last_valid is None and now - self._t_start > c.startup_timeout_s) or (
-            self._last_valid is not None and now - self._last_valid > c.command_timeout_s
-        )
-        self._transition(now, self._next_state(command, lost, standstill))
-        # demanded pressure of the state
-        if self.state in (BcuState.EMERGENCY, BcuState.FAILSAFE):
-            demand = self.pressure_for(c.emergency_decel, self.mass_kg)
-        elif self.state == BcuState.SERVICE and command is not None:
-            decel = c.service_decel_max * min(100.0, max(0.0, command.demand_percent)) / 100.0
-            demand = self.pressure_for(decel, self.mass_kg)
-        elif self.state == BcuState.SERVICE:
-            demand = self.demand_kpa  # command briefly missing: keep the service level
-        else:
-            demand = 0.0
-        self.demand_kpa = demand
-        dt = 0.0 if self._t_prev is None else now - self._t_prev
-        self._t_prev = now
-        if self.state in (BcuState.EMERGENCY, BcuState.FAILSAFE) or self._unlimited:
-            self.target_kpa = demand  # a safety braking, or its release at standstill
-            self._unlimited = False
-        else:
-            rate = c.service_jerk * self.pressure_for(1.0, self.mass_kg)  # kPa/s
-            step = rate * dt
-            self.target_kpa += max(-step, min(step, demand - self.target_kpa))
-        return self.target_kpa
-
-    def _next_state(self, command: Command | None, lost: bool, standstill: bool) -> BcuState:
-        state = self.state
-        if command is not None and command.mode == Mode.EMERGENCY:
-            return BcuState.EMERGENCY
         if command is None:
-            if lost and state in (BcuState.INIT, BcuState.RELEASE, BcuState.SERVICE):
-                return BcuState.FAILSAFE
-            return state
-        wanted = _state_for(command)
-        if state in (BcuState.EMERGENCY, BcuState.FAILSAFE):
-            return wanted if standstill else state
-        return wanted
+            target = bcu_update(self.cfg, self.b, self.trans, now, NO_COMMAND, 0.0, 0.0, standstill)
+        else:
+            target = bcu_update(
+                self.cfg, self.b, self.trans, now, command.mode.value, command.demand_percent,
+                command.mass_kg, standstill,
+            )  # fmt: skip
+        if self.b[B_TRANSITIONS]:
+            self.collect_transitions()
+        return float(target)
 
-    def _transition(self, now: float, new: BcuState) -> None:
-        if new != self.state:
-            if new == BcuState.FAILSAFE:
-                self.failsafe_events += 1
-            if self.state in (BcuState.EMERGENCY, BcuState.FAILSAFE):
-                self._unlimited = True
-            self.transitions.append((now, self.state, new))
-            self.state = new
+    def collect_transitions(self) -> None:
+        """Into :attr:`transitions`, the ones the kernels recorded since the last call."""
+        for k in range(int(self.b[B_TRANSITIONS])):
+            t, old, new = self.trans[k]
+            self.transitions.append((float(t), BcuState(int(old)), BcuState(int(new))))
+        self.b[B_TRANSITIONS] = 0.0
 
     @property
     def published_state(self) -> BcuState:
         """The state for the record: INIT keeps the brakes released, so it reads RELEASE."""
         return BcuState.RELEASE if self.state == BcuState.INIT else self.state
-
-
-def _state_for(command: Command) -> BcuState:
-    if command.mode == Mode.SERVICE and command.demand_percent > 0.0:
-        return BcuState.SERVICE
-    if command.mode == Mode.EMERGENCY:
-        return BcuState.EMERGENCY
-    return BcuState.RELEASE

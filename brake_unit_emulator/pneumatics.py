@@ -134,6 +134,13 @@ ST_SIZE = 10
 #: per cylinder: ``cyl[ROW, axle]``
 CYL_P, CYL_M = range(2)
 _FILL_CODE, _HOLD_CODE, _VENT_CODE = 1, 2, 3  # Valve values (enum.auto from 1)
+#: the valves' control, ``ctl[...]``: the pneumatics' own time, the EP solenoids as
+#: commanded (0 / 1; they follow after their delay)
+CTL_T, CTL_EP_INLET, CTL_EP_EXHAUST = range(3)
+CTL_SIZE = 3
+#: switchings on their way, per queue (each is (time, value, value), ``q[lo:hi]`` with its
+#: ``(lo, hi)``): a delay of 8-10 ms holds a handful at the 2 ms tick
+QUEUE = 64
 
 
 @kernel
@@ -261,11 +268,110 @@ def pneumatic_step(
     st[AIR_VENTED] += vented
 
 
+@kernel
+def _push(q: np.ndarray, bounds: np.ndarray, t: float, x: float, y: float) -> None:
+    """A switching at the end of its queue (moved to the buffer's start when it ends)."""
+    lo, hi = int(bounds[0]), int(bounds[1])
+    if hi == q.shape[0]:
+        if lo == 0:
+            raise ValueError("more valve switchings on their way than the queue holds")
+        for k in range(hi - lo):
+            for j in range(3):
+                q[k, j] = q[lo + k, j]
+        hi -= lo
+        lo = 0
+    q[hi, 0] = t
+    q[hi, 1] = x
+    q[hi, 2] = y
+    bounds[0] = lo
+    bounds[1] = hi + 1
+
+
+@kernel
+def ep_command(
+    cfg: np.ndarray,
+    st: np.ndarray,
+    ctl: np.ndarray,
+    epq: np.ndarray,
+    epb: np.ndarray,
+    target_kpa: float,
+) -> None:
+    """EP electronics: drive the solenoids towards a pilot pressure (gauge kPa), with the
+    hysteresis; a change reaches the solenoids after their delay."""
+    p = (st[P_PILOT] - P_ATM) * 1e-3
+    inlet, exhaust = ctl[CTL_EP_INLET] != 0.0, ctl[CTL_EP_EXHAUST] != 0.0
+    h = cfg[C_EP_HYSTERESIS]
+    if p < target_kpa - h:
+        inlet, exhaust = True, False
+    elif p > target_kpa + h:
+        inlet, exhaust = False, True
+    elif (inlet and p >= target_kpa) or (exhaust and p <= target_kpa):
+        inlet = exhaust = False
+    if target_kpa <= 0.0:
+        inlet, exhaust = False, True
+    if inlet != (ctl[CTL_EP_INLET] != 0.0) or exhaust != (ctl[CTL_EP_EXHAUST] != 0.0):
+        ctl[CTL_EP_INLET] = 1.0 if inlet else 0.0
+        ctl[CTL_EP_EXHAUST] = 1.0 if exhaust else 0.0
+        _push(epq, epb, ctl[CTL_T] + cfg[C_SOLENOID_DELAY], ctl[CTL_EP_INLET], ctl[CTL_EP_EXHAUST])
+
+
+@kernel
+def asv_command(
+    cfg: np.ndarray,
+    ctl: np.ndarray,
+    asv_cmd: np.ndarray,
+    asvq: np.ndarray,
+    asvb: np.ndarray,
+    axle: int,
+    code: int,
+) -> None:
+    """An anti-slip valve command (a Valve value); it takes effect after its delay."""
+    if code != asv_cmd[axle]:
+        asv_cmd[axle] = code
+        _push(asvq[axle], asvb[axle], ctl[CTL_T] + cfg[C_ASV_DELAY], code, 0.0)
+
+
+@kernel
+def pneumatics_advance(
+    cfg: np.ndarray,
+    st: np.ndarray,
+    cyl: np.ndarray,
+    asv: np.ndarray,
+    ctl: np.ndarray,
+    epq: np.ndarray,
+    epb: np.ndarray,
+    asvq: np.ndarray,
+    asvb: np.ndarray,
+    substep: float,
+    dt: float,
+) -> None:
+    """Integrate ``dt`` seconds in sub-steps no longer than ``substep``; before each, the
+    switchings that have come due."""
+    steps = max(1, math.ceil(dt / substep - 1e-9))
+    h = dt / steps
+    for _ in range(steps):
+        t = ctl[CTL_T]
+        lo, hi = int(epb[0]), int(epb[1])
+        while lo < hi and epq[lo, 0] <= t:
+            st[EP_INLET], st[EP_EXHAUST] = epq[lo, 1], epq[lo, 2]
+            lo += 1
+        epb[0] = lo
+        for i in range(asv.shape[0]):
+            lo, hi = int(asvb[i, 0]), int(asvb[i, 1])
+            while lo < hi and asvq[i, lo, 0] <= t:
+                asv[i] = int(asvq[i, lo, 1])
+                lo += 1
+            asvb[i, 0] = lo
+        pneumatic_step(cfg, st, cyl, asv, h)
+        ctl[CTL_T] += h
+
+
 class Pneumatics:
     """State and integrator of the unit's air system (explicit, sub-stepped, flow-limited).
 
-    The state is flat numbers (``st``, ``cyl``) integrated by the compiled
-    :func:`pneumatic_step`; the solenoid and valve delays are kept here."""
+    The state is flat numbers (``st``, ``cyl``, the valves' control and queues) integrated
+    by the compiled :func:`pneumatics_advance`; the commands are kernels too
+    (:func:`ep_command`, :func:`asv_command`), which the unit's ticks call in one."""
 
     def __init__(self, config: PneumaticConfig, axles: int, substep: float = 0.002) -> None:
         """``substep``: the explicit step, 2 ms: the fastest pneumatic time constants here
@@ -280,13 +386,21 @@ class Pneumatics:
         self.st[P_PILOT] = self.st[P_RELAY] = P_ATM
         self.cyl[CYL_P] = P_ATM
         self._sync_masses()
-        self._ep_cmd = (False, False)
-        self._ep_pending: list[tuple[float, tuple[bool, bool]]] = []
-        self.asv = [FILL] * axles  # valve positions
-        self._asv_code = np.full(axles, FILL.value, dtype=np.int64)  # the same, as numbers
-        self._asv_pending: list[list[tuple[float, Valve]]] = [[] for _ in range(axles)]
-        self._asv_cmd = [FILL] * axles
-        self.t = 0.0
+        self.ctl = np.zeros(CTL_SIZE)
+        self.epq, self.epb = np.zeros((QUEUE, 3)), np.zeros(2)
+        self.asv_code = np.full(axles, FILL.value, dtype=np.int64)  # valve positions
+        self.asv_cmd = np.full(axles, FILL.value, dtype=np.int64)  # as commanded
+        self.asvq, self.asvb = np.zeros((axles, QUEUE, 3)), np.zeros((axles, 2))
+
+    @property
+    def t(self) -> float:
+        """The pneumatics' own time, s (from 0 at construction)."""
+        return float(self.ctl[CTL_T])
+
+    @property
+    def asv(self) -> list[Valve]:
+        """The anti-slip valves' positions."""
+        return [Valve(int(code)) for code in self.asv_code]
 
     p_supply = property(lambda self: float(self.st[P_SUPPLY]))
     p_pilot = property(lambda self: float(self.st[P_PILOT]))
@@ -313,27 +427,11 @@ class Pneumatics:
 
     def set_pilot_target(self, target_kpa: float) -> None:
         """EP electronics: drive the solenoids towards a pilot pressure (gauge kPa)."""
-        c = self.config
-        p = (self.st[P_PILOT] - P_ATM) * 1e-3
-        inlet, exhaust = self._ep_cmd
-        h = c.ep_hysteresis_kpa
-        if p < target_kpa - h:
-            inlet, exhaust = True, False
-        elif p > target_kpa + h:
-            inlet, exhaust = False, True
-        elif (inlet and p >= target_kpa) or (exhaust and p <= target_kpa):
-            inlet = exhaust = False
-        if target_kpa <= 0.0:
-            inlet, exhaust = False, True
-        if (inlet, exhaust) != self._ep_cmd:
-            self._ep_cmd = (inlet, exhaust)
-            self._ep_pending.append((self.t + c.solenoid_delay_s, (inlet, exhaust)))
+        ep_command(self.cfg, self.st, self.ctl, self.epq, self.epb, target_kpa)
 
     def set_valve(self, axle: int, state: Valve) -> None:
         """Anti-slip valve command (FILL, HOLD, VENT); takes effect after its delay."""
-        if state != self._asv_cmd[axle]:
-            self._asv_cmd[axle] = state
-            self._asv_pending[axle].append((self.t + self.config.asv_delay_s, state))
+        asv_command(self.cfg, self.ctl, self.asv_cmd, self.asvq, self.asvb, axle, state.value)
 
     # -- starting states ------------------------------------------------------------------
 
@@ -380,25 +478,17 @@ class Pneumatics:
 
     def advance(self, dt: float) -> None:
         """Integrate ``dt`` seconds in sub-steps no longer than ``substep``."""
-        steps = max(1, math.ceil(dt / self.substep - 1e-9))
-        h = dt / steps
-        for _ in range(steps):
-            self._actuate()
-            pneumatic_step(self.cfg, self.st, self.cyl, self._asv_code, h)
-            self.t += h
+        pneumatics_advance(
+            self.cfg, self.st, self.cyl, self.asv_code, self.ctl, self.epq, self.epb, self.asvq,
+            self.asvb, self.substep, dt,
+        )  # fmt: skip
 
     def warm(self) -> None:
-        """Load the compiled step now (on a copy of the state: nothing changes)."""
-        pneumatic_step(self.cfg, self.st.copy(), self.cyl.copy(), self._asv_code.copy(), 0.0)
-
-    def _actuate(self) -> None:
-        t = self.t
-        pending = self._ep_pending
-        while pending and pending[0][0] <= t:
-            inlet, exhaust = pending.pop(0)[1]
-            self.st[EP_INLET], self.st[EP_EXHAUST] = float(inlet), float(exhaust)
-        for i, queue in enumerate(self._asv_pending):
-            while queue and queue[0][0] <= t:
-                valve = queue.pop(0)[1]
-                self.asv[i] = valve
-                self._asv_code[i] = valve.value
+        """Load the compiled kernels now (on copies of the state: nothing changes)."""
+        copies = [a.copy() for a in (self.st, self.cyl, self.asv_code, self.ctl, self.epq)]
+        queues = [a.copy() for a in (self.epb, self.asvq, self.asvb)]
+        st, cyl, asv, ctl, epq = copies
+        epb, asvq, asvb = queues
+        ep_command(self.cfg, st, ctl, epq, epb, 0.0)
+        asv_command(self.cfg, ctl, self.asv_cmd.copy(), asvq, asvb, 0, FILL.value)
+        pneumatics_advance(self.cfg, st, cyl, asv, ctl, epq, epb, asvq, asvb, self.substep, 0.0)
