@@ -155,6 +155,8 @@ def bcu_update(
         if state in (_EMERGENCY, _FAILSAFE):
             b[B_UNLIMITED] = 1.0
         k = int(b[B_TRANSITIONS])
+        if k == trans.shape[0]:
+            raise ValueError("more BCU transitions than a call may record")
         trans[k, 0], trans[k, 1], trans[k, 2] = now, state, new
         b[B_TRANSITIONS] = k + 1
         b[B_STATE] = new

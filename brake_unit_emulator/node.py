@@ -19,12 +19,23 @@ from __future__ import annotations
 import math
 from typing import TYPE_CHECKING
 
+import numpy as np
+
 from bench.runtime import Health, Inputs, Node, NodeState
 from bench.vehicle import Vehicle
-from brake_unit_emulator.bcu import BcuConfig, BcuState, BrakeControlUnit, Command, Mode
+from brake_unit_emulator.bcu import (
+    NO_COMMAND,
+    BcuConfig,
+    BcuState,
+    BrakeControlUnit,
+    Command,
+    Mode,
+    bcu_update,
+)
 from brake_unit_emulator.calibration import calibrate
 from brake_unit_emulator.pneumatics import FILL, PneumaticConfig, Pneumatics, Valve
 from brake_unit_emulator.slide import SlideProtection
+from brake_unit_emulator.ticks import unit_actuate, unit_ticks
 from brake_unit_emulator.wsp import WheelSlideProtection, WspConfig
 from brake_unit_emulator.wsp_adaptive import AdaptiveConfig, AdaptiveSlideProtection
 
@@ -73,7 +84,7 @@ class BrakeUnitNode(Node):
         self._axle_of = {name: i for i, name in enumerate(self.speed_names)}
         #: ticks per output update: the DBC's BrakeCylinderPressure cycle (bind)
         self.publish_every = 1
-        self._t: float | None = None
+        self._clock = np.array([math.nan])  # the pneumatics brought up to (ticks.unit_actuate)
         self._origin: float | None = None  # the time of its tick 0 (its first step)
         self._ticks = 0  # ticks run; the next is tick ``_ticks``
         self._fresh: list[float | None] = [None] * axles  # new speed frames since the last set
@@ -151,8 +162,20 @@ class BrakeUnitNode(Node):
         return cls(bcu, pn, protection, axles=vehicle.axles)
 
     def warm(self) -> None:
-        """Load the compiled pneumatics and WSP now, not on the first tick of a run."""
+        """Load the compiled BCU, pneumatics and WSP now, not on the first tick of a run
+        (the ticks' kernels on copies of the state: nothing changes)."""
         self.pneumatics.warm()
+        bcu, pn = self.bcu, self.pneumatics
+        b, trans = bcu.b.copy(), bcu.trans.copy()
+        bcu_update(bcu.cfg, b, trans, 0.0, NO_COMMAND, 0.0, 0.0, False)
+        state = [a.copy() for a in (pn.st, pn.cyl, pn.asv_code, pn.ctl, pn.epq, pn.epb)]
+        queues = [pn.asvq.copy(), pn.asvb.copy()]
+        clock = self._clock.copy()
+        unit_actuate(pn.cfg, *state, *queues, pn.substep, clock, 0.0, 0.0)
+        unit_ticks(
+            bcu.cfg, b, trans, pn.cfg, *state, *queues, pn.substep, clock, 0.0, TICK, 0, 0,
+            NO_COMMAND, 0.0, 0.0, False,
+        )  # fmt: skip
         warm = getattr(self.wsp, "warm", None)
         if warm is not None:
             warm()
@@ -194,15 +217,24 @@ class BrakeUnitNode(Node):
             self._origin = now
         # on its own clock: the tick nearest ``now``, after each tick skipped since the last
         n = round((now - self._origin) / TICK)
-        while self._ticks < n:
-            self._idle_tick(self._origin + self._ticks * TICK)
+        if self._ticks < n:
+            self._idle_ticks(n - self._ticks)
         return self._tick(self._origin + n * TICK, inputs)
 
-    def _idle_tick(self, now: float) -> None:
-        """A tick where nothing happens: what :meth:`_tick` does there, with nothing to
-        look at."""
-        self._ticks += 1
-        self._actuate(now, self._control(now))
+    def _idle_ticks(self, count: int) -> None:
+        """Ticks where nothing happens, in one call (``ticks.unit_ticks``): what
+        :meth:`_tick` does there, with nothing to look at."""
+        bcu, pn, command = self.bcu, self.pneumatics, self._command
+        standstill = self.wsp.standstill if self.wsp is not None else False
+        unit_ticks(
+            bcu.cfg, bcu.b, bcu.trans, pn.cfg, pn.st, pn.cyl, pn.asv_code, pn.ctl, pn.epq,
+            pn.epb, pn.asvq, pn.asvb, pn.substep, self._clock, self._origin, TICK, self._ticks,
+            count, NO_COMMAND if command is None else command.mode.value,
+            0.0 if command is None else command.demand_percent,
+            0.0 if command is None else command.mass_kg, standstill,
+        )  # fmt: skip
+        bcu.collect_transitions()
+        self._ticks += count
 
     def _tick(self, now: float, inputs: Inputs) -> dict[str, dict[str, float]]:
         new_command = False
@@ -245,13 +277,10 @@ class BrakeUnitNode(Node):
     def _actuate(self, now: float, target: float) -> None:
         """The EP electronics towards ``target``, then the pneumatics up to ``now``."""
         pn = self.pneumatics
-        pn.set_pilot_target(target)
-        if self._t is None:
-            self._t = now
-        dt = now - self._t
-        if dt > 0.0:
-            pn.advance(dt)
-            self._t = now
+        unit_actuate(
+            pn.cfg, pn.st, pn.cyl, pn.asv_code, pn.ctl, pn.epq, pn.epb, pn.asvq, pn.asvb,
+            pn.substep, self._clock, now, target,
+        )  # fmt: skip
 
     def _refresh_command(self, inputs: Inputs) -> None:
         valid = inputs.valid("BrakeCommand")
@@ -295,11 +324,12 @@ class BrakeUnitNode(Node):
 
         pn = self.pneumatics
         valve_code = self._valve_code
+        positions = pn.asv
         out: dict[str, dict[str, float]] = {}
         for i, name in enumerate(self._pressure_names):
             out[name] = {
                 "Pressure": max(0.0, pn.cylinder_kpa(i)),
-                "ValveState": valve_code[pn.asv[i]],
+                "ValveState": valve_code[positions[i]],
                 "WspActive": int(self.wsp is not None and self.wsp.active(i)),
             }
         out["BrakeControlState"] = {
