@@ -36,23 +36,94 @@ class Encoder:
     def __init__(self, catalogue: Catalogue, signer: Signer | None = None) -> None:
         self.catalogue = catalogue
         self.signer = signer
-        self._counters: dict[str, int] = {}
+        self._messages: dict[str, _Message] = {}
         self.saturated: dict[str, int] = {}
 
     def encode(
         self, name: str, values: Mapping[str, float], counter: int | None = None
     ) -> tuple[int, bytes]:
         """Return ``(frame_id, payload)``; ``counter`` overrides the alive counter."""
-        spec = self.catalogue[name]
+        message = self._messages.get(name)
+        if message is None:
+            message = self._messages[name] = _Message(self.catalogue[name])
+        spec = message.spec
         signer = self.signer
         if signer is not None and spec.auth_byte is not None:
             fv = signer.next_fv(name)
             return spec.frame_id, encode_payload(spec, values, fv, self.saturated, signer)
         if counter is None:
-            counter = self._counters.get(name, -1) + 1
-            counter %= COUNTER_MODULO
-            self._counters[name] = counter
-        return spec.frame_id, encode_payload(spec, values, counter, self.saturated)
+            counter = message.counter = (message.counter + 1) % COUNTER_MODULO
+        if spec.auth_byte is not None:  # secured, no key: the MAC as given
+            return spec.frame_id, encode_payload(spec, values, counter, self.saturated)
+        return spec.frame_id, message.pack(values, counter, self.saturated)
+
+
+class _Message:
+    """One message as an encoder sends it: its tables looked up once, buffers to pack
+    from and into, its alive counter (the last one sent)."""
+
+    __slots__ = ("counter", "names", "out", "row", "spec", "tables")
+
+    def __init__(self, spec: MessageSpec) -> None:
+        codec = spec.codec
+        self.spec = spec
+        self.names = codec.signal_names
+        self.tables = (codec.fields_i, codec.fields_f, codec.signals, codec.data_id)
+        # arrays for the compiled kernel; plain Python objects for it as Python (BENCH_JIT=off)
+        self.row = np.empty(len(self.names)) if COMPILED else [0.0] * len(self.names)
+        self.out = np.empty(codec.length, np.uint8) if COMPILED else bytearray(codec.length)
+        self.counter = -1
+
+    def pack(self, values: Mapping[str, float], counter: int, saturated: dict[str, int]) -> bytes:
+        """:func:`encode_payload` of an unsecured message, the lookups done (the values
+        set into a buffer one by one: half the time of an array made of them)."""
+        row, names = self.row, self.names
+        try:
+            i = 0
+            for name in names:
+                row[i] = float(values[name])
+                i += 1
+        except KeyError as exc:
+            raise EncodeError(f"{self.spec.name}: signal {exc.args[0]} missing") from None
+        except (TypeError, ValueError) as exc:
+            raise EncodeError(f"{self.spec.name}.{names[i]}: {exc}") from None
+        if len(values) > len(names):
+            _refuse_unknown(self.spec, values)
+        out = self.out
+        status, where, mask = pack_payload(*self.tables, row, counter, 0, True, out)
+        if status or mask:
+            _check(self.spec, status, where, mask, list(row), saturated)
+        return out.tobytes() if COMPILED else bytes(out)
+
+
+def _refuse_unknown(spec: MessageSpec, values: Mapping[str, float]) -> None:
+    unknown = set(values) - set(spec.codec.signal_names) - set(_E2E_FIELDS)
+    if unknown:
+        raise EncodeError(f"{spec.name}: unknown signals {sorted(unknown)}")
+
+
+def _check(
+    spec: MessageSpec,
+    status: int,
+    where: int,
+    mask: int,
+    row: list[float],
+    saturated: dict[str, int] | None,
+) -> None:
+    """What the kernel's status says: an error for a value it could not pack, the
+    saturated signals counted."""
+    names = spec.codec.signal_names
+    if status == PACK_NON_FINITE:
+        raise EncodeError(f"{spec.name}.{names[where]}: non-finite value {row[where]}")
+    if status == PACK_DOES_NOT_FIT:
+        raise LayoutError(
+            f"{spec.name}.{spec.codec.field_names[where]}: raw value does not fit the field"
+        )
+    if mask and saturated is not None:
+        for g, name in enumerate(names):
+            if mask >> g & 1:
+                key = f"{spec.name}.{name}"
+                saturated[key] = saturated.get(key, 0) + 1
 
 
 _E2E_FIELDS = (CRC_SIGNAL, COUNTER_SIGNAL, AUTH_SIGNAL)
@@ -75,9 +146,7 @@ def encode_payload(
     except KeyError as exc:
         raise EncodeError(f"{spec.name}: signal {exc.args[0]} missing") from None
     if len(values) > len(names):
-        unknown = set(values) - set(names) - set(_E2E_FIELDS)
-        if unknown:
-            raise EncodeError(f"{spec.name}: unknown signals {sorted(unknown)}")
+        _refuse_unknown(spec, values)
     secured = spec.auth_byte is not None
     auth = int(values.get(AUTH_SIGNAL, 0)) if secured else 0  # kept on re-encode
     signed = signer is not None and secured
@@ -94,19 +163,10 @@ def encode_payload(
         not signed,
         out,
     )
-    if status == PACK_NON_FINITE:
-        raise EncodeError(f"{spec.name}.{names[where]}: non-finite value {row[where]}")
-    if status == PACK_DOES_NOT_FIT:
-        raise LayoutError(
-            f"{spec.name}.{codec.field_names[where]}: raw value does not fit the field"
-        )
-    if mask and saturated is not None:
-        for g, name in enumerate(names):
-            if mask >> g & 1:
-                key = f"{spec.name}.{name}"
-                saturated[key] = saturated.get(key, 0) + 1
+    if status or mask:
+        _check(spec, status, where, mask, row, saturated)
     if not signed:
-        return bytes(out)
+        return out.tobytes() if COMPILED else bytes(out)
     payload = bytearray(out)
     signer.sign(payload, spec.data_id, spec.auth_byte, counter)
     payload[0] = profile2_crc_of(bytes(payload), len(payload), spec.data_id)
