@@ -229,12 +229,9 @@ def wsp_test(run: RunData, t_apply: float | None) -> dict | None:
     vehicle = load_vehicle(scenario.get("vehicle", "emu_car"))
     mass = float(np.median(command["CarMass"])) if command is not None else vehicle.mass_full_kg
     v_start = float(np.interp(t_apply, train.t, train["Speed"]))
-    resistance = vehicle.resistance
-
-    def running(v: float) -> float:
-        return resistance.force(mass, v) / mass
-
-    ideal = ideal_stopping_distance(speed, np.mean(mu_avail, axis=0), v_start, running)
+    r = vehicle.resistance
+    mu_mean = np.mean(mu_avail, axis=0)
+    ideal = ideal_stopping_distance(speed, mu_mean, v_start, (r.a, r.b, r.c), mass)
     stop = stopping(run, t_apply).get("stopping_distance_m")
     return {
         "utilisation": utilisation(t, mu_used, mu_avail, window).as_dict(),

@@ -25,12 +25,16 @@ All from the plant's ground truth, 10 ms samples on one clock:
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+import math
+from collections.abc import Sequence
 from dataclasses import asdict, dataclass
 
 import numpy as np
 
-GRAVITY = 9.81
+from bench.jit import kernel
+from bench.laws import davis_force
+from bench.vehicle import GRAVITY
+
 #: a wheel counts as locked when it stands while the train runs faster than this
 LOCK_TRAIN_SPEED = 0.5
 
@@ -63,19 +67,42 @@ def ideal_stopping_distance(
     speed: np.ndarray,
     mu_available: np.ndarray,
     v_start: float,
-    resistance: Callable[[float], float],
+    resistance: tuple[float, float, float] = (0.0, 0.0, 0.0),
+    mass_kg: float = 1.0,
     dt: float = 0.001,
 ) -> float:
     """Distance to stop from ``v_start`` with the available adhesion at every speed
-    (``mu_available`` against ``speed``, as the run saw them) plus ``resistance(v)``, the
-    running resistance per unit mass (m/s^2)."""
+    (``mu_available`` against ``speed``, as the run saw them) plus the running resistance of
+    a car of ``mass_kg`` (``resistance``: Davis a, b, c, N per kN of weight, v in km/h);
+    infinite if nothing would slow the car down."""
     order = np.argsort(speed)
-    v_grid, mu_grid = speed[order], mu_available[order]
+    v_grid = np.ascontiguousarray(speed[order], np.float64)
+    mu_grid = np.ascontiguousarray(mu_available[order], np.float64)
+    a, b, c = resistance
+    return float(_stop(v_grid, mu_grid, v_start, mass_kg * GRAVITY * 1e-3, a, b, c, mass_kg, dt))
+
+
+@kernel
+def _stop(
+    v_grid: np.ndarray,
+    mu_grid: np.ndarray,
+    v_start: float,
+    weight_kn: float,
+    a: float,
+    b: float,
+    c: float,
+    mass_kg: float,
+    dt: float,
+) -> float:
+    """The explicit Euler integration of :func:`ideal_stopping_distance`."""
     v, x = v_start, 0.0
     while v > 0.0:
-        a = GRAVITY * float(np.interp(v, v_grid, mu_grid)) + resistance(v)
+        running = davis_force(weight_kn, a, b, c, v) / mass_kg
+        decel = GRAVITY * np.interp(v, v_grid, mu_grid) + running
+        if not decel > 0.0:
+            return math.inf
         x += v * dt
-        v -= a * dt
+        v -= decel * dt
     return x
 
 

@@ -107,7 +107,7 @@ def test_below_the_limit_the_utilisation_is_what_the_car_body_felt() -> None:
 def test_ideal_stop_on_a_constant_rail_is_v_squared_over_2a() -> None:
     speed = np.linspace(0.0, 40.0, 50)
     mu = np.full_like(speed, 0.1)
-    distance = ideal_stopping_distance(speed, mu, 30.0, lambda v: 0.0)
+    distance = ideal_stopping_distance(speed, mu, 30.0)
     assert distance == pytest.approx(30.0**2 / (2 * 0.981), rel=0.002)
 
 
@@ -119,3 +119,9 @@ def test_a_lock_lasts_its_samples_at_the_logs_own_period() -> None:
     omega = np.full(100, 20.0)
     omega[40:55] = 0.0
     assert longest_locks(t, [omega, np.full(100, 20.0)], v) == pytest.approx([0.3, 0.0])
+
+
+def test_an_ideal_stop_with_nothing_to_slow_the_car_is_infinite() -> None:
+    """No adhesion and no running resistance: no stop (and no endless loop)."""
+    speed = np.linspace(0.0, 40.0, 50)
+    assert ideal_stopping_distance(speed, np.zeros_like(speed), 30.0) == float("inf")
