@@ -65,9 +65,17 @@ class BcuState(enum.Enum):
 
 @dataclass(frozen=True)
 class Command:
+    """A valid brake command (numbers as floats: the kernels are compiled for floats, and
+    a decoded integer signal, such as the DBC's CarMass, would compile another version
+    on the first call of a run)."""
+
     mode: Mode
     demand_percent: float
     mass_kg: float
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "demand_percent", float(self.demand_percent))
+        object.__setattr__(self, "mass_kg", float(self.mass_kg))
 
 
 @dataclass(frozen=True)

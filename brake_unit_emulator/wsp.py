@@ -281,6 +281,14 @@ class WheelSlideProtection:
         self.safety_trips = 0
         self.invalid_events = 0
 
+    def warm(self) -> None:
+        """Load the compiled reference, outage bridge and safety timer now, not on the
+        first sample."""
+        c = self.config
+        reference_speed(math.nan, 1.0, 0.0, c.max_decel, c.decel_margin, 0.01)
+        speed_outage(True, math.nan, 0.0, False, c.bridge_s)
+        watchdog(1.0, None, 0.0, False, False)
+
     def update(
         self,
         now: float,

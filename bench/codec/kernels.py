@@ -91,7 +91,8 @@ class MessageCodec:
     def warm(self) -> None:
         """Load the kernels, as the encoders and receivers call them, from numba's cache now
         (a node process calls this before its first tick, where each load would cost a
-        deadline): a payload of this message packed both ways, checked and unpacked."""
+        deadline): a payload of this message packed both ways, checked and unpacked, and
+        its CRC computed over bytes (as a signer re-seals a secured payload)."""
         out = np.zeros(self.length, np.uint8)
         values = np.zeros(len(self.signals))
         for with_crc in (True, False):
@@ -104,6 +105,7 @@ class MessageCodec:
             self.fields_i, self.fields_f, self.signals, self.data_id, out.tobytes(), scratch
         )
         unpack_fields(self.fields_i, self.fields_f, out.tobytes(), scratch)
+        profile2_crc_of(out.tobytes(), self.length, self.data_id)
 
     def as_dict(self, values: np.ndarray) -> dict[str, float]:
         """Decoded field values as a dict, integers where cantools gives integers."""
