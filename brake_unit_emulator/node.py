@@ -215,8 +215,11 @@ class BrakeUnitNode(Node):
     def step(self, now: float, inputs: Inputs) -> dict[str, dict[str, float]]:
         if self._origin is None:
             self._origin = now
-        # on its own clock: the tick nearest ``now``, after each tick skipped since the last
-        n = round((now - self._origin) / TICK)
+        # on its own clock: its last tick at or before ``now`` (to rounding), after each tick
+        # skipped since the last. Not the nearest: a runner whose grid lies more than half a
+        # tick after the unit's own (a unit resumed from a checkpoint by a new process) would
+        # then step it just past each publication tick, which would run as a skipped one
+        n = math.floor((now - self._origin) / TICK + 1e-6)
         if self._ticks < n:
             self._idle_ticks(n - self._ticks)
         return self._tick(self._origin + n * TICK, inputs)

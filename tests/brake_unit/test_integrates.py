@@ -120,3 +120,31 @@ def test_stepped_where_needed_it_sends_what_it_sends_stepped_every_tick(catalogu
     # of speeds completes at (of 4500 ticks)
     assert every.steps == round(END_S / 0.002) + 1
     assert needed.steps < 0.7 * every.steps
+
+
+def test_a_unit_on_a_grid_after_its_own_still_publishes_and_sees_a_lost_command(catalogue) -> None:
+    """A unit resumed from a checkpoint keeps its own tick grid, and the new process's
+    runner steps it on another: here 1.5 ms after each of the unit's ticks, more than half
+    its 2 ms tick. Each step must still run the publication tick it comes just after (an
+    earlier unit took the nearest tick, ran every publication as a skipped tick and then
+    sent nothing, nor noticed the brake command lost)."""
+    aligned, aligned_node = run(catalogue, where_needed=True)
+    node = BrakeUnitNode.from_vehicle(load_vehicle(), sample_s=catalogue.period("AxleSpeed"))
+    node.bcu = BrakeControlUnit(
+        replace(node.bcu.config, startup_timeout_s=5.0051, command_timeout_s=0.107)
+    )
+    node._origin = -0.0015  # its tick 0, before the runner's first step at 0
+    later = Bus(NodeHost(node, catalogue), traffic(catalogue), where_needed=True)
+    later.run()
+    pressure = catalogue["BrakeCylinderPressure1"].frame_id
+    sent = [s for s in later.sent if s[2] == pressure]
+    assert len(sent) == len([s for s in aligned.sent if s[2] == pressure]) > 800
+    assert node.command_invalid_events == aligned_node.command_invalid_events == 1
+    states = [new for _, _, new in node.bcu.transitions]
+    assert states == [new for _, _, new in aligned_node.bcu.transitions]
+    # the command lost at the unit's own first tick past its timeout: within a tick
+    lost, aligned_lost = (
+        [t for t, _, new in n.bcu.transitions if new == BcuState.FAILSAFE][-1]
+        for n in (node, aligned_node)
+    )
+    assert abs(lost - aligned_lost) <= 0.002 + 1e-9, (lost, aligned_lost)
