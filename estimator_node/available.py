@@ -72,7 +72,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from bench.jit import kernel
-from estimator_node.reference import SpeedReference, reference_creep, reference_update
+from estimator_node.reference import SpeedReference, larger, reference_creep, reference_update
 
 
 @kernel
@@ -175,11 +175,6 @@ def new_state() -> np.ndarray:
 
 
 @kernel
-def _larger(a: float, b: float) -> float:
-    return b if b > a else a
-
-
-@kernel
 def _at_speed(law: np.ndarray, st: np.ndarray, speed: float) -> float:
     if math.isnan(st[V_NORMALISED]) or math.isnan(speed):
         return math.nan
@@ -262,7 +257,7 @@ def _slide(c: np.ndarray, st: np.ndarray, t: float, peak: float) -> None:
         st[V_BEFORE] = st[V_NORMALISED]
         st[V_EPISODE_PEAK] = peak
     else:
-        st[V_EPISODE_PEAK] = _larger(st[V_EPISODE_PEAK], peak)
+        st[V_EPISODE_PEAK] = larger(st[V_EPISODE_PEAK], peak)
     before, peak = st[V_BEFORE], st[V_EPISODE_PEAK]
     if math.isnan(before) or st[V_VALID] == 0.0 or abs(peak - before) > c[C_JUMP] * before:
         st[V_NORMALISED] = peak  # the first slide, or the rail has changed
@@ -284,7 +279,7 @@ def _observe(
     creep: float,
     mu: float,
 ) -> None:
-    rise = _larger(c[C_MIN_CREEP_RISE], c[C_MIN_SLIP_RISE] / _larger(speed, c[C_MIN_SPEED]))
+    rise = larger(c[C_MIN_CREEP_RISE], c[C_MIN_SLIP_RISE] / larger(speed, c[C_MIN_SPEED]))
     if st[V_SETTLING] != 0.0:
         # just after a change of curve: follow the adhesion down while it still falls at
         # no more creep, so that the new window starts from the new curve
@@ -307,7 +302,7 @@ def _observe(
         lo += 1
     st[V_LO] = lo
     s_top, m_top, v_top = win[lo, 1], win[lo, 2], win[lo, 3]
-    if m < m_top - _larger(c[C_DROP] * m_top, c[C_MIN_DROP]):
+    if m < m_top - larger(c[C_DROP] * m_top, c[C_MIN_DROP]):
         if s > s_top + rise:
             _slide(c, st, t, m_top / law_value(law, v_top))
         elif m < (1.0 - c[C_FLUSH_DROP]) * m_top:
@@ -508,7 +503,7 @@ def tracker_speed(
         _flush(rp, rs, rax, rslope, tr, pending, fresh, times, rows, history_s, free_rolling, decel)
     pending[axle] = omega
     fresh[axle] = 1.0
-    tr[TR_GROUP_T] = _larger(tr[TR_GROUP_T], t)
+    tr[TR_GROUP_T] = larger(tr[TR_GROUP_T], t)
     complete = True
     for i in range(pending.shape[0]):
         if fresh[i] == 0.0:

@@ -69,13 +69,13 @@ A_ROWS = 6
 
 
 @kernel
-def _larger(a: float, b: float) -> float:
+def larger(a: float, b: float) -> float:
     """Python's ``max(a, b)``: ``a`` unless ``b`` is larger (NaN never is)."""
     return b if b > a else a
 
 
 @kernel
-def _smaller(a: float, b: float) -> float:
+def smaller(a: float, b: float) -> float:
     """Python's ``min(a, b)``."""
     return b if b < a else a
 
@@ -116,8 +116,8 @@ def reference_update(
             ax[A_RECENT + 2, i] = v
         if ax[A_RECENT_N, i] == 3.0:  # the median of three
             a, b, c = ax[A_RECENT, i], ax[A_RECENT + 1, i], ax[A_RECENT + 2, i]
-            v = _larger(_smaller(a, b), _smaller(_larger(a, b), c))
-        fastest = _larger(fastest, v)
+            v = larger(smaller(a, b), smaller(larger(a, b), c))
+        fastest = larger(fastest, v)
     if fastest == -math.inf:
         return s[S_SPEED]  # nothing valid: hold
     h = 0.0 if math.isnan(s[S_T]) else t - s[S_T]
@@ -131,14 +131,14 @@ def reference_update(
         slope[0, 1] = fastest
         return fastest
     if not math.isnan(decel):
-        s[S_DECEL] = _smaller(p[P_MAX_DECEL], _larger(0.0, decel))
+        s[S_DECEL] = smaller(p[P_MAX_DECEL], larger(0.0, decel))
     speed = s[S_SPEED]
     predicted = speed - s[S_DECEL] * h
     follow = predicted + p[P_GAIN] * (fastest - predicted)
-    floor = speed - _smaller(p[P_MAX_DECEL], s[S_DECEL] + p[P_MARGIN]) * h
+    floor = speed - smaller(p[P_MAX_DECEL], s[S_DECEL] + p[P_MARGIN]) * h
     anchored = follow >= floor
     s[S_ANCHORED] = 1.0 if anchored else 0.0
-    speed = _larger(0.0, follow if anchored else floor)
+    speed = larger(0.0, follow if anchored else floor)
     s[S_SPEED] = speed
     if math.isnan(decel):
         band = p[P_BAND_OFFSET] + p[P_BAND_RATIO] * speed
@@ -167,8 +167,8 @@ def _learn_decel(
     t0, v0 = slope[head, 0], slope[head, 1]
     if not near or t - t0 <= 0.0 or count < size:
         return
-    observed = _smaller(p[P_MAX_DECEL], _larger(0.0, (v0 - fastest) / (t - t0)))
-    s[S_DECEL] += (observed - s[S_DECEL]) * _smaller(1.0, h / p[P_DECEL_FILTER])
+    observed = smaller(p[P_MAX_DECEL], larger(0.0, (v0 - fastest) / (t - t0)))
+    s[S_DECEL] += (observed - s[S_DECEL]) * smaller(1.0, h / p[P_DECEL_FILTER])
 
 
 @kernel
@@ -181,7 +181,7 @@ def _calibrate(p: np.ndarray, s: np.ndarray, ax: np.ndarray, omegas: np.ndarray)
             return
         total += w
     mean = total / n
-    s[S_CALIBRATED] = _smaller(s[S_CALIBRATED] + 1.0, p[P_CALIBRATION])
+    s[S_CALIBRATED] = smaller(s[S_CALIBRATED] + 1.0, p[P_CALIBRATION])
     k = 1.0 / s[S_CALIBRATED]
     for i in range(n):
         ax[A_RATIO, i] += k * (mean / omegas[i] - ax[A_RATIO, i])
@@ -193,7 +193,7 @@ def reference_creep(s: np.ndarray, ax: np.ndarray, axle: int, min_speed: float) 
     braking; below ``min_speed`` referred to it instead (as the plant does)."""
     speed = s[S_SPEED]
     w = speed - ax[A_SPEED, axle]  # NaN if either is
-    return w / _larger(speed, min_speed)
+    return w / larger(speed, min_speed)
 
 
 class SpeedReference:
