@@ -104,39 +104,63 @@ class Estimate(NamedTuple):
         return self.converged and not self.stale and self.observable
 
 
-class Follower:
-    """Another method's estimators on a bank's pairing: the same inputs at the same
-    moments as the bank's own (the pairing does not depend on the method), so a replay of
-    several methods aligns its inputs once. The bank hands it every paired input and every
-    hold as they come; :meth:`estimates` runs the method over them afterwards, one compiled
-    loop per axle, with the values and flags the bank's own estimates would have."""
+class PairedInputs:
+    """Each axle's paired inputs as a bank hands them to its followers, and its holds,
+    recorded once for all of them (the pairing does not depend on the method): per input
+    (t, omega, brake force, observable, q); a hold has q NaN."""
 
-    def __init__(self, make_estimator: Callable[[], object], axles: int) -> None:
-        self.estimators = [make_estimator() for _ in range(axles)]
-        # per axle: (t, omega, brake force, observable, q); a hold has q NaN
-        self._inputs: list[list[tuple[float, float, float, bool, float]]] = [
-            [] for _ in range(axles)
-        ]
+    def __init__(self, axles: int) -> None:
+        self._rows: list[list[tuple[float, float, float, bool, float]]] = [[] for _ in range(axles)]
+        self._columns: dict[int, tuple[np.ndarray, ...]] = {}
 
-    def update(
+    @property
+    def axles(self) -> int:
+        return len(self._rows)
+
+    @property
+    def empty(self) -> bool:
+        return not any(self._rows)
+
+    def add(
         self, axle: int, t: float, omega: float, brake_force: float, observable: bool, q: float
     ) -> None:
-        self._inputs[axle].append((t, omega, brake_force, observable, q))
+        self._rows[axle].append((t, omega, brake_force, observable, q))
+        self._columns.pop(axle, None)
 
     def hold(self, axle: int, t: float) -> None:
-        self._inputs[axle].append((t, math.nan, math.nan, False, math.nan))
+        self.add(axle, t, math.nan, math.nan, False, math.nan)
+
+    def columns(self, axle: int) -> tuple[np.ndarray, ...]:
+        """The axle's inputs as columns (t, omega, brake force, observable, q), made once."""
+        columns = self._columns.get(axle)
+        if columns is None:
+            rows = np.array(self._rows[axle], np.float64).reshape(-1, 5)
+            t, omega, force, observable, q = (np.ascontiguousarray(c) for c in rows.T)
+            columns = self._columns[axle] = (t, omega, force, observable.astype(np.bool_), q)
+        return columns
+
+
+class Follower:
+    """Another method's estimators on a bank's pairing: the same inputs at the same
+    moments as the bank's own, so a replay of several methods aligns its inputs once. The
+    bank records every paired input and every hold as they come (:class:`PairedInputs`,
+    shared by its followers); :meth:`estimates` runs the method over them afterwards, one
+    compiled loop per axle, with the values and flags the bank's own estimates would
+    have."""
+
+    def __init__(self, make_estimator: Callable[[], object], inputs: PairedInputs) -> None:
+        self.estimators = [make_estimator() for _ in range(inputs.axles)]
+        self.inputs = inputs
 
     def estimates(self, axle: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """The axle's estimates, one per input since the first update: the time each is of
+        """The axle's estimates, one per input since the first: the time each is of
         (``refers_to``), mu, whether it is valid and whether it was produced (converged on
         fresh inputs; a hold keeps the last estimate flagged stale, so neither)."""
-        rows = self._inputs[axle]
-        self._inputs[axle] = []
-        columns = np.array(rows, np.float64).reshape(-1, 5)
-        t, omega, force, observable, q = columns.T
+        t, omega, force, observable, q = self.inputs.columns(axle)
         estimator = self.estimators[axle]
+        # copies: a replay's arrays are its own
         mu, converged, seen = estimator.replay(
-            t.copy(), omega.copy(), force.copy(), observable.astype(np.bool_), q.copy()
+            t.copy(), omega.copy(), force.copy(), observable.copy(), q.copy()
         )
         fresh = ~np.isnan(q)
         made = np.cumsum(fresh) > 0  # a hold before any estimate holds nothing
@@ -231,6 +255,8 @@ class EstimatorBank:
             else None
         )
         self.followers: list[Follower] = []
+        #: the inputs its followers are handed (None while it has none)
+        self.followed: PairedInputs | None = None
 
     @property
     def mass_kg(self) -> float:
@@ -258,7 +284,11 @@ class EstimatorBank:
 
     def follow(self, make_estimator: Callable[[], object]) -> Follower:
         """Another method on this bank's pairing (see :class:`Follower`)."""
-        follower = Follower(make_estimator, self.assumptions.axles)
+        if self.followed is None:
+            self.followed = PairedInputs(self.assumptions.axles)
+        elif not self.followed.empty:
+            raise ValueError("a follower follows a bank from its first sample: add it before")
+        follower = Follower(make_estimator, self.followed)
         self.followers.append(follower)
         return follower
 
@@ -342,8 +372,8 @@ class EstimatorBank:
 
     def hold(self, axle: int, t: float) -> Estimate | None:
         """The axle's input went stale: keep the last estimate, flagged."""
-        for follower in self.followers:
-            follower.hold(axle, t)
+        if self.followed is not None:
+            self.followed.hold(axle, t)
         held = _held(self.latest[axle], t)
         if held is not None:
             self.latest[axle] = held
@@ -415,8 +445,8 @@ class EstimatorBank:
             self.too_early[axle] += 1
             return self.hold(axle, t)
         self.paired[axle] += 1
-        for follower in self.followers:
-            follower.update(axle, t, omega, brake_force, observable, q)
+        if self.followed is not None:
+            self.followed.add(axle, t, omega, brake_force, observable, q)
         if not self.estimators:
             return None  # the pairing alone
         estimator = self.estimators[axle]

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Callable
 from typing import TYPE_CHECKING, NamedTuple
@@ -107,26 +108,58 @@ def sensor_codes(catalogue: Catalogue) -> SensorCodes:
     )
 
 
-def apply_frame(bank: EstimatorBank, frame: Frame, sensor: SensorCodes) -> Estimate | None:
-    """Feed one accepted frame to the bank; returns the estimate it made, if any: for speed
-    frames (but for those of a faulty sensor), and for a pressure a speed sample was waiting
-    for."""
-    name = frame.name
-    axle = _AXLE_OF.get(name)
-    if name.startswith("BrakeCylinderPressure") and axle is not None:
-        return bank.pressure(axle, frame.timestamp, frame.signals["Pressure"])
-    elif name == "BrakeCommand":
-        bank.set_mass(frame.signals["CarMass"])
-    elif axle is not None:
-        status = int(frame.signals["SensorStatus"])
-        if status != sensor.fault:
-            return bank.speed(axle, frame.timestamp, frame.signals["Omega"], status == sensor.ok)
+#: what a frame the estimator takes is to its bank (:func:`bank_input`)
+SPEED, PRESSURE, LOAD = 0, 1, 2
+
+_FAMILIES = {"AxleSpeed": (SPEED, "Omega"), "BrakeCylinderPressure": (PRESSURE, "Pressure")}
+
+
+@functools.cache
+def bank_input(name: str) -> tuple[int, int, str] | None:
+    """(kind, 0-based axle, signal) of a message the bank takes, None for any other:
+    ``AxleSpeed<n>`` and ``BrakeCylinderPressure<n>`` of any axle, and ``BrakeCommand``
+    (the load)."""
+    if name == "BrakeCommand":
+        return LOAD, 0, "CarMass"
+    for family, (kind, signal) in _FAMILIES.items():
+        number = name.removeprefix(family)
+        if number != name and number.isdigit() and int(number) >= 1:
+            return kind, int(number) - 1, signal
     return None
 
 
-_AXLE_OF = {
-    f"{family}{i + 1}": i for family in ("AxleSpeed", "BrakeCylinderPressure") for i in range(8)
-}
+def feed(
+    bank: EstimatorBank,
+    kind: int,
+    axle: int,
+    t: float,
+    value: float,
+    status: int,
+    sensor: SensorCodes,
+) -> Estimate | None:
+    """One input to the bank (``status``: a speed's SensorStatus); returns the estimate it
+    made, if any: for speeds (but those of a faulty sensor), and for a pressure a speed
+    sample was waiting for."""
+    if kind == SPEED:
+        if status == sensor.fault:
+            return None
+        return bank.speed(axle, t, value, status == sensor.ok)
+    if kind == PRESSURE:
+        return bank.pressure(axle, t, value)
+    bank.set_mass(value)
+    return None
+
+
+def apply_frame(bank: EstimatorBank, frame: Frame, sensor: SensorCodes) -> Estimate | None:
+    """Feed one accepted frame to the bank (:func:`feed`); frames of other messages are
+    left alone."""
+    entry = bank_input(frame.name)
+    if entry is None:
+        return None
+    kind, axle, signal = entry
+    signals = frame.signals
+    status = int(signals["SensorStatus"]) if kind == SPEED else 0
+    return feed(bank, kind, axle, frame.timestamp, signals[signal], status, sensor)
 
 
 class EstimatorNode(Node):

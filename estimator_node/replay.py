@@ -37,12 +37,13 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import can
+import numpy as np
 from can.io.blf import FILE_HEADER_SIZE, BLFParseError
 
 from bench.codec import Catalogue, Frame, Receiver
 from bench.errors import BenchError, OutputError
 from estimator_node.bank import Estimate, EstimatorBank
-from estimator_node.node import SensorCodes, apply_frame, sensor_codes
+from estimator_node.node import SPEED, SensorCodes, bank_input, feed, sensor_codes
 
 CSV_COLUMNS = ("time", "axle", "omega", "pressure", "load")
 OUT_COLUMNS = (
@@ -297,7 +298,7 @@ def replay_frames(
     row per speed sample. A frame stamped earlier than the previous one of its identifier is
     rejected (``time_backwards`` in ``report``)."""
     accepted, receiver = supervise(frames, catalogue, bank.assumptions.axles, report)
-    return run_bank(accepted, bank, sensor_codes(catalogue)), receiver
+    return run_bank(BankInputs.of_frames(accepted), bank, sensor_codes(catalogue)), receiver
 
 
 def supervise(
@@ -329,15 +330,77 @@ def supervise(
     return accepted, receiver
 
 
-def run_bank(frames: Iterable[Frame], bank: EstimatorBank, sensor: SensorCodes) -> list[Row]:
-    """The bank over accepted frames: a row per speed sample (a sample waiting for its
-    pressure is answered when the pressure comes, or held at the end). Its followers
+@dataclass(frozen=True, eq=False)
+class BankInputs:
+    """A bank's inputs in the order they came, as columns: each accepted frame's kind
+    (``estimator_node.node.SPEED``, ``PRESSURE`` or ``LOAD``), 0-based axle, time stamp,
+    value (omega, pressure or car mass) and a speed's SensorStatus (0 for the others).
+    Decoded once, replayed by any number of banks."""
+
+    kind: np.ndarray
+    axle: np.ndarray
+    t: np.ndarray
+    value: np.ndarray
+    status: np.ndarray
+
+    def __post_init__(self) -> None:
+        if len({len(c) for c in self.columns()}) > 1:
+            raise ValueError(f"columns of different lengths: {[len(c) for c in self.columns()]}")
+
+    @classmethod
+    def of_frames(cls, frames: Iterable[Frame]) -> BankInputs:
+        """The inputs of accepted frames (of other messages: none)."""
+        rows = []
+        for frame in frames:
+            entry = bank_input(frame.name)
+            if entry is None:
+                continue
+            kind, axle, signal = entry
+            signals = frame.signals
+            status = int(signals["SensorStatus"]) if kind == SPEED else 0
+            rows.append((kind, axle, frame.timestamp, float(signals[signal]), status))
+        return cls.of_rows(rows)
+
+    @classmethod
+    def of_rows(cls, rows: list[tuple[int, int, float, float, int]]) -> BankInputs:
+        kind, axle, t, value, status = zip(*rows, strict=True) if rows else ((),) * 5
+        return cls(
+            np.array(kind, np.int64),
+            np.array(axle, np.int64),
+            np.array(t, np.float64),
+            np.array(value, np.float64),
+            np.array(status, np.int64),
+        )
+
+    def __len__(self) -> int:
+        return len(self.t)
+
+    def where(self, keep: np.ndarray) -> BankInputs:
+        """The inputs where ``keep`` (a boolean mask) is True, in their order."""
+        return BankInputs(*(column[keep] for column in self.columns()))
+
+    def columns(self) -> tuple[np.ndarray, ...]:
+        return self.kind, self.axle, self.t, self.value, self.status
+
+    def __eq__(self, other: object) -> bool:
+        if not isinstance(other, BankInputs):
+            return NotImplemented
+        return all(
+            np.array_equal(a, b, equal_nan=True)
+            for a, b in zip(self.columns(), other.columns(), strict=True)
+        )
+
+
+def run_bank(inputs: BankInputs, bank: EstimatorBank, sensor: SensorCodes) -> list[Row]:
+    """The bank over its inputs: a row per speed sample (a sample waiting for its pressure
+    is answered when the pressure comes, or held at the end). Its followers
     (``bank.follow``) are handed the same inputs: ``Follower.estimates`` afterwards."""
     rows: list[Row] = []
     bank.on_estimate = lambda estimate: rows.append(Row.of(estimate))
     try:
-        for frame in frames:
-            apply_frame(bank, frame, sensor)
+        columns = (c.tolist() for c in inputs.columns())
+        for kind, axle, t, value, status in zip(*columns, strict=True):
+            feed(bank, kind, axle, t, value, status, sensor)
         bank.finish()
     finally:
         bank.on_estimate = None

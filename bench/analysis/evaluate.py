@@ -33,14 +33,21 @@ from bench.analysis.utilisation import (
     longest_locks,
     utilisation,
 )
-from bench.codec import Catalogue, Frame
+from bench.codec import Catalogue
 from bench.codec.busload import segment_load
 from bench.jit import kernel
 from bench.vehicle import load_vehicle
 from estimator_node.bank import Follower
 from estimator_node.fixed_lag import FixedLagConfig
-from estimator_node.node import METHODS, make_bank, make_estimator_factory, sensor_codes
-from estimator_node.replay import run_bank, supervise
+from estimator_node.node import (
+    METHODS,
+    SPEED,
+    bank_input,
+    make_bank,
+    make_estimator_factory,
+    sensor_codes,
+)
+from estimator_node.replay import BankInputs, run_bank, supervise
 
 
 def brake_application(run: RunData) -> float | None:
@@ -100,13 +107,13 @@ def online_estimates(run: RunData) -> Estimates | None:
     return Estimates(method, times, values, valid, lag_s)
 
 
-def supervised_vehicle_frames(run: RunData, catalogue: Catalogue) -> list[Frame]:
-    """The recorded vehicle segment as the estimator accepts it (decoded once, replayed by
-    any number of methods): the frames the segment's decode accepted, of the messages the
-    estimator receives, in the log's order. A receiver's verdicts on a message depend on
-    that message's frames alone, so they are the estimator's own; only a log whose stamps
-    go back within a message (which the estimator's receiver would skip) is supervised
-    again frame by frame."""
+def supervised_vehicle_inputs(run: RunData, catalogue: Catalogue) -> BankInputs:
+    """The recorded vehicle segment as the estimator's bank takes it (decoded once, replayed
+    by any number of methods): the inputs of the frames the segment's decode accepted, of
+    the messages the estimator receives, in the log's order. A receiver's verdicts on a
+    message depend on that message's frames alone, so they are the estimator's own; only a
+    log whose stamps go back within a message (which the estimator's receiver would skip)
+    is supervised again frame by frame."""
     segment = run.segments["vehicle"]
     names = [
         *(f"{family}{i + 1}" for family in ("AxleSpeed", "BrakeCylinderPressure")
@@ -119,18 +126,29 @@ def supervised_vehicle_frames(run: RunData, catalogue: Catalogue) -> list[Frame]
     )
     series = [(name, segment.get(name)) for name in names]
     if not monotonic or any(s is not None and s.order is None for _, s in series):
-        return supervise(segment.items, catalogue, run.axles)[0]
-    placed: list[tuple[int, Frame]] = []
+        return BankInputs.of_frames(supervise(segment.items, catalogue, run.axles)[0])
+    order, columns = [], []
     for name, s in series:
         if s is None:
             continue
-        fields = list(s.signals)
-        rows = zip(*(s.signals[f].tolist() for f in fields), strict=True)
-        for index, t, values in zip(s.order.tolist(), s.t.tolist(), rows, strict=True):
-            signals = dict(zip(fields, values, strict=True))
-            placed.append((index, Frame(name, signals, t, signals["Counter"])))
-    placed.sort(key=lambda item: item[0])
-    return [frame for _, frame in placed]
+        kind, axle, signal = bank_input(name)
+        n = len(s.t)
+        status = s.signals["SensorStatus"] if kind == SPEED else np.zeros(n)
+        order.append(s.order)
+        columns.append((np.full(n, kind), np.full(n, axle), s.t, s.signals[signal], status))
+    if not columns:
+        return BankInputs.of_rows([])
+    placed = np.argsort(np.concatenate(order), kind="stable")
+    kind, axle, t, value, status = (
+        np.concatenate(parts)[placed] for parts in zip(*columns, strict=True)
+    )
+    return BankInputs(
+        kind.astype(np.int64),
+        axle.astype(np.int64),
+        t.astype(np.float64),
+        value.astype(np.float64),
+        status.astype(np.int64),
+    )
 
 
 def replayed_estimates(
@@ -138,12 +156,12 @@ def replayed_estimates(
     catalogue: Catalogue,
     method: str,
     pressure_delay: float | None,
-    frames: list[Frame] | None = None,
+    inputs: BankInputs | None = None,
     **overrides: float,
 ) -> Estimates:
     """``method`` run offline on the recorded vehicle segment: the frames the estimator
-    received, so the same information as the online one (``frames``: already supervised)."""
-    return replay_methods(run, catalogue, [(method, overrides)], pressure_delay, frames)[0]
+    received, so the same information as the online one (``inputs``: already supervised)."""
+    return replay_methods(run, catalogue, [(method, overrides)], pressure_delay, inputs)[0]
 
 
 def replay_methods(
@@ -151,7 +169,7 @@ def replay_methods(
     catalogue: Catalogue,
     methods: Sequence[tuple[str, dict[str, float]]],
     pressure_delay: float | None,
-    frames: list[Frame] | None = None,
+    inputs: BankInputs | None = None,
 ) -> list[Estimates]:
     """Each (method, overrides) of ``methods`` replayed on the recorded vehicle segment, all
     on one pairing of the inputs (a bank and its followers: the same inputs as separate
@@ -171,9 +189,9 @@ def replay_methods(
     )
     for method, overrides in methods:
         bank.follow(make_estimator_factory(method, bank.assumptions, **overrides))
-    if frames is None:
-        frames = supervised_vehicle_frames(run, catalogue)
-    run_bank(frames, bank, sensor_codes(catalogue))
+    if inputs is None:
+        inputs = supervised_vehicle_inputs(run, catalogue)
+    run_bank(inputs, bank, sensor_codes(catalogue))
     return [
         _followed(method, follower, run.axles)
         for (method, _), follower in zip(methods, bank.followers, strict=True)

@@ -111,6 +111,7 @@ class Receiver:
     ) -> None:
         self.catalogue = catalogue
         self.verifier = verifier
+        self._cache = catalogue.decode_cache
         names = list(subscribe) if subscribe is not None else list(catalogue.messages)
         self._tracks: dict[int, _Track] = {}
         self._by_name: dict[str, _Track] = {}
@@ -154,7 +155,7 @@ class Receiver:
         # the stateless part of the verdict (CRC, values, ranges) is the same for every
         # receiver of these bytes: shared through the catalogue's cache (a frame delivered
         # to several receivers in one process is decoded once)
-        cache = self.catalogue.decode_cache
+        cache = self._cache
         key = (frame_id, data)
         verdict = cache.get(key)
         if verdict is None:
@@ -167,8 +168,9 @@ class Receiver:
             return self._reject(problem, spec.name)
         counter = data[1] & 0x0F
         previous = track.counter
-        outage = track.last is None or timestamp - track.last.timestamp > track.timeout
-        if track.last is not None and outage:
+        last = track.last
+        outage = last is None or timestamp - last.timestamp > track.timeout
+        if last is not None and outage:
             previous = None  # after an outage the sequence starts afresh (sender restarted)
         if self.verifier is not None and spec.auth_byte is not None:
             # before the counter: a forged frame must not move the receiver's sequence

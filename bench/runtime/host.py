@@ -167,11 +167,10 @@ class NodeHost:
         pending, self._pending = self._pending, []
         outputs = self.node.step(now, Inputs(pending, receiver, now))
         latest = self._latest
-        periods = self.schedule.periods
-        for name, values in outputs.items():
-            if name not in periods:
-                raise ValueError(f"node {self.node.name} does not send {name!r} (see the DBC)")
-            latest[name] = values
+        if not outputs.keys() <= self.schedule.periods.keys():
+            unknown = sorted(set(outputs) - set(self.schedule.periods))
+            raise ValueError(f"node {self.node.name} does not send {unknown[0]!r} (see the DBC)")
+        latest.update(outputs)
         frames: list[RawFrame] = []
         for name in self.schedule.due(now):
             values = self._status_values() if name == self.status_name else latest.get(name)

@@ -137,7 +137,9 @@ class Scheduler:
             slot.host.ignore(frame_id)
             return
         if slot.integrates:
-            self._bring_up(slot, slot.grid_from(self._acts_at(stamp)))
+            acts_at = slot.grid_from(self._acts_at(stamp))
+            if acts_at != slot.pending_tick:  # else brought up for that tick already
+                self._bring_up(slot, acts_at)
         slot.host.receive(segment, frame_id, data, stamp)
 
     def _acts_at(self, stamp: float) -> int:

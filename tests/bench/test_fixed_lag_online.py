@@ -14,7 +14,7 @@ from bench.analysis.evaluate import (
     online_estimates,
     replay_methods,
     replayed_estimates,
-    supervised_vehicle_frames,
+    supervised_vehicle_inputs,
     truth,
 )
 from bench.analysis.logs import RunData, read_segment
@@ -26,8 +26,8 @@ from bench.rig.plan import make_plan
 from bench.rig.planfile import load_plan, write_plan
 from bench.scenario import load_scenario
 from bench.vehicle import load_vehicle
-from estimator_node.node import make_bank, sensor_codes
-from estimator_node.replay import run_bank, supervise
+from estimator_node.node import PRESSURE, make_bank, sensor_codes
+from estimator_node.replay import BankInputs, run_bank, supervise
 
 SCENARIO = """
 name = "smoke-fixed-lag"
@@ -111,12 +111,12 @@ def test_a_replay_without_the_available_adhesion_gives_the_same_estimates(rig, c
     """The report's replays skip the available-adhesion tracker: it only reads the
     estimates, so the adhesion in use must be the same, value for value."""
     _, run = rig
-    frames = supervised_vehicle_frames(run, catalogue)
+    inputs = supervised_vehicle_inputs(run, catalogue)
     vehicle = load_vehicle(run.manifest["scenario"]["vehicle"])
     delay = run.nodes["estimator"]["host"]["node_stats"]["pressure_delay_s"]
     rows = {
         available: run_bank(
-            frames,
+            inputs,
             make_bank(
                 vehicle,
                 "kalman",
@@ -144,14 +144,13 @@ def test_methods_replayed_on_one_pairing_match_their_own_banks(rig, catalogue) -
     _, run = rig
     delay = run.nodes["estimator"]["host"]["node_stats"]["pressure_delay_s"]
     methods = [("kalman", {}), ("fixed-lag", {"lag_s": 0.05}), ("paper", {}), ("fixed-lag", {})]
-    frames = supervised_vehicle_frames(run, catalogue)
-    cut = float(np.median([f.timestamp for f in frames]))
-    frames = [
-        f
-        for f in frames
-        if not (f.name == "BrakeCylinderPressure2" and cut < f.timestamp < cut + 0.5)
-    ]
-    together = replay_methods(run, catalogue, methods, delay, frames)
+    inputs = supervised_vehicle_inputs(run, catalogue)
+    cut = float(np.median(inputs.t))
+    axle_2 = (inputs.kind == PRESSURE) & (inputs.axle == 1)
+    lost = axle_2 & (cut < inputs.t) & (inputs.t < cut + 0.5)
+    assert lost.sum() > 20
+    inputs = inputs.where(~lost)
+    together = replay_methods(run, catalogue, methods, delay, inputs)
     assert [e.method for e in together] == [m for m, _ in methods]
     vehicle = load_vehicle(run.manifest["scenario"]["vehicle"])
     for (method, overrides), shared in zip(methods, together, strict=True):
@@ -163,7 +162,7 @@ def test_methods_replayed_on_one_pairing_match_their_own_banks(rig, catalogue) -
             sample_s=catalogue.period("AxleSpeed"),
             **overrides,
         )
-        rows = run_bank(frames, bank, sensor_codes(catalogue))
+        rows = run_bank(inputs, bank, sensor_codes(catalogue))
         assert shared.lag_s == bank.estimators[0].lag_s
         held = [r for r in rows if r.axle == 2 and cut < r.time < cut + 1.0 and not r.produced]
         assert len(held) > 10
@@ -178,11 +177,17 @@ def test_methods_replayed_on_one_pairing_match_their_own_banks(rig, catalogue) -
 
 
 def test_the_replays_inputs_are_what_the_estimators_receiver_accepts(rig, catalogue) -> None:
-    """The replays take the vehicle segment's frames from its batch decode: the very frames,
-    values, stamps and counters a receiver of the estimator's messages accepts from the log,
-    in the log's order."""
+    """The replays take the vehicle segment's inputs from its batch decode: the inputs of
+    the very frames (values, stamps, sensor states) a receiver of the estimator's messages
+    accepts from the log, in the log's order."""
     _, run = rig
-    fast = supervised_vehicle_frames(run, catalogue)
-    slow = supervise(run.segments["vehicle"].items, catalogue, run.axles)[0]
-    assert len(fast) == len(slow) > 10_000
+    fast = supervised_vehicle_inputs(run, catalogue)
+    accepted = supervise(run.segments["vehicle"].items, catalogue, run.axles)[0]
+    slow = BankInputs.of_frames(accepted)
+    assert len(fast) == len(slow) == len(accepted) > 10_000
+    assert set(fast.kind.tolist()) == {0, 1, 2}  # speeds, pressures and the load
     assert fast == slow
+    # the comparison can fail: one value moved is seen
+    moved = BankInputs(fast.kind, fast.axle, fast.t, fast.value.copy(), fast.status)
+    moved.value[len(moved) // 2] += 1e-9
+    assert moved != slow
