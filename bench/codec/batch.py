@@ -14,6 +14,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
+from operator import itemgetter
 
 import numpy as np
 
@@ -66,9 +67,9 @@ def decode_log(
     del rejected[Rejection.TIMEOUT]
     if not frames:
         return DecodedLog({}, rejected, 0, 0)
-    ts = np.fromiter((f[0] for f in frames), float, len(frames))
-    ids = np.fromiter((f[1] for f in frames), np.int64, len(frames))
-    payloads = [f[2] for f in frames]
+    ts = np.fromiter(map(itemgetter(0), frames), float, len(frames))
+    ids = np.fromiter(map(itemgetter(1), frames), np.int64, len(frames))
+    payloads = list(map(itemgetter(2), frames))
     lengths = np.fromiter(map(len, payloads), np.int64, len(frames))
     blob = np.frombuffer(b"".join(payloads), np.uint8)
     offsets = np.concatenate(([0], np.cumsum(lengths)[:-1]))
