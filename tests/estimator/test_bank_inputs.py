@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from bench.codec import Frame
+from bench.codec import Catalogue, Frame
 from bench.vehicle import load_vehicle
 from estimator_node.node import LOAD, PRESSURE, SPEED, bank_input, make_bank
 from estimator_node.replay import BankInputs
@@ -34,9 +34,10 @@ def test_other_messages_are_not_the_banks(name: str) -> None:
 
 
 def test_inputs_of_frames_keep_their_order_and_skip_other_messages() -> None:
+    no_pulse = int(Catalogue.load().choices("AxleSpeed", "SensorStatus").NO_PULSE)
     frames = [
         Frame("BrakeCommand", {"CarMass": 48000, "Counter": 1}, 0.0, 1),
-        Frame("AxleSpeed2", {"Omega": 50.5, "SensorStatus": 1, "Counter": 1}, 0.01, 1),
+        Frame("AxleSpeed2", {"Omega": 50.5, "SensorStatus": no_pulse, "Counter": 1}, 0.01, 1),
         Frame("GroundTruthTrain", {"Speed": 20.0, "Distance": 1.0}, 0.01, 1),
         Frame("BrakeCylinderPressure3", {"Pressure": 120.25, "Counter": 1}, 0.02, 1),
     ]
@@ -46,7 +47,7 @@ def test_inputs_of_frames_keep_their_order_and_skip_other_messages() -> None:
     assert inputs.axle.tolist() == [0, 1, 2]
     assert inputs.t.tolist() == [0.0, 0.01, 0.02]
     assert inputs.value.tolist() == [48000.0, 50.5, 120.25]
-    assert inputs.status.tolist() == [0, 1, 0]
+    assert inputs.status.tolist() == [0, no_pulse, 0]
     assert inputs.where(inputs.kind != LOAD).kind.tolist() == [SPEED, PRESSURE]
     assert BankInputs.of_frames([]) == BankInputs.of_rows([])
 
