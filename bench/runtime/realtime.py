@@ -50,6 +50,10 @@ MAX_IDLE_TICKS = 20
 #: may also process what the kernel queued behind the socket lock meanwhile).
 IDLE_DRAIN_MARGIN_S = 0.0005
 
+#: After the last step, the frames still waiting are read for at most this long (wall
+#: seconds): a flood does not hold a stop up.
+FINAL_READ_S = 0.5
+
 
 class Host(Protocol):
     """What the runner drives: a node host, the gateway, the recorder..."""
@@ -133,12 +137,14 @@ def run_realtime(
 
     A host with an optional ``next_wakeup()`` (the gateway) is also woken for its own timed
     events between ticks. The buses are shut down on the way out, whatever happens.
-    Receiving takes at most ``rx_time_share`` of a tick (and
-    ``max_rx_per_tick`` frames per bus): under a flood the rest waits in the socket, whose
-    buffer is bounded (the kernel drops and counts the overflow), and the node keeps its
-    cycle. ``checkpoint(now)`` is called every ``checkpoint_every`` seconds
-    after a step (to save the host's state; an OSError is counted, not fatal). Returns the
-    runner's report.
+    Receiving takes at most ``rx_time_share`` of a tick (and ``max_rx_per_tick`` frames per
+    bus): under a flood the rest waits in the socket, whose buffer is bounded (the kernel
+    drops and counts the overflow), and the node keeps its cycle. When the run ends, what
+    still waits on the buses is read and handed to the host (for up to ``FINAL_READ_S``;
+    nothing is stepped or sent any more), so its counts hold every frame that reached it
+    before it stopped, and a recorder writes them. ``checkpoint(now)`` is called every
+    ``checkpoint_every`` seconds after a step (to save the host's state; an OSError is
+    counted, not fatal). Returns the runner's report.
     """
     clock = clock or DeadlineClock()
     stop = stop or StopFlag()
@@ -158,6 +164,7 @@ def run_realtime(
         if on_started is not None:
             on_started()
         wall.run()
+        wall.io.read_rest(host.receive)
     finally:
         kernel_drops = wall.io.kernel_drops()
         for bus in buses.values():
@@ -219,7 +226,8 @@ class _WallClock(Scheduler):
             epoch_offset(),
             max_rx_per_tick,
             clock.scale,
-            rx_time_share * slot.host.tick_period,
+            # a share of the tick as it passes on the wall clock (longer when time is scaled)
+            rx_time_share * slot.host.tick_period / clock.scale,
         )
         self.lateness = array("d")
         self.stalls: list[list[float]] = []  # [node time, seconds lost]
@@ -394,6 +402,13 @@ class _BusIO:
                     break
             else:
                 self.shed_ticks += 1
+
+    def read_rest(self, receive: Callable[[str, int, bytes, float], None]) -> None:
+        """After the last step: every frame still waiting, to ``receive`` (the host itself,
+        not the scheduler, which would step it), until the buses are empty or for at most
+        ``FINAL_READ_S``."""
+        self.receive = receive
+        self.drain_until(time.monotonic() + FINAL_READ_S)
 
     def drain_until(self, end: float) -> None:
         """Between ticks: read what is waiting, round robin over the buses, until they are

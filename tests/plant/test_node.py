@@ -205,11 +205,11 @@ def test_plant_process_on_a_real_bus(procs: Processes, bus_args, tmp_path, catal
     expected = (brakes + resistance) / (train.mass + rotating)
     assert decel == pytest.approx(expected, rel=0.02), (decel, expected)
     assert samples["AxleSpeed3"][0]["Omega"] > samples["AxleSpeed3"][-1]["Omega"]
-    # every pressure sent while it ran was taken, but the last round, which may come after
-    # its last read (a node that is told to stop reads no more; seen in the software-emulated
-    # VM of the SocketCAN lane: 1596 of 1600); the ones after SIGTERM may come too late
-    accepted = data["host"]["rx"]["accepted"]
-    assert sent > 400 and accepted >= sent - len(PRESSURES), (sent, data["host"]["rx"])
+    # every pressure sent before SIGTERM was taken: read while it ran, or after its last
+    # step (a plant too slow for the traffic, as on the SocketCAN lane's emulated VM, leaves a
+    # backlog: 140 frames there once, with reading shed at 285 of its 341 wakes)
+    runner = {k: data[k] for k in ("rx_frames", "rx_shed_ticks", "rx_kernel_dropped", "ticks")}
+    assert sent > 400 and data["host"]["rx"]["accepted"] >= sent, (sent, data["host"]["rx"], runner)
     # RUNNING, unless the pressures timed out on the way (this test's sender, or the plant,
     # stalled beyond 3 cycles: on the software-emulated VM of the vcan lane it happens);
     # then DEGRADED is the right answer, with the event counted and its axles flagged
