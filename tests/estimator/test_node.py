@@ -22,7 +22,7 @@ from bench.vehicle import load_vehicle
 from estimator_node.bank import EstimatorBank
 from estimator_node.node import EstimatorNode, assumptions_from_vehicle, make_estimator_factory
 
-from ..conftest import REPO, Processes, open_test_bus, wait_for_file
+from ..conftest import REPO, Processes, open_test_bus, time_scale_for, wait_for_file
 from ..support.cli import estimator_cli as _cli
 
 
@@ -115,6 +115,10 @@ def test_estimator_process_on_a_real_bus(
     procs: Processes, bus_args, tmp_path, catalogue, c2
 ) -> None:
     loop, trace = c2
+    # on SocketCAN slower than real time, this sender too (:func:`time_scale_for`): on the
+    # vcan lane's emulated CPU a sender at full speed falls behind the trace and its
+    # bursts reach the node with their time stamps bunched, which no estimator can undo
+    scale = time_scale_for(bus_args)
     ready, report = tmp_path / "ready", tmp_path / "est.json"
     proc = procs.spawn(
         [
@@ -127,6 +131,8 @@ def test_estimator_process_on_a_real_bus(
             str(ready),
             "--report",
             str(report),
+            "--time-scale",
+            f"{scale:g}",
         ],
         "estimator",
     )
@@ -144,10 +150,11 @@ def test_estimator_process_on_a_real_bus(
     try:
         start = time.monotonic()
         i = 0
-        while (now := time.monotonic() - start) < trace.t[-1] + 0.3:
+        # ``now``: the trace's time (the node's clock runs at ``scale`` too)
+        while (now := (time.monotonic() - start) * scale) < trace.t[-1] + 0.3:
             while i < len(frames) and frames[i][0] <= now:
                 bus.send(frames[i][1])
-                sent.append((time.monotonic() - start, frames[i][1].arbitration_id))
+                sent.append(((time.monotonic() - start) * scale, frames[i][1].arbitration_id))
                 i += 1
             msg = bus.recv(0.001)
             if msg is not None:
