@@ -37,7 +37,7 @@ from __future__ import annotations
 
 import enum
 import math
-from dataclasses import astuple, dataclass
+from dataclasses import dataclass, fields
 
 import numpy as np
 
@@ -92,9 +92,23 @@ class BcuConfig:
     startup_timeout_s: float = 5.0
 
 
-# the configuration as numbers, ``cfg[...]``: the fields of BcuConfig in their order
-(K_AXLES, K_NEWTON_PER_KPA, K_PAD_FRICTION, K_MAX_PRESSURE, K_FULL_MASS, K_EMERGENCY_DECEL,
- K_SERVICE_DECEL_MAX, K_SERVICE_JERK, K_COMMAND_TIMEOUT, K_STARTUP_TIMEOUT) = range(10)  # fmt: skip
+#: the configuration as numbers, ``cfg[...]``: these fields of :class:`BcuConfig` (every one)
+CONFIG_FIELDS = (
+    "axles", "newton_per_kpa", "nominal_pad_friction", "max_pressure_kpa", "full_mass_kg",
+    "emergency_decel", "service_decel_max", "service_jerk", "command_timeout_s",
+    "startup_timeout_s",
+)  # fmt: skip
+# each index found by its field's name, so the two cannot drift apart
+K_AXLES = CONFIG_FIELDS.index("axles")
+K_NEWTON_PER_KPA = CONFIG_FIELDS.index("newton_per_kpa")
+K_PAD_FRICTION = CONFIG_FIELDS.index("nominal_pad_friction")
+K_MAX_PRESSURE = CONFIG_FIELDS.index("max_pressure_kpa")
+K_FULL_MASS = CONFIG_FIELDS.index("full_mass_kg")
+K_EMERGENCY_DECEL = CONFIG_FIELDS.index("emergency_decel")
+K_SERVICE_DECEL_MAX = CONFIG_FIELDS.index("service_decel_max")
+K_SERVICE_JERK = CONFIG_FIELDS.index("service_jerk")
+K_COMMAND_TIMEOUT = CONFIG_FIELDS.index("command_timeout_s")
+K_STARTUP_TIMEOUT = CONFIG_FIELDS.index("startup_timeout_s")
 # the state, ``b[...]`` (NaN times: none yet); the state machine's state is a BcuState value
 (B_STATE, B_TARGET, B_DEMAND, B_MASS, B_T_START, B_LAST_VALID, B_T_PREV, B_FAILSAFE_EVENTS,
  B_UNLIMITED, B_TRANSITIONS) = range(10)  # fmt: skip
@@ -195,6 +209,15 @@ def bcu_update(
     return b[B_TARGET]
 
 
+def config_vector(config: BcuConfig) -> np.ndarray:
+    """``config`` as the kernels read it (``cfg[K_...]``); a field of BcuConfig that
+    :data:`CONFIG_FIELDS` leaves out is a programming error, said at once."""
+    missing = {f.name for f in fields(config)} - set(CONFIG_FIELDS)
+    if missing:
+        raise TypeError(f"BcuConfig fields the kernels do not read: {sorted(missing)}")
+    return np.array([getattr(config, name) for name in CONFIG_FIELDS], np.float64)
+
+
 class BrakeControlUnit:
     """Pure: feed it the time, the latest valid command (or None) and standstill. The state
     is flat numbers (``b``) moved by the compiled :func:`bcu_update`, which the unit's
@@ -202,7 +225,7 @@ class BrakeControlUnit:
 
     def __init__(self, config: BcuConfig) -> None:
         self.config = config
-        self.cfg = np.array(astuple(config), np.float64)
+        self.cfg = config_vector(config)
         self.b = np.zeros(B_SIZE)
         self.b[B_STATE] = _INIT
         self.b[B_MASS] = config.full_mass_kg

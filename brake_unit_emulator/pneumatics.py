@@ -123,10 +123,28 @@ CONFIG_FIELDS = (
     "cylinder_slack_volume_l", "spring_preload_kpa", "spring_travel_kpa",
     "asv_fill_conductance", "asv_vent_conductance", "asv_delay_s", "critical_ratio",
 )  # fmt: skip
-(C_MAIN, C_SUPPLY_VOLUME, C_FEED, C_PILOT_VOLUME, C_EP_INLET, C_EP_EXHAUST, C_EP_HYSTERESIS,
- C_SOLENOID_DELAY, C_RELAY_VOLUME, C_RELAY_SUPPLY, C_RELAY_EXHAUST, C_RELAY_DEAD_BAND,
- C_RELAY_FULL_OPEN, C_CYL_DEAD, C_CYL_SLACK, C_SPRING_PRELOAD, C_SPRING_TRAVEL, C_ASV_FILL,
- C_ASV_VENT, C_ASV_DELAY, C_CRITICAL_RATIO) = range(21)  # fmt: skip
+# each index found by its field's name, so the two cannot drift apart
+C_MAIN = CONFIG_FIELDS.index("main_reservoir_kpa")
+C_SUPPLY_VOLUME = CONFIG_FIELDS.index("supply_volume_l")
+C_FEED = CONFIG_FIELDS.index("feed_conductance")
+C_PILOT_VOLUME = CONFIG_FIELDS.index("pilot_volume_l")
+C_EP_INLET = CONFIG_FIELDS.index("ep_inlet_conductance")
+C_EP_EXHAUST = CONFIG_FIELDS.index("ep_exhaust_conductance")
+C_EP_HYSTERESIS = CONFIG_FIELDS.index("ep_hysteresis_kpa")
+C_SOLENOID_DELAY = CONFIG_FIELDS.index("solenoid_delay_s")
+C_RELAY_VOLUME = CONFIG_FIELDS.index("relay_output_volume_l")
+C_RELAY_SUPPLY = CONFIG_FIELDS.index("relay_supply_conductance")
+C_RELAY_EXHAUST = CONFIG_FIELDS.index("relay_exhaust_conductance")
+C_RELAY_DEAD_BAND = CONFIG_FIELDS.index("relay_dead_band_kpa")
+C_RELAY_FULL_OPEN = CONFIG_FIELDS.index("relay_full_open_kpa")
+C_CYL_DEAD = CONFIG_FIELDS.index("cylinder_dead_volume_l")
+C_CYL_SLACK = CONFIG_FIELDS.index("cylinder_slack_volume_l")
+C_SPRING_PRELOAD = CONFIG_FIELDS.index("spring_preload_kpa")
+C_SPRING_TRAVEL = CONFIG_FIELDS.index("spring_travel_kpa")
+C_ASV_FILL = CONFIG_FIELDS.index("asv_fill_conductance")
+C_ASV_VENT = CONFIG_FIELDS.index("asv_vent_conductance")
+C_ASV_DELAY = CONFIG_FIELDS.index("asv_delay_s")
+C_CRITICAL_RATIO = CONFIG_FIELDS.index("critical_ratio")
 #: the unit's state: ``st[...]`` (absolute Pa, kg; solenoids 0 / 1)
 (P_SUPPLY, P_PILOT, P_RELAY, M_SUPPLY, M_PILOT, M_RELAY, EP_INLET, EP_EXHAUST, AIR_DRAWN,
  AIR_VENTED) = range(10)  # fmt: skip

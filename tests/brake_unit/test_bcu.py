@@ -134,3 +134,34 @@ def test_last_valid_mass_is_kept_and_full_mass_assumed_without_any() -> None:
     fresh.update(0.01, None, False)
     assert fresh.state == BcuState.FAILSAFE
     assert fresh.target_kpa == pytest.approx(fresh.pressure_for(1.2, FULL))
+
+
+def test_the_kernels_read_each_setting_by_its_name() -> None:
+    """The configuration vector holds every field where its index constant says (each set
+    to a value of its own here), and a field the kernels are not told of is refused."""
+    from dataclasses import dataclass, fields, replace
+
+    from brake_unit_emulator import bcu
+
+    base = BcuConfig(axles=4, newton_per_kpa=1.0, nominal_pad_friction=1.0,
+                     max_pressure_kpa=1.0, full_mass_kg=1.0)  # fmt: skip
+    config = replace(base, **{f.name: 10.0 + k for k, f in enumerate(fields(BcuConfig))})
+    vector = bcu.config_vector(config)
+    indices = {
+        "axles": bcu.K_AXLES, "newton_per_kpa": bcu.K_NEWTON_PER_KPA,
+        "nominal_pad_friction": bcu.K_PAD_FRICTION, "max_pressure_kpa": bcu.K_MAX_PRESSURE,
+        "full_mass_kg": bcu.K_FULL_MASS, "emergency_decel": bcu.K_EMERGENCY_DECEL,
+        "service_decel_max": bcu.K_SERVICE_DECEL_MAX, "service_jerk": bcu.K_SERVICE_JERK,
+        "command_timeout_s": bcu.K_COMMAND_TIMEOUT, "startup_timeout_s": bcu.K_STARTUP_TIMEOUT,
+    }  # fmt: skip
+    assert set(indices) == {f.name for f in fields(BcuConfig)}
+    for name, index in indices.items():
+        assert vector[index] == getattr(config, name), name
+
+    @dataclass(frozen=True)
+    class Wider(BcuConfig):
+        release_rate: float = 1.0
+
+    with pytest.raises(TypeError, match="release_rate"):
+        bcu.config_vector(Wider(axles=4, newton_per_kpa=1.0, nominal_pad_friction=1.0,
+                                max_pressure_kpa=1.0, full_mass_kg=1.0))  # fmt: skip

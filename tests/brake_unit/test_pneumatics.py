@@ -113,3 +113,18 @@ def test_one_cylinder_set_low_refills_from_there() -> None:
         pn.advance(0.001)
     # within the EP hysteresis (2 kPa) plus the relay's dead band (3 kPa)
     assert pn.cylinder_kpa(0) == pytest.approx(300.0, abs=5.0)
+
+
+def test_the_kernels_read_each_setting_by_its_name() -> None:
+    """Each ``C_`` index of the pneumatics' configuration vector is its field's place in
+    CONFIG_FIELDS, and every name there is a field of PneumaticConfig."""
+    from dataclasses import fields
+
+    from brake_unit_emulator import pneumatics
+
+    names = {f.name for f in fields(pneumatics.PneumaticConfig)}
+    assert set(pneumatics.CONFIG_FIELDS) <= names
+    indices = sorted(value for key, value in vars(pneumatics).items() if key.startswith("C_"))
+    assert indices == list(range(len(pneumatics.CONFIG_FIELDS)))
+    assert pneumatics.CONFIG_FIELDS[pneumatics.C_ASV_DELAY] == "asv_delay_s"
+    assert pneumatics.CONFIG_FIELDS[pneumatics.C_MAIN] == "main_reservoir_kpa"
