@@ -48,3 +48,33 @@ def advance(
             sums[SUM_FORCE, i] += ax[CREEP_FORCE, i]
             sums[SUM_CREEP, i] += (v - ax[OMEGA, i] * ax[RADIUS, i]) / v_ref
             sums[SUM_OMEGA, i] += ax[OMEGA, i]
+
+
+@kernel
+def close_window(
+    sens: np.ndarray,
+    sums: np.ndarray,
+    pitch: float,
+    standstill_timeout: float,
+    t: float,
+    steps: int,
+    normal_force: float,
+    status_codes: np.ndarray,
+    speed_rows: np.ndarray,
+    speed_cols: np.ndarray,
+    truth_rows: np.ndarray,
+    truth_cols: np.ndarray,
+) -> None:
+    """The end of a sensor window of ``steps`` steps at ``t``: each axle's measured speed
+    and its status code (``status_codes``: OK, NO_PULSE) into its row of ``speed_rows``
+    (columns ``speed_cols``: Omega, SensorStatus), the window's mean adhesion, creep and
+    wheel speed into ``truth_rows`` (columns ``truth_cols``: Mu, Creep, Omega); the sums
+    start again. The rows are the messages' rows in their signal order (the encoder's)."""
+    for i in range(sens.shape[0]):
+        omega, ok = sensor.sample(sens[i], pitch, standstill_timeout, t)
+        speed_rows[i, speed_cols[0]] = omega
+        speed_rows[i, speed_cols[1]] = status_codes[0] if ok else status_codes[1]
+        truth_rows[i, truth_cols[0]] = sums[SUM_FORCE, i] / (steps * normal_force)
+        truth_rows[i, truth_cols[1]] = sums[SUM_CREEP, i] / steps
+        truth_rows[i, truth_cols[2]] = sums[SUM_OMEGA, i] / steps
+    sums[:, :] = 0.0

@@ -28,7 +28,7 @@ from plant import kernel
 from plant.adhesion import AdhesionProfile, AdhesionZone
 from plant.dynamics import Train
 from plant.polach import CONDITIONS, PolachParams
-from plant.sensor import SensorStatus, ToothedWheelSensor, sample
+from plant.sensor import SensorStatus, ToothedWheelSensor
 
 if TYPE_CHECKING:
     from bench.codec import Catalogue
@@ -129,7 +129,9 @@ class PlantNode(Node):
         for s, omega in zip(self.sensors, train.omega, strict=True):
             s.prime(float(omega))
         self.sens = np.stack([s.state for s in self.sensors])
-        self._status_code: dict[SensorStatus, int] | None = None
+        # the published rows and the status codes, from the DBC (bind)
+        self._status_codes = np.zeros(2)
+        self._outputs: dict[str, np.ndarray] = {}
 
     @classmethod
     def from_scenario(cls, scenario: Scenario, vehicle: Vehicle) -> PlantNode:
@@ -148,8 +150,42 @@ class PlantNode(Node):
     # -- node contract ----------------------------------------------------------------------
 
     def bind(self, catalogue: Catalogue) -> None:
-        self._status_code = catalogue.encode_map("AxleSpeed", "SensorStatus", SensorStatus)
+        codes = catalogue.encode_map("AxleSpeed", "SensorStatus", SensorStatus)
+        self._status_codes = np.array(
+            [codes[SensorStatus.OK], codes[SensorStatus.NO_PULSE]], np.float64
+        )
+        self._bind_rows(catalogue)
         self.warm()
+
+    def _bind_rows(self, catalogue: Catalogue) -> None:
+        """The rows the plant publishes (each message's application signals in the
+        catalogue's order, which the encoder packs as they are) and where each value goes."""
+        n = self.train.n
+        speed = _alike(catalogue, self._speed_names)
+        truth = _alike(catalogue, self._truth_names)
+        self._speed_rows = np.zeros((n, len(speed)))
+        self._speed_cols = _columns(speed, ("Omega", "SensorStatus"), "AxleSpeed")
+        self._truth_rows = np.zeros((n, len(truth)))
+        self._truth_cols = _columns(truth, ("Mu", "Creep", "Omega"), "GroundTruthAxle")
+        train = catalogue["GroundTruthTrain"].codec.signal_names
+        self._train_row = np.zeros(len(train))
+        self._train_cols = _columns(train, ("Speed", "Distance"), "GroundTruthTrain")
+        # a slot per axle; the slots of axles a smaller car lacks stay 0
+        available = catalogue["GroundTruthAvailable"].codec.signal_names
+        missing = [name for name in self._available_names if name not in available]
+        if missing:
+            raise ConfigError(
+                f"GroundTruthAvailable: no signal {', '.join(missing)} in the DBC for a "
+                f"car of {n} axles (it has {', '.join(available)})"
+            )
+        self._available_row = np.zeros(len(available))
+        self._available_cols = np.array([available.index(a) for a in self._available_names])
+        self._outputs = {
+            **{name: self._speed_rows[i] for i, name in enumerate(self._speed_names)},
+            **{name: self._truth_rows[i] for i, name in enumerate(self._truth_names)},
+            "GroundTruthTrain": self._train_row,
+            "GroundTruthAvailable": self._available_row,
+        }
 
     def warm(self) -> None:
         """Load the compiled kernels now, not on the first tick of a run (0.5-1 s; a
@@ -160,10 +196,14 @@ class PlantNode(Node):
             train.par, train.zones, train.st, train.ax, self.sens, self.sums, self.pressures,
             self._pitch, self._resolution, 0,
         )  # fmt: skip
-        sample(self.sens[0].copy(), self._pitch, self._timeout, train.t)
+        kernel.close_window(
+            self.sens.copy(), self.sums.copy(), self._pitch, self._timeout, train.t, 1,
+            train.normal_force, self._status_codes, self._speed_rows.copy(), self._speed_cols,
+            self._truth_rows.copy(), self._truth_cols,
+        )  # fmt: skip
         train.available_adhesion()
 
-    def step(self, now: float, inputs: Inputs) -> dict[str, dict[str, float]]:
+    def step(self, now: float, inputs: Inputs) -> dict[str, np.ndarray]:
         for frame in inputs.frames:
             axle = self._axle_of[frame.name]
             self.pressures[axle] = frame.signals["Pressure"]
@@ -173,7 +213,7 @@ class PlantNode(Node):
             self._t = now
         steps = round((now - self._t) / self.train.dt)
         self._t += steps * self.train.dt
-        outputs: dict[str, dict[str, float]] = {}
+        outputs: dict[str, np.ndarray] = {}
         train = self.train
         while steps > 0:
             batch = min(steps, self.window_steps - self._step_in_window)
@@ -207,33 +247,23 @@ class PlantNode(Node):
                 self.hold_events += 1
             self.held[i] = not valid
 
-    def _publish(self) -> dict[str, dict[str, float]]:
-        """Close a sensor window: the measured speeds and the window's ground truth."""
+    def _publish(self) -> dict[str, np.ndarray]:
+        """Close a sensor window: the measured speeds and the window's ground truth, as
+        the messages' rows (buffers of the node's, written afresh at each window)."""
         train = self.train
-        k = self._step_in_window
-        q = train.normal_force
-        ok_code = self._status_code[SensorStatus.OK]
-        no_pulse_code = self._status_code[SensorStatus.NO_PULSE]
-        force, creep, omega_sum = self.sums
-        t = train.t
-        out: dict[str, dict[str, float]] = {}
+        kernel.close_window(
+            self.sens, self.sums, self._pitch, self._timeout, train.t, self._step_in_window,
+            train.normal_force, self._status_codes, self._speed_rows, self._speed_cols,
+            self._truth_rows, self._truth_cols,
+        )  # fmt: skip
+        omega = self._speed_cols[0]
         for i, s in enumerate(self.sensors):
-            omega, ok = sample(self.sens[i], self._pitch, self._timeout, t)
-            out[self._speed_names[i]] = {
-                "Omega": s.noisy(omega),
-                "SensorStatus": ok_code if ok else no_pulse_code,
-            }
-            out[self._truth_names[i]] = {
-                "Mu": float(force[i]) / (k * q),
-                "Creep": float(creep[i]) / k,
-                "Omega": float(omega_sum[i]) / k,
-            }
-        self.sums[:] = 0.0
-        out["GroundTruthTrain"] = {"Speed": train.v, "Distance": train.x}
-        available = train.available_adhesion()
-        out["GroundTruthAvailable"] = dict.fromkeys(self._available_names, available)
+            self._speed_rows[i, omega] = s.noisy(float(self._speed_rows[i, omega]))
+        self._train_row[self._train_cols[0]] = train.v
+        self._train_row[self._train_cols[1]] = train.x
+        self._available_row[self._available_cols] = train.available_adhesion()
         self._step_in_window = 0
-        return out
+        return self._outputs
 
     def health(self) -> Health:
         flags = 0
@@ -260,3 +290,21 @@ class PlantNode(Node):
             "loss_creep_j": train.loss_creep,
             "work_resistance_j": train.work_resistance,
         }
+
+
+def _alike(catalogue: Catalogue, names: Sequence[str]) -> tuple[str, ...]:
+    """The signals of messages that must be alike (one per axle), in the DBC's order."""
+    signals = {catalogue[name].codec.signal_names for name in names}
+    if len(signals) != 1:
+        raise ConfigError(f"{', '.join(names)}: the axles' messages must have the same signals")
+    return signals.pop()
+
+
+def _columns(signals: Sequence[str], wanted: Sequence[str], message: str) -> np.ndarray:
+    """Where each of ``wanted`` is in a message's row."""
+    missing = [name for name in wanted if name not in signals]
+    if missing or len(signals) != len(wanted):
+        raise ConfigError(
+            f"{message}: signals {', '.join(wanted)} expected, the DBC has {', '.join(signals)}"
+        )
+    return np.array([signals.index(name) for name in wanted], np.int64)

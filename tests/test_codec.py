@@ -6,6 +6,7 @@ import math
 import struct
 
 import cantools.autosar.end_to_end as cantools_e2e
+import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
@@ -238,6 +239,50 @@ def test_decode_encode_round_trip_within_one_step(catalogue: Catalogue, data) ->
         got, want = frame.signals[sig.name], values[sig.name]
         tolerance = abs(want) * 1e-6 + 1e-3 if sig.is_float else sig.scale
         assert abs(got - want) <= tolerance, (spec.name, sig.name, want, got)
+
+
+@settings(max_examples=400, deadline=None)
+@given(data=st.data())
+def test_a_row_packs_the_bytes_cantools_packs(catalogue: Catalogue, data) -> None:
+    """A message's values given as a row (its application signals in the catalogue's
+    order, as the compiled nodes publish them) against cantools' encoder of the same
+    values by name; a secured message's MAC is then 0 (no signer)."""
+    spec, values = data.draw(_message_values(catalogue))
+    counter = data.draw(st.integers(0, 15))
+    row = np.array([values[name] for name in spec.codec.signal_names])
+    _, ours = Encoder(catalogue).encode(spec.name, row, counter=counter)
+    extra = {"CRC": 0, "Counter": counter}
+    if spec.auth_byte is not None:
+        extra["Authenticator"] = 0
+    theirs = spec.dbc.encode(values | extra, scaling=True, padding=False, strict=False)
+    assert ours[1:] == theirs[1:], (spec.name, values)
+    assert ours[0] == cantools_e2e.compute_profile2_crc(ours, spec.data_id)
+
+
+def test_a_bad_row_is_an_encode_error(catalogue: Catalogue) -> None:
+    """A row of the wrong length or type, or with a NaN, is refused naming the message
+    (and the signal); a value beyond the range is saturated and counted as from a dict."""
+    encoder = Encoder(catalogue)
+    ok = catalogue.code("AxleSpeed", "SensorStatus", "OK")
+    names = catalogue["AxleSpeed1"].codec.signal_names
+    good = {"SensorStatus": float(ok), "Omega": 12.5}
+    with pytest.raises(EncodeError, match=r"AxleSpeed1: a row of 2 float64 values"):
+        encoder.encode("AxleSpeed1", np.zeros(3))
+    with pytest.raises(EncodeError, match="got int64"):
+        encoder.encode("AxleSpeed1", np.zeros(2, np.int64))
+
+    def row(omega: float) -> np.ndarray:
+        return np.array([good[n] if n != "Omega" else omega for n in names])
+
+    with pytest.raises(EncodeError, match=r"AxleSpeed1\.Omega: non-finite"):
+        encoder.encode("AxleSpeed1", row(math.nan))
+    _, payload = encoder.encode("AxleSpeed1", row(1e6))
+    frame = Receiver(catalogue).decode(catalogue["AxleSpeed1"].frame_id, payload, 0.0)
+    assert frame is not None and frame.signals["Omega"] == pytest.approx(300.0)
+    assert encoder.saturated == {"AxleSpeed1.Omega": 1}
+    # a secured message's row, through the signer's path, is checked the same way
+    with pytest.raises(EncodeError, match="BrakeCommand: a row of"):
+        encode_payload(catalogue["BrakeCommand"], np.zeros(1), 0)
 
 
 @settings(max_examples=600, deadline=None)

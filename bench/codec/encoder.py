@@ -19,6 +19,10 @@ from bench.codec.secoc import Signer
 from bench.errors import BenchError
 from bench.jit import COMPILED
 
+#: a message's values: by signal name, or a row of its application signals in the
+#: catalogue's order (``spec.codec.signal_names``, float64), as compiled nodes make them
+Values = Mapping[str, float] | np.ndarray
+
 
 class EncodeError(BenchError, ValueError):
     """A value cannot be put on the bus (unknown signal, missing signal, NaN or infinity)."""
@@ -39,9 +43,7 @@ class Encoder:
         self._messages: dict[str, _Message] = {}
         self.saturated: dict[str, int] = {}
 
-    def encode(
-        self, name: str, values: Mapping[str, float], counter: int | None = None
-    ) -> tuple[int, bytes]:
+    def encode(self, name: str, values: Values, counter: int | None = None) -> tuple[int, bytes]:
         """Return ``(frame_id, payload)``; ``counter`` overrides the alive counter."""
         message = self._messages.get(name)
         if message is None:
@@ -74,9 +76,19 @@ class _Message:
         self.out = np.empty(codec.length, np.uint8) if COMPILED else bytearray(codec.length)
         self.counter = -1
 
-    def pack(self, values: Mapping[str, float], counter: int, saturated: dict[str, int]) -> bytes:
+    def pack(self, values: Values, counter: int, saturated: dict[str, int]) -> bytes:
         """:func:`encode_payload` of an unsecured message, the lookups done (the values
-        set into a buffer one by one: half the time of an array made of them)."""
+        set into a buffer one by one: half the time of an array made of them; a row is
+        packed as it is)."""
+        row = as_row(self.spec, values) if type(values) is np.ndarray else self._filled(values)
+        out = self.out
+        status, where, mask = pack_payload(*self.tables, row, counter, 0, True, out)
+        if status or mask:
+            _check(self.spec, status, where, mask, list(row), saturated)
+        return out.tobytes() if COMPILED else bytes(out)
+
+    def _filled(self, values: Mapping[str, float]) -> np.ndarray | list[float]:
+        """The message's buffer filled from ``values``, signal by signal."""
         row, names = self.row, self.names
         try:
             i = 0
@@ -89,11 +101,19 @@ class _Message:
             raise EncodeError(f"{self.spec.name}.{names[i]}: {exc}") from None
         if len(values) > len(names):
             _refuse_unknown(self.spec, values)
-        out = self.out
-        status, where, mask = pack_payload(*self.tables, row, counter, 0, True, out)
-        if status or mask:
-            _check(self.spec, status, where, mask, list(row), saturated)
-        return out.tobytes() if COMPILED else bytes(out)
+        return row
+
+
+def as_row(spec: MessageSpec, values: np.ndarray) -> np.ndarray | list[float]:
+    """A row of ``spec``'s application signals as the packing kernel takes it (a list of
+    floats when the kernels run as Python); a row of another length is an EncodeError."""
+    names = spec.codec.signal_names
+    if values.shape != (len(names),) or values.dtype != np.float64:
+        raise EncodeError(
+            f"{spec.name}: a row of {len(names)} float64 values ({', '.join(names)}) "
+            f"expected, got {values.dtype} of shape {values.shape}"
+        )
+    return values if COMPILED else values.tolist()
 
 
 def _refuse_unknown(spec: MessageSpec, values: Mapping[str, float]) -> None:
@@ -131,7 +151,7 @@ _E2E_FIELDS = (CRC_SIGNAL, COUNTER_SIGNAL, AUTH_SIGNAL)
 
 def encode_payload(
     spec: MessageSpec,
-    values: Mapping[str, float],
+    values: Values,
     counter: int,
     saturated: dict[str, int] | None = None,
     signer: Signer | None = None,
@@ -141,14 +161,18 @@ def encode_payload(
     (bench.codec.kernels.pack_payload)."""
     codec = spec.codec
     names = codec.signal_names
-    try:
-        row = [float(values[name]) for name in names]
-    except KeyError as exc:
-        raise EncodeError(f"{spec.name}: signal {exc.args[0]} missing") from None
-    if len(values) > len(names):
-        _refuse_unknown(spec, values)
     secured = spec.auth_byte is not None
-    auth = int(values.get(AUTH_SIGNAL, 0)) if secured else 0  # kept on re-encode
+    if type(values) is np.ndarray:
+        row = [float(v) for v in as_row(spec, values)]
+        auth = 0
+    else:
+        try:
+            row = [float(values[name]) for name in names]
+        except KeyError as exc:
+            raise EncodeError(f"{spec.name}: signal {exc.args[0]} missing") from None
+        if len(values) > len(names):
+            _refuse_unknown(spec, values)
+        auth = int(values.get(AUTH_SIGNAL, 0)) if secured else 0  # kept on re-encode
     signed = signer is not None and secured
     # arrays for the compiled kernel; plain Python objects for it run as Python (BENCH_JIT=off)
     out = np.empty(codec.length, np.uint8) if COMPILED else bytearray(codec.length)

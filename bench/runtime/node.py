@@ -13,10 +13,14 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING, Protocol
 
 if TYPE_CHECKING:  # the contract loads no catalogue (and so no cantools, no python-can)
+    import numpy as np
+
     from bench.codec import Catalogue, Frame, Receiver
 
-#: Signal values per message name, e.g. ``{"GroundTruthTrain": {"Speed": 30.5, "Distance": 12.0}}``.
-Outputs = Mapping[str, Mapping[str, float]]
+#: Signal values per message name, e.g. ``{"GroundTruthTrain": {"Speed": 30.5, "Distance": 12.0}}``,
+#: or a message's row: a float64 array of its application signals in the catalogue's order
+#: (``catalogue[name].codec.signal_names``), packed as it is (what a compiled node writes).
+Outputs = Mapping[str, "Mapping[str, float] | np.ndarray"]
 
 
 class NodeState(enum.Enum):

@@ -20,7 +20,7 @@ def plant(catalogue: Catalogue, scenario: str) -> PlantNode:
 
 def drive(
     node: PlantNode, catalogue: Catalogue, call_every_ms: int, ms: int, brake_from_ms: int
-) -> list[dict]:
+) -> list[dict[str, list[float]]]:
     """Call the node every ``call_every_ms``, 380 kPa from ``brake_from_ms`` on (a call
     integrates up to its time with the pressure it is given); its outputs."""
     receiver = Receiver(catalogue, node.subscribe)  # nothing arrives: every pressure held
@@ -29,8 +29,8 @@ def drive(
         if k >= brake_from_ms:
             node.pressures[:] = 380.0
         out = node.step(k * 0.001, Inputs([], receiver, k * 0.001))
-        if out:
-            outputs.append(out)
+        if out:  # the rows are the node's buffers, written afresh each window: copied
+            outputs.append({name: row.tolist() for name, row in out.items()})
     return outputs
 
 

@@ -230,3 +230,27 @@ def test_a_sensor_status_missing_from_the_dbc_fails_when_the_host_is_built(tmp_p
     node = PlantNode.from_scenario(load_scenario("C2"), load_vehicle())
     with pytest.raises(CatalogueError, match="no VAL_ entry for SensorStatus NO_PULSE"):
         NodeHost(node, Catalogue.load(dbc))
+
+
+@pytest.mark.parametrize(
+    ("old", "new", "error"),
+    [
+        # one axle's message unlike the others
+        ("SG_ Creep : 32|16@1- (5E-005,0)", "SG_ Slip : 32|16@1- (5E-005,0)",
+         "the axles' messages must have the same signals"),
+        # every axle's, so a signal the plant writes is missing
+        (" SG_ Creep ", " SG_ Slip ", "GroundTruthAxle: signals Mu, Creep, Omega expected"),
+    ],
+)  # fmt: skip
+def test_a_dbc_without_the_rows_the_plant_writes_fails_when_the_host_is_built(
+    tmp_path, old: str, new: str, error: str
+) -> None:
+    from bench.config import ConfigError
+
+    text = default_dbc_path().read_text()
+    assert old in text
+    dbc = tmp_path / "bench.dbc"
+    dbc.write_text(text.replace(old, new, 1 if old.startswith("SG_") else -1))
+    node = PlantNode.from_scenario(load_scenario("C2"), load_vehicle())
+    with pytest.raises(ConfigError, match=error):
+        NodeHost(node, Catalogue.load(dbc))
