@@ -7,6 +7,7 @@ import math
 from collections.abc import Callable
 from typing import TYPE_CHECKING, NamedTuple
 
+from bench.config import ConfigError
 from bench.runtime import Health, Inputs, Node, NodeState
 from bench.vehicle import Vehicle
 from estimator_node.bank import Assumptions, Estimate, EstimatorBank
@@ -197,9 +198,25 @@ class EstimatorNode(Node):
         # bus codes, from the DBC (bind)
         self._method_code: int | None = None
         self._sensor: SensorCodes | None = None
+        self._available_slots: tuple[str, ...] = ()
 
     def bind(self, catalogue: Catalogue) -> None:
         self._method_code = method_code(catalogue, self.method)
+        # a slot per axle; the slots of axles a smaller car lacks are sent 0, not valid
+        slots = catalogue["AdhesionAvailableEstimate"].codec.signal_names
+        n = self.bank.assumptions.axles
+        missing = [
+            name
+            for i in range(n)
+            for name in (f"MuAvailable{i + 1}", f"Valid{i + 1}")
+            if name not in slots
+        ]
+        if missing:
+            raise ConfigError(
+                f"AdhesionAvailableEstimate: no signal {', '.join(missing)} in the DBC for a "
+                f"car of {n} axles (it has {', '.join(slots)})"
+            )
+        self._available_slots = slots
         self._sensor = sensor_codes(catalogue)
         # the bank's kernels are compiled: loaded now, not on the first sample
         self.bank.warm()
@@ -259,7 +276,7 @@ class EstimatorNode(Node):
 
     def _available(self) -> dict[str, float]:
         """Each axle's available adhesion (0 while not valid: before the first slide)."""
-        values: dict[str, float] = {}
+        values: dict[str, float] = dict.fromkeys(self._available_slots, 0)
         for i, est in enumerate(self.bank.latest):
             valid = est is not None and est.available_valid and math.isfinite(est.available)
             mu = min(max(est.available, 0.0), AVAILABLE_MAX) if valid else 0.0

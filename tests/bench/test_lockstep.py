@@ -311,6 +311,18 @@ def test_a_vehicle_of_two_wheelsets_runs_the_whole_rig(catalogue: Catalogue, tmp
     for family in ("AxleSpeed", "BrakeCylinderPressure", "GroundTruthAxle", "AdhesionEstimate"):
         assert {f"{family}1", f"{family}2"} <= sent, family
         assert not {f"{family}3", f"{family}4"} & sent, family
+    # the messages with a slot per axle go out too, the absent axles' slots 0 (and, for
+    # the estimate, not valid): every host encoded all it computed
+    assert {"GroundTruthAvailable", "AdhesionAvailableEstimate"} <= sent
+    for name, stats in result.stats.items():
+        assert not stats.get("tx_errors"), (name, stats.get("last_error"))
+    estimate = catalogue["AdhesionAvailableEstimate"]
+    last = next(
+        data for _, fid, data in reversed(result.frames["vehicle"]) if fid == estimate.frame_id
+    )
+    values = estimate.codec.unpack(last)
+    assert values["Valid3"] == values["Valid4"] == 0
+    assert values["MuAvailable3"] == values["MuAvailable4"] == 0
     assert len(result.stats["estimator"]["node_stats"]["updates"]) == 2
     assert min(result.stats["estimator"]["node_stats"]["updates"]) > 1000
 
