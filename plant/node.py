@@ -32,6 +32,7 @@ from plant.sensor import SensorStatus, ToothedWheelSensor
 
 if TYPE_CHECKING:
     from bench.codec import Catalogue
+    from bench.runtime.transmit import Transmitter
 
 STEP = 0.001
 
@@ -180,6 +181,20 @@ class PlantNode(Node):
             )
         self._available_row = np.zeros(len(available))
         self._available_cols = np.array([available.index(a) for a in self._available_names])
+        self._outputs = {
+            **{name: self._speed_rows[i] for i, name in enumerate(self._speed_names)},
+            **{name: self._truth_rows[i] for i, name in enumerate(self._truth_names)},
+            "GroundTruthTrain": self._train_row,
+            "GroundTruthAvailable": self._available_row,
+        }
+
+    def use_rows(self, transmitter: Transmitter) -> None:
+        """Write the published rows in place, in the host's transmitter (bench.runtime.
+        transmit): nothing is copied between a window's kernel and the bus."""
+        self._speed_rows = transmitter.block(self._speed_names)
+        self._truth_rows = transmitter.block(self._truth_names)
+        self._train_row = transmitter.rows["GroundTruthTrain"]
+        self._available_row = transmitter.rows["GroundTruthAvailable"]
         self._outputs = {
             **{name: self._speed_rows[i] for i, name in enumerate(self._speed_names)},
             **{name: self._truth_rows[i] for i, name in enumerate(self._truth_names)},

@@ -1,4 +1,4 @@
-"""The pure parts of the runtime: the periodic schedule and the node host."""
+"""The pure parts of the runtime: the check grid and the node host."""
 
 from __future__ import annotations
 
@@ -10,33 +10,7 @@ from bench.codec import Catalogue, CatalogueError, Encoder, Receiver
 from bench.paths import default_dbc_path
 from bench.runtime import Health, Node, NodeState
 from bench.runtime.host import NodeHost
-from bench.runtime.schedule import CheckGrid, TxSchedule
-
-
-def test_schedule_keeps_absolute_grid_without_drift() -> None:
-    schedule = TxSchedule({"A": 0.010, "B": 0.100}, start=0.0, tolerance=0.0005)
-    sent = {"A": [], "B": []}
-    t = 0.0
-    for k in range(10_000):  # 10 s of 1 ms ticks with +-0.3 ms wake-up noise
-        t = k * 0.001 + (0.0003 if k % 3 else -0.0003)
-        for name in schedule.due(t):
-            sent[name].append(t)
-    assert len(sent["A"]) == 1000 and len(sent["B"]) == 100
-    # every transmission is on the tick nearest its deadline: no drift after 10 s
-    assert all(abs(ts - 0.010 * i) <= 0.0004 for i, ts in enumerate(sent["A"]))
-
-
-def test_schedule_sends_once_after_a_stall() -> None:
-    schedule = TxSchedule({"A": 0.010}, start=0.0)
-    assert schedule.due(0.0) == ["A"]
-    assert schedule.due(0.055) == ["A"]  # 5 periods missed: one frame, not a burst
-    assert schedule.due(0.056) == []
-    assert schedule.due(0.060) == ["A"]  # back on the original grid
-
-
-def test_schedule_rejects_bad_period() -> None:
-    with pytest.raises(ValueError):
-        TxSchedule({"A": 0.0})
+from bench.runtime.schedule import CheckGrid
 
 
 def test_a_check_grid_keeps_its_grid_after_a_late_check() -> None:

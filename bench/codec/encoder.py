@@ -84,24 +84,33 @@ class _Message:
         out = self.out
         status, where, mask = pack_payload(*self.tables, row, counter, 0, True, out)
         if status or mask:
-            _check(self.spec, status, where, mask, list(row), saturated)
+            check_packed(self.spec, status, where, mask, list(row), saturated)
         return out.tobytes() if COMPILED else bytes(out)
 
     def _filled(self, values: Mapping[str, float]) -> np.ndarray | list[float]:
-        """The message's buffer filled from ``values``, signal by signal."""
-        row, names = self.row, self.names
-        try:
-            i = 0
-            for name in names:
-                row[i] = float(values[name])
-                i += 1
-        except KeyError as exc:
-            raise EncodeError(f"{self.spec.name}: signal {exc.args[0]} missing") from None
-        except (TypeError, ValueError) as exc:
-            raise EncodeError(f"{self.spec.name}.{names[i]}: {exc}") from None
-        if len(values) > len(names):
-            _refuse_unknown(self.spec, values)
-        return row
+        return filled_row(self.spec, values, self.row)
+
+
+def filled_row(
+    spec: MessageSpec, values: Mapping[str, float], row: np.ndarray | list[float] | None = None
+) -> np.ndarray | list[float]:
+    """``row`` (a new one if None) filled from ``values``, signal by signal, in the
+    catalogue's order; an EncodeError names a signal missing, unknown or not a number."""
+    names = spec.codec.signal_names
+    if row is None:
+        row = np.empty(len(names)) if COMPILED else [0.0] * len(names)
+    try:
+        i = 0
+        for name in names:
+            row[i] = float(values[name])
+            i += 1
+    except KeyError as exc:
+        raise EncodeError(f"{spec.name}: signal {exc.args[0]} missing") from None
+    except (TypeError, ValueError) as exc:
+        raise EncodeError(f"{spec.name}.{names[i]}: {exc}") from None
+    if len(values) > len(names):
+        _refuse_unknown(spec, values)
+    return row
 
 
 def as_row(spec: MessageSpec, values: np.ndarray) -> np.ndarray | list[float]:
@@ -122,7 +131,7 @@ def _refuse_unknown(spec: MessageSpec, values: Mapping[str, float]) -> None:
         raise EncodeError(f"{spec.name}: unknown signals {sorted(unknown)}")
 
 
-def _check(
+def check_packed(
     spec: MessageSpec,
     status: int,
     where: int,
@@ -188,7 +197,7 @@ def encode_payload(
         out,
     )
     if status or mask:
-        _check(spec, status, where, mask, row, saturated)
+        check_packed(spec, status, where, mask, row, saturated)
     if not signed:
         return out.tobytes() if COMPILED else bytes(out)
     payload = bytearray(out)

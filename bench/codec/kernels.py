@@ -379,3 +379,35 @@ def pack_payload(
     if with_crc:
         out[0] = profile2_crc_of(out, length, data_id)
     return PACKED, 0, saturated
+
+
+# a message's columns in tables joined one after the other (joined_tables): its fields'
+# rows, its signals' rows, its E2E data id, its payload length
+SPAN_FIELDS_FROM, SPAN_FIELDS_TO, SPAN_SIGNALS_FROM, SPAN_SIGNALS_TO, SPAN_DATA_ID, SPAN_LENGTH = (
+    range(6)
+)
+
+
+def joined_tables(codecs: list[MessageCodec]) -> tuple[object, object, object, object]:
+    """The tables of several messages one after the other, for a kernel that handles any of
+    them in one call: ``(fields_i, fields_f, signals, spans)``, message ``m``'s rows given by
+    ``spans[m]`` (the SPAN_* columns)."""
+    spans = np.zeros((len(codecs), 6), np.int64)
+    fields = signals = 0
+    for m, codec in enumerate(codecs):
+        spans[m] = (
+            fields, fields + len(codec.field_names), signals, signals + len(codec.signal_names),
+            codec.data_id, codec.length,
+        )  # fmt: skip
+        fields += len(codec.field_names)
+        signals += len(codec.signal_names)
+    if not COMPILED:
+        rows = [
+            [r for c in codecs for r in getattr(c, t)] for t in ("fields_i", "fields_f", "signals")
+        ]
+        return (*rows, spans.tolist())
+    joined = [
+        np.ascontiguousarray(np.concatenate([getattr(c, t) for c in codecs]))
+        for t in ("fields_i", "fields_f", "signals")
+    ]
+    return (*joined, spans)

@@ -17,7 +17,7 @@ from bench.gateway.impairment import ImpairmentModel
 from bench.gateway.setup import GatewaySetup
 from bench.runtime.host import RawFrame
 from bench.runtime.node import NodeState
-from bench.runtime.schedule import TxSchedule
+from bench.runtime.transmit import Transmitter
 
 STATUS = "GatewayStatus"
 _U16 = 0xFFFF
@@ -44,9 +44,13 @@ class GatewayHost:
         self.encoder = Encoder(catalogue)
         # only to count what is unknown or malformed on either side (nothing is consumed)
         self.receiver = Receiver(catalogue, [])
-        self.schedule = TxSchedule(
-            {STATUS: catalogue[STATUS].cycle_time}, tolerance=0.5 * self.tick_period
+        self.transmitter = Transmitter(
+            catalogue,
+            {STATUS: catalogue[STATUS].cycle_time},
+            self.encoder,
+            tolerance=0.5 * self.tick_period,
         )
+        self.transmitter.warm()
         self._running = catalogue.encode_map(STATUS, "State", NodeState)[NodeState.RUNNING]
         self._heap: list[tuple[float, int, str, int, bytes]] = []
         self._seq = itertools.count()
@@ -82,13 +86,13 @@ class GatewayHost:
     def needs_step(self, now: float) -> bool:
         """Is anything due at ``now``: a frame to release or the status?"""
         heap = self._heap
-        return bool(heap and heap[0][0] <= now) or self.schedule.any_due(now)
+        return bool(heap and heap[0][0] <= now) or self.transmitter.any_due(now)
 
     def needs_tick(self, now: float) -> bool:
         """Asked ahead of time, whether a tick at ``now`` will be needed: the frames now
         in flight will have had their own releases (``next_wakeup``) by then, so only the
         status makes it so."""
-        return self.schedule.any_due(now)
+        return self.transmitter.any_due(now)
 
     def step(self, now: float) -> list[RawFrame]:
         out: list[RawFrame] = []
@@ -98,10 +102,15 @@ class GatewayHost:
             out.append((target, fid, payload))
             self.release_lateness.append(now - release)
             self.released += 1
-        for name in self.schedule.due(now):
-            frame_id, payload = self.encoder.encode(name, self._status())
-            out.extend((segment, frame_id, payload) for segment in self.segments)
-            self.tx_frames += 1
+        transmitter = self.transmitter
+        if transmitter.any_due(now):
+            transmitter.offer(STATUS, self._status())
+            sent, errors = transmitter.transmit(now)
+            if errors:  # its own status, of its own counters: a bug, not a bad input
+                raise errors[0]
+            for frame_id, payload in sent:
+                out.extend((segment, frame_id, payload) for segment in self.segments)
+                self.tx_frames += 1
         return out
 
     def _status(self) -> dict[str, float]:

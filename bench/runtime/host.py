@@ -12,10 +12,11 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping
 
-from bench.codec import Catalogue, EncodeError, Encoder, Frame, Receiver
+from bench.codec import Catalogue, Encoder, Frame, Receiver
 from bench.codec.secoc import Signer, Verifier
 from bench.runtime.node import Inputs, Node, NodeState
-from bench.runtime.schedule import CheckGrid, TxSchedule
+from bench.runtime.schedule import CheckGrid
+from bench.runtime.transmit import Transmitter
 
 #: ``(segment, frame_id, payload)``: what hosts exchange with runners.
 RawFrame = tuple[str, int, bytes]
@@ -56,17 +57,20 @@ class NodeHost:
         self._state_code = (
             catalogue.encode_map(self.status_name, "State", NodeState) if self.status_name else {}
         )
-        node.bind(catalogue)
-        next(iter(catalogue)).codec.warm()  # every message's codec runs the same kernels
         overrides = dict(period_overrides or {})
         tx = catalogue.sent_by(node.name)
-        self.schedule = TxSchedule(
+        self.transmitter = Transmitter(
+            catalogue,
             {m.name: overrides.pop(m.name, m.cycle_time) for m in tx},
+            self.encoder,
             tolerance=0.5 * node.tick_period,
         )
         if overrides:
             raise ValueError(f"{node.name} does not send {sorted(overrides)}")
-        self._latest: dict[str, Mapping[str, float]] = {}
+        node.bind(catalogue)
+        self._bind_rows()
+        next(iter(catalogue)).codec.warm()  # every message's codec runs the same kernels
+        self.transmitter.warm()
         self._pending: list[Frame] = []
         #: timeouts are 3 cycles (30 ms+): counted every 5 ms (or as often as the node
         #: says, ``timeout_check_s``), rounded up to the node's ticks
@@ -81,6 +85,13 @@ class NodeHost:
         self.tx_frames = 0
         self.tx_errors = 0
         self.last_error = ""
+
+    def _bind_rows(self) -> None:
+        """A node that writes its messages' rows in place (an optional ``use_rows``) gets
+        them from the transmitter."""
+        use_rows = getattr(self.node, "use_rows", None)
+        if callable(use_rows):
+            use_rows(self.transmitter)
 
     @property
     def finished(self) -> bool:
@@ -102,7 +113,7 @@ class NodeHost:
         return (
             bool(self._pending)
             or (now >= self._timeout_checks.next and self._watches)
-            or self.schedule.any_due(now)
+            or self.transmitter.any_due(now)
             or now >= getattr(self.node, "next_check", math.inf)
             or self._resume_from is not None
         )
@@ -142,6 +153,7 @@ class NodeHost:
             raise ValueError(f"the checkpoint is not of a {type(self.node).__name__}")
         self.node = state["node"]
         self.node.bind(self.catalogue)
+        self._bind_rows()
         self._resume_from = float(state["time"])
         if self.encoder.signer is not None:
             self.encoder.signer.fv.update(state.get("fv") or {})
@@ -166,25 +178,26 @@ class NodeHost:
             receiver.check_timeouts(now)
         pending, self._pending = self._pending, []
         outputs = self.node.step(now, Inputs(pending, receiver, now))
-        latest = self._latest
-        if not outputs.keys() <= self.schedule.periods.keys():
-            unknown = sorted(set(outputs) - set(self.schedule.periods))
+        transmitter = self.transmitter
+        if not outputs.keys() <= transmitter.index.keys():
+            unknown = sorted(set(outputs) - set(transmitter.index))
             raise ValueError(f"node {self.node.name} does not send {unknown[0]!r} (see the DBC)")
-        latest.update(outputs)
+        for name, values in outputs.items():
+            transmitter.offer(name, values)
+        if not transmitter.any_due(now):
+            return []
+        status = self.status_name
+        if status is not None and transmitter.due_at(status, now):
+            transmitter.offer(status, self._status_values())
+        sent, errors = transmitter.transmit(now)
+        for error in errors:
+            self.tx_errors += 1
+            self.last_error = str(error)
         frames: list[RawFrame] = []
-        for name in self.schedule.due(now):
-            values = self._status_values() if name == self.status_name else latest.get(name)
-            if values is None:
-                continue  # nothing computed yet: a message is never sent with made-up values
-            try:
-                frame_id, payload = self.encoder.encode(name, values)
-            except EncodeError as exc:
-                self.tx_errors += 1
-                self.last_error = str(exc)
-                continue
+        for frame_id, payload in sent:
             for segment in self.segments:
                 frames.append((segment, frame_id, payload))
-            self.tx_frames += 1
+        self.tx_frames += len(sent)
         return frames
 
     def _status_values(self) -> dict[str, float]:
