@@ -22,6 +22,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from bench.runtime import Health, Inputs, Node, NodeState
+from bench.runtime.rows import alike_signals, signal_columns
 from bench.vehicle import Vehicle
 from brake_unit_emulator.bcu import (
     NO_COMMAND,
@@ -41,6 +42,7 @@ from brake_unit_emulator.wsp_adaptive import AdaptiveConfig, AdaptiveSlideProtec
 
 if TYPE_CHECKING:
     from bench.codec import Catalogue
+    from bench.runtime.transmit import Transmitter
 
 TICK = 0.002  # 500 Hz: the pneumatics step at 2 ms, valves switch in 8-10 ms
 #: a set of axle speeds with one missing is complete this long after its first frame
@@ -189,6 +191,30 @@ class BrakeUnitNode(Node):
         self._state_code = catalogue.encode_map(
             "BrakeControlState", "FsmState", BcuState, unpublished=(BcuState.INIT,)
         )
+        # the published rows (each message's signals in the catalogue's order)
+        pressure = alike_signals(catalogue, self._pressure_names)
+        self._pressure_cols = signal_columns(
+            pressure, ("Pressure", "ValveState", "WspActive"), "BrakeCylinderPressure"
+        ).tolist()
+        state = catalogue["BrakeControlState"].codec.signal_names
+        self._state_cols = signal_columns(
+            state, ("FsmState", "TargetPressure", "SupplyPressure", "AirConsumed"),
+            "BrakeControlState",
+        ).tolist()  # fmt: skip
+        self._rows_in(np.zeros((self.axles, len(pressure))), np.zeros(len(state)))
+
+    def use_rows(self, transmitter: Transmitter) -> None:
+        """Write the published rows in place, in the host's transmitter."""
+        self._rows_in(
+            transmitter.block(self._pressure_names), transmitter.rows["BrakeControlState"]
+        )
+
+    def _rows_in(self, pressures: np.ndarray, state: np.ndarray) -> None:
+        self._pressure_rows, self._state_row = pressures, state
+        self._published = {
+            **{name: pressures[i] for i, name in enumerate(self._pressure_names)},
+            "BrakeControlState": state,
+        }
 
     @property
     def timeout_check_s(self) -> float:
@@ -239,7 +265,7 @@ class BrakeUnitNode(Node):
         bcu.collect_transitions()
         self._ticks += count
 
-    def _tick(self, now: float, inputs: Inputs) -> dict[str, dict[str, float]]:
+    def _tick(self, now: float, inputs: Inputs) -> dict[str, np.ndarray]:
         new_command = False
         for frame in inputs.frames:
             axle = self._axle_of.get(frame.name)
@@ -323,25 +349,23 @@ class BrakeUnitNode(Node):
         self._fresh = [None] * self.axles
         return sum(fresh) / len(fresh)
 
-    def _outputs(self) -> dict[str, dict[str, float]]:
-
+    def _outputs(self) -> dict[str, np.ndarray]:
         pn = self.pneumatics
         valve_code = self._valve_code
         positions = pn.asv
-        out: dict[str, dict[str, float]] = {}
-        for i, name in enumerate(self._pressure_names):
-            out[name] = {
-                "Pressure": max(0.0, pn.cylinder_kpa(i)),
-                "ValveState": valve_code[positions[i]],
-                "WspActive": int(self.wsp is not None and self.wsp.active(i)),
-            }
-        out["BrakeControlState"] = {
-            "FsmState": self._state_code[self.bcu.published_state],
-            "TargetPressure": max(0.0, self.bcu.target_kpa),
-            "SupplyPressure": max(0.0, pn.supply_kpa),
-            "AirConsumed": pn.air_consumed_nl,
-        }
-        return out
+        rows = self._pressure_rows
+        pressure, valve, active = self._pressure_cols
+        for i in range(self.axles):
+            rows[i, pressure] = max(0.0, pn.cylinder_kpa(i))
+            rows[i, valve] = valve_code[positions[i]]
+            rows[i, active] = int(self.wsp is not None and self.wsp.active(i))
+        state, target, supply, air = self._state_cols
+        row = self._state_row
+        row[state] = self._state_code[self.bcu.published_state]
+        row[target] = max(0.0, self.bcu.target_kpa)
+        row[supply] = max(0.0, pn.supply_kpa)
+        row[air] = pn.air_consumed_nl
+        return self._published
 
     def health(self) -> Health:
         flags = 0 if self.command_valid else 1

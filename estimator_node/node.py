@@ -7,8 +7,11 @@ import math
 from collections.abc import Callable
 from typing import TYPE_CHECKING, NamedTuple
 
+import numpy as np
+
 from bench.config import ConfigError
 from bench.runtime import Health, Inputs, Node, NodeState
+from bench.runtime.rows import alike_signals, signal_columns
 from bench.vehicle import Vehicle
 from estimator_node.bank import Assumptions, Estimate, EstimatorBank
 from estimator_node.fixed_lag import FixedLagConfig, FixedLagEstimator
@@ -17,10 +20,22 @@ from estimator_node.paper import PaperConfig, ParameterEstimator
 
 if TYPE_CHECKING:
     from bench.codec import Catalogue, Frame
+    from bench.runtime.transmit import Transmitter
 
 METHODS = ("paper", "kalman", "fixed-lag")
 #: the top of AdhesionAvailableEstimate.MuAvailable's range (12 bits of 0.0002)
 AVAILABLE_MAX = 0.819
+#: what an AdhesionEstimate carries, each signal written by the node
+ESTIMATE_SIGNALS = (
+    "Mu",
+    "Force",
+    "Valid",
+    "Converged",
+    "InputStale",
+    "Observable",
+    "Lag",
+    "Method",
+)
 
 
 def assumptions_from_vehicle(
@@ -198,7 +213,9 @@ class EstimatorNode(Node):
         # bus codes, from the DBC (bind)
         self._method_code: int | None = None
         self._sensor: SensorCodes | None = None
-        self._available_slots: tuple[str, ...] = ()
+        # the published rows, from the DBC too (bind)
+        self._available_cols: list[tuple[int, int]] = []
+        self._estimate_cols: list[int] = []
 
     def bind(self, catalogue: Catalogue) -> None:
         self._method_code = method_code(catalogue, self.method)
@@ -216,7 +233,14 @@ class EstimatorNode(Node):
                 f"AdhesionAvailableEstimate: no signal {', '.join(missing)} in the DBC for a "
                 f"car of {n} axles (it has {', '.join(slots)})"
             )
-        self._available_slots = slots
+        self._available_cols = [
+            (slots.index(f"MuAvailable{i + 1}"), slots.index(f"Valid{i + 1}")) for i in range(n)
+        ]
+        estimate = alike_signals(catalogue, self._out_names)
+        self._estimate_cols = signal_columns(
+            estimate, ESTIMATE_SIGNALS, "AdhesionEstimate"
+        ).tolist()
+        self._rows_in(np.zeros((n, len(estimate))), np.zeros(len(slots)))
         self._sensor = sensor_codes(catalogue)
         # the bank's kernels are compiled: loaded now, not on the first sample
         self.bank.warm()
@@ -226,7 +250,20 @@ class EstimatorNode(Node):
                 warm()
                 break
 
-    def step(self, now: float, inputs: Inputs) -> dict[str, dict[str, float]]:
+    def use_rows(self, transmitter: Transmitter) -> None:
+        """Write the published rows in place, in the host's transmitter."""
+        self._rows_in(
+            transmitter.block(self._out_names), transmitter.rows["AdhesionAvailableEstimate"]
+        )
+
+    def _rows_in(self, estimates: np.ndarray, available: np.ndarray) -> None:
+        self._estimate_rows, self._available_row = estimates, available
+        self._published = {
+            **{name: estimates[i] for i, name in enumerate(self._out_names)},
+            "AdhesionAvailableEstimate": available,
+        }
+
+    def step(self, now: float, inputs: Inputs) -> dict[str, np.ndarray]:
         bank = self.bank
         for frame in inputs.frames:
             estimate = apply_frame(bank, frame, self._sensor)
@@ -244,45 +281,37 @@ class EstimatorNode(Node):
             else:
                 self._ever[i] = True
             self.stale[i] = not ok
-        out: dict[str, dict[str, float]] = {}
+        rows = self._estimate_rows
+        mu, force, valid, converged, input_stale, observable, lag, method = self._estimate_cols
         code = self._method_code
-        for i, name in enumerate(self._out_names):
-            est = bank.latest[i]
+        for i, est in enumerate(bank.latest):
             if est is None:
-                out[name] = {
-                    "Mu": 0.0,
-                    "Force": 0.0,
-                    "Valid": 0,
-                    "Converged": 0,
-                    "InputStale": 1,
-                    "Observable": 0,
-                    "Lag": round(1e3 * bank.estimators[i].lag_s),
-                    "Method": code,
-                }
+                rows[i, mu] = rows[i, force] = 0.0
+                rows[i, valid] = rows[i, converged] = rows[i, observable] = 0
+                rows[i, input_stale] = 1
+                rows[i, lag] = round(1e3 * bank.estimators[i].lag_s)
+                rows[i, method] = code
                 continue
             stale = self.stale[i] or est.stale
-            out[name] = {
-                "Mu": est.mu,
-                "Force": est.force,
-                "Valid": int(est.converged and est.observable and not stale),
-                "Converged": int(est.converged),
-                "InputStale": int(stale),
-                "Observable": int(est.observable),
-                "Lag": round(1e3 * est.lag_s),
-                "Method": code,
-            }
-        out["AdhesionAvailableEstimate"] = self._available()
-        return out
+            rows[i, mu] = est.mu
+            rows[i, force] = est.force
+            rows[i, valid] = int(est.converged and est.observable and not stale)
+            rows[i, converged] = int(est.converged)
+            rows[i, input_stale] = int(stale)
+            rows[i, observable] = int(est.observable)
+            rows[i, lag] = round(1e3 * est.lag_s)
+            rows[i, method] = code
+        self._available()
+        return self._published
 
-    def _available(self) -> dict[str, float]:
-        """Each axle's available adhesion (0 while not valid: before the first slide)."""
-        values: dict[str, float] = dict.fromkeys(self._available_slots, 0)
-        for i, est in enumerate(self.bank.latest):
-            valid = est is not None and est.available_valid and math.isfinite(est.available)
-            mu = min(max(est.available, 0.0), AVAILABLE_MAX) if valid else 0.0
-            values[f"MuAvailable{i + 1}"] = mu
-            values[f"Valid{i + 1}"] = int(valid)
-        return values
+    def _available(self) -> None:
+        """Each axle's available adhesion (0 while not valid: before the first slide; the
+        slots of axles a smaller car lacks stay 0)."""
+        row = self._available_row
+        for (mu, valid), est in zip(self._available_cols, self.bank.latest, strict=True):
+            ok = est is not None and est.available_valid and math.isfinite(est.available)
+            row[mu] = min(max(est.available, 0.0), AVAILABLE_MAX) if ok else 0.0
+            row[valid] = int(ok)
 
     def health(self) -> Health:
         flags = 0

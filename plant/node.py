@@ -21,6 +21,7 @@ import numpy as np
 
 from bench.config import ConfigError
 from bench.runtime import Health, Inputs, Node, NodeState
+from bench.runtime.rows import alike_signals, signal_columns
 from bench.runtime.schedule import CheckGrid
 from bench.scenario import Condition, Scenario
 from bench.vehicle import Vehicle
@@ -162,15 +163,15 @@ class PlantNode(Node):
         """The rows the plant publishes (each message's application signals in the
         catalogue's order, which the encoder packs as they are) and where each value goes."""
         n = self.train.n
-        speed = _alike(catalogue, self._speed_names)
-        truth = _alike(catalogue, self._truth_names)
+        speed = alike_signals(catalogue, self._speed_names)
+        truth = alike_signals(catalogue, self._truth_names)
         self._speed_rows = np.zeros((n, len(speed)))
-        self._speed_cols = _columns(speed, ("Omega", "SensorStatus"), "AxleSpeed")
+        self._speed_cols = signal_columns(speed, ("Omega", "SensorStatus"), "AxleSpeed")
         self._truth_rows = np.zeros((n, len(truth)))
-        self._truth_cols = _columns(truth, ("Mu", "Creep", "Omega"), "GroundTruthAxle")
+        self._truth_cols = signal_columns(truth, ("Mu", "Creep", "Omega"), "GroundTruthAxle")
         train = catalogue["GroundTruthTrain"].codec.signal_names
         self._train_row = np.zeros(len(train))
-        self._train_cols = _columns(train, ("Speed", "Distance"), "GroundTruthTrain")
+        self._train_cols = signal_columns(train, ("Speed", "Distance"), "GroundTruthTrain")
         # a slot per axle; the slots of axles a smaller car lacks stay 0
         available = catalogue["GroundTruthAvailable"].codec.signal_names
         missing = [name for name in self._available_names if name not in available]
@@ -305,21 +306,3 @@ class PlantNode(Node):
             "loss_creep_j": train.loss_creep,
             "work_resistance_j": train.work_resistance,
         }
-
-
-def _alike(catalogue: Catalogue, names: Sequence[str]) -> tuple[str, ...]:
-    """The signals of messages that must be alike (one per axle), in the DBC's order."""
-    signals = {catalogue[name].codec.signal_names for name in names}
-    if len(signals) != 1:
-        raise ConfigError(f"{', '.join(names)}: the axles' messages must have the same signals")
-    return signals.pop()
-
-
-def _columns(signals: Sequence[str], wanted: Sequence[str], message: str) -> np.ndarray:
-    """Where each of ``wanted`` is in a message's row."""
-    missing = [name for name in wanted if name not in signals]
-    if missing or len(signals) != len(wanted):
-        raise ConfigError(
-            f"{message}: signals {', '.join(wanted)} expected, the DBC has {', '.join(signals)}"
-        )
-    return np.array([signals.index(name) for name in wanted], np.int64)

@@ -153,6 +153,9 @@ class Transmitter:
         self.rows = {
             name: self._values[slice(*self._slices[m])] for m, name in enumerate(self.names)
         }
+        #: each message's row by its index, and what it holds (the kernel's TX_HOLDS)
+        self._own = [self.rows[name] for name in self.names]
+        self._holds = [HOLDS_NOTHING] * n
         self._refusals: dict[int, EncodeError] = {}
         self._secured: dict[int, Values] = {}
 
@@ -184,24 +187,32 @@ class Transmitter:
         """The node's latest values of ``name``: its own row (written in place), another
         row, or a mapping of signal names; sent at its next deadline as they are then."""
         m = self.index[name]
-        tx = self._tx[m]
+        if values is self._own[m]:  # its row, written in place: nothing to copy
+            if self._holds[m] != HOLDS_VALUES:
+                self._hold(m, HOLDS_VALUES)
+            return
         if m in self._secured_ids:
             self._secured[m] = values
-            tx[TX_HOLDS] = HOLDS_VALUES
+            self._hold(m, HOLDS_VALUES)
             return
-        row = self.rows[name]
+        row = self._own[m]
         try:
             if type(values) is np.ndarray:
-                if values is not row:
-                    row[:] = as_row(self.specs[m], values)
+                row[:] = as_row(self.specs[m], values)
             else:
                 filled_row(self.specs[m], values, row)
         except EncodeError as exc:
             self._refusals[m] = exc
-            tx[TX_HOLDS] = HOLDS_REFUSED
+            self._hold(m, HOLDS_REFUSED)
             return
-        self._refusals.pop(m, None)
-        tx[TX_HOLDS] = HOLDS_VALUES
+        if self._holds[m] != HOLDS_VALUES:
+            self._hold(m, HOLDS_VALUES)
+
+    def _hold(self, m: int, holds: int) -> None:
+        self._holds[m] = holds
+        self._tx[m][TX_HOLDS] = holds
+        if holds == HOLDS_VALUES:
+            self._refusals.pop(m, None)
 
     # -- the schedule -------------------------------------------------------------------------
 

@@ -1,0 +1,62 @@
+"""Nodes that write their messages' rows in place (bench.runtime.rows): a DBC whose
+messages lack a signal a node writes, or carry one it does not, fails when the host is
+built, naming the message; the rig's own DBC gives every node its rows."""
+
+from __future__ import annotations
+
+import pytest
+
+from bench.codec import Catalogue
+from bench.config import ConfigError
+from bench.paths import default_dbc_path
+from bench.runtime.host import NodeHost
+from bench.vehicle import load_vehicle
+from brake_unit_emulator.node import BrakeUnitNode
+from estimator_node.bank import EstimatorBank
+from estimator_node.node import EstimatorNode, assumptions_from_vehicle, make_estimator_factory
+
+
+def _brake_unit(catalogue: Catalogue) -> BrakeUnitNode:
+    return BrakeUnitNode.from_vehicle(load_vehicle(), sample_s=catalogue.period("AxleSpeed"))
+
+
+def _estimator(catalogue: Catalogue) -> EstimatorNode:
+    assumptions = assumptions_from_vehicle(load_vehicle(), sample_s=catalogue.period("AxleSpeed"))
+    bank = EstimatorBank(make_estimator_factory("paper", assumptions), assumptions, 0.21)
+    return EstimatorNode(bank, "paper")
+
+
+CASES = [
+    (_brake_unit, " SG_ AirConsumed ", " SG_ AirUsed ", "BrakeControlState: signals"),
+    (_brake_unit, " SG_ WspActive ", " SG_ SlideActive ", "BrakeCylinderPressure: signals"),
+    (_estimator, " SG_ Observable ", " SG_ Seen ", "AdhesionEstimate: signals"),
+]
+
+
+@pytest.mark.parametrize(("make", "old", "new", "error"), CASES)
+def test_a_dbc_without_a_signal_a_node_writes_fails_when_its_host_is_built(
+    tmp_path, make, old: str, new: str, error: str
+) -> None:
+    text = default_dbc_path().read_text()
+    assert old in text
+    dbc = tmp_path / "bench.dbc"
+    dbc.write_text(text.replace(old, new))
+    catalogue = Catalogue.load(dbc)
+    with pytest.raises(ConfigError, match=error):
+        NodeHost(make(catalogue), catalogue)
+
+
+@pytest.mark.parametrize("make", [_brake_unit, _estimator])
+def test_a_node_writes_into_the_rows_its_host_packs(catalogue: Catalogue, make) -> None:
+    """Every message a row-writing node publishes is its host transmitter's own row (so
+    nothing is copied between the node and the bus)."""
+    node = make(catalogue)
+    host = NodeHost(node, catalogue)
+    published = node._published
+    assert published
+    for name, row in published.items():
+        assert row is not None and row.base is not None
+        assert (
+            row.__array_interface__["data"][0]
+            == (host.transmitter.rows[name].__array_interface__["data"][0])
+        ), name
