@@ -61,6 +61,13 @@ def test_nothing_computed_is_never_sent(catalogue: Catalogue) -> None:
     assert _sent(transmitter, 0.010, catalogue) == ["AxleSpeed1"]
 
 
+def test_a_node_that_sends_nothing_transmits_nothing(catalogue: Catalogue) -> None:
+    transmitter = Transmitter(catalogue, {}, Encoder(catalogue))
+    transmitter.warm()
+    assert transmitter.transmit(0.0) == ([], [])
+    assert not transmitter.any_due(1.0)
+
+
 def test_a_bad_period_is_refused(catalogue: Catalogue) -> None:
     with pytest.raises(ValueError, match="period must be positive"):
         Transmitter(catalogue, {"AxleSpeed1": 0.0}, Encoder(catalogue))

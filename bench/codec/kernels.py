@@ -406,6 +406,8 @@ def joined_tables(codecs: list[MessageCodec]) -> tuple[object, object, object, o
             [r for c in codecs for r in getattr(c, t)] for t in ("fields_i", "fields_f", "signals")
         ]
         return (*rows, spans.tolist())
+    if not codecs:  # (a node that sends nothing)
+        return np.zeros((0, 5), np.int64), np.zeros((0, 4)), np.zeros((0, 6)), spans
     joined = [
         np.ascontiguousarray(np.concatenate([getattr(c, t) for c in codecs]))
         for t in ("fields_i", "fields_f", "signals")
