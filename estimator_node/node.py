@@ -9,9 +9,8 @@ from typing import TYPE_CHECKING, NamedTuple
 
 import numpy as np
 
-from bench.config import ConfigError
 from bench.runtime import Health, Inputs, Node, NodeState
-from bench.runtime.rows import alike_signals, signal_columns
+from bench.runtime.rows import alike_signals, signal_columns, slot_columns
 from bench.vehicle import Vehicle
 from estimator_node.bank import Assumptions, Estimate, EstimatorBank
 from estimator_node.fixed_lag import FixedLagConfig, FixedLagEstimator
@@ -222,20 +221,9 @@ class EstimatorNode(Node):
         # a slot per axle; the slots of axles a smaller car lacks are sent 0, not valid
         slots = catalogue["AdhesionAvailableEstimate"].codec.signal_names
         n = self.bank.assumptions.axles
-        missing = [
-            name
-            for i in range(n)
-            for name in (f"MuAvailable{i + 1}", f"Valid{i + 1}")
-            if name not in slots
-        ]
-        if missing:
-            raise ConfigError(
-                f"AdhesionAvailableEstimate: no signal {', '.join(missing)} in the DBC for a "
-                f"car of {n} axles (it has {', '.join(slots)})"
-            )
-        self._available_cols = [
-            (slots.index(f"MuAvailable{i + 1}"), slots.index(f"Valid{i + 1}")) for i in range(n)
-        ]
+        wanted = [name for i in range(n) for name in (f"MuAvailable{i + 1}", f"Valid{i + 1}")]
+        columns = slot_columns(slots, wanted, "AdhesionAvailableEstimate", n)
+        self._available_cols = [tuple(pair) for pair in columns.reshape(n, 2).tolist()]
         estimate = alike_signals(catalogue, self._out_names)
         self._estimate_cols = signal_columns(
             estimate, ESTIMATE_SIGNALS, "AdhesionEstimate"

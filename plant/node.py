@@ -21,7 +21,7 @@ import numpy as np
 
 from bench.config import ConfigError
 from bench.runtime import Health, Inputs, Node, NodeState
-from bench.runtime.rows import alike_signals, signal_columns
+from bench.runtime.rows import alike_signals, signal_columns, slot_columns
 from bench.runtime.schedule import CheckGrid
 from bench.scenario import Condition, Scenario
 from bench.vehicle import Vehicle
@@ -174,14 +174,10 @@ class PlantNode(Node):
         self._train_cols = signal_columns(train, ("Speed", "Distance"), "GroundTruthTrain")
         # a slot per axle; the slots of axles a smaller car lacks stay 0
         available = catalogue["GroundTruthAvailable"].codec.signal_names
-        missing = [name for name in self._available_names if name not in available]
-        if missing:
-            raise ConfigError(
-                f"GroundTruthAvailable: no signal {', '.join(missing)} in the DBC for a "
-                f"car of {n} axles (it has {', '.join(available)})"
-            )
         self._available_row = np.zeros(len(available))
-        self._available_cols = np.array([available.index(a) for a in self._available_names])
+        self._available_cols = slot_columns(
+            available, self._available_names, "GroundTruthAvailable", n
+        )
         self._outputs = {
             **{name: self._speed_rows[i] for i, name in enumerate(self._speed_names)},
             **{name: self._truth_rows[i] for i, name in enumerate(self._truth_names)},

@@ -1,6 +1,7 @@
 """Nodes that write their messages' rows in place (bench.runtime.rows): a DBC whose
-messages lack a signal a node writes, or carry one it does not, fails when the host is
-built, naming the message; the rig's own DBC gives every node its rows."""
+messages lack a signal a node writes, or carry one it does not, or lack a slot of one of
+the car's axles, fails when the host is built, naming the message; the rig's own DBC gives
+every node its rows."""
 
 from __future__ import annotations
 
@@ -10,10 +11,12 @@ from bench.codec import Catalogue
 from bench.config import ConfigError
 from bench.paths import default_dbc_path
 from bench.runtime.host import NodeHost
+from bench.scenario import load_scenario
 from bench.vehicle import load_vehicle
 from brake_unit_emulator.node import BrakeUnitNode
 from estimator_node.bank import EstimatorBank
 from estimator_node.node import EstimatorNode, assumptions_from_vehicle, make_estimator_factory
+from plant.node import PlantNode
 
 
 def _brake_unit(catalogue: Catalogue) -> BrakeUnitNode:
@@ -26,11 +29,20 @@ def _estimator(catalogue: Catalogue) -> EstimatorNode:
     return EstimatorNode(bank, "paper")
 
 
+def _plant(catalogue: Catalogue) -> PlantNode:
+    return PlantNode.from_scenario(load_scenario("C2"), load_vehicle())
+
+
 CASES = [
+    # a slot of the fourth axle missing (a DBC made for a car of three)
+    (_plant, " SG_ MuAvailable4 : 51|13", " SG_ MuSpare : 51|13",
+     "GroundTruthAvailable: no signal MuAvailable4 in the DBC for a car of 4 axles"),
+    (_estimator, " SG_ Valid4 : 15|1", " SG_ Spare : 15|1",
+     "AdhesionAvailableEstimate: no signal Valid4 in the DBC for a car of 4 axles"),
     (_brake_unit, " SG_ AirConsumed ", " SG_ AirUsed ", "BrakeControlState: signals"),
     (_brake_unit, " SG_ WspActive ", " SG_ SlideActive ", "BrakeCylinderPressure: signals"),
     (_estimator, " SG_ Observable ", " SG_ Seen ", "AdhesionEstimate: signals"),
-]
+]  # fmt: skip
 
 
 @pytest.mark.parametrize(("make", "old", "new", "error"), CASES)

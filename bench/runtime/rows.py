@@ -33,3 +33,18 @@ def signal_columns(signals: Sequence[str], wanted: Sequence[str], message: str) 
             f"{message}: signals {', '.join(wanted)} expected, the DBC has {', '.join(signals)}"
         )
     return np.array([signals.index(name) for name in wanted], np.int64)
+
+
+def slot_columns(
+    signals: Sequence[str], wanted: Sequence[str], message: str, axles: int
+) -> np.ndarray:
+    """Where each of ``wanted`` is in a row of a message with a slot per axle, of which a
+    car of fewer axles fills the first (the others stay 0): a ConfigError names the slots
+    the DBC lacks for a car of ``axles``."""
+    missing = [name for name in wanted if name not in signals]
+    if missing:
+        raise ConfigError(
+            f"{message}: no signal {', '.join(missing)} in the DBC for a car of {axles} axles "
+            f"(it has {', '.join(signals)})"
+        )
+    return np.array([signals.index(name) for name in wanted], np.int64)
