@@ -2,10 +2,11 @@
 
 The host's :class:`Transmitter` keeps every message the node sends as a row of its signals
 in one buffer, with its period, next deadline and alive counter. At each step one kernel
-finds the messages due (the schedule of bench.runtime.schedule: absolute deadlines, a
-message that missed several periods sent once) and packs them with their counter and CRC;
-Python only turns the packed bytes into frames. A node that writes its rows in place (the
-plant, :meth:`Transmitter.block`) costs nothing per message between its step and the bus.
+finds the messages due (each on absolute deadlines from the first step, so no drift; a
+message that missed several periods sent once, not in a burst) and packs them with their
+counter and CRC; Python only turns the packed bytes into frames. A node that writes its
+rows in place (``rows``, :meth:`Transmitter.block`) costs nothing per message between its
+step and the bus.
 
 Secured messages (SecOC) are packed by the host's :class:`~bench.codec.Encoder`: their MAC
 is computed in Python, with the freshness value it keeps.
