@@ -22,7 +22,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from bench.runtime import Health, Inputs, Node, NodeState
-from bench.runtime.rows import alike_signals, signal_columns
+from bench.runtime.rows import alike_signals, published, signal_columns
 from bench.vehicle import Vehicle
 from brake_unit_emulator.bcu import (
     NO_COMMAND,
@@ -211,10 +211,9 @@ class BrakeUnitNode(Node):
 
     def _rows_in(self, pressures: np.ndarray, state: np.ndarray) -> None:
         self._pressure_rows, self._state_row = pressures, state
-        self._published = {
-            **{name: pressures[i] for i, name in enumerate(self._pressure_names)},
-            "BrakeControlState": state,
-        }
+        self._published = published(
+            [(self._pressure_names, pressures)], {"BrakeControlState": state}
+        )
 
     @property
     def timeout_check_s(self) -> float:

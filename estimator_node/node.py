@@ -10,7 +10,7 @@ from typing import TYPE_CHECKING, NamedTuple
 import numpy as np
 
 from bench.runtime import Health, Inputs, Node, NodeState
-from bench.runtime.rows import alike_signals, signal_columns, slot_columns
+from bench.runtime.rows import alike_signals, published, signal_columns, slot_columns
 from bench.vehicle import Vehicle
 from estimator_node.bank import Assumptions, Estimate, EstimatorBank
 from estimator_node.fixed_lag import FixedLagConfig, FixedLagEstimator
@@ -246,10 +246,9 @@ class EstimatorNode(Node):
 
     def _rows_in(self, estimates: np.ndarray, available: np.ndarray) -> None:
         self._estimate_rows, self._available_row = estimates, available
-        self._published = {
-            **{name: estimates[i] for i, name in enumerate(self._out_names)},
-            "AdhesionAvailableEstimate": available,
-        }
+        self._published = published(
+            [(self._out_names, estimates)], {"AdhesionAvailableEstimate": available}
+        )
 
     def step(self, now: float, inputs: Inputs) -> dict[str, np.ndarray]:
         bank = self.bank

@@ -21,7 +21,7 @@ import numpy as np
 
 from bench.config import ConfigError
 from bench.runtime import Health, Inputs, Node, NodeState
-from bench.runtime.rows import alike_signals, signal_columns, slot_columns
+from bench.runtime.rows import alike_signals, published, signal_columns, slot_columns
 from bench.runtime.schedule import CheckGrid
 from bench.scenario import Condition, Scenario
 from bench.vehicle import Vehicle
@@ -178,12 +178,7 @@ class PlantNode(Node):
         self._available_cols = slot_columns(
             available, self._available_names, "GroundTruthAvailable", n
         )
-        self._outputs = {
-            **{name: self._speed_rows[i] for i, name in enumerate(self._speed_names)},
-            **{name: self._truth_rows[i] for i, name in enumerate(self._truth_names)},
-            "GroundTruthTrain": self._train_row,
-            "GroundTruthAvailable": self._available_row,
-        }
+        self._outputs = self._output_rows()
 
     def use_rows(self, transmitter: Transmitter) -> None:
         """Write the published rows in place, in the host's transmitter (bench.runtime.
@@ -192,12 +187,13 @@ class PlantNode(Node):
         self._truth_rows = transmitter.block(self._truth_names)
         self._train_row = transmitter.rows["GroundTruthTrain"]
         self._available_row = transmitter.rows["GroundTruthAvailable"]
-        self._outputs = {
-            **{name: self._speed_rows[i] for i, name in enumerate(self._speed_names)},
-            **{name: self._truth_rows[i] for i, name in enumerate(self._truth_names)},
-            "GroundTruthTrain": self._train_row,
-            "GroundTruthAvailable": self._available_row,
-        }
+        self._outputs = self._output_rows()
+
+    def _output_rows(self) -> dict[str, np.ndarray]:
+        return published(
+            [(self._speed_names, self._speed_rows), (self._truth_names, self._truth_rows)],
+            {"GroundTruthTrain": self._train_row, "GroundTruthAvailable": self._available_row},
+        )
 
     def warm(self) -> None:
         """Load the compiled kernels now, not on the first tick of a run (0.5-1 s; a

@@ -4,7 +4,7 @@ it loads no codec and no bus, as the nodes themselves."""
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -48,3 +48,13 @@ def slot_columns(
             f"(it has {', '.join(signals)})"
         )
     return np.array([signals.index(name) for name in wanted], np.int64)
+
+
+def published(
+    families: Sequence[tuple[Sequence[str], np.ndarray]], others: Mapping[str, np.ndarray]
+) -> dict[str, np.ndarray]:
+    """A row-writing node's outputs: each family's messages (one per axle) to the rows of
+    its 2-D block, in order, then the other messages' rows."""
+    out = {name: block[i] for names, block in families for i, name in enumerate(names)}
+    out.update(others)
+    return out

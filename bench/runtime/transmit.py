@@ -111,7 +111,6 @@ class Transmitter:
         self.encoder = encoder
         self.tolerance = tolerance
         self.index = {name: m for m, name in enumerate(self.names)}
-        self.periods = dict(periods)
         n = len(self.names)
         # the rows of a family (AxleSpeed1..4) one after the other, for a node's 2-D block
         families = list(dict.fromkeys(family_of(name) for name in self.names))
